@@ -1,0 +1,1 @@
+"""Tailright host_tools."""

@@ -1,0 +1,1 @@
+"""Tailright onboard."""

@@ -1,0 +1,174 @@
+"""Rotations as unit quaternions stored (x, y, z, w), as the design paper writes them.
+
+One module so the daemon, the planner and the harness agree on every convention:
+body-to-world rotations, body-frame angular velocity (dq/dt = 1/2 q (x) (omega, 0)),
+intrinsic Z-Y-X Euler angles printed [yaw, pitch, roll]. All functions take (..., 4)
+or (..., 3) arrays and broadcast; none allocates more than it returns.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+_EPS = 1e-12
+
+
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion with w >= 0 (the same rotation, one sign, so plans compare)."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:4] < 0.0, -q, q)
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a (x) b: rotate by b first, then by a."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    """Inverse of a unit quaternion."""
+    q = np.asarray(q, dtype=float)
+    return np.concatenate([-q[..., :3], q[..., 3:]], axis=-1)
+
+
+def quat_to_rot(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix (..., 3, 3) mapping body vectors to world vectors."""
+    q = np.asarray(q, dtype=float)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    r = np.empty(q.shape[:-1] + (3, 3))
+    r[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    r[..., 0, 1] = 2 * (x * y - z * w)
+    r[..., 0, 2] = 2 * (x * z + y * w)
+    r[..., 1, 0] = 2 * (x * y + z * w)
+    r[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    r[..., 1, 2] = 2 * (y * z - x * w)
+    r[..., 2, 0] = 2 * (x * z - y * w)
+    r[..., 2, 1] = 2 * (y * z + x * w)
+    r[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return r
+
+
+def rot_to_quat(r: np.ndarray) -> np.ndarray:
+    """Quaternion of a rotation matrix (Shepperd's method, stable for every angle)."""
+    r = np.asarray(r, dtype=float)
+    flat = r.reshape(-1, 3, 3)
+    out = np.empty((flat.shape[0], 4))
+    for i, m in enumerate(flat):
+        tr = m[0, 0] + m[1, 1] + m[2, 2]
+        if tr > 0:
+            s = 2.0 * np.sqrt(tr + 1.0)
+            out[i] = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+            out[i] = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+        elif m[1, 1] > m[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+            out[i] = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+        else:
+            s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+            out[i] = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    return quat_normalize(out.reshape(r.shape[:-2] + (4,)))
+
+
+def quat_exp(v: np.ndarray) -> np.ndarray:
+    """Quaternion of a rotation vector (axis * angle)."""
+    v = np.asarray(v, dtype=float)
+    angle = np.linalg.norm(v, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    # sin(half)/angle -> 1/2 as angle -> 0 (Taylor series keeps it exact near zero).
+    small = angle < 1e-6
+    safe = np.where(small, 1.0, angle)
+    k = np.where(small, 0.5 - angle**2 / 48.0, np.sin(half) / safe)
+    return np.concatenate([v * k, np.cos(half)], axis=-1)
+
+
+def quat_log(q: np.ndarray) -> np.ndarray:
+    """Rotation vector of a quaternion, on the shortest path (angle in [0, pi])."""
+    q = np.asarray(q, dtype=float)
+    q = np.where(q[..., 3:4] < 0.0, -q, q)
+    vec = q[..., :3]
+    s = np.linalg.norm(vec, axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(s, q[..., 3:4])
+    small = s < 1e-9
+    k = np.where(small, 2.0 / np.maximum(q[..., 3:4], _EPS), angle / np.where(small, 1.0, s))
+    return vec * k
+
+
+def geodesic_angle(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Angle (rad) of the rotation taking q1 to q2: the attitude error the paper reports."""
+    d = np.abs(np.sum(np.asarray(q1, dtype=float) * np.asarray(q2, dtype=float), axis=-1))
+    return 2.0 * np.arccos(np.clip(d, -1.0, 1.0))
+
+
+def quat_from_ypr(yaw: float | np.ndarray, pitch: float | np.ndarray, roll: float | np.ndarray) -> np.ndarray:
+    """Intrinsic Z-Y-X Euler angles (rad) to a quaternion: Rz(yaw) Ry(pitch) Rx(roll)."""
+    cy, sy = np.cos(np.asarray(yaw) / 2), np.sin(np.asarray(yaw) / 2)
+    cp, sp = np.cos(np.asarray(pitch) / 2), np.sin(np.asarray(pitch) / 2)
+    cr, sr = np.cos(np.asarray(roll) / 2), np.sin(np.asarray(roll) / 2)
+    return np.stack(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ],
+        axis=-1,
+    )
+
+
+def quat_to_ypr(q: np.ndarray) -> np.ndarray:
+    """Quaternion to intrinsic Z-Y-X Euler angles (..., 3) as [yaw, pitch, roll] in rad."""
+    q = np.asarray(q, dtype=float)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    return np.stack([yaw, pitch, roll], axis=-1)
+
+
+def heading(q: np.ndarray) -> np.ndarray:
+    """Heading (rad) of the body x axis projected on the world xy-plane; 0 if it points up or down."""
+    r = quat_to_rot(q)
+    return np.arctan2(r[..., 1, 0], r[..., 0, 0])
+
+
+def quat_from_heading(yaw: float | np.ndarray) -> np.ndarray:
+    """Rotation about world z by yaw."""
+    yaw = np.asarray(yaw, dtype=float)
+    zeros = np.zeros_like(yaw)
+    return np.stack([zeros, zeros, np.sin(yaw / 2), np.cos(yaw / 2)], axis=-1)
+
+
+def remove_heading(q: np.ndarray) -> np.ndarray:
+    """The tilt part of q: q with its heading rotation about world z taken out (yaw of Z-Y-X = 0)."""
+    return quat_normalize(quat_mul(quat_conj(quat_from_heading(heading(q))), q))
+
+
+def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate body vector(s) v into the world frame."""
+    return np.einsum("...ij,...j->...i", quat_to_rot(q), np.asarray(v, dtype=float))
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix [v]x, so skew(a) @ b == cross(a, b)."""
+    v = np.asarray(v, dtype=float)
+    z = np.zeros(v.shape[:-1])
+    return np.stack(
+        [
+            np.stack([z, -v[..., 2], v[..., 1]], axis=-1),
+            np.stack([v[..., 2], z, -v[..., 0]], axis=-1),
+            np.stack([-v[..., 1], v[..., 0], z], axis=-1),
+        ],
+        axis=-2,
+    )
