@@ -1,0 +1,1 @@
+"""Benchmark modules for `make bench`: one per area, each with run() -> list[Figure]."""
