@@ -22,7 +22,7 @@ import math
 import struct
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Iterable, Sequence
+from typing import Iterable, NamedTuple, Sequence
 
 START = 0x3A
 END = b"\r\n"
@@ -470,13 +470,13 @@ class SampleLimits:
     temp_c: tuple[float, float] = (-60.0, 150.0)
 
 
-@dataclass(frozen=True, slots=True)
-class ImuSample:
+class ImuSample(NamedTuple):
     """One decoded LPMS data packet, in SI units and our conventions.
 
     Vectors are in the sensor frame; `quat` is (x, y, z, w), normalised. Fields not enabled in
     the transmit mask are None. `t` is the host receive time (injected clock), `timestamp` the
-    sensor's raw counter.
+    sensor's raw counter. A NamedTuple because it is built 500 times a second on a Pi 3B+ and a
+    frozen dataclass costs several times more to construct.
     """
 
     t: float
@@ -542,6 +542,7 @@ class PacketLayout:
         self._struct = struct.Struct("<I" + "".join(code * s.count for s in specs))
         self.data_len = self._struct.size
         self._plan = self._build_plan(specs)
+        self._bounds = {attr: _bound(kind, limits, attr) for attr, kind, *_ in self._plan}
 
     def _build_plan(self, specs: Sequence[FieldSpec]) -> list[tuple[str, str, int, int, float]]:
         """(attr, kind, start, stop, scale-to-SI) per field, over the unpacked tuple."""
@@ -566,28 +567,30 @@ class PacketLayout:
         values = self._struct.unpack(data)
         out: dict[str, object] = {}
         for attr, kind, lo, hi, scale in self._plan:
-            vec = tuple(v * scale for v in values[lo:hi])
+            vec = tuple([v * scale for v in values[lo:hi]])
             out[attr] = self._check(kind, attr, vec)
-        return ImuSample(t=t, timestamp=values[0], **out)  # type: ignore[arg-type]
+        return ImuSample(t, values[0], **out)  # type: ignore[arg-type]
 
     def _check(self, kind: str, attr: str, vec: tuple[float, ...]) -> object:
-        if not all(math.isfinite(v) for v in vec):
+        # sum() propagates NaN and inf (inf - inf = NaN), so one isfinite covers the vector
+        if not math.isfinite(sum(vec)):
             raise PacketRejected("non_finite", f"{attr} = {vec}")
         lim = self.limits
         if kind == "quat":
-            norm = math.sqrt(sum(v * v for v in vec))
-            if abs(norm - 1.0) > lim.quat_norm_tol:
-                raise PacketRejected("quat_norm", f"|quat| = {norm:.4f}, must be 1 +- {lim.quat_norm_tol}")
             w, x, y, z = vec
+            norm = math.sqrt(w * w + x * x + y * y + z * z)
+            if abs(norm - 1.0) > lim.quat_norm_tol:
+                raise PacketRejected(
+                    "quat_norm", f"|quat| = {norm:.4f}, must be 1 +- {lim.quat_norm_tol}"
+                )
             return (x / norm, y / norm, z / norm, w / norm)
         if kind == "temp":
             lo, hi = lim.temp_c
             if not lo <= vec[0] <= hi:
                 raise PacketRejected("range", f"temperature {vec[0]:.2f} C outside [{lo}, {hi}]")
             return vec[0]
-        bound = _bound(kind, lim, attr)
-        peak = max(abs(v) for v in vec)
-        if peak > bound:
+        bound = self._bounds[attr]
+        if max(vec) > bound or min(vec) < -bound:
             raise PacketRejected("range", f"{attr} = {vec}: |component| > {bound:.3f} (SI)")
         return vec
 
