@@ -1,0 +1,195 @@
+"""AK60-6 MIT-mode CAN codec (protocols.md section 2): pure functions, no I/O.
+
+Host -> motor: standard 11-bit ID = motor CAN ID, 8 data bytes, either a special frame
+(enter / exit motor mode, set zero) or a command (p, v, kp, kd, t_ff) bit-packed big-endian.
+Motor -> host: one reply per received frame, DLC 6 (MIT original) or 8 (CubeMars adds the
+temperature and error bytes). Replies are matched on data[0] (the motor ID), never on the
+arbitration ID, which is the master ID in the MIT firmware and "0x00 + driver ID" at CubeMars.
+
+The float <-> uint mapping is the MIT reference firmware's (clamp, then truncate). Clamping
+first matters: an out-of-range value would otherwise wrap the bit field and command the
+opposite extreme. The range constants belong to the motor firmware (AkConfig.mit_ranges).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+ENTER_MOTOR_MODE = b"\xff\xff\xff\xff\xff\xff\xff\xfc"
+EXIT_MOTOR_MODE = b"\xff\xff\xff\xff\xff\xff\xff\xfd"
+SET_ZERO = b"\xff\xff\xff\xff\xff\xff\xff\xfe"
+SPECIAL_FRAMES = (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO)
+
+POSITION_BITS = 16
+FIELD_BITS = 12
+REPLY_DLCS = (6, 8)
+
+# CubeMars error byte (TMotorCANControl's table, protocols.md 2.3).
+ERROR_NONE = 0
+ERROR_OVER_TEMPERATURE = 1
+ERROR_NAMES: dict[int, str] = {
+    0: "none",
+    1: "over-temperature",
+    2: "over-current",
+    3: "over-voltage",
+    4: "under-voltage",
+    5: "encoder fault",
+    6: "phase-current unbalance (possible hardware damage)",
+}
+
+
+def error_name(code: int) -> str:
+    """Human-readable name of a reply error code; unknown codes are named, not dropped."""
+    return ERROR_NAMES.get(code, f"unknown error code {code}")
+
+
+def float_to_uint(x: float, lo: float, hi: float, bits: int) -> int:
+    """MIT firmware float_to_uint with the clamp the firmware leaves to the caller.
+
+    Same operation order as the firmware ((x - lo) * (2^bits - 1) / span, truncated) so that
+    codes match bit for bit. NaN is refused: it has no saturated meaning.
+    """
+    if x != x:
+        raise ValueError(f"cannot encode NaN; allowed range [{lo}, {hi}]")
+    maxu = (1 << bits) - 1
+    x = lo if x < lo else hi if x > hi else x
+    return min(int((x - lo) * maxu / (hi - lo)), maxu)
+
+
+def uint_to_float(u: int, lo: float, hi: float, bits: int) -> float:
+    """MIT firmware uint_to_float: u * span / (2^bits - 1) + lo."""
+    return u * (hi - lo) / ((1 << bits) - 1) + lo
+
+
+class MitReply(NamedTuple):
+    """One decoded reply, in raw motor coordinates (output shaft, before direction/offset)."""
+
+    motor_id: int
+    position: float          # rad, wraps at +-p_max
+    velocity: float          # rad/s
+    torque: float            # N m (the 12-bit "current" field, mapped with +-t_max)
+    temperature_c: float | None  # None on DLC-6 replies
+    error: int               # 0 on DLC-6 replies
+
+
+class MitCodec:
+    """Encoder/decoder for one set of firmware range constants.
+
+    Scale factors are precomputed once; encode/decode allocate only the result bytes/tuple,
+    because two replies and two commands go through here every 2 ms on a Pi 3B+.
+    """
+
+    __slots__ = (
+        "p_max", "v_max", "t_max", "kp_max", "kd_max", "temperature_offset_c",
+        "_p_span", "_v_span", "_t_span", "_p_dec", "_v_dec", "_t_dec",
+    )
+
+    def __init__(self, p_max: float, v_max: float, t_max: float, kp_max: float,
+                 kd_max: float, temperature_offset_c: float = 0.0) -> None:
+        for name, value in (("p_max", p_max), ("v_max", v_max), ("t_max", t_max),
+                            ("kp_max", kp_max), ("kd_max", kd_max)):
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"mit_ranges.{name} = {value!r}: must be a finite number > 0")
+        self.p_max = float(p_max)
+        self.v_max = float(v_max)
+        self.t_max = float(t_max)
+        self.kp_max = float(kp_max)
+        self.kd_max = float(kd_max)
+        self.temperature_offset_c = float(temperature_offset_c)
+        self._p_span = 2.0 * self.p_max
+        self._v_span = 2.0 * self.v_max
+        self._t_span = 2.0 * self.t_max
+        self._p_dec = self._p_span / 65535.0
+        self._v_dec = self._v_span / 4095.0
+        self._t_dec = self._t_span / 4095.0
+
+    @classmethod
+    def from_config(cls, ak: Any) -> "MitCodec":
+        """Build from an AkConfig (mit_ranges.* and temperature_offset_c)."""
+        r = ak.mit_ranges
+        return cls(r.p_max, r.v_max, r.t_max, r.kp_max, r.kd_max, ak.temperature_offset_c)
+
+    # -- encoding -----------------------------------------------------------------------
+    def encode_uints(self, p: float, v: float, kp: float, kd: float,
+                     t_ff: float) -> tuple[int, int, int, int, int]:
+        """The five saturated field codes (p 16 bit; v, kp, kd, t 12 bit)."""
+        return (float_to_uint(p, -self.p_max, self.p_max, 16),
+                float_to_uint(v, -self.v_max, self.v_max, 12),
+                float_to_uint(kp, 0.0, self.kp_max, 12),
+                float_to_uint(kd, 0.0, self.kd_max, 12),
+                float_to_uint(t_ff, -self.t_max, self.t_max, 12))
+
+    def encode_command(self, p: float, v: float, kp: float, kd: float, t_ff: float) -> bytes:
+        """8-byte MIT command. Values saturate at the range limits; NaN raises ValueError."""
+        if p != p or v != v or kp != kp or kd != kd or t_ff != t_ff:
+            raise ValueError(
+                f"NaN in MIT command (p={p}, v={v}, kp={kp}, kd={kd}, t_ff={t_ff}); "
+                "every field must be a number")
+        pm, vm, tm = self.p_max, self.v_max, self.t_max
+        p = -pm if p < -pm else pm if p > pm else p
+        v = -vm if v < -vm else vm if v > vm else v
+        t_ff = -tm if t_ff < -tm else tm if t_ff > tm else t_ff
+        kp = 0.0 if kp < 0.0 else self.kp_max if kp > self.kp_max else kp
+        kd = 0.0 if kd < 0.0 else self.kd_max if kd > self.kd_max else kd
+        pu = min(int((p + pm) * 65535 / self._p_span), 65535)
+        vu = min(int((v + vm) * 4095 / self._v_span), 4095)
+        kpu = min(int(kp * 4095 / self.kp_max), 4095)
+        kdu = min(int(kd * 4095 / self.kd_max), 4095)
+        tu = min(int((t_ff + tm) * 4095 / self._t_span), 4095)
+        word = (pu << 48) | (vu << 36) | (kpu << 24) | (kdu << 12) | tu
+        if word >= _SPECIAL_LOW:
+            word = _demote_special(word)
+        return word.to_bytes(8, "big")
+
+    # -- decoding -----------------------------------------------------------------------
+    def decode_reply(self, data: bytes | bytearray) -> MitReply | None:
+        """Decode a reply; None if the length is not a reply's (6 or 8 bytes).
+
+        Every code maps inside [-max, +max] by construction, so a decoded value is never
+        outside the physical range whatever the bytes are.
+        """
+        n = len(data)
+        if n != 8 and n != 6:
+            return None
+        raw = int.from_bytes(data[1:6], "big")
+        pu = raw >> 24
+        vu = (raw >> 12) & 0xFFF
+        tu = raw & 0xFFF
+        if n == 8:
+            temperature = data[6] + self.temperature_offset_c
+            error = data[7]
+        else:
+            temperature = None
+            error = 0
+        return MitReply(data[0], pu * self._p_span / 65535 - self.p_max,
+                        vu * self._v_span / 4095 - self.v_max,
+                        tu * self._t_span / 4095 - self.t_max, temperature, error)
+
+    @staticmethod
+    def reply_motor_id(data: bytes | bytearray) -> int | None:
+        """The motor ID a reply belongs to, or None if it cannot be a reply."""
+        return data[0] if len(data) in REPLY_DLCS else None
+
+
+def is_special_frame(data: bytes | bytearray) -> bool:
+    """True for enter / exit / set-zero frames."""
+    return bytes(data) in SPECIAL_FRAMES
+
+
+# A command with every field at its top code and t at FFC..FFE is byte-identical to a special
+# frame, and the firmware checks special frames first: "full scale" would silently become
+# enter / exit / SET ZERO. Such a command loses one kd code (0.0012 N m s/rad) instead.
+_SPECIAL_LOW = int.from_bytes(ENTER_MOTOR_MODE, "big")
+_SPECIAL_HIGH = int.from_bytes(SET_ZERO, "big")
+
+
+def _demote_special(word: int) -> int:
+    if word <= _SPECIAL_HIGH:
+        return word - (1 << 12)
+    return word
+
+
+# Low-overhead module-level entry points: the unbound methods, codec first.
+encode_command = MitCodec.encode_command
+decode_reply = MitCodec.decode_reply
