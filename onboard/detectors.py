@@ -1,0 +1,162 @@
+"""Release and touch-down detection from the IMU, and the predicted time to touch-down.
+
+The accelerometer measures specific force (acceleration minus gravity): about 0 in free fall,
+about 1 g at rest, a spike at ground contact. Release is a run of samples with |a| below a
+threshold; touch-down is a run of samples whose vertical specific force exceeds a (larger)
+threshold, armed only after a minimum flight time so that the tail's swing right after release
+cannot trigger it. Both detectors are plain state machines fed one sample at a time, with time
+taken from the sample (injected clock), so the harness and the robot run the same code.
+
+Vectors are in the body frame and `quat` is body to world, (x, y, z, w): the daemon converts the
+sensor frame through the IMU mount before calling these.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+Vec3 = Sequence[float]
+Quat = Sequence[float]
+
+
+def _norm3(v: Vec3) -> float:
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+
+
+def vertical_specific_force(quat: Quat, acc: Vec3) -> float:
+    """World-z component of a body-frame specific force (third row of R(q) times acc)."""
+    x, y, z, w = quat
+    return (2.0 * (x * z - y * w) * acc[0] + 2.0 * (y * z + x * w) * acc[1]
+            + (1.0 - 2.0 * (x * x + y * y)) * acc[2])
+
+
+@dataclass(frozen=True)
+class ReleaseEvent:
+    """A detected release: `t_release` is the first free-fall sample, `t_detected` the last."""
+
+    t_release: float
+    t_detected: float
+
+
+class ReleaseDetector:
+    """Free fall = `samples` consecutive samples with |a| < accel_g * g.
+
+    The release time is the first sample of the run (when the robot actually let go), not the
+    sample that completed the count: the plan's clock must start when the fall started.
+    """
+
+    def __init__(self, accel_g: float, samples: int, gravity: float = 9.81) -> None:
+        if not accel_g > 0.0:
+            raise ValueError(f"detector.release_accel_g must be > 0, got {accel_g}")
+        if samples < 1:
+            raise ValueError(f"detector.release_samples must be >= 1, got {samples}")
+        self.threshold = accel_g * gravity
+        self.samples = samples
+        self._run = 0
+        self._run_start = 0.0
+
+    @classmethod
+    def from_config(cls, detector: Any, gravity: float) -> "ReleaseDetector":
+        return cls(detector.release_accel_g, detector.release_samples, gravity)
+
+    def reset(self) -> None:
+        self._run = 0
+
+    def update(self, t: float, acc: Vec3) -> ReleaseEvent | None:
+        """Feed one sample; returns the event once, on the sample that completes the run."""
+        if not _norm3(acc) < self.threshold:  # NaN counts as "not free fall"
+            self._run = 0
+            return None
+        if self._run == 0:
+            self._run_start = t
+        self._run += 1
+        if self._run == self.samples:
+            return ReleaseEvent(t_release=self._run_start, t_detected=t)
+        return None
+
+
+class TouchdownDetector:
+    """Contact = `samples` consecutive samples with |vertical specific force| > accel_g * g,
+    counted only from `min_flight_s` after release.
+
+    The absolute value makes the detector indifferent to the accelerometer's sign convention
+    (some IMUs report +1 g up at rest, some -1 g); in free fall the vertical component is near
+    zero either way, and the tail's reaction forces on the body stay well below 1 g.
+    """
+
+    def __init__(self, accel_g: float, samples: int, min_flight_s: float, gravity: float = 9.81) -> None:
+        if not accel_g > 0.0:
+            raise ValueError(f"detector.touchdown_accel_g must be > 0, got {accel_g}")
+        if samples < 1:
+            raise ValueError(f"detector.touchdown_samples must be >= 1, got {samples}")
+        if min_flight_s < 0.0:
+            raise ValueError(f"detector.touchdown_min_flight_s must be >= 0 s, got {min_flight_s}")
+        self.threshold = accel_g * gravity
+        self.samples = samples
+        self.min_flight_s = min_flight_s
+        self._t_release: float | None = None
+        self._run = 0
+        self._run_start = 0.0
+
+    @classmethod
+    def from_config(cls, detector: Any, gravity: float) -> "TouchdownDetector":
+        return cls(detector.touchdown_accel_g, detector.touchdown_samples,
+                   detector.touchdown_min_flight_s, gravity)
+
+    def arm(self, t_release: float) -> None:
+        """Start watching for contact; samples before t_release + min_flight_s are ignored."""
+        self._t_release = t_release
+        self._run = 0
+
+    def reset(self) -> None:
+        self._t_release = None
+        self._run = 0
+
+    @property
+    def armed(self) -> bool:
+        return self._t_release is not None
+
+    def update(self, t: float, quat: Quat, acc: Vec3) -> float | None:
+        """Feed one sample; returns the contact time (first sample of the spike) once."""
+        if self._t_release is None or t - self._t_release < self.min_flight_s:
+            self._run = 0
+            return None
+        if not abs(vertical_specific_force(quat, acc)) > self.threshold:
+            self._run = 0
+            return None
+        if self._run == 0:
+            self._run_start = t
+        self._run += 1
+        if self._run == self.samples:
+            return self._run_start
+        return None
+
+
+def ballistic_fall_time(height: float, gravity: float = 9.81, v_down: float = 0.0) -> float:
+    """Time to fall `height` metres from a downward speed v_down: h = v t + g t^2 / 2."""
+    if height < 0.0 or not gravity > 0.0:
+        raise ValueError(f"fall needs height >= 0 m and gravity > 0, got height={height}, gravity={gravity}")
+    return (-v_down + math.sqrt(v_down * v_down + 2.0 * gravity * height)) / gravity
+
+
+@dataclass(frozen=True)
+class TouchdownPredictor:
+    """Predicted time to touch-down from the time since release.
+
+    The plan's touchdown_time is the planner's own fall time (it knows the drop height and the
+    landing posture); without it (<= 0 or not finite) the ballistic fall time of `height` is
+    used. Both are measured from release, so the remaining time only needs the elapsed time.
+    """
+
+    touchdown_time: float
+
+    @classmethod
+    def for_plan(cls, touchdown_time: float, height: float, gravity: float = 9.81) -> "TouchdownPredictor":
+        if math.isfinite(touchdown_time) and touchdown_time > 0.0:
+            return cls(touchdown_time)
+        return cls(ballistic_fall_time(height, gravity))
+
+    def remaining(self, elapsed: float) -> float:
+        """Seconds left until touch-down (negative once it is overdue)."""
+        return self.touchdown_time - elapsed

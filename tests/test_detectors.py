@@ -1,0 +1,264 @@
+"""Release / touch-down detectors on generated 500 Hz IMU traces, and the touch-down prediction."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from onboard import so3
+from onboard.detectors import (
+    ReleaseDetector,
+    TouchdownDetector,
+    TouchdownPredictor,
+    ballistic_fall_time,
+    vertical_specific_force,
+)
+
+G = 9.81
+RATE = 500.0
+DT = 1.0 / RATE
+M_BODY, M_TAIL, L_TAIL = 12.45, 1.25, 0.49
+LEVEL = (0.0, 0.0, 0.0, 1.0)
+
+
+def release_detector() -> ReleaseDetector:
+    return ReleaseDetector(accel_g=0.3, samples=10, gravity=G)
+
+
+def touchdown_detector() -> TouchdownDetector:
+    return TouchdownDetector(accel_g=2.5, samples=2, min_flight_s=0.15, gravity=G)
+
+
+def drop_trace(rng: np.random.Generator, hold_s: float = 0.5, fall_s: float = 0.6,
+               noise_g: float = 0.03) -> tuple[np.ndarray, np.ndarray, float]:
+    """Robot held at rest (specific force +1 g up), then released: times, accelerations, t_release."""
+    n_hold, n_fall = int(hold_s * RATE), int(fall_s * RATE)
+    t = np.arange(n_hold + n_fall) * DT
+    acc = rng.normal(0.0, noise_g * G, (t.size, 3))
+    acc[:n_hold, 2] += G
+    return t, acc, t[n_hold]
+
+
+def tail_reaction(th: np.ndarray, dth: np.ndarray, ddth: np.ndarray) -> np.ndarray:
+    """Body specific force from a point-mass tail swinging in pitch by theta(t).
+
+    The system's centre of mass falls freely, so the body accelerates opposite to the tail mass
+    relative to it: a_body = -(m_tail / M) a_tail (in the body frame, rotation of the body ignored).
+    """
+    # r = L (-cos th, 0, sin th): r'' = L (sin th th'' + cos th th'^2, 0, cos th th'' - sin th th'^2)
+    ax = L_TAIL * (np.sin(th) * ddth + np.cos(th) * dth**2)
+    az = L_TAIL * (np.cos(th) * ddth - np.sin(th) * dth**2)
+    return -(M_TAIL / (M_BODY + M_TAIL)) * np.stack([ax, np.zeros_like(th), az], axis=-1)
+
+
+def tail_swing_specific_force(t: np.ndarray, amp: float, freq: float) -> np.ndarray:
+    """theta = amp sin(2 pi f t)."""
+    w = 2 * np.pi * freq
+    return tail_reaction(amp * np.sin(w * t), amp * w * np.cos(w * t), -amp * w * w * np.sin(w * t))
+
+
+def tail_spin_up_specific_force(t: np.ndarray) -> np.ndarray:
+    """The tail alone's worst case: the full 9 N m joint torque for the whole flight (m L^2 = 0.3)."""
+    alpha = 9.0 / (M_TAIL * L_TAIL**2)
+    return tail_reaction(0.5 * alpha * t**2, alpha * t, np.full_like(t, alpha))
+
+
+def run_release(det: ReleaseDetector, t: np.ndarray, acc: np.ndarray):
+    for ti, ai in zip(t, acc):
+        ev = det.update(float(ti), ai)
+        if ev is not None:
+            return ev
+    return None
+
+
+def run_touchdown(det: TouchdownDetector, t: np.ndarray, acc: np.ndarray, quat=LEVEL) -> list[float]:
+    hits = []
+    for ti, ai in zip(t, acc):
+        hit = det.update(float(ti), quat, ai)
+        if hit is not None:
+            hits.append(hit)
+    return hits
+
+
+def test_release_detected_after_n_samples_and_dated_at_first() -> None:
+    t, acc, t_rel = drop_trace(np.random.default_rng(1))
+    ev = run_release(release_detector(), t, acc)
+    assert ev is not None
+    assert ev.t_release == pytest.approx(t_rel)
+    assert ev.t_detected == pytest.approx(t_rel + 9 * DT)
+
+
+def test_no_release_at_rest_with_noise_or_short_dip() -> None:
+    rng = np.random.default_rng(2)
+    t = np.arange(int(3.0 * RATE)) * DT
+    acc = rng.normal(0.0, 0.1 * G, (t.size, 3))
+    acc[:, 2] += G
+    acc[700:709] = rng.normal(0.0, 0.02 * G, (9, 3))  # a 9-sample dip (hand jerk): one short of 10
+    assert run_release(release_detector(), t, acc) is None
+
+
+def test_release_run_restarts_after_an_interruption() -> None:
+    det = release_detector()
+    ff = (0.0, 0.0, 0.0)
+    for k in range(9):
+        assert det.update(k * DT, ff) is None
+    assert det.update(9 * DT, (0.0, 0.0, G)) is None  # one sample at rest breaks the run
+    events = [det.update((10 + k) * DT, ff) for k in range(10)]
+    assert events[:9] == [None] * 9
+    assert events[9] is not None and events[9].t_release == pytest.approx(10 * DT)
+
+
+def test_release_ignores_nan_samples() -> None:
+    det = ReleaseDetector(0.3, 2, G)
+    assert det.update(0.0, (0.0, 0.0, 0.0)) is None
+    assert det.update(DT, (math.nan, 0.0, 0.0)) is None
+    assert det.update(2 * DT, (0.0, 0.0, 0.0)) is None  # the NaN restarted the run
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.booleans(), max_size=60), st.integers(min_value=1, max_value=8))
+def test_release_fires_exactly_at_first_complete_run(below: list[bool], n: int) -> None:
+    det = ReleaseDetector(0.3, n, G)
+    fired = [k for k, b in enumerate(below)
+             if det.update(k * DT, (0.0, 0.0, 0.0) if b else (0.0, 0.0, G)) is not None]
+    expected, run = [], 0
+    for k, b in enumerate(below):
+        run = run + 1 if b else 0
+        if run == n:
+            expected.append(k)
+    assert fired == expected
+
+
+# Torque-limited swings reach ~30 rad/s^2; these go to 4x that (theta'' = amp (2 pi f)^2).
+@pytest.mark.parametrize("swing", [(1.5, 1.0), (1.0, 1.5), (2.0, 1.2), "spin-up"])
+def test_tail_swings_in_flight_do_not_trigger_touchdown(swing) -> None:
+    rng = np.random.default_rng(3)
+    t = np.arange(int(0.6 * RATE)) * DT
+    force = tail_spin_up_specific_force(t) if swing == "spin-up" else tail_swing_specific_force(t, *swing)
+    acc = force + rng.normal(0.0, 0.03 * G, (t.size, 3))
+    assert np.max(np.linalg.norm(force, axis=1)) > 0.25 * G  # the swing is not trivially small
+    det = touchdown_detector()
+    det.arm(0.0)
+    # Under any attitude the swing's vertical component stays below the threshold.
+    for ypr in [(0.0, 0.0, 0.0), (0.3, 0.5, -0.8), (0.0, 1.4, 0.0)]:
+        assert run_touchdown(det, t, acc, tuple(so3.quat_from_ypr(*ypr))) == []
+
+
+def test_snap_right_after_release_is_ignored_until_min_flight_time() -> None:
+    t = np.arange(int(0.5 * RATE)) * DT
+    acc = np.zeros((t.size, 3))
+    acc[25:35, 2] = 4.0 * G  # a 4 g jolt 50-70 ms after release (tail kick, rope snap)
+    det = touchdown_detector()
+    det.arm(0.0)
+    assert run_touchdown(det, t, acc) == []
+
+
+def test_touchdown_spike_detected_at_its_first_sample() -> None:
+    rng = np.random.default_rng(4)
+    t = np.arange(int(0.8 * RATE)) * DT
+    acc = rng.normal(0.0, 0.05 * G, (t.size, 3))
+    k_contact = 300
+    acc[k_contact:k_contact + 10, 2] += 6.0 * G
+    acc[k_contact + 10:, 2] += G  # then at rest
+    det = touchdown_detector()
+    det.arm(0.0)
+    assert run_touchdown(det, t, acc) == [pytest.approx(t[k_contact])]
+
+
+def test_single_sample_noise_spike_is_debounced() -> None:
+    t = np.arange(int(0.8 * RATE)) * DT
+    acc = np.zeros((t.size, 3))
+    acc[200, 2] = 5.0 * G
+    acc[300, 2] = 5.0 * G
+    det = touchdown_detector()
+    det.arm(0.0)
+    assert run_touchdown(det, t, acc) == []
+
+
+def test_tilted_landing_and_inverted_sign_convention_detected() -> None:
+    q = so3.quat_from_ypr(0.4, 0.3, 0.7)
+    contact_world = np.array([0.0, 0.0, 5.0 * G])
+    body = so3.quat_to_rot(q).T @ contact_world
+    for sign in (1.0, -1.0):
+        det = touchdown_detector()
+        det.arm(0.0)
+        assert det.update(0.3, tuple(q), tuple(sign * body)) is None
+        assert det.update(0.3 + DT, tuple(q), tuple(sign * body)) == pytest.approx(0.3)
+
+
+def test_touchdown_not_armed_before_release() -> None:
+    det = touchdown_detector()
+    assert not det.armed
+    assert det.update(1.0, LEVEL, (0.0, 0.0, 9 * G)) is None
+    assert det.update(1.0 + DT, LEVEL, (0.0, 0.0, 9 * G)) is None
+    det.arm(0.0)
+    det.reset()
+    assert not det.armed
+
+
+def test_vertical_specific_force_matches_rotation_matrix() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        q = so3.quat_normalize(rng.normal(size=4))
+        a = rng.normal(size=3)
+        assert vertical_specific_force(q, a) == pytest.approx((so3.quat_to_rot(q) @ a)[2])
+
+
+def test_full_drop_release_then_touchdown() -> None:
+    rng = np.random.default_rng(6)
+    t, acc, t_rel = drop_trace(rng, hold_s=0.3, fall_s=0.8)
+    k_td = int((t_rel + ballistic_fall_time(1.0, G)) * RATE)
+    acc[k_td:k_td + 6, 2] += 5.0 * G
+    acc[k_td + 6:, 2] += G
+    # The tail starts to swing once release is detected (10 samples after it).
+    k_swing = int(t_rel * RATE) + 10
+    acc[k_swing:k_td] += tail_swing_specific_force(t[k_swing:k_td] - t[k_swing], 1.5, 1.0)
+    rel, td = release_detector(), touchdown_detector()
+    events = []
+    for ti, ai in zip(t, acc):
+        ev = rel.update(float(ti), ai)
+        if ev is not None and not td.armed:
+            td.arm(ev.t_release)
+            events.append(("release", ev.t_release))
+        hit = td.update(float(ti), LEVEL, ai)
+        if hit is not None:
+            events.append(("touchdown", hit))
+    assert events == [("release", pytest.approx(t_rel)), ("touchdown", pytest.approx(t[k_td]))]
+
+
+def test_ballistic_fall_time() -> None:
+    assert ballistic_fall_time(1.85, G) == pytest.approx(math.sqrt(2 * 1.85 / G))
+    assert ballistic_fall_time(0.0, G) == 0.0
+    tf = ballistic_fall_time(1.0, G, v_down=2.0)
+    assert 2.0 * tf + 0.5 * G * tf**2 == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="height"):
+        ballistic_fall_time(-1.0, G)
+
+
+def test_predictor_prefers_plan_time_and_counts_down() -> None:
+    p = TouchdownPredictor.for_plan(0.61, 1.85, G)
+    assert p.remaining(0.0) == pytest.approx(0.61)
+    assert p.remaining(0.5) == pytest.approx(0.11)
+    assert p.remaining(0.7) < 0.0
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        assert TouchdownPredictor.for_plan(bad, 1.85, G).touchdown_time == pytest.approx(ballistic_fall_time(1.85, G))
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(accel_g=0.0, samples=2, min_flight_s=0.1), "touchdown_accel_g"),
+    (dict(accel_g=2.5, samples=0, min_flight_s=0.1), "touchdown_samples"),
+    (dict(accel_g=2.5, samples=2, min_flight_s=-0.1), "touchdown_min_flight_s"),
+])
+def test_touchdown_config_errors_name_the_key(kwargs, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        TouchdownDetector(**kwargs)
+
+
+def test_release_config_errors_name_the_key() -> None:
+    with pytest.raises(ValueError, match="release_accel_g"):
+        ReleaseDetector(-0.1, 10)
+    with pytest.raises(ValueError, match="release_samples"):
+        ReleaseDetector(0.3, 0)
