@@ -473,6 +473,11 @@ def _check_library_fields(library: Library, robot: Any) -> None:
 
 def check_plan(plan: Plan, limits: Limits | None, where: str = "plan") -> None:
     """Refuse a plan that is malformed or, with `limits`, outside what this robot can do."""
+    with np.errstate(all="ignore"):  # inf/nan from hostile values are refused below, not warned about
+        _check_plan(plan, limits, where)
+
+
+def _check_plan(plan: Plan, limits: Limits | None, where: str) -> None:
     _check_identity(plan, where)
     _check_shapes(plan, where)
     for key in ("init_quat", "t", "xs", "us", "K", "length"):

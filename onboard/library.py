@@ -1,0 +1,103 @@
+"""Choosing the plan to fly at release.
+
+Plans end level at the robot's heading at release, so heading is not a grid axis: the daemon
+flies the chosen plan rotated about world z by a heading h, starting from qz(h) (x) init_quat.
+The distance of a plan is therefore the smallest attitude error any heading leaves,
+
+    d(q, p) = min_h geodesic(q, qz(h) (x) p),
+
+the geodesic distance between the heading orbits of q and p. It equals the distance between the
+heading-free tilts (so3.remove_heading) whenever the tilts match, is never larger, and unlike
+Z-Y-X yaw removal has no singularity when the body x axis is vertical (a nose-down drop).
+Since qz(h) (x) p = cos(h/2) p + sin(h/2) (ez (x) p), with a = <p, q> and b = <ez (x) p, q> the
+best heading is h = 2 atan2(b, a) and d = 2 acos(hypot(a, b)). PlanIndex stores p and ez (x) p
+for every plan at load time, so the choice at release is one (P, 2, 4) @ (4,) product and an argmax.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from onboard import so3
+from onboard.tlib import Library, Plan
+
+TIE_TOL_RAD = 1e-6  # plans this close in distance count as equally near (height, then order decides)
+RELEASE_NORM_TOL = 0.01  # an estimate further from unit norm is a fault, not an attitude
+_EZ = np.array([0.0, 0.0, 1.0, 0.0])  # the pure quaternion of the world z axis
+
+
+class Selection(NamedTuple):
+    plan: Plan
+    distance_rad: float  # attitude error left at release after the best heading rotation
+    heading_rad: float  # rotate the plan's reference about world z by this (left-multiply), in [-pi, pi)
+
+
+@dataclass(frozen=True)
+class PlanIndex:
+    """A library's initial attitudes as arrays: [p, ez (x) p] per plan, and the heights."""
+
+    library: Library
+    bases: np.ndarray  # (P, 2, 4): unit init_quat and ez (x) init_quat
+    heights: np.ndarray  # (P,) m
+
+    @classmethod
+    def from_library(cls, library: Library) -> PlanIndex:
+        quats = np.array([p.init_quat for p in library.plans], dtype=float).reshape(-1, 4)
+        if quats.shape[0] == 0:
+            raise ValueError("cannot select from a library with no plans")
+        quats = so3.quat_normalize(quats)
+        bases = np.stack([quats, so3.quat_mul(_EZ, quats)], axis=1)
+        heights = np.array([p.height for p in library.plans], dtype=float)
+        bases.setflags(write=False)
+        heights.setflags(write=False)
+        return cls(library=library, bases=bases, heights=heights)
+
+    def select(self, q_release: np.ndarray, height: float | None = None) -> Selection:
+        q = _checked_quat(q_release)
+        if height is not None and not math.isfinite(height):
+            raise ValueError(f"release height {height!r} must be a finite number of metres")
+        ab = self.bases @ q  # (P, 2)
+        reach = np.hypot(ab[:, 0], ab[:, 1])
+        distances = 2.0 * np.arccos(np.minimum(reach, 1.0))
+        close = np.flatnonzero(distances <= distances.min() + TIE_TOL_RAD)
+        best = int(close[0] if height is None else close[np.argmin(np.abs(self.heights[close] - height))])
+        heading = 2.0 * math.atan2(float(ab[best, 1]), float(ab[best, 0]))
+        return Selection(
+            plan=self.library.plans[best],
+            distance_rad=_residual_angle(self.bases[best, 0], q, heading),
+            heading_rad=_wrap(heading),
+        )
+
+
+def select_plan(library: Library | PlanIndex, q_release: np.ndarray, height: float | None = None) -> Selection:
+    """The plan nearest to the release attitude up to heading (ties: nearest height, then first).
+
+    Pass a PlanIndex built at load time on the control path; a Library is indexed on every call.
+    """
+    index = library if isinstance(library, PlanIndex) else PlanIndex.from_library(library)
+    return index.select(q_release, height)
+
+
+def _checked_quat(q_release: np.ndarray) -> np.ndarray:
+    q = np.asarray(q_release, dtype=float)
+    if q.shape != (4,) or not np.isfinite(q).all():
+        raise ValueError(f"release attitude {q_release!r} must be 4 finite numbers (x, y, z, w)")
+    norm = math.sqrt(float(q @ q))
+    if abs(norm - 1.0) > RELEASE_NORM_TOL:
+        raise ValueError(f"release attitude {q.tolist()} has norm {norm:.6g}; a unit quaternion "
+                         f"(+-{RELEASE_NORM_TOL}) is required")
+    return q / norm
+
+
+def _residual_angle(p: np.ndarray, q: np.ndarray, heading: float) -> float:
+    """Angle of q against qz(heading) (x) p, from the vector part: exact near zero, where acos is not."""
+    start = so3.quat_mul(so3.quat_from_heading(heading), p)
+    rel = so3.quat_mul(so3.quat_conj(start), q)
+    return float(2.0 * math.atan2(float(np.linalg.norm(rel[:3])), abs(float(rel[3]))))
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
