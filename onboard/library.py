@@ -40,7 +40,7 @@ class PlanIndex:
     """A library's initial attitudes as arrays: [p, ez (x) p] per plan, and the heights."""
 
     library: Library
-    bases: np.ndarray  # (P, 2, 4): unit init_quat and ez (x) init_quat
+    bases: np.ndarray  # (2, P, 4): unit init_quat p, and ez (x) p
     heights: np.ndarray  # (P,) m
 
     @classmethod
@@ -49,7 +49,7 @@ class PlanIndex:
         if quats.shape[0] == 0:
             raise ValueError("cannot select from a library with no plans")
         quats = so3.quat_normalize(quats)
-        bases = np.stack([quats, so3.quat_mul(_EZ, quats)], axis=1)
+        bases = np.stack([quats, so3.quat_mul(_EZ, quats)])
         heights = np.array([p.height for p in library.plans], dtype=float)
         bases.setflags(write=False)
         heights.setflags(write=False)
@@ -59,15 +59,25 @@ class PlanIndex:
         q = _checked_quat(q_release)
         if height is not None and not math.isfinite(height):
             raise ValueError(f"release height {height!r} must be a finite number of metres")
-        ab = self.bases @ q  # (P, 2)
-        reach = np.hypot(ab[:, 0], ab[:, 1])
-        distances = 2.0 * np.arccos(np.minimum(reach, 1.0))
-        close = np.flatnonzero(distances <= distances.min() + TIE_TOL_RAD)
-        best = int(close[0] if height is None else close[np.argmin(np.abs(self.heights[close] - height))])
-        heading = 2.0 * math.atan2(float(ab[best, 1]), float(ab[best, 0]))
+        a_all = self.bases[0] @ q
+        b_all = self.bases[1] @ q
+        reach2 = a_all * a_all + b_all * b_all  # cos^2(d/2): larger is nearer
+        best = int(reach2.argmax())
+        # Plans within TIE_TOL_RAD of the nearest: reach >= cos((d_min + tol) / 2).
+        d_min = 2.0 * math.acos(min(math.sqrt(float(reach2[best])), 1.0))
+        cut = math.cos(min(0.5 * (d_min + TIE_TOL_RAD), 0.5 * math.pi))
+        close = reach2 >= cut * cut
+        if close.sum() > 1:
+            candidates = close.nonzero()[0]
+            if height is None:
+                best = int(candidates[0])
+            else:
+                best = int(candidates[np.abs(self.heights[candidates] - height).argmin()])
+        a, b = float(a_all[best]), float(b_all[best])
+        heading = 2.0 * math.atan2(b, a)
         return Selection(
             plan=self.library.plans[best],
-            distance_rad=_residual_angle(self.bases[best, 0], q, heading),
+            distance_rad=_residual_angle(self.bases[0, best], q, heading),
             heading_rad=_wrap(heading),
         )
 
@@ -83,9 +93,11 @@ def select_plan(library: Library | PlanIndex, q_release: np.ndarray, height: flo
 
 def _checked_quat(q_release: np.ndarray) -> np.ndarray:
     q = np.asarray(q_release, dtype=float)
-    if q.shape != (4,) or not np.isfinite(q).all():
+    if q.shape != (4,):
         raise ValueError(f"release attitude {q_release!r} must be 4 finite numbers (x, y, z, w)")
     norm = math.sqrt(float(q @ q))
+    if not math.isfinite(norm):
+        raise ValueError(f"release attitude {q_release!r} must be 4 finite numbers (x, y, z, w)")
     if abs(norm - 1.0) > RELEASE_NORM_TOL:
         raise ValueError(f"release attitude {q.tolist()} has norm {norm:.6g}; a unit quaternion "
                          f"(+-{RELEASE_NORM_TOL}) is required")
@@ -93,10 +105,19 @@ def _checked_quat(q_release: np.ndarray) -> np.ndarray:
 
 
 def _residual_angle(p: np.ndarray, q: np.ndarray, heading: float) -> float:
-    """Angle of q against qz(heading) (x) p, from the vector part: exact near zero, where acos is not."""
-    start = so3.quat_mul(so3.quat_from_heading(heading), p)
-    rel = so3.quat_mul(so3.quat_conj(start), q)
-    return float(2.0 * math.atan2(float(np.linalg.norm(rel[:3])), abs(float(rel[3]))))
+    """Angle of q against qz(heading) (x) p from the vector part of the residual: exact near zero,
+    where acos is not. Scalar arithmetic: this runs once per release, on the control path."""
+    px, py, pz, pw = p.tolist()
+    s, c = math.sin(0.5 * heading), math.cos(0.5 * heading)
+    # start = qz(heading) (x) p
+    sx, sy, sz, sw = c * px - s * py, c * py + s * px, c * pz + s * pw, c * pw - s * pz
+    qx, qy, qz, qw = q.tolist()
+    # rel = conj(start) (x) q
+    rx = sw * qx - sx * qw - sy * qz + sz * qy
+    ry = sw * qy + sx * qz - sy * qw - sz * qx
+    rz = sw * qz - sx * qy + sy * qx - sz * qw
+    rw = sw * qw + sx * qx + sy * qy + sz * qz
+    return 2.0 * math.atan2(math.sqrt(rx * rx + ry * ry + rz * rz), abs(rw))
 
 
 def _wrap(angle: float) -> float:

@@ -467,7 +467,8 @@ def _check_library_fields(library: Library, robot: Any) -> None:
     seen: dict[str, int] = {}
     for i, plan in enumerate(library.plans):
         if plan.name in seen:
-            raise LibraryError(f"plan {i}: name {plan.name!r} is already used by plan {seen[plan.name]} (names must be unique)")
+            raise LibraryError(f"plan {i}: name {plan.name!r} is already used by plan {seen[plan.name]} "
+                               "(names must be unique)")
         seen[plan.name] = i
 
 
@@ -501,7 +502,8 @@ def _check_plan(plan: Plan, limits: Limits | None, where: str) -> None:
 
 def _check_identity(plan: Plan, where: str) -> None:
     if not isinstance(plan.name, str) or not plan.name or len(plan.name) > MAX_NAME_CHARS:
-        raise LibraryError(f"{where}: name {plan.name!r} must be a non-empty string of at most {MAX_NAME_CHARS} characters")
+        raise LibraryError(f"{where}: name {plan.name!r} must be a non-empty string of at most "
+                           f"{MAX_NAME_CHARS} characters")
     if not plan.name.isprintable():
         raise LibraryError(f"{where}: name {plan.name!r} contains control characters")
     if plan.tail not in TAIL_DIMS:
@@ -600,7 +602,8 @@ def _check_limits(plan: Plan, limits: Limits, where: str) -> None:
     us = np.asarray(plan.us)
     for j, joint in enumerate(("pitch", "yaw")):
         lim = limits.torque_limit[j] * (1.0 + TORQUE_REL_TOL)
-        _check_bound(us[:, j], -lim, lim, f"{where}: us[:, {j}] ({joint} torque) index", f"tail.torque_limit[{j}]", " N m")
+        _check_bound(us[:, j], -lim, lim, f"{where}: us[:, {j}] ({joint} torque) index",
+                     f"tail.torque_limit[{j}]", " N m")
     lo, hi = limits.length_range
     _check_bound(np.asarray(plan.length), lo - STATE_BOUND_TOL, hi + STATE_BOUND_TOL, f"{where}: length",
                  "tail.length_range", " m")
