@@ -295,7 +295,7 @@ def _check_preamble(data: bytes) -> int:
 
 def _check_digest(data: bytes) -> None:
     stored = data[-DIGEST_BYTES:]
-    actual = hashlib.sha256(data[:-DIGEST_BYTES]).digest()
+    actual = hashlib.sha256(memoryview(data)[:-DIGEST_BYTES]).digest()  # no 8 MB copy
     if stored != actual:
         raise LibraryError(
             f"SHA-256 mismatch: file is corrupted or truncated (stored {stored.hex()[:16]}..., "
