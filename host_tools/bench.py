@@ -13,7 +13,9 @@ import math
 import sys
 from dataclasses import asdict, dataclass
 
-MODULES: tuple[str, ...] = ()
+MODULES: tuple[str, ...] = (
+    "host_tools.benchmarks.plan_library",
+)
 
 
 @dataclass(frozen=True)
