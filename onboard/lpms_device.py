@@ -1,0 +1,633 @@
+"""LPMS-BE1 IMU device: start-up handshake, configuration and sample streaming over a byte stream.
+
+The device never trusts data before it has identified the sensor (Klipper's rule): it puts the
+sensor in command mode, checks the command family (IG1-style, not legacy LPMS2, whose command
+IDs 4 and 5 mean something harmless there and something destructive here), checks the model,
+reads every setting the decoder depends on, applies the configured ones, reads them back, and
+only then streams. Health is reported, never assumed: the measured rate must match the
+configured one before `healthy` turns true.
+
+Time stamps come from the injected `clock`; timeouts use the event loop's timers.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import statistics
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Protocol
+
+from onboard import lpms as L
+from onboard.serial_transport import SerialTransport, TransportState
+
+
+class LpmsDeviceError(RuntimeError):
+    """Start-up or command failure; the message says what was seen and what usually causes it."""
+
+
+class LpmsSettings(Protocol):
+    """The fields of onboard.config.LpmsConfig this driver reads."""
+
+    port: str
+    baud: int
+    sensor_id: int
+    stream_rate_hz: int
+    output_fields: tuple[str, ...]
+    precision: str
+    units: str
+    baud_encoding: str
+    startup_timeout_s: float
+    rate_tolerance: float
+
+
+class ByteTransport(Protocol):
+    """What the device needs from a transport (SerialTransport or an in-process stand-in)."""
+
+    on_bytes: Callable[[bytes], None] | None
+    on_state: Callable[[TransportState, Exception | None], None] | None
+    port: str
+    baud: int
+
+    async def open(self) -> None: ...
+    def write(self, data: bytes) -> None: ...
+    def close(self) -> None: ...
+
+
+class DeviceState(str, Enum):
+    CLOSED = "closed"
+    STARTING = "starting"
+    STREAMING = "streaming"
+    FAILED = "failed"
+
+
+PRECISION_NAMES = {"float32": L.Precision.FLOAT32, "fixed16": L.Precision.FIXED16}
+UNIT_NAMES = {"rad": L.AngleUnit.RAD, "deg": L.AngleUnit.DEG}
+
+
+@dataclass(frozen=True)
+class SensorSettings:
+    """Settings read from the sensor (the decoder depends on the first four)."""
+
+    mask: int
+    stream_rate_hz: int
+    unit: L.AngleUnit
+    precision: L.Precision
+    baud_value: int  # raw GET_UART_BAUDRATE reply: a literal baud or an index
+
+
+@dataclass(frozen=True)
+class StartupReport:
+    firmware: str
+    model: str
+    before: SensorSettings
+    after: SensorSettings
+    changed: tuple[str, ...]
+    warnings: tuple[str, ...]
+    command_mode_attempts: int
+    measured_rate_hz: float
+    timestamp_rate_hz: float  # sensor timestamp counts per host second
+    rate_ok: bool
+
+
+@dataclass(frozen=True)
+class LpmsHealth:
+    """Snapshot for the health loop and telemetry."""
+
+    state: str
+    healthy: bool
+    reason: str
+    rate_hz: float
+    stale_s: float
+    samples: int
+    checksum_errors: int
+    resyncs: int
+    garbage_bytes: int
+    dropped_samples: int
+    rejected_samples: int
+    rejected_by_reason: dict[str, int]
+    queue_overflows: int
+    foreign_frames: int
+    transport_errors: int
+    reconnects: int
+
+
+@dataclass
+class _Pending:
+    expect: frozenset[int]
+    future: asyncio.Future[L.Frame]
+
+
+@dataclass
+class _Stats:
+    samples: int = 0
+    dropped: int = 0
+    rejected: dict[str, int] = field(default_factory=lambda: {r: 0 for r in L.REJECT_REASONS})
+    queue_overflows: int = 0
+    foreign_frames: int = 0
+    unexpected_frames: int = 0
+    ignored_packets: int = 0  # data packets before the layout is known (command-mode switch)
+    timestamp_anomalies: int = 0
+
+
+class LpmsDevice:
+    """One LPMS-BE1 on a byte transport. `await start()`, then read `samples` or `on_sample`."""
+
+    def __init__(
+        self,
+        config: LpmsSettings,
+        clock: Callable[[], float],
+        *,
+        transport: ByteTransport | None = None,
+        on_sample: Callable[[L.ImuSample], None] | None = None,
+        queue_size: int = 256,
+        command_timeout_s: float = 0.5,
+        command_retries: int = 3,
+        rate_window_s: float = 1.0,
+        stale_limit_s: float | None = None,
+        limits: L.SampleLimits = L.SampleLimits(),
+    ) -> None:
+        _check_config(config)
+        self.config = config
+        self.clock = clock
+        self.transport: ByteTransport = transport or SerialTransport(config.port, config.baud)
+        self.transport.on_bytes = self._on_bytes
+        self.transport.on_state = self._on_transport_state
+        self.on_sample = on_sample
+        self.samples: asyncio.Queue[L.ImuSample] = asyncio.Queue(maxsize=queue_size)
+        self.command_timeout_s = command_timeout_s
+        self.command_retries = command_retries
+        # at low rates a 1 s window holds too few samples to judge the rate
+        self.rate_window_s = max(rate_window_s, 10.0 / config.stream_rate_hz)
+        self.stale_limit_s = stale_limit_s or max(0.05, 5.0 / config.stream_rate_hz)
+        self.limits = limits
+        self.parser = L.FrameParser()
+        self.state = DeviceState.CLOSED
+        self.failure = ""
+        self.report: StartupReport | None = None
+        self.stats = _Stats()
+        self._layout: L.PacketLayout | None = None
+        self._pending: _Pending | None = None
+        self._lock = asyncio.Lock()
+        self._window: deque[tuple[float, int]] = deque()
+        self._last_t = -math.inf
+        self._last_ts: int | None = None
+        self._ts_step: float | None = None
+        self._restart_task: asyncio.Task[None] | None = None
+        self._reconnects = 0
+        self._started = False
+
+    # ---- public API -----------------------------------------------------------------------
+
+    async def start(self) -> StartupReport:
+        """Open the port and run the whole start-up; raises LpmsDeviceError with a diagnosis."""
+        self.state = DeviceState.STARTING
+        try:
+            await self.transport.open()
+            self.report = await self._startup()
+            self._started = True
+        except BaseException as exc:
+            self.state = DeviceState.FAILED
+            self.failure = str(exc)
+            raise
+        return self.report
+
+    async def stop(self) -> None:
+        """Close the port. The sensor keeps its (unsaved) settings and keeps streaming."""
+        if self._restart_task is not None:
+            self._restart_task.cancel()
+        self.transport.close()
+        self.state = DeviceState.CLOSED
+        self._layout = None
+
+    async def save_to_flash(self, *, confirm: bool) -> None:
+        """WRITE_REGISTERS: persist the current settings. Only on an explicit user request."""
+        if confirm is not True:
+            raise LpmsDeviceError("save_to_flash writes the sensor's flash: pass confirm=True")
+        frame = L.write_registers(self.config.sensor_id, save_to_flash=True)
+        streaming = self.state is DeviceState.STREAMING
+        self.state = DeviceState.STARTING
+        await self._command_mode(self.config.startup_timeout_s)
+        try:
+            await self._request(frame, _ACK, "WRITE_REGISTERS")
+        finally:
+            if streaming:
+                self.state = DeviceState.STREAMING
+                await self._request(L.goto_stream_mode(self.config.sensor_id), _ACK, "GOTO_STREAM_MODE")
+
+    def health(self) -> LpmsHealth:
+        now = self.clock()
+        rate = self._rate(now)
+        healthy, reason = self._judge(now, rate)
+        pc = self.parser.counters
+        tc = getattr(self.transport, "counters", None)
+        return LpmsHealth(
+            state=self.state.value,
+            healthy=healthy,
+            reason=reason,
+            rate_hz=rate,
+            stale_s=now - self._last_t,
+            samples=self.stats.samples,
+            checksum_errors=pc.bad_checksum,
+            resyncs=pc.resyncs,
+            garbage_bytes=pc.garbage_bytes,
+            dropped_samples=self.stats.dropped,
+            rejected_samples=sum(self.stats.rejected.values()),
+            rejected_by_reason=dict(self.stats.rejected),
+            queue_overflows=self.stats.queue_overflows,
+            foreign_frames=self.stats.foreign_frames,
+            transport_errors=getattr(tc, "errors", 0),
+            reconnects=self._reconnects,
+        )
+
+    @property
+    def layout(self) -> L.PacketLayout | None:
+        return self._layout
+
+    # ---- start-up -------------------------------------------------------------------------
+
+    async def _startup(self) -> StartupReport:
+        cfg = self.config
+        sid = cfg.sensor_id
+        self._layout = None
+        self.report = None  # health stays false until this start-up has measured the rate
+        self.parser.reset()
+        attempts = await self._command_mode(cfg.startup_timeout_s)
+        firmware = await self._detect_family()
+        model = await self._read_text(L.get_sensor_model(sid), L.Command.GET_SENSOR_MODEL)
+        if not model.upper().startswith("LPMS-BE"):
+            raise LpmsDeviceError(
+                f"sensor on {cfg.port} reports model {model!r} (firmware {firmware!r}); this driver "
+                "supports LPMS-BE1/BE2 only: other IG1-style models give the transmit-mask bits "
+                "other meanings"
+            )
+        before = await self._read_settings()
+        changed = await self._apply(before)
+        after = await self._read_settings() if changed else before
+        self._confirm(after)
+        warnings = self._baud_warnings(after.baud_value)
+        self._layout = L.PacketLayout(after.mask, after.precision, after.unit, self.limits)
+        # the longest legal frame bounds how long a corrupt length field can stall the stream
+        self.parser.max_data_len = max(self._layout.data_len, L.TEXT_REPLY_LEN, 4)
+        self._reset_stream_stats()
+        self.state = DeviceState.STREAMING
+        await self._request(L.goto_stream_mode(sid), _ACK, "GOTO_STREAM_MODE")
+        rate, ts_rate = await self._measure_rate()
+        rate_ok = self._rate_ok(rate)
+        return StartupReport(
+            firmware=firmware, model=model, before=before, after=after, changed=changed,
+            warnings=warnings, command_mode_attempts=attempts, measured_rate_hz=rate,
+            timestamp_rate_hz=ts_rate, rate_ok=rate_ok,
+        )
+
+    async def _command_mode(self, budget_s: float) -> int:
+        """GOTO_COMMAND_MODE until ACKed; stream packets and ACKs interleave, so retry."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + budget_s
+        frame = L.goto_command_mode(self.config.sensor_id)
+        attempts = 0
+        while True:
+            remaining = deadline - loop.time()
+            if remaining <= 0:
+                raise LpmsDeviceError(self._silence_diagnosis(attempts, budget_s))
+            attempts += 1
+            try:
+                await self._request(
+                    frame, _ACK, "GOTO_COMMAND_MODE",
+                    timeout=min(self.command_timeout_s, remaining), retries=1, quiet=True,
+                )
+            except asyncio.TimeoutError:
+                continue
+            return attempts
+
+    def _silence_diagnosis(self, attempts: int, budget_s: float) -> str:
+        cfg = self.config
+        pc = self.parser.counters
+        base = (
+            f"LPMS on {cfg.port} at {cfg.baud} baud did not ACK GOTO_COMMAND_MODE within "
+            f"{budget_s:g} s ({attempts} attempts, {pc.bytes_fed} bytes and {pc.frames_ok} good "
+            f"frames received)"
+        )
+        if pc.bytes_fed == 0:
+            return base + ": nothing received; check power, TX/RX wiring and the port"
+        if self.stats.foreign_frames:
+            return base + f": frames came from another sensor id; set sensor_id (now {cfg.sensor_id})"
+        if pc.frames_ok == 0:
+            return base + ": bytes but no valid LPBUS frame, which usually means a baud mismatch " \
+                          "(factory default 115200)"
+        return base + ": the sensor answers but ignores the command"
+
+    async def _detect_family(self) -> str:
+        sid = self.config.sensor_id
+        reply = await self._request(L.get_firmware_info(sid), _reply_or_nack(21), "command 21")
+        _raise_on_nack(reply, "command 21 (GET_FIRMWARE_INFO)")
+        if len(reply.data) == 4:
+            raise LpmsDeviceError(
+                f"sensor on {self.config.port} answered command 21 with 4 bytes: a legacy LPMS2 "
+                "unit (GET_IMU_ID). This driver speaks the IG1-style set only; legacy IDs differ "
+                "(4/5 are GET_CONFIG/GET_STATUS there), so refusing to continue"
+            )
+        return L.reply_text(reply)
+
+    async def _read_text(self, frame: bytes, cmd: int) -> str:
+        reply = await self._request(frame, _reply_or_nack(cmd), L.Command(cmd).name)
+        _raise_on_nack(reply, L.Command(cmd).name)
+        return L.reply_text(reply)
+
+    async def _read_u32(self, frame: bytes, cmd: int) -> int:
+        reply = await self._request(frame, _reply_or_nack(cmd), L.Command(cmd).name)
+        _raise_on_nack(reply, L.Command(cmd).name)
+        return L.reply_u32(reply)
+
+    async def _read_settings(self) -> SensorSettings:
+        sid = self.config.sensor_id
+        mask = await self._read_u32(L.get_imu_transmit_data(sid), L.Command.GET_IMU_TRANSMIT_DATA)
+        rate = await self._read_u32(L.get_stream_freq(sid), L.Command.GET_STREAM_FREQ)
+        unit = await self._read_u32(L.get_degrad_output(sid), L.Command.GET_DEGRAD_OUTPUT)
+        prec = await self._read_u32(L.get_lpbus_data_precision(sid), L.Command.GET_LPBUS_DATA_PRECISION)
+        baud = await self._read_u32(L.get_uart_baudrate(sid), L.Command.GET_UART_BAUDRATE)
+        try:
+            return SensorSettings(mask, rate, L.AngleUnit(unit), L.Precision(prec), baud)
+        except ValueError as exc:
+            raise LpmsDeviceError(
+                f"sensor reports DEGRAD_OUTPUT={unit} (allowed 0, 1) / LPBUS_DATA_PRECISION={prec} "
+                f"(allowed 0, 1): {exc}"
+            ) from exc
+
+    def _wanted(self) -> SensorSettings:
+        cfg = self.config
+        return SensorSettings(
+            mask=L.mask_from_fields(cfg.output_fields),
+            stream_rate_hz=cfg.stream_rate_hz,
+            unit=UNIT_NAMES[cfg.units],
+            precision=PRECISION_NAMES[cfg.precision],
+            baud_value=-1,
+        )
+
+    async def _apply(self, have: SensorSettings) -> tuple[str, ...]:
+        sid = self.config.sensor_id
+        want = self._wanted()
+        steps = (
+            ("output_fields", have.mask != want.mask, L.set_imu_transmit_data(sid, want.mask)),
+            ("stream_rate_hz", have.stream_rate_hz != want.stream_rate_hz,
+             L.set_stream_freq(sid, want.stream_rate_hz)),
+            ("units", have.unit != want.unit, L.set_degrad_output(sid, want.unit)),
+            ("precision", have.precision != want.precision,
+             L.set_lpbus_data_precision(sid, want.precision)),
+        )
+        changed = []
+        for name, differs, frame in steps:
+            if differs:
+                reply = await self._request(frame, _ACK, f"set {name}")
+                _raise_on_nack(reply, f"setting {name}")
+                changed.append(name)
+        return tuple(changed)
+
+    def _confirm(self, got: SensorSettings) -> None:
+        want = self._wanted()
+        bad = [
+            f"{name}: wanted {w}, sensor reports {g}"
+            for name, w, g in (
+                ("transmit mask", hex(want.mask), hex(got.mask)),
+                ("stream_rate_hz", want.stream_rate_hz, got.stream_rate_hz),
+                ("units", want.unit.name, got.unit.name),
+                ("precision", want.precision.name, got.precision.name),
+            )
+            if w != g
+        ]
+        if bad:
+            raise LpmsDeviceError(
+                f"LPMS on {self.config.port} did not keep the configured settings ({'; '.join(bad)})"
+            )
+
+    def _baud_warnings(self, value: int) -> tuple[str, ...]:
+        cfg = self.config
+        try:
+            baud, encoding = L.decode_baud_reply(value)
+        except L.LpmsError as exc:
+            return (str(exc),)
+        out = []
+        if baud != cfg.baud:
+            out.append(f"sensor reports UART baud {baud} but the port runs at {cfg.baud}; "
+                       "not changed at start-up")
+        if cfg.baud_encoding != "auto" and encoding != cfg.baud_encoding:
+            out.append(f"sensor uses {encoding} baud encoding (GET_UART_BAUDRATE={value}) but the "
+                       f"config says baud_encoding={cfg.baud_encoding}")
+        return tuple(out)
+
+    async def _measure_rate(self) -> tuple[float, float]:
+        """Wait for the first sample, then measure the rate over one window (injected clock)."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.config.startup_timeout_s
+        while self.stats.samples == 0:
+            if loop.time() >= deadline:
+                raise LpmsDeviceError(self._no_data_diagnosis())
+            await asyncio.sleep(0.01)
+        first = self.clock()
+        # the loop-time guard ends the wait even if an injected clock stands still
+        guard = loop.time() + self.rate_window_s + self.config.startup_timeout_s
+        while self.clock() - first < self.rate_window_s and loop.time() < guard:
+            await asyncio.sleep(min(0.05, self.rate_window_s / 10))
+        now = self.clock()
+        times = list(self._window)
+        self._learn_timestamp_step(times)
+        ts_rate = _timestamp_rate(times)
+        return self._rate(now), ts_rate
+
+    def _no_data_diagnosis(self) -> str:
+        rej = {k: v for k, v in self.stats.rejected.items() if v}
+        lay = self._layout
+        detail = f"; rejected packets: {rej}" if rej else ""
+        need = f" (expected {lay.data_len}-byte packets)" if lay else ""
+        return (
+            f"LPMS on {self.config.port} ACKed GOTO_STREAM_MODE but sent no valid data packet in "
+            f"{self.config.startup_timeout_s:g} s{need}{detail}"
+        )
+
+    # ---- requests -------------------------------------------------------------------------
+
+    async def _request(
+        self,
+        frame: bytes,
+        expect: frozenset[int],
+        what: str,
+        *,
+        timeout: float | None = None,
+        retries: int | None = None,
+        quiet: bool = False,
+    ) -> L.Frame:
+        """Send and wait for a reply whose command is in `expect`; all commands are idempotent.
+
+        `quiet` lets the caller handle a timeout itself (asyncio.TimeoutError) instead of the
+        diagnosed LpmsDeviceError.
+        """
+        timeout = self.command_timeout_s if timeout is None else timeout
+        retries = self.command_retries if retries is None else retries
+        loop = asyncio.get_running_loop()
+        async with self._lock:
+            for _ in range(retries):
+                fut: asyncio.Future[L.Frame] = loop.create_future()
+                self._pending = _Pending(expect, fut)
+                try:
+                    self.transport.write(frame)
+                    return await asyncio.wait_for(fut, timeout)
+                except asyncio.TimeoutError:
+                    continue
+                finally:
+                    self._pending = None
+        if quiet:
+            raise asyncio.TimeoutError(what)
+        raise LpmsDeviceError(
+            f"LPMS on {self.config.port}: no reply to {what} after {retries} tries of {timeout:g} s"
+        )
+
+    # ---- receive path ---------------------------------------------------------------------
+
+    def _on_bytes(self, chunk: bytes) -> None:
+        t = self.clock()
+        for frame in self.parser.feed(chunk):
+            self._on_frame(frame, t)
+
+    def _on_frame(self, frame: L.Frame, t: float) -> None:
+        if frame.sensor_id != self.config.sensor_id:
+            self.stats.foreign_frames += 1
+            return
+        if frame.command == L.Command.GET_IMU_DATA:
+            self._on_packet(frame.data, t)
+            return
+        pending = self._pending
+        if pending is not None and frame.command in pending.expect and not pending.future.done():
+            pending.future.set_result(frame)
+        else:
+            self.stats.unexpected_frames += 1  # e.g. the second ACK of a retried command
+
+    def _on_packet(self, data: bytes, t: float) -> None:
+        layout = self._layout
+        if layout is None or self.state is not DeviceState.STREAMING:
+            self.stats.ignored_packets += 1
+            return
+        try:
+            sample = layout.decode(data, t)
+        except L.PacketRejected as exc:
+            self.stats.rejected[exc.reason] += 1
+            return
+        self._account(sample)
+        if self.on_sample is not None:
+            self.on_sample(sample)
+        if self.samples.full():
+            self.samples.get_nowait()  # the newest sample matters most to control
+            self.stats.queue_overflows += 1
+        self.samples.put_nowait(sample)
+
+    def _account(self, s: L.ImuSample) -> None:
+        self.stats.samples += 1
+        self._last_t = s.t
+        self._window.append((s.t, s.timestamp))
+        horizon = s.t - self.rate_window_s
+        while self._window and self._window[0][0] < horizon:
+            self._window.popleft()
+        if self._last_ts is not None and self._ts_step:
+            step = (s.timestamp - self._last_ts) & 0xFFFFFFFF
+            if step == 0 or step > 0x7FFFFFFF:
+                self.stats.timestamp_anomalies += 1
+            elif step > 1.5 * self._ts_step:
+                self.stats.dropped += round(step / self._ts_step) - 1
+        self._last_ts = s.timestamp
+
+    def _reset_stream_stats(self) -> None:
+        self._window.clear()
+        self._last_t = -math.inf
+        self._last_ts = None
+        self._ts_step = None
+
+    def _learn_timestamp_step(self, times: list[tuple[float, int]]) -> None:
+        steps = [(b - a) & 0xFFFFFFFF for (_, a), (_, b) in zip(times, times[1:])]
+        steps = [s for s in steps if 0 < s < 0x7FFFFFFF]
+        if steps:
+            self._ts_step = float(statistics.median(steps))
+
+    # ---- health ---------------------------------------------------------------------------
+
+    def _rate(self, now: float) -> float:
+        horizon = now - self.rate_window_s
+        recent = [t for t, _ in self._window if t >= horizon]
+        if len(recent) < 2 or recent[-1] <= recent[0]:
+            return 0.0
+        return (len(recent) - 1) / (recent[-1] - recent[0])
+
+    def _rate_ok(self, rate: float) -> bool:
+        target = self.config.stream_rate_hz
+        return abs(rate - target) <= self.config.rate_tolerance * target
+
+    def _judge(self, now: float, rate: float) -> tuple[bool, str]:
+        if self.state is not DeviceState.STREAMING:
+            return False, self.failure or f"state {self.state.value}"
+        if self.report is None:
+            return False, "start-up rate measurement not finished"
+        stale = now - self._last_t
+        if stale > self.stale_limit_s:
+            return False, f"no sample for {stale:.3f} s (limit {self.stale_limit_s:g} s)"
+        if not self._rate_ok(rate):
+            tol = self.config.rate_tolerance
+            return False, (f"rate {rate:.1f} Hz outside {self.config.stream_rate_hz} Hz "
+                           f"+- {tol:.0%}")
+        return True, "ok"
+
+    # ---- transport events -----------------------------------------------------------------
+
+    def _on_transport_state(self, state: TransportState, error: Exception | None) -> None:
+        if state is TransportState.RECONNECTING:
+            self.failure = f"serial port error: {error}"
+            if self.state is DeviceState.STREAMING:
+                self.state = DeviceState.STARTING
+            self._layout = None
+        elif state is TransportState.OPEN and self._started and self._restart_task is None:
+            # the sensor may have lost power with the port: configure it again before trusting data
+            self._reconnects += 1
+            self._restart_task = asyncio.get_running_loop().create_task(self._restart())
+
+    async def _restart(self) -> None:
+        try:
+            self.state = DeviceState.STARTING
+            self.report = await self._startup()
+            self.failure = ""
+        except (LpmsDeviceError, L.LpmsError, OSError) as exc:
+            self.state = DeviceState.FAILED
+            self.failure = f"restart after reconnect failed: {exc}"
+        finally:
+            self._restart_task = None
+
+
+_ACK = frozenset({L.Command.REPLY_ACK, L.Command.REPLY_NACK})
+
+
+def _reply_or_nack(cmd: int) -> frozenset[int]:
+    return frozenset({cmd, L.Command.REPLY_NACK})
+
+
+def _raise_on_nack(reply: L.Frame, what: str) -> None:
+    if reply.command == L.Command.REPLY_NACK:
+        raise LpmsDeviceError(f"LPMS refused {what} (NACK)")
+
+
+def _timestamp_rate(times: list[tuple[float, int]]) -> float:
+    if len(times) < 2 or times[-1][0] <= times[0][0]:
+        return 0.0
+    counts = (times[-1][1] - times[0][1]) & 0xFFFFFFFF
+    return counts / (times[-1][0] - times[0][0])
+
+
+def _check_config(cfg: LpmsSettings) -> None:
+    """Settings the driver cannot encode fail here, before a byte is sent."""
+    L.mask_from_fields(cfg.output_fields)
+    if cfg.stream_rate_hz not in L.STREAM_RATES_HZ:
+        raise L.LpmsError(f"stream_rate_hz {cfg.stream_rate_hz} not in {L.STREAM_RATES_HZ}")
+    if cfg.precision not in PRECISION_NAMES:
+        raise L.LpmsError(f"precision {cfg.precision!r} not in {sorted(PRECISION_NAMES)}")
+    if cfg.units not in UNIT_NAMES:
+        raise L.LpmsError(f"units {cfg.units!r} not in {sorted(UNIT_NAMES)}")
+    if cfg.baud_encoding not in ("auto", "literal", "index"):
+        raise L.LpmsError(f"baud_encoding {cfg.baud_encoding!r} not in auto, literal, index")
