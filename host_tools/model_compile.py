@@ -1,0 +1,84 @@
+"""Compile CasADi Functions to native code once, cache the shared object, fall back to the VM.
+
+CasADi's own `jit=True` recompiles in a temporary directory every time a Function is built
+(tens of seconds for the step Jacobians at -O3). Here the generated C source is hashed
+(source + compiler + flags + CasADi version), compiled with the system C compiler into
+`<cache>/<hash>.so` and loaded with `casadi.external`; the next process loads it in
+milliseconds. Any failure (no compiler, read-only cache, a compile error) returns the
+interpreted Function unchanged, so the model always works, only slower.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+
+DEFAULT_FLAGS = ("-O3", "-fPIC", "-shared")  # no -march=native: a cache may be shared
+
+
+def default_cache_dir() -> Path:
+    """$TAILRIGHT_CACHE or $XDG_CACHE_HOME/tailright or ~/.cache/tailright."""
+    env = os.environ.get("TAILRIGHT_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "tailright"
+
+
+@dataclass
+class Compiler:
+    """Native compilation policy: which compiler, flags and cache; records what happened."""
+
+    enabled: bool = True
+    cc: str | None = None  # None: $CC, else gcc, else cc on PATH
+    flags: tuple[str, ...] = DEFAULT_FLAGS
+    cache_dir: Path = field(default_factory=default_cache_dir)
+    log: list[str] = field(default_factory=list)
+
+    def compiler_path(self) -> str | None:
+        for name in (self.cc, os.environ.get("CC"), "gcc", "cc"):
+            if name and shutil.which(name):
+                return shutil.which(name)
+        return None
+
+    def compile(self, fn: ca.Function) -> ca.Function:
+        """Native version of fn, or fn itself (with the reason in self.log) if that fails."""
+        if not self.enabled:
+            return fn
+        cc = self.compiler_path()
+        if cc is None:
+            self.log.append(f"{fn.name()}: no C compiler found (CC, gcc, cc); using the CasADi VM")
+            return fn
+        try:
+            return self._compile(fn, cc)
+        except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
+            self.log.append(f"{fn.name()}: native compile failed ({exc}); using the CasADi VM")
+            return fn
+
+    def _compile(self, fn: ca.Function, cc: str) -> ca.Function:
+        with tempfile.TemporaryDirectory(prefix="tailright_cg_") as tmp:
+            c_name = f"{fn.name()}.c"
+            gen = ca.CodeGenerator(c_name, {"with_header": False})
+            gen.add(fn)
+            gen.generate(tmp + os.sep)
+            source = Path(tmp, c_name).read_bytes()
+            key = hashlib.sha256(
+                source + " ".join((cc, *self.flags, ca.__version__)).encode()
+            ).hexdigest()[:24]
+            so = self.cache_dir / f"{fn.name()}_{key}.so"
+            if not so.exists():
+                self.cache_dir.mkdir(parents=True, exist_ok=True)
+                part = so.with_suffix(f".{os.getpid()}.part")
+                cmd = [cc, *self.flags, str(Path(tmp, c_name)), "-o", str(part), "-lm"]
+                res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+                if res.returncode != 0:
+                    raise RuntimeError(f"{' '.join(cmd)}: {res.stderr.strip()[:400]}")
+                os.replace(part, so)  # atomic: a parallel process never loads half a file
+                self.log.append(f"{fn.name()}: compiled {so}")
+        return ca.external(fn.name(), str(so))
