@@ -516,3 +516,16 @@ def test_encode_decode_roundtrip(layout, ts, data):
         exp = [v * scale for v in values["gyro_align_calibrated"]]
         prec = step if layout.precision is L.Precision.FIXED16 else 1e-6
         assert smp.gyro == pytest.approx(exp, abs=prec)
+
+
+def test_config_field_table_agrees_with_codec():
+    """onboard.config validates output_fields and bandwidth with its own copy of table 1.5."""
+    from onboard import config
+
+    assert config.LPMS_OUTPUT_FIELDS == {f.name: (f.bit, f.count) for f in L.FIELDS}
+    cfg = config.load_device("imu", config.DEFAULT_CONFIG_DIR / "devices" / "lpms_be1.yaml")
+    for precision in ("float32", "fixed16"):
+        c = config.with_overrides(cfg, {"precision": precision})
+        layout = L.PacketLayout(L.mask_from_fields(c.output_fields), L.Precision[precision.upper()], 1)
+        assert c.frame_bytes == layout.data_len + L.OVERHEAD
+        assert c.output_mask == layout.mask

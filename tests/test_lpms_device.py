@@ -468,3 +468,44 @@ def test_transport_write_queue_is_bounded(pty):
 
     t = run(main())
     assert t.counters.bytes_dropped_out == 500 and t.counters.write_queue_peak <= 1000
+
+
+def test_device_reconfigures_after_reconnect(tmp_path):
+    """Port path is a symlink (like /dev/serial/by-id/...): unplug, replug a fresh sensor."""
+    first, second = Pty(), Pty()
+    link = tmp_path / "lpms"
+    link.symlink_to(first.path)
+
+    async def main():
+        r1 = Responder(first.master)
+        r1.start()
+        transport = SerialTransport(str(link), 921600, reconnect_delay_s=0.05)
+        dev = LpmsDevice(make_cfg(str(link)), time.monotonic, transport=transport,
+                         command_timeout_s=0.2, rate_window_s=0.6)
+        try:
+            await dev.start()
+            r1.stop()
+            link.unlink()
+            link.symlink_to(second.path)
+            first.close()  # hang-up: the transport reports it and reopens the path
+            r2 = Responder(second.master)  # factory settings again: must be reconfigured
+            r2.start()
+            await asyncio.sleep(0.1)
+            mid = dev.health()
+            for _ in range(100):
+                await asyncio.sleep(0.05)
+                if dev.health().healthy:
+                    break
+            return mid, dev.health(), r2, transport.counters
+        finally:
+            await dev.stop()
+
+    try:
+        mid, end, r2, tc = run(main())
+    finally:
+        first.close()
+        second.close()
+    assert not mid.healthy
+    assert end.healthy, end.reason
+    assert end.reconnects == 1 and tc.reconnects == 1 and tc.errors == 1
+    assert r2.state.freq == 100 and r2.state.unit == 1  # configured again after the replug
