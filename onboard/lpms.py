@@ -391,7 +391,7 @@ class FrameParser:
 
 @dataclass(frozen=True, slots=True)
 class FieldSpec:
-    """One output field of a data packet: bit, number of values, 16-bit divisors, scale to SI."""
+    """One output field of a data packet: its mask bit, number of values and unit kind."""
 
     name: str
     bit: int

@@ -101,6 +101,8 @@ class SerialTransport:
 
     async def open(self) -> None:
         """Open the port; raises TransportError naming the port and the OS reason."""
+        if self._fd >= 0:
+            return
         self._loop = asyncio.get_running_loop()
         self._closing = False
         self._open_now()
