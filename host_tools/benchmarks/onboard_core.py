@@ -1,0 +1,94 @@
+"""Cost of one control tick's pure core on this machine: tracking law, phase step, log record.
+
+Each figure is the median / 99th percentile of individually timed calls; the anchor is the
+500 Hz control period (2 ms) the whole tick must fit in, with the drivers and CAN I/O.
+A Pi 3B+ runs this kind of Python about 8-10x slower than a current x86 core.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from host_tools.bench import Figure
+from onboard import so3
+from onboard.control import PlanTracker, TailLimits
+from onboard.phases import Health, Inputs, PhaseConfig, Phase, State, step
+from onboard.tail_mechanism import Differential
+from onboard.tlib import TAIL_DIMS, Plan
+
+PERIOD_US = 2000.0
+
+
+def _plan(tail: str, n: int = 200) -> Plan:
+    rng = np.random.default_rng(0)
+    dims = TAIL_DIMS[tail]
+    nq = 3 if tail == "3dof" else 2
+    t = np.linspace(0.0, 0.4, n + 1)
+    xs = np.zeros((n + 1, dims.nx))
+    xs[:, 3:7] = so3.quat_normalize(so3.quat_from_ypr(0.1 * t, 0.4 - t, 0.5 - t))
+    xs[:, 7:7 + nq] = rng.normal(0.0, 0.3, (n + 1, nq))
+    xs[:, 7 + nq:] = rng.normal(0.0, 0.5, (n + 1, 6 + nq))
+    if tail == "3dof":
+        xs[:, 9] = 0.4
+    return Plan(name=tail, tail=tail, init_quat=xs[0, 3:7], height=1.85, t=t, xs=xs,
+                us=rng.normal(0.0, 1.0, (n, dims.nu)), K=rng.normal(0.0, 1.0, (n, dims.nu, dims.ndx)),
+                length=np.full(n + 1, 0.4), retract_start=0.3, touchdown_time=0.61)
+
+
+def _per_call_us(fn, calls: int = 20000) -> tuple[float, float]:
+    """Median and p99 of individually timed calls (includes ~0.1 us of timer overhead)."""
+    clock = time.perf_counter_ns
+    for _ in range(500):  # warm caches and the allocator
+        fn()
+    times = np.empty(calls)
+    for i in range(calls):
+        t0 = clock()
+        fn()
+        times[i] = clock() - t0
+    times *= 1e-3
+    return float(np.median(times)), float(np.percentile(times, 99))
+
+
+def tracker_tick_us(tail: str) -> tuple[float, float]:
+    plan = _plan(tail)
+    tr = PlanTracker(plan, TailLimits(), Differential([[0.5, 0.5], [0.5, -0.5]]), heading=0.3)
+    nq = tr.nq
+    x = tr.reference_state(0.1)
+    q = tuple(so3.quat_mul(x[3:7], so3.quat_exp(np.array([0.01, -0.02, 0.03]))))
+    om, qt, dqt = tuple(x[10 + nq:13 + nq]), tuple(x[7:7 + nq]), tuple(x[13 + nq:])
+    s = [0.0]
+
+    def tick() -> None:
+        s[0] = (s[0] + 0.002) % 0.4
+        tr.update(s[0], q, om, qt, dqt)
+    return _per_call_us(tick)
+
+
+def phase_step_us() -> tuple[float, float]:
+    cfg = PhaseConfig()
+    state = State(phase=Phase.FLIGHT, since=0.0, t_release=0.0, touchdown_time=0.61, plan_name="p", plan_tail="2dof")
+    h = Health(imu_last_t=0.1, imu_rate_hz=500.0, motor_last_reply_t=(0.1, 0.1), motor_temp_c=(30.0, 30.0),
+               vesc_last_reply_t=0.1, library_valid=True, logger_running=True, tail_pitch=0.0, tail_yaw=0.0,
+               tail_length=0.49)
+    inputs = Inputs(t=0.1, health=h, attitude_error=math.radians(20.0))
+    return _per_call_us(lambda: step(state, inputs, cfg))
+
+
+def run() -> list[Figure]:
+    figures = []
+    for tail in ("2dof", "3dof"):
+        med, p99 = tracker_tick_us(tail)
+        figures.append(Figure(f"control.update {tail} median", med, "us", "500 Hz period", PERIOD_US))
+        figures.append(Figure(f"control.update {tail} p99", p99, "us", "500 Hz period", PERIOD_US))
+    med, p99 = phase_step_us()
+    figures.append(Figure("phases.step (flight, healthy) median", med, "us", "500 Hz period", PERIOD_US))
+    figures.append(Figure("phases.step (flight, healthy) p99", p99, "us", "500 Hz period", PERIOD_US))
+    return figures
+
+
+if __name__ == "__main__":
+    from host_tools.bench import format_row
+    for f in run():
+        print(format_row(f))

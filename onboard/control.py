@@ -1,0 +1,365 @@
+"""Tracking law of the flight phase: tau = tau_ref + K (x (-) x_ref) on the plan's tangent state.
+
+Per plan (once, at release, when the plan and the release heading are known) `PlanTracker`
+precomputes everything a tick needs: cubic Hermite coefficients of the configuration part of the
+reference (position, rotation on SO(3) as a tangent vector at each knot, tail joints) with the
+velocity parts as derivatives, and the knot-to-knot slopes of everything interpolated linearly
+(velocities, feed-forward inputs, gains). A tick then costs one small polynomial evaluation,
+one interpolation, a handful of scalar quaternion products and one (nu x ndx) mat-vec.
+
+Conventions (the plan's, `onboard/tlib.py`):
+  x  = (p, quat xyzw, q_t, dp world, omega body, dq_t)
+  dx = (dp, dtheta, dq_t, ddp, domega, ddq_t), dtheta body frame: R = R_ref Exp(dtheta),
+       so dtheta = log(q_ref^-1 (x) q). u = u_ref + K dx (the DDP's sign: K acts on x - x_ref).
+  p and dp are not measured in flight: their error is taken as zero (the reference is used).
+  The plan is made for its own initial heading; the reference is rotated about world z by the
+  release heading (q_ref_world = Rz(h) (x) q_ref) before the error is formed.
+
+Where the joint PD runs (decided): on the Pi, with the motors in pure torque mode (MIT kp = kd
+= 0, t_ff = the law's torque). Why:
+  * K couples body attitude and body rate to the tail torques; only the Pi knows the attitude,
+    so at least that part must run here, at the IMU's 500 Hz.
+  * The joint block of K is a full, time-varying 2x2 matrix in (pitch, yaw); the motors see
+    motor angles through the differential, where it becomes G^T K_q G: the MIT PD of each motor
+    can only hold the diagonal, must be >= 0 (DDP gains need not be), is quantised to 0.12 N m /
+    rad, and would need p_des in raw motor coordinates with the +-12.5 rad wrap. Splitting the
+    law across two loops with different delays also changes the closed loop the DDP designed.
+  * The latency the motor loop would save is small against the tail's dynamics: a joint
+    stiffness of ~100 N m/rad on ~0.3 kg m^2 is ~18 rad/s; one 2 ms tick plus a CAN round trip
+    (~3 ms) costs ~0.05 rad of phase, which the DDP's margins absorb.
+  The motors' own PD is used where it is the right tool: pure damping (IDLE, STANCE, FAULT; it
+  keeps damping at the motor's loop rate even if the Pi stops commanding) and holding the zero
+  pose while ARMED (a fixed set point and positive gains).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, NamedTuple, Sequence
+
+import numpy as np
+
+from onboard import so3
+from onboard.tail_mechanism import Differential
+
+Quat = tuple[float, float, float, float]
+
+
+# -- scalar quaternion helpers (a numpy call costs more than this arithmetic on a Pi) ------------
+
+def _qmul(a: Sequence[float], b: Sequence[float]) -> Quat:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
+def _qexp(x: float, y: float, z: float) -> Quat:
+    angle = math.sqrt(x * x + y * y + z * z)
+    k = 0.5 - angle * angle / 48.0 if angle < 1e-6 else math.sin(0.5 * angle) / angle
+    return (x * k, y * k, z * k, math.cos(0.5 * angle))
+
+
+def _qlog(q: Sequence[float]) -> tuple[float, float, float]:
+    x, y, z, w = q
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
+    k = 2.0 / max(w, 1e-12) if s < 1e-9 else 2.0 * math.atan2(s, w) / s
+    return (x * k, y * k, z * k)
+
+
+def _conj(q: Sequence[float]) -> Quat:
+    return (-q[0], -q[1], -q[2], q[3])
+
+
+# -- the tangent convention, shared with the planner -------------------------------------------
+
+def _layout(nx: int) -> int:
+    """Number of tail coordinates (2 or 3) of a state of size nx."""
+    if nx not in (17, 19):
+        raise ValueError(f"state size {nx} is neither 2-DoF (17) nor 3-DoF (19)")
+    return (nx - 13) // 2
+
+
+def state_integrate(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """x (+) dx: R Exp(dtheta) for the attitude (body-frame right perturbation), + for the rest."""
+    x = np.asarray(x, dtype=float)
+    dx = np.asarray(dx, dtype=float)
+    nq = _layout(x.shape[-1])
+    out = x.copy()
+    out[0:3] += dx[0:3]
+    out[3:7] = so3.quat_mul(x[3:7], so3.quat_exp(dx[3:6]))
+    out[7:7 + nq] += dx[6:6 + nq]
+    out[7 + nq:] += dx[6 + nq:]
+    return out
+
+
+def state_difference(x_ref: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """x (-) x_ref, the inverse of state_integrate: dtheta = log(q_ref^-1 (x) q)."""
+    x_ref = np.asarray(x_ref, dtype=float)
+    x = np.asarray(x, dtype=float)
+    nq = _layout(x.shape[-1])
+    dx = np.empty(x.shape[-1] - 1)
+    dx[0:3] = x[0:3] - x_ref[0:3]
+    dx[3:6] = so3.quat_log(so3.quat_mul(so3.quat_conj(x_ref[3:7]), x[3:7]))
+    dx[6:6 + nq] = x[7:7 + nq] - x_ref[7:7 + nq]
+    dx[6 + nq:] = x[7 + nq:] - x_ref[7 + nq:]
+    return dx
+
+
+def right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
+    """J_r^-1(phi) (..., 3, 3): d/dt log(R_k^-1 R) = J_r^-1 omega for body rate omega."""
+    phi = np.asarray(phi, dtype=float)
+    theta = np.linalg.norm(phi, axis=-1)[..., None, None]
+    s = so3.skew(phi)
+    small = theta < 1e-5
+    safe = np.where(small, 1.0, theta)
+    coef = np.where(small, 1.0 / 12.0,
+                    1.0 / safe**2 - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(np.where(small, 1.0, safe))))
+    return np.eye(3) + 0.5 * s + coef * (s @ s)
+
+
+def release_heading(q_release: Sequence[float], plan_init_quat: Sequence[float]) -> float:
+    """Heading (rad, wrapped to [-pi, pi)) to rotate the plan by so it starts where the body is."""
+    d = float(so3.heading(np.asarray(q_release, dtype=float)) - so3.heading(np.asarray(plan_init_quat, dtype=float)))
+    return (d + math.pi) % (2.0 * math.pi) - math.pi
+
+
+# -- limits and motor set points ----------------------------------------------------------------
+
+@dataclass(frozen=True)
+class TailLimits:
+    """Output limits of the law: joint torques (N m), length range (m) and speed (m/s), motors."""
+
+    torque_limit: tuple[float, float] = (9.0, 9.0)
+    length_range: tuple[float, float] = (0.12, 0.49)
+    retract_speed: float = 2.0
+    motor_torque_limit: float = 9.0
+
+    @classmethod
+    def from_config(cls, robot: Any, ak: Any) -> "TailLimits":
+        t = robot.tail
+        return cls(tuple(t.torque_limit), tuple(t.length_range), t.retract_speed, ak.torque_limit)
+
+
+class MitSetpoint(NamedTuple):
+    """One AK60-6 MIT command in raw motor coordinates: tau = kp (p - p_m) + kd (v - v_m) + t_ff."""
+
+    p: float
+    v: float
+    kp: float
+    kd: float
+    t_ff: float
+
+
+def torque_setpoints(raw_torques: Sequence[float]) -> tuple[MitSetpoint, MitSetpoint]:
+    """Pure torque mode (the tracking law)."""
+    return (MitSetpoint(0.0, 0.0, 0.0, 0.0, raw_torques[0]), MitSetpoint(0.0, 0.0, 0.0, 0.0, raw_torques[1]))
+
+
+def _motor_gain(diff: Differential, joint_gain: float) -> tuple[float, float]:
+    # Joint gain D becomes G^T D G on the motors; with the bevel differential G^T G = I / 2, so
+    # diagonal. For other G only the diagonal is kept (each motor sees only its own angle).
+    g = diff.matrix
+    m = joint_gain * (g.T @ g)
+    return float(m[0, 0]), float(m[1, 1])
+
+
+def damp_setpoints(diff: Differential, joint_damping: float) -> tuple[MitSetpoint, MitSetpoint]:
+    """Zero torque plus joint damping (N m s/rad), run inside the motors."""
+    kd = _motor_gain(diff, joint_damping)
+    return (MitSetpoint(0.0, 0.0, 0.0, kd[0], 0.0), MitSetpoint(0.0, 0.0, 0.0, kd[1], 0.0))
+
+
+def hold_setpoints(diff: Differential, kp: float, kd: float,
+                   pitch: float = 0.0, yaw: float = 0.0) -> tuple[MitSetpoint, MitSetpoint]:
+    """Hold a joint pose (default the zero pose) with the motors' PD (joint gains kp, kd)."""
+    p = diff.raw_angles(pitch, yaw)
+    kpm, kdm = _motor_gain(diff, kp), _motor_gain(diff, kd)
+    return (MitSetpoint(p[0], 0.0, kpm[0], kdm[0], 0.0), MitSetpoint(p[1], 0.0, kpm[1], kdm[1], 0.0))
+
+
+# -- the tracker --------------------------------------------------------------------------------
+
+class ControlOutput(NamedTuple):
+    tau_pitch: float           # N m, joint, after saturation
+    tau_yaw: float
+    length_rate: float         # m/s command (0 for a 2-DoF plan)
+    motor_a: float             # N m, raw motor torque commands (after the differential)
+    motor_b: float
+    saturated: bool            # any output was clipped
+    attitude_error: float      # rad, |dtheta| to the reference
+
+
+def _hermite(p0: np.ndarray, p1: np.ndarray, d0: np.ndarray, d1: np.ndarray) -> np.ndarray:
+    """Coefficients (..., 4, n) of the cubic in tau in [0, 1] with these end values and slopes."""
+    return np.stack([p0, d0, 3.0 * (p1 - p0) - 2.0 * d0 - d1, 2.0 * (p0 - p1) + d0 + d1], axis=-2)
+
+
+class PlanTracker:
+    """A plan made ready to track at one release heading: reference(s) and update(s, estimate).
+
+    `s` is the time since release (s). Before 0 the first knot is used; after the last knot the
+    final state is held with zero feed-forward (the plan is over; feedback keeps the attitude)
+    and the last gains.
+    """
+
+    def __init__(self, plan: Any, limits: TailLimits, differential: Differential, heading: float = 0.0) -> None:
+        t = np.asarray(plan.t, dtype=float)
+        xs = np.asarray(plan.xs, dtype=float)
+        us = np.asarray(plan.us, dtype=float)
+        K = np.asarray(plan.K, dtype=float)
+        n = us.shape[0]
+        nq = _layout(xs.shape[1])
+        nu, ndx = K.shape[1], K.shape[2]
+        if t.shape != (n + 1,) or xs.shape[0] != n + 1 or K.shape[0] != n or ndx != xs.shape[1] - 1 or n < 1:
+            raise ValueError(f"plan {getattr(plan, 'name', '?')!r}: inconsistent shapes t {t.shape}, "
+                             f"xs {xs.shape}, us {us.shape}, K {K.shape}")
+        self.name = getattr(plan, "name", "")
+        self.nq, self.nu, self.ndx, self.n = nq, nu, ndx, n
+        self.limits = limits
+        self.differential = differential
+        self.heading = heading
+        self.t = t
+        self.h = np.diff(t)
+        self.t_end = float(t[-1])
+        self._uniform = bool(np.allclose(self.h, self.h[0], rtol=1e-9, atol=0.0))
+        self._dt = float(self.h[0])
+
+        rz = so3.quat_from_heading(heading)
+        quats = so3.quat_normalize(xs[:, 3:7])
+        quats_w = so3.quat_mul(rz, quats)
+        # Consecutive knots on the same hemisphere, so each segment rotates the short way.
+        for k in range(1, n + 1):
+            if np.dot(quats_w[k], quats_w[k - 1]) < 0.0:
+                quats_w[k] = -quats_w[k]
+        self._knot_quat = [tuple(float(c) for c in q) for q in quats_w]
+        self._final_quat = self._knot_quat[-1]
+
+        v = 7 + nq  # index of dp
+        pos = np.concatenate([xs[:, 0:3], xs[:, 7:7 + nq]], axis=1)
+        dpos = np.concatenate([xs[:, v:v + 3], xs[:, v + 6:v + 6 + nq]], axis=1)
+        omega = xs[:, v + 3:v + 6]
+        hcol = self.h[:, None]
+        phi = so3.quat_log(so3.quat_mul(so3.quat_conj(quats_w[:-1]), quats_w[1:]))
+        w1 = np.einsum("kij,kj->ki", right_jacobian_inv(phi), omega[1:])
+        c_pos = _hermite(pos[:-1], pos[1:], hcol * dpos[:-1], hcol * dpos[1:])
+        c_rot = _hermite(np.zeros_like(phi), phi, hcol * omega[:-1], hcol * w1)
+        # One coefficient block per segment: columns p(3), r(3), q_t(nq).
+        self._pcoef = np.ascontiguousarray(np.concatenate([c_pos[..., :3], c_rot, c_pos[..., 3:]], axis=-1))
+
+        # Linear parts: velocities (dp, omega, dq_t), inputs, gains; u and K are held at the end.
+        vel = xs[:, v:]
+        u_ext = np.concatenate([us, us[-1:]], axis=0)
+        k_ext = np.concatenate([K, K[-1:]], axis=0).reshape(n + 1, nu * ndx)
+        lin = np.concatenate([vel, u_ext, k_ext], axis=1)
+        self._lin0 = np.ascontiguousarray(lin[:-1])
+        self._dlin = np.ascontiguousarray(lin[1:] - lin[:-1])
+        final = lin[-1].copy()
+        final[vel.shape[1]:vel.shape[1] + nu] = 0.0  # no feed-forward once the plan is over
+        self._lin_final = final
+        self._pos_final = np.concatenate([xs[-1, 0:3], np.zeros(3), xs[-1, 7:7 + nq]])
+        self._nv = vel.shape[1]
+
+        self._powers = np.ones(4)
+        self.dx = np.zeros(ndx)          # last tangent error, for the log
+        self.u_ref = np.zeros(nu)        # last feed-forward
+        self.u = np.zeros(nu)            # last law output before saturation
+        self.q_ref: Quat = self._knot_quat[0]
+
+    @classmethod
+    def at_release(cls, plan: Any, q_release: Sequence[float], limits: TailLimits,
+                   differential: Differential) -> "PlanTracker":
+        return cls(plan, limits, differential, release_heading(q_release, plan.init_quat))
+
+    # -- reference --------------------------------------------------------------------------
+    def _segment(self, s: float) -> tuple[int, float]:
+        if s <= 0.0:
+            return 0, 0.0
+        if self._uniform:
+            k = min(int(s / self._dt), self.n - 1)
+        else:
+            k = min(int(np.searchsorted(self.t, s, side="right")) - 1, self.n - 1)
+        return k, (s - float(self.t[k])) / float(self.h[k])
+
+    def reference(self, s: float) -> tuple[Quat, np.ndarray, np.ndarray]:
+        """(q_ref world, configuration [p, r, q_t], linear part [dp, omega, dq_t, u, K flat]) at s."""
+        if s >= self.t_end:
+            return self._final_quat, self._pos_final, self._lin_final
+        k, tau = self._segment(s)
+        pw = self._powers
+        pw[1] = tau
+        pw[2] = tau * tau
+        pw[3] = tau * tau * tau
+        pos = pw @ self._pcoef[k]
+        lin = self._lin0[k] + tau * self._dlin[k]
+        q_ref = _qmul(self._knot_quat[k], _qexp(float(pos[3]), float(pos[4]), float(pos[5])))
+        return q_ref, pos, lin
+
+    def reference_state(self, s: float) -> np.ndarray:
+        """The full reference state x_ref(s) in the plan's coordinates (world heading applied)."""
+        q_ref, pos, lin = self.reference(s)
+        nq = self.nq
+        x = np.empty(13 + 2 * nq)
+        x[0:3] = pos[0:3]
+        x[3:7] = q_ref
+        x[7:7 + nq] = pos[6:6 + nq]
+        x[7 + nq:] = lin[:self._nv]
+        return x
+
+    # -- law --------------------------------------------------------------------------------
+    def target_error(self, quat: Sequence[float]) -> float:
+        """Angle (rad) from the body attitude to the plan's final attitude (the retract test)."""
+        lx, ly, lz = _qlog(_qmul(_conj(self._final_quat), quat))
+        return math.sqrt(lx * lx + ly * ly + lz * lz)
+
+    def update(self, s: float, quat: Sequence[float], omega: Sequence[float],
+               q_t: Sequence[float], dq_t: Sequence[float]) -> ControlOutput:
+        """One control tick: estimate (body quat xyzw, body rate, tail joints and rates) -> commands."""
+        q_ref, pos, lin = self.reference(s)
+        nq, nu, ndx, nv = self.nq, self.nu, self.ndx, self._nv
+        dth = _qlog(_qmul(_conj(q_ref), quat))
+        dx = self.dx
+        # dp and ddp stay zero: position and linear velocity are not measured in flight.
+        dx[3] = dth[0]
+        dx[4] = dth[1]
+        dx[5] = dth[2]
+        o = 6 + nq + 3  # domega
+        for i in range(nq):
+            dx[6 + i] = q_t[i] - pos[6 + i]
+            dx[o + 3 + i] = dq_t[i] - lin[3 + 3 + i]
+        for i in range(3):
+            dx[o + i] = omega[i] - lin[3 + i]
+        u_ref = lin[nv:nv + nu]
+        u = u_ref + lin[nv + nu:].reshape(nu, ndx) @ dx
+        self.u_ref[:] = u_ref
+        self.u[:] = u
+        self.q_ref = q_ref
+        return self._saturate_and_mix(u, q_t, math.sqrt(dth[0] ** 2 + dth[1] ** 2 + dth[2] ** 2))
+
+    def _saturate_and_mix(self, u: np.ndarray, q_t: Sequence[float], att_err: float) -> ControlOutput:
+        lim = self.limits
+        tp, ty = float(u[0]), float(u[1])
+        sat = False
+        if abs(tp) > lim.torque_limit[0]:
+            tp, sat = math.copysign(lim.torque_limit[0], tp), True
+        if abs(ty) > lim.torque_limit[1]:
+            ty, sat = math.copysign(lim.torque_limit[1], ty), True
+        rate = 0.0
+        if self.nu == 3:
+            rate = float(u[2])
+            if abs(rate) > lim.retract_speed:
+                rate, sat = math.copysign(lim.retract_speed, rate), True
+            length = q_t[2]
+            if (length <= lim.length_range[0] and rate < 0.0) or (length >= lim.length_range[1] and rate > 0.0):
+                rate, sat = 0.0, True
+        ma, mb = self.differential.raw_torques(tp, ty)
+        peak = max(abs(ma), abs(mb))
+        if peak > lim.motor_torque_limit:
+            # Scale both motors together: the joint torque keeps its direction, loses magnitude.
+            scale = lim.motor_torque_limit / peak
+            ma, mb, tp, ty, sat = ma * scale, mb * scale, tp * scale, ty * scale, True
+        return ControlOutput(tp, ty, rate, ma, mb, sat, att_err)
