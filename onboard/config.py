@@ -272,7 +272,8 @@ def _coerce_section(cls: type, raw: Any) -> Any:
         if key not in names:
             close = difflib.get_close_matches(key, names, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise ConfigError(f"unknown key{hint} (allowed: {', '.join(names)})", key=key)
+            shown = key if key.isprintable() and key.strip() == key and key else repr(key)  # keep one line
+            raise ConfigError(f"unknown key{hint} (allowed: {', '.join(names)})", key=shown)
     for f in fields(cls):
         if f.name not in raw and f.default is MISSING:
             rules = f.metadata.get("spec")
@@ -331,6 +332,8 @@ def _triangle(key: str, diag: tuple[float, ...]) -> Iterator[tuple[str, Any, str
 
 @dataclass(frozen=True)
 class BodyConfig(_Section):
+    """The body without the tail: one rigid body in flight (kind a1 adds legs for landing)."""
+
     kind: str = spec(choices=("a1", "cuboid"))
     mass: float = spec(gt=0)
     inertia_diag: Vec3 = spec(gt=0)
@@ -342,6 +345,8 @@ class BodyConfig(_Section):
 
 @dataclass(frozen=True)
 class TailConfig(_Section):
+    """The 3-DoF tail: joint angles in degrees here, radians through the properties."""
+
     joint_order: tuple[str, ...] = spec(choices=("pitch", "yaw", "length"), unique=True)
     base_position: Vec3 = spec()
     mass: float = spec(gt=0)
@@ -385,6 +390,8 @@ class TailConfig(_Section):
 
 @dataclass(frozen=True)
 class LegsConfig(_Section):
+    """A1 legs (MuJoCo Menagerie convention); per-leg triples are hip, thigh, calf."""
+
     order: tuple[str, str, str, str] = spec(choices=("FR", "FL", "RR", "RL"), unique=True)
     hip_offset: Vec2 = spec(gt=0)
     thigh_offset_y: float = spec(gt=0)
@@ -421,18 +428,24 @@ class LegsConfig(_Section):
 
 @dataclass(frozen=True)
 class ImuMountConfig(_Section):
+    """Where the IMU sits on the body (the estimator rotates its readings into the body frame)."""
+
     mount_position: Vec3 = spec()
     mount_rpy_deg: Vec3 = spec(ge=-180, le=180)
 
 
 @dataclass(frozen=True)
 class LandingConfig(_Section):
+    """Cushion the legless test platform lands on (simulation contact model)."""
+
     cushion_stiffness: float = spec(gt=0)
     cushion_damping: float = spec(ge=0)
 
 
 @dataclass(frozen=True)
 class RobotConfig(_Section):
+    """One robot's physical parameters; its hash ties plan files to exactly these numbers."""
+
     name: str = spec(nonempty=True)
     gravity: float = spec(ge=0)
     body: BodyConfig = spec()
@@ -469,6 +482,8 @@ _LPMS_FRAME_OVERHEAD = 11 + 4  # header, LRC, CR LF + the always-32-bit timestam
 
 @dataclass(frozen=True)
 class LpmsConfig(_Section):
+    """LPMS-BE1 settings the driver writes to the sensor and the decoder must know."""
+
     port: str = spec(nonempty=True)
     baud: int = spec(choices=LPMS_BAUDS)
     sensor_id: int = spec(ge=0, le=0xFFFF)
@@ -513,6 +528,8 @@ class MitRanges(_Section):
 
 @dataclass(frozen=True)
 class AkMotorConfig(_Section):
+    """One AK60-6 on the bus: id, sign and zero of its output shaft."""
+
     name: str = spec(nonempty=True)
     can_id: int = spec(ge=1, le=0x7FF)  # 11-bit standard id; 0 is the master id replies come from
     direction: int = spec(choices=(1, -1))
@@ -521,6 +538,8 @@ class AkMotorConfig(_Section):
 
 @dataclass(frozen=True)
 class AkConfig(_Section):
+    """The two tail motors behind the differential, and the limits the daemon enforces."""
+
     bus: str = spec(nonempty=True)
     mit_ranges: MitRanges = spec()
     motors: tuple[AkMotorConfig, AkMotorConfig] = spec()  # the differential's motor a, motor b
@@ -548,6 +567,8 @@ class AkConfig(_Section):
 
 @dataclass(frozen=True)
 class DifferentialConfig(_Section):
+    """Bevel differential: how the two motor angles combine into tail pitch and yaw."""
+
     motor_to_joint: tuple[Vec2, Vec2] = spec()
 
     @property
@@ -572,6 +593,8 @@ VESC_CAN_BITRATES = (10_000, 20_000, 50_000, 75_000, 100_000, 125_000, 250_000, 
 
 @dataclass(frozen=True)
 class VescConfig(_Section):
+    """VESC telescoping drive: transport, ids, the length scale and the stall detector."""
+
     transport: str = spec(choices=("can", "uart"))
     can_id: int = spec(ge=0, le=254)  # 255 is the broadcast id
     host_can_id: int = spec(ge=0, le=254)
@@ -595,7 +618,7 @@ class VescConfig(_Section):
 
     def _invariants(self) -> Iterator[tuple[str, Any, str]]:
         if self.host_can_id == self.can_id:
-            yield "host_can_id", self.host_can_id, f"equals can_id (allowed: any other id 0..254)"
+            yield "host_can_id", self.host_can_id, "equals can_id (allowed: any other id 0..254)"
         if self.motor_poles % 2:
             yield "motor_poles", self.motor_poles, "odd (allowed: an even number of magnet poles)"
         if self.keepalive_period_s >= self.command_timeout_s:
@@ -613,6 +636,8 @@ AK_CAN_BITRATE = 1_000_000  # AK60-6 MIT mode runs at 1 Mbit/s (protocols.md 2.1
 
 @dataclass(frozen=True)
 class CanConfig(_Section):
+    """The one CAN bus the AK motors (standard ids) and the VESC (extended ids) share."""
+
     interface: str = spec(choices=("socketcan", "slcan", "virtual", "serial"))
     channel: str = spec(nonempty=True)
     bitrate: int = spec(choices=CAN_BITRATES)
@@ -620,6 +645,8 @@ class CanConfig(_Section):
 
 @dataclass(frozen=True)
 class LoopsConfig(_Section):
+    """Fixed-rate loop rates of tailrightd (control is paced by the IMU stream)."""
+
     control_hz: float = spec(gt=0)
     telemetry_hz: float = spec(gt=0)
     health_hz: float = spec(gt=0)
@@ -628,6 +655,8 @@ class LoopsConfig(_Section):
 
 @dataclass(frozen=True)
 class DetectorConfig(_Section):
+    """Release (free fall: |a| well below 1 g) and touch-down (spike above 1 g) detection."""
+
     release_accel_g: float = spec(gt=0, lt=1)
     release_samples: int = spec(ge=1)
     touchdown_accel_g: float = spec(gt=1)
@@ -637,6 +666,8 @@ class DetectorConfig(_Section):
 
 @dataclass(frozen=True)
 class PhasesConfig(_Section):
+    """Phase machine timing: when to retract, how long to stand, damping while idle."""
+
     retract_tolerance_deg: float = spec(gt=0, le=180)
     retract_lead_s: float = spec(ge=0)
     stance_time_s: float = spec(ge=0)
@@ -645,6 +676,8 @@ class PhasesConfig(_Section):
 
 @dataclass(frozen=True)
 class TimeoutsConfig(_Section):
+    """How long a device may stay silent before the daemon faults."""
+
     imu_silence_s: float = spec(gt=0)
     motor_reply_s: float = spec(gt=0)
     vesc_reply_s: float = spec(gt=0)
@@ -662,6 +695,8 @@ class PathsConfig(_Section):
 
 @dataclass(frozen=True)
 class LinkConfig(_Section):
+    """MAVLink link to the ground station (telemetry, FTP plan upload, optional signing)."""
+
     url: str = spec(nonempty=True)  # a pymavlink connection string, e.g. udpout:host:port
     system_id: int = spec(ge=1, le=255)
     component_id: int = spec(ge=1, le=255)

@@ -339,27 +339,41 @@ def all_paths(tree: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
     return out
 
 
+def is_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def node_at(tree: Any, path: tuple[Any, ...]) -> Any:
+    for p in path:
+        tree = tree[p]
+    return tree
+
+
 @st.composite
 def mutated(draw: st.DrawFn) -> tuple[str, Any]:
+    """One real file with 1-3 random edits: scale a number (reaches range and cross-field checks),
+    replace any node by a random value, delete or rename a key; rarely the whole file replaced."""
     rel = draw(st.sampled_from(FILES))
     tree = yaml.safe_load(yaml.safe_dump(TREES[rel]))  # deep copy
     for _ in range(draw(st.integers(1, 3))):
         paths = all_paths(tree)
-        if not paths:
+        numbers = [p for p in paths if is_number(node_at(tree, p))]
+        action = draw(st.sampled_from(["scale", "scale", "replace", "delete", "rename"]))
+        if not paths or (action == "scale" and not numbers):
             break
-        path = draw(st.sampled_from(paths))
-        parent = tree
-        for p in path[:-1]:
-            parent = parent[p]
-        action = draw(st.sampled_from(["delete", "replace", "rename"]))
-        if action == "delete":
-            del parent[path[-1]]
+        path = draw(st.sampled_from(numbers if action == "scale" else paths))
+        parent, key = node_at(tree, path[:-1]), path[-1]
+        if action == "scale":
+            factor = draw(st.sampled_from([-1, 0, 0.5, 2, 10]) | st.floats(-4, 4))
+            parent[key] = float(parent[key] * factor) if isinstance(parent[key], float) else int(parent[key] * factor)
         elif action == "replace":
-            parent[path[-1]] = draw(values)
+            parent[key] = draw(values)
+        elif action == "delete":
+            del parent[key]
         elif isinstance(parent, dict):
-            parent[draw(st.text(min_size=1, max_size=8))] = parent.pop(path[-1])
-    if draw(st.booleans()):
-        tree = draw(values)  # the whole file replaced
+            parent[draw(st.text(min_size=1, max_size=8))] = parent.pop(key)
+    if draw(st.integers(0, 9)) == 0:
+        tree = draw(values)
     return rel, tree
 
 
