@@ -1,0 +1,55 @@
+"""Leg postures from the robot YAML, the port contract and the robot backend's refusal."""
+from __future__ import annotations
+
+import pytest
+
+from onboard.config import load_robot
+from onboard.legs import LegCommand, LegPort, LegPostures, LegsUnavailableError, RobotLegPort, full_posture
+from onboard.phases import LegMode
+
+LEGS = load_robot("a1_tail").legs
+
+
+class RecordingPort(LegPort):
+    def __init__(self) -> None:
+        self.calls: list[tuple] = []
+
+    def set_posture(self, q) -> None:
+        self.calls.append(("posture", tuple(q)))
+
+    def set_gains(self, kp: float, kd: float) -> None:
+        self.calls.append(("gains", kp, kd))
+
+
+def test_postures_from_config() -> None:
+    p = LegPostures.from_config(LEGS)
+    assert p.flight.posture == (0.0, 0.9, -1.8) * 4
+    assert (p.flight.kp, p.flight.kd) == (60.0, 2.0)
+    assert (p.landing.kp, p.landing.kd) == (40.0, 1.5)
+    assert p.for_mode(LegMode.FLIGHT) is p.flight
+    assert p.for_mode(LegMode.LANDING) is p.landing
+    assert p.for_mode(LegMode.PASSIVE) is None
+
+
+def test_right_legs_mirror_the_hip() -> None:
+    q = full_posture(LEGS, (0.1, 0.9, -1.8))
+    assert [q[3 * i] for i in range(4)] == [-0.1, 0.1, -0.1, 0.1]  # FR, FL, RR, RL
+
+
+@pytest.mark.parametrize("posture,key", [((0.0, 5.0, -1.8), "thigh_range"), ((0.0, 0.9, 0.0), "calf_range"),
+                                          ((1.0, 0.9, -1.8), "hip_range")])
+def test_posture_outside_range_names_the_key(posture, key) -> None:
+    # The config loader already refuses such YAML; full_posture checks again for other callers.
+    with pytest.raises(ValueError, match=key):
+        full_posture(LEGS, posture)
+
+
+def test_apply_sets_gains_before_posture() -> None:
+    port = RecordingPort()
+    port.apply(LegCommand((0.0,) * 12, 40.0, 1.5))
+    assert port.calls == [("gains", 40.0, 1.5), ("posture", (0.0,) * 12)]
+
+
+def test_robot_backend_says_what_is_missing() -> None:
+    with pytest.raises(LegsUnavailableError, match="unitree_legged_sdk"):
+        RobotLegPort()
