@@ -44,6 +44,7 @@ import numpy as np
 
 from host_tools import model_symbolic as ms
 from host_tools.model_compile import Compiler
+from host_tools.model_eval import BatchEvaluator
 from host_tools.model_params import TAILS, ModelParams, planar_effectiveness
 from onboard import so3
 
@@ -54,12 +55,8 @@ SCHEMES = ms.SCHEMES
 
 @dataclass
 class _Functions:
-    cont: ms.Continuous
-    step: ca.Function
-    derivs: ca.Function
-    observables: ca.Function
-    compiled: dict[str, ca.Function] = field(default_factory=dict)
-    mapped: dict[tuple[str, int], ca.Function] = field(default_factory=dict)
+    functions: dict[str, ca.Function]
+    evaluators: dict[str, BatchEvaluator] = field(default_factory=dict)
 
 
 class TailModel:
@@ -91,7 +88,10 @@ class TailModel:
         cont = ms.build_continuous(params, self.layout, self.length)
         step, derivs = ms.build_step_functions(cont, scheme)
         obs = ms.build_observables(params, self.layout, self.length)
-        self._fn = _Functions(cont=cont, step=step, derivs=derivs, observables=obs)
+        fns = {"step": step, "derivs": derivs, "observables": obs}
+        for name in ("accel", "accel_full", "mass", "bias", "drive_force", "jump"):
+            fns[name] = getattr(cont, name)
+        self._fn = _Functions(functions=fns)
 
     @classmethod
     def from_robot(
@@ -122,30 +122,27 @@ class TailModel:
         return self.layout.nv
 
     # ------------------------------------------------------------ evaluation plumbing
-    def _native(self, name: str) -> ca.Function:
-        """The compiled step/derivs Function (compiled on first use, then cached on disk)."""
-        if name not in self._fn.compiled:
-            self._fn.compiled[name] = self.compiler.compile(getattr(self._fn, name))
-        return self._fn.compiled[name]
+    def _evaluator(self, name: str) -> BatchEvaluator:
+        """Evaluator of a named Function; step and derivs are compiled natively on first use."""
+        if name not in self._fn.evaluators:
+            fn = self._fn.functions[name]
+            if name in ("step", "derivs"):
+                fn = self.compiler.compile(fn)
+            self._fn.evaluators[name] = BatchEvaluator(fn, self.parallel)
+        return self._fn.evaluators[name]
 
-    def _call(self, fn: ca.Function, *args: np.ndarray) -> tuple[list[np.ndarray], bool]:
-        """Evaluate fn column-wise over a batch; args are (n,) or (N, n). Returns rows-per-node."""
-        arrs = [np.asarray(a, dtype=float) for a in args]
-        single = all(a.ndim <= 1 for a in arrs)
-        n = max((a.shape[0] for a in arrs if a.ndim == 2), default=1)
-        cols = [np.broadcast_to(np.atleast_2d(a), (n, a.shape[-1] if a.ndim else 1)).T for a in arrs]
-        key = (fn.name(), n)
-        if key not in self._fn.mapped:
-            self._fn.mapped[key] = fn if n == 1 else fn.map(n, self.parallel, 2)
-        outs = self._fn.mapped[key](*cols)
-        outs = outs if isinstance(outs, tuple) else (outs,)
-        return [np.asarray(o) for o in outs], single
+    def casadi_function(self, name: str) -> ca.Function:
+        """The symbolic Function behind a method, e.g. to embed the step in another solver:
+        step(x, u, h), derivs(x, u, h), accel(qpos, v, tau), accel_full, mass(qpos),
+        bias(qpos, v), drive_force(qpos, v, tau), jump(qpos, v, v_l), observables(x)."""
+        if name not in self._fn.functions:
+            raise ValueError(f"no model function {name!r}; have {sorted(self._fn.functions)}")
+        return self._fn.functions[name]
 
-    def _rows(self, fn: ca.Function, *args: np.ndarray) -> list[np.ndarray]:
-        """Outputs as (N, k) arrays (or (k,) for a single state)."""
-        outs, single = self._call(fn, *args)
-        res = [o.T for o in outs]
-        return [r[0] for r in res] if single else res
+    def _rows(self, name: str, *args: np.ndarray) -> list[np.ndarray]:
+        """Outputs as (N, ...) arrays, or without the batch axis for a single state."""
+        outs, single = self._evaluator(name)(*args)
+        return [o[0] for o in outs] if single else outs
 
     def _check(self, x: np.ndarray, u: np.ndarray | None = None) -> None:
         x = np.asarray(x)
@@ -160,7 +157,7 @@ class TailModel:
         self._check(x, u)
         x = np.asarray(x, dtype=float)
         qpos, v = x[..., : self.nq], x[..., self.nq :]
-        (acc,) = self._rows(self._fn.cont.accel, qpos, v, np.asarray(u, dtype=float)[..., :2])
+        (acc,) = self._rows("accel", qpos, v, np.asarray(u, dtype=float)[..., :2])
         quat, w = qpos[..., 3:7], v[..., 3:6]
         w4 = np.concatenate([w, np.zeros(w.shape[:-1] + (1,))], axis=-1)
         return np.concatenate([v[..., 0:3], 0.5 * so3.quat_mul(quat, w4), v[..., 6:], acc], axis=-1)
@@ -168,7 +165,7 @@ class TailModel:
     def step(self, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
         """One discrete step of the model's scheme; batched over rows."""
         self._check(x, u)
-        (xn,) = self._rows(self._native("step"), x, u, np.full(1, float(dt)))
+        (xn,) = self._rows("step", x, u, np.full(1, float(dt)))
         return xn
 
     def rollout(self, x0: np.ndarray, us: np.ndarray, dt: float) -> np.ndarray:
@@ -186,8 +183,8 @@ class TailModel:
         self._check(xs, us)
         xs = np.atleast_2d(np.asarray(xs, dtype=float))
         us = np.atleast_2d(np.asarray(us, dtype=float))
-        (xn, a, b), _ = self._call(self._native("derivs"), xs, us, np.full(1, float(dt)))
-        return xn.T, _unstack(a, self.ndx), _unstack(b, self.nu)
+        (xn, a, b), _ = self._evaluator("derivs")(xs, us, np.full(1, float(dt)))
+        return xn, a, b
 
     def jump(self, x: np.ndarray, v_l: np.ndarray | float) -> np.ndarray:
         """3-DoF: the state right after the length rate jumps to v_l (momentum-conserving)."""
@@ -195,7 +192,7 @@ class TailModel:
         x = np.asarray(x, dtype=float)
         qpos = x[..., : self.nq]
         vl = np.asarray(v_l, dtype=float)[..., None]
-        (v,) = self._rows(self._fn.cont.jump, qpos, x[..., self.nq :], vl)
+        (v,) = self._rows("jump", qpos, x[..., self.nq :], vl)
         return np.concatenate([qpos, v], axis=-1)
 
     def drive_force(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -204,22 +201,21 @@ class TailModel:
         self._require_3dof("drive_force")
         self._check(x, u)
         x1 = self.jump(x, np.asarray(u, dtype=float)[..., 2])
-        (f,) = self._rows(self._fn.cont.drive_force, x1[..., : self.nq], x1[..., self.nq :], np.asarray(u)[..., :2])
+        (f,) = self._rows("drive_force", x1[..., : self.nq], x1[..., self.nq :], np.asarray(u)[..., :2])
         return f[..., 0]
 
     def mass_matrix(self, x: np.ndarray) -> np.ndarray:
         """M(q) (nv x nv) of the full coordinates (dp world, omega body, dq_t)."""
         self._check(x)
         x = np.asarray(x, dtype=float)
-        (m,), single = self._call(self._fn.cont.mass, x[..., : self.nq])
-        m = _unstack(m, self.nv)
-        return m[0] if single else m
+        (m,) = self._rows("mass", x[..., : self.nq])
+        return m
 
     def bias(self, x: np.ndarray) -> np.ndarray:
         """b(q, v): Coriolis, centrifugal and gravity terms, M vdot + b = S^T tau."""
         self._check(x)
         x = np.asarray(x, dtype=float)
-        (b,) = self._rows(self._fn.cont.bias, x[..., : self.nq], x[..., self.nq :])
+        (b,) = self._rows("bias", x[..., : self.nq], x[..., self.nq :])
         return b
 
     def _require_3dof(self, what: str) -> None:
@@ -259,7 +255,7 @@ class TailModel:
     # ------------------------------------------------------------ observables
     def _obs(self, x: np.ndarray, i: int) -> np.ndarray:
         self._check(x)
-        return self._rows(self._fn.observables, x)[i]
+        return self._rows("observables", x)[i]
 
     def system_com(self, x: np.ndarray) -> np.ndarray:
         """Centre of mass of body + tail, world frame."""
@@ -324,8 +320,3 @@ class TailModel:
             parts += [u[..., i] + b, b - u[..., i]]
         return np.stack(parts, axis=-1)
 
-
-def _unstack(m: np.ndarray, ncol: int) -> np.ndarray:
-    """(rows, N*ncol) horizontally stacked matrices (CasADi map output) -> (N, rows, ncol)."""
-    rows = m.shape[0]
-    return m.reshape(rows, -1, ncol).transpose(1, 0, 2)

@@ -289,7 +289,7 @@ def test_native_compilation_is_cached_and_equal(tmp_path):
     comp = Compiler(cache_dir=tmp_path)
     if comp.compiler_path() is None:
         pytest.skip("no C compiler on this machine")
-    fn = m._fn.cont.accel
+    fn = m.casadi_function("accel")
     native = comp.compile(fn)
     assert list(tmp_path.glob("accel_*.so")), comp.log
     again = Compiler(cache_dir=tmp_path)
@@ -305,6 +305,6 @@ def test_compiler_falls_back_to_the_vm_without_a_compiler(tmp_path):
     m = TailModel(PARAMS, tail="2dof", compiler=VM)
     comp = Compiler(cache_dir=tmp_path)
     comp.compiler_path = lambda: None  # type: ignore[method-assign]
-    fn = m._fn.cont.accel
+    fn = m.casadi_function("accel")
     assert comp.compile(fn) is fn
     assert "no C compiler" in comp.log[0]
