@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from host_tools.ddp_backward import BackwardResult, backward_pass, step_model
+from host_tools.ddp_backward import BackwardResult, SweepData, backward_pass, step_model, sweep_data
 from host_tools.ddp_penalty import AugmentedLagrangian, RelaxedBarrier
 
 Array = np.ndarray
@@ -252,6 +252,7 @@ class _Derivs:
     lu: Array
     luu: Array
     lux: Array
+    sweep: SweepData
 
 
 @dataclass
@@ -371,7 +372,8 @@ class _Solver:
         lux = _check("running_derivs.lux", rd.lux, (N, nu, ndx))
         if self.penalty is not None:
             self._add_penalty(xs, Lx, Lxx)
-        return _Derivs(A, B, gaps, Lx, Lxx, lu, luu, lux)
+        sweep = sweep_data(Lx, Lxx, lu, luu, lux, A, B, gaps)
+        return _Derivs(A, B, gaps, Lx, Lxx, lu, luu, lux, sweep)
 
     def _add_penalty(self, xs: Array, Lx: Array, Lxx: Array) -> None:
         """Gauss-Newton chain rule of the penalty onto nodes 1..N."""
@@ -393,9 +395,7 @@ class _Solver:
             lo = p.u_lower - self.cur.us
             hi = p.u_upper - self.cur.us
         while self.reg <= self.o.reg_max:
-            bw = backward_pass(
-                d.Lx, d.Lxx, d.lu, d.luu, d.lux, d.A, d.B, d.gaps, self.reg, lo, hi, self.kff_warm
-            )
+            bw = backward_pass(d.sweep, self.reg, lo, hi, self.kff_warm)
             if bw is not None:
                 return bw
             self._increase_reg()

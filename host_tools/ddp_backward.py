@@ -11,6 +11,8 @@ indexed by node, no per-node Python objects. Conventions (all on the tangent spa
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,14 +30,92 @@ class BackwardResult:
     stop: float
 
 
+# Faces of an n-box as (codes, free indices, clamped indices), codes 0 free / 1 at lower /
+# 2 at upper; fewest clamped first (the likely ones: usually one input saturates).
+_FACES = {
+    n: [
+        (f, [i for i in range(n) if f[i] == 0], [i for i in range(n) if f[i] != 0])
+        for f in sorted(itertools.product((0, 1, 2), repeat=n), key=lambda f: sum(map(bool, f)))
+    ]
+    for n in (1, 2, 3)
+}
+
+
 def box_qp(
     H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Minimise 1/2 x'Hx + g'x on lo <= x <= hi by projected Newton (Tassa et al. 2014).
+    """Minimise 1/2 x'Hx + g'x on lo <= x <= hi (H positive definite).
 
-    H must be positive definite. Returns the minimiser and the mask of free (unclamped)
-    coordinates at it; the caller gives clamped coordinates zero feedback.
+    Returns the minimiser and the mask of free (unclamped) coordinates at it; the caller gives
+    clamped coordinates zero feedback. For n <= 3 it checks the faces of the box for the one
+    whose minimiser satisfies the KKT conditions (exact, plain floats: numpy calls would cost
+    more than the arithmetic); above that, or if round-off defeats every face, it runs
+    projected Newton (Tassa et al. 2014) from x0.
     """
+    if len(g) in _FACES:
+        found = _box_qp_faces(H, g, lo, hi)
+        if found is not None:
+            return found
+    x = _box_qp_newton(H, g, lo, hi, x0)
+    grad = g + H @ x
+    free = ~(((x <= lo) & (grad > 0.0)) | ((x >= hi) & (grad < 0.0)))
+    return x, free
+
+
+def _solve_small(M: list[list[float]], r: list[float]) -> list[float]:
+    """Cramer's rule for the 0..3-dimensional positive-definite face systems."""
+    n = len(r)
+    if n == 0:
+        return []
+    if n == 1:
+        return [r[0] / M[0][0]]
+    if n == 2:
+        (a, b), (c, d) = M
+        det = a * d - b * c
+        return [(d * r[0] - b * r[1]) / det, (a * r[1] - c * r[0]) / det]
+    (a, b, c), (d, e, f), (g, h, i) = M
+    c0, c1, c2 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * c0 + b * c1 + c * c2
+    x0 = (r[0] * c0 + b * (f * r[2] - r[1] * i) + c * (r[1] * h - e * r[2])) / det
+    x1 = (a * (r[1] * i - f * r[2]) + r[0] * (f * g - d * i) + c * (d * r[2] - r[1] * g)) / det
+    x2 = (a * (e * r[2] - r[1] * h) + b * (r[1] * g - d * r[2]) + r[0] * c2) / det
+    return [x0, x1, x2]
+
+
+def _box_qp_faces(
+    H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    Hl, gl, lol, hil = H.tolist(), g.tolist(), lo.tolist(), hi.tolist()
+    n = len(gl)
+    tol = 1e-10 * (1.0 + max(map(abs, gl)))
+    rng = range(n)
+    # First guess: clamp what the unconstrained minimiser violates; it is usually right.
+    xu = _solve_small(Hl, [-v for v in gl])
+    guess = tuple(1 if xu[i] < lol[i] else 2 if xu[i] > hil[i] else 0 for i in rng)
+    first = (guess, [i for i in rng if not guess[i]], [i for i in rng if guess[i]])
+    for face, free, clamped in [first, *_FACES[n]]:
+        x = [lol[i] if c == 1 else hil[i] if c == 2 else 0.0 for i, c in zip(rng, face)]
+        if not all(math.isfinite(x[i]) for i in clamped):
+            continue
+        rhs = [-(gl[i] + sum(Hl[i][j] * x[j] for j in clamped)) for i in free]
+        for i, v in zip(free, _solve_small([[Hl[i][j] for j in free] for i in free], rhs)):
+            x[i] = v
+        if not all(lol[i] <= x[i] <= hil[i] for i in free):
+            continue
+        ok = True
+        for i in clamped:
+            grad = gl[i] + sum(Hl[i][j] * x[j] for j in rng)
+            if (grad < -tol) if face[i] == 1 else (grad > tol):
+                ok = False
+                break
+        if ok:
+            return np.array(x), np.array([c == 0 for c in face])
+    return None
+
+
+def _box_qp_newton(
+    H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray
+) -> np.ndarray:
     x = np.clip(x0, lo, hi)
     val = 0.5 * x @ H @ x + g @ x
     for _ in range(_BOXQP_MAX_ITER):
@@ -57,32 +137,57 @@ def box_qp(
         else:
             break
         x, val = xc, vc
-    grad = g + H @ x
-    free = ~(((x <= lo) & (grad > 0.0)) | ((x >= hi) & (grad < 0.0)))
-    return x, free
+    return x
 
 
-def _box_gains(
-    H: np.ndarray,
-    Qu: np.ndarray,
-    Qux: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    warm: np.ndarray,
-    sol: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Feed-forward and gain under the box; `sol` = H^-1 [Qu Qux] is the unconstrained answer."""
-    k = -sol[:, 0]
-    if np.all(k >= lo) and np.all(k <= hi):
-        return k, -sol[:, 1:]
-    k, free = box_qp(H, Qu, lo, hi, warm)
-    K = np.zeros_like(Qux)
-    if free.any():
-        K[free] = -np.linalg.solve(H[np.ix_(free, free)], Qux[free])
-    return k, K
+def _inverse_pd(H: np.ndarray) -> np.ndarray | None:
+    """Inverse of a symmetric matrix if it is positive definite, else None.
+
+    Closed forms (Sylvester's criterion, adjugate) for n <= 3: numpy's LAPACK wrappers cost
+    ~10 us per call, which dominates a 200-node sweep with 2x2 blocks.
+    """
+    n = H.shape[0]
+    if n == 1:
+        h = float(H[0, 0])
+        return np.array(((1.0 / h,),)) if h > 0.0 else None
+    if n == 2:
+        (a, b), (_, d) = H.tolist()
+        det = a * d - b * b
+        if a <= 0.0 or det <= 0.0:
+            return None
+        return np.array(((d, -b), (-b, a))) / det
+    if n == 3:
+        (a, b, c), (_, e, f), (_, _, i) = H.tolist()
+        m2 = a * e - b * b
+        c0, c1, c2 = e * i - f * f, c * f - b * i, b * f - c * e
+        det = a * c0 + b * c1 + c * c2
+        if a <= 0.0 or m2 <= 0.0 or det <= 0.0:
+            return None
+        adj = ((c0, c1, c2), (c1, a * i - c * c, b * c - a * f), (c2, b * c - a * f, m2))
+        return np.array(adj) / det
+    try:
+        np.linalg.cholesky(H)
+    except np.linalg.LinAlgError:
+        return None
+    return np.linalg.inv(H)
 
 
-def backward_pass(
+@dataclass(frozen=True)
+class SweepData:
+    """Per-node blocks in homogeneous coordinates z = (du, dx, 1), built once per iteration.
+
+    Lb[k] is the cost's quadratic form in z, Fb[k] = [[B, A, gap], [0, 0, 1]] maps z to
+    (dx_{k+1}, 1), and Vb_N the terminal value form in (dx, 1). Then every node's
+    Q = Lb + Fb' V Fb is two matrix products, which is what makes the Python loop cheap.
+    """
+
+    Lb: np.ndarray  # (N, nu+ndx+1, nu+ndx+1)
+    Fb: np.ndarray  # (N, ndx+1, nu+ndx+1)
+    Fbt: np.ndarray  # (N, nu+ndx+1, ndx+1)
+    Vb_N: np.ndarray  # (ndx+1, ndx+1)
+
+
+def sweep_data(
     Lx: np.ndarray,
     Lxx: np.ndarray,
     lu: np.ndarray,
@@ -91,6 +196,52 @@ def backward_pass(
     A: np.ndarray,
     B: np.ndarray,
     gaps: np.ndarray,
+) -> SweepData:
+    N, ndx, nu = B.shape
+    nz = nu + ndx + 1
+    Lb = np.zeros((N, nz, nz))
+    Lb[:, :nu, :nu] = luu
+    Lb[:, :nu, nu : nu + ndx] = lux
+    Lb[:, nu : nu + ndx, :nu] = lux.transpose(0, 2, 1)
+    Lb[:, nu : nu + ndx, nu : nu + ndx] = Lxx[:N]
+    Lb[:, :nu, -1] = lu
+    Lb[:, -1, :nu] = lu
+    Lb[:, nu : nu + ndx, -1] = Lx[:N]
+    Lb[:, -1, nu : nu + ndx] = Lx[:N]
+    Fb = np.zeros((N, ndx + 1, nz))
+    Fb[:, :ndx, :nu] = B
+    Fb[:, :ndx, nu : nu + ndx] = A
+    Fb[:, :ndx, -1] = gaps
+    Fb[:, ndx, -1] = 1.0
+    Vb_N = np.zeros((ndx + 1, ndx + 1))
+    Vb_N[:ndx, :ndx] = Lxx[N]
+    Vb_N[:ndx, -1] = Lx[N]
+    Vb_N[-1, :ndx] = Lx[N]
+    return SweepData(Lb, Fb, np.ascontiguousarray(Fb.transpose(0, 2, 1)), Vb_N)
+
+
+def _clamped_gains(
+    Hinv: np.ndarray,
+    H: np.ndarray,
+    Quz: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    warm: np.ndarray,
+) -> np.ndarray:
+    """Gains [K k] under the box: box-QP for k, zero feedback rows for the clamped inputs."""
+    k, free = box_qp(H, Quz[:, -1], lo, hi, warm)
+    Kb = np.zeros_like(Quz)
+    if free.all():
+        Kb[:, :-1] = -Hinv @ Quz[:, :-1]
+    elif free.any():
+        idx = np.flatnonzero(free)
+        Kb[idx, :-1] = -_inverse_pd(H[idx][:, idx]) @ Quz[idx, :-1]
+    Kb[:, -1] = k
+    return Kb
+
+
+def backward_pass(
+    data: SweepData,
     reg: float,
     du_lo: np.ndarray | None,
     du_hi: np.ndarray | None,
@@ -103,40 +254,40 @@ def backward_pass(
     propagated with the unregularised Quu (Tassa et al. 2012), so the gains at a converged
     point with reg -> 0 are the exact ones.
     """
-    N, ndx, nu = B.shape
-    kff = np.zeros((N, nu))
-    K = np.zeros((N, nu, ndx))
-    At = np.ascontiguousarray(A.transpose(0, 2, 1))
-    Bt = np.ascontiguousarray(B.transpose(0, 2, 1))
+    Lb, Fb, Fbt = data.Lb, data.Fb, data.Fbt
+    N, ndx1, nz = Fb.shape
+    nu = nz - ndx1
+    ndx = ndx1 - 1
+    gains = np.empty((N, nu, ndx + 1))  # [K k] per node, split once at the end
+    Qu = np.empty((N, nu))
     reg_eye = reg * np.eye(nu)
     boxed = du_lo is not None
-    Vx = Lx[N]
-    Vxx = Lxx[N]
-    stop = 0.0
+    if boxed:
+        lo_rows, hi_rows = du_lo.tolist(), du_hi.tolist()
+    Vb = data.Vb_N
     for k in range(N - 1, -1, -1):
-        Vp = Vx + Vxx @ gaps[k]
-        BtV = Bt[k] @ Vxx
-        Qx = Lx[k] + At[k] @ Vp
-        Qu = lu[k] + Bt[k] @ Vp
-        Qxx = Lxx[k] + At[k] @ Vxx @ A[k]
-        Qux = lux[k] + BtV @ A[k]
-        Quu = luu[k] + BtV @ B[k]
-        H = Quu + reg_eye
-        try:
-            np.linalg.cholesky(H)
-        except np.linalg.LinAlgError:
+        Qb = Lb[k] + Fbt[k] @ (Vb @ Fb[k])
+        Quu = Qb[:nu, :nu]
+        Quz = Qb[:nu, nu:]
+        Hinv = _inverse_pd(Quu + reg_eye)
+        if Hinv is None:
             return None
-        sol = np.linalg.solve(H, np.column_stack((Qu, Qux)))
-        if boxed:
-            kk, Kk = _box_gains(H, Qu, Qux, du_lo[k], du_hi[k], kff_warm[k], sol)
+        Kb = -Hinv @ Quz
+        if boxed and any(
+            v < a or v > b for v, a, b in zip(Kb[:, -1].tolist(), lo_rows[k], hi_rows[k])
+        ):
+            Kb = _clamped_gains(Hinv, Quu + reg_eye, Quz, du_lo[k], du_hi[k], kff_warm[k])
+            Vb = Qb[nu:, nu:] + Kb.T @ (Quu @ Kb + Quz) + Quz.T @ Kb
         else:
-            kk, Kk = -sol[:, 0], -sol[:, 1:]
-        kff[k] = kk
-        K[k] = Kk
-        stop -= Qu @ kk
-        Vx = Qx + Kk.T @ (Quu @ kk + Qu) + Qux.T @ kk
-        Vxx = Qxx + Kk.T @ (Quu @ Kk + Qux) + Qux.T @ Kk
-        Vxx = 0.5 * (Vxx + Vxx.T)
+            # Quu Kb + Quz = -reg Kb for the unclamped gains: one product instead of three
+            Vb = Qb[nu:, nu:] + (Quz - reg * Kb).T @ Kb
+        Vb += Vb.T
+        Vb *= 0.5
+        gains[k] = Kb
+        Qu[k] = Quz[:, -1]
+    kff = gains[:, :, -1].copy()
+    K = gains[:, :, :-1].copy()
+    stop = -float(np.sum(Qu * kff))
     return BackwardResult(kff, K, float(stop))
 
 

@@ -411,7 +411,7 @@ def test_warm_start_from_solution(attitude_solution):
 @settings(max_examples=60, deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
-    n=st.integers(1, 3),
+    n=st.integers(1, 5),  # 1..3: face enumeration, 4..5: projected Newton
 )
 def test_box_qp_satisfies_kkt(seed, n):
     rng = np.random.default_rng(seed)
