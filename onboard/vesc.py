@@ -586,7 +586,8 @@ class UartCounters:
     crc_errors: int = 0
     stop_errors: int = 0
     length_errors: int = 0      # zero or above max_payload
-    truncated: int = 0          # candidates cut off (flushed after silence)
+    truncated: int = 0          # flushes that dropped a partial frame (after a silence)
+    abandoned: int = 0          # partial candidates skipped for a valid frame behind them
 
 
 class UartPacketParser:
@@ -594,8 +595,10 @@ class UartPacketParser:
 
     On a rejected candidate (bad length, stop byte or CRC) only its start byte is dropped and
     the scan restarts at the next byte, so a good frame hidden inside a corrupted one is found.
-    A partial candidate waits for more bytes; call flush() after a silence (the firmware resets
-    its parser on an rx timeout) so a lost tail cannot hold the next frames hostage for long.
+    A candidate still waiting for bytes is abandoned as soon as a complete, valid frame starts
+    later in the buffer: a corrupted length byte would otherwise hold every following frame
+    back by up to max_payload bytes (44 ms at 115200 baud). After a silence, flush() gives up
+    on whatever is left (the firmware resets its parser on an rx timeout the same way).
     """
 
     def __init__(self, max_payload: int = UART_MAX_PAYLOAD) -> None:
@@ -610,6 +613,18 @@ class UartPacketParser:
     def feed(self, data: bytes | bytearray) -> list[bytes]:
         self.counters.bytes_in += len(data)
         self._buf += data
+        return self._drain()
+
+    def flush(self) -> int:
+        """Give up on a partial frame after a silence; returns the bytes dropped. (Nothing
+        complete can be queued behind it: feed() already took any valid frame it saw.)"""
+        n = len(self._buf)
+        if n:
+            self.counters.truncated += 1
+            self._discard(n)
+        return n
+
+    def _drain(self) -> list[bytes]:
         out: list[bytes] = []
         while True:
             payload = self._next()
@@ -617,18 +632,36 @@ class UartPacketParser:
                 return out
             out.append(payload)
 
-    def flush(self) -> int:
-        """Drop a partial frame (after a silence); returns the bytes dropped."""
-        n = len(self._buf)
-        if n:
-            self.counters.truncated += 1
-            self.counters.bytes_discarded += n
-            self._buf.clear()
-        return n
-
     def _discard(self, n: int) -> None:
         del self._buf[:n]
         self.counters.bytes_discarded += n
+
+    def _check(self, i: int) -> tuple[str, int]:
+        """Status of the candidate starting at buf[i] (a start byte): ok | incomplete |
+        length | stop | crc, and its total size when known."""
+        buf = self._buf
+        head = buf[i]                       # 1 start byte + (start - 1) length bytes
+        if len(buf) - i < head:
+            return "incomplete", 0
+        length = int.from_bytes(buf[i + 1:i + head], "big")
+        if length == 0 or length > self.max_payload:
+            return "length", 0
+        total = head + length + 3
+        if len(buf) - i < total:
+            return "incomplete", total
+        if buf[i + total - 1] != _STOP:
+            return "stop", total
+        crc = (buf[i + total - 3] << 8) | buf[i + total - 2]
+        if crc16(memoryview(buf)[i + head:i + head + length]) != crc:
+            return "crc", total
+        return "ok", total
+
+    def _later_frame(self) -> int | None:
+        buf = self._buf
+        for i in range(1, len(buf)):
+            if buf[i] in (2, 3, 4) and self._check(i)[0] == "ok":
+                return i
+        return None
 
     def _next(self) -> bytes | None:
         buf = self._buf
@@ -638,30 +671,27 @@ class UartPacketParser:
             if start not in (2, 3, 4):
                 self._discard(_skip_to_start(buf))
                 continue
-            head = start  # 1 start byte + (start - 1) length bytes
-            if len(buf) < head:
-                return None
-            length = int.from_bytes(buf[1:head], "big")
-            if length == 0 or length > self.max_payload:
+            status, total = self._check(0)
+            if status == "ok":
+                payload = bytes(buf[start:total - 3])
+                del buf[:total]
+                c.bytes_framed += total
+                c.packets += 1
+                return payload
+            if status == "incomplete":
+                later = self._later_frame()
+                if later is None:
+                    return None
+                c.abandoned += 1
+                self._discard(later)
+                continue
+            if status == "length":
                 c.length_errors += 1
-                self._discard(1)
-                continue
-            total = head + length + 3
-            if len(buf) < total:
-                return None
-            if buf[total - 1] != _STOP:
+            elif status == "stop":
                 c.stop_errors += 1
-                self._discard(1)
-                continue
-            payload = bytes(buf[head:head + length])
-            if crc16(payload) != ((buf[total - 3] << 8) | buf[total - 2]):
+            else:
                 c.crc_errors += 1
-                self._discard(1)
-                continue
-            del buf[:total]
-            c.bytes_framed += total
-            c.packets += 1
-            return payload
+            self._discard(1)
         return None
 
 

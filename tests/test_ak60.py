@@ -128,9 +128,9 @@ def test_encoder_equals_reference_mapping(p, v, kp, kd, t):
 def test_round_trip_within_one_code(p, v, t):
     """Command codes decoded with the reply mapping land within one resolution step below."""
     u = CODEC.encode_uints(p, v, 0, 0, t)
-    assert 0 <= p - uint_to_float(u[0], -12.5, 12.5, 16) <= 25 / 65535 + 1e-12
-    assert 0 <= v - uint_to_float(u[1], -45, 45, 12) <= 90 / 4095 + 1e-12
-    assert 0 <= t - uint_to_float(u[4], -15, 15, 12) <= 30 / 4095 + 1e-12
+    assert -1e-12 <= p - uint_to_float(u[0], -12.5, 12.5, 16) <= 25 / 65535 + 1e-12
+    assert -1e-12 <= v - uint_to_float(u[1], -45, 45, 12) <= 90 / 4095 + 1e-12
+    assert -1e-12 <= t - uint_to_float(u[4], -15, 15, 12) <= 30 / 4095 + 1e-12
 
 
 @given(st.binary(min_size=0, max_size=12))

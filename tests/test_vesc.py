@@ -183,6 +183,7 @@ def test_uart_long_header_and_limits():
     parser = UartPacketParser()
     assert parser.feed(encode_packet(bytes(300))) == [bytes(300)]
     assert parser.feed(encode_packet(bytes(600))) == []        # above PACKET_MAX_PL_LEN
+    assert parser.flush() > 0
     assert parser.counters.length_errors >= 1
 
 
@@ -196,8 +197,24 @@ def test_uart_parser_counts_garbage_crc_and_truncation():
     c = parser.counters
     assert c.crc_errors == 1 and c.packets == 1
     assert parser.pending == 5
-    assert parser.flush() == 5 and c.truncated == 1
+    assert parser.flush() == 5 and c.truncated == 1 and parser.pending == 0
     assert c.bytes_in == c.bytes_framed + c.bytes_discarded + parser.pending
+
+
+def test_uart_bogus_length_does_not_hold_back_the_next_frame():
+    good = encode_packet(vesc.comm_get_values())
+    parser = UartPacketParser()
+    assert parser.feed(b"\x02\xf0" + good) == [vesc.comm_get_values()]   # claims 240 bytes
+    assert parser.counters.abandoned == 1 and parser.counters.bytes_discarded == 2
+
+
+def test_uart_flush_drops_a_dead_candidate():
+    parser = UartPacketParser()
+    # a 0x03 header claiming 0x0200 bytes, then the first half of a good frame
+    good = encode_packet(vesc.comm_set_rpm(3000))
+    assert parser.feed(b"\x03\x02\x00" + good[:4]) == []
+    assert parser.flush() == 7 and parser.pending == 0
+    assert parser.feed(good) == [vesc.comm_set_rpm(3000)]
 
 
 def test_uart_byte_by_byte():

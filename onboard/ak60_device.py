@@ -1,0 +1,233 @@
+"""One AK60-6 on the CAN bus in MIT mode: enable / zero / disable, commands, latest state.
+
+Positions here are raw motor coordinates (output shaft, the motor's own sign and zero) but
+*unwrapped*: the reply's 16-bit field wraps every 2 * p_max (about two output turns), so turns
+are tracked from consecutive replies, predicted with the last velocity so that a gap in the
+replies does not lose a turn. `tail_mechanism.Differential` maps these to the joints.
+
+Reply bookkeeping: the MIT firmware answers every frame it receives, in order. Each command
+sent joins a queue of send times; each reply retires the oldest. A command whose reply has not
+arrived within `reply_timeout_s` is a miss; after `miss_limit` consecutive misses the motor
+is reported as not answering (cable, power, or a motor that reset into rest mode).
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import can
+
+from onboard.ak60 import (ENTER_MOTOR_MODE, ERROR_NONE, ERROR_OVER_TEMPERATURE,
+                          EXIT_MOTOR_MODE, SET_ZERO, MitCodec, error_name)
+from onboard.can_transport import CanTransport
+
+MAX_OUTSTANDING = 64
+
+
+@dataclass(frozen=True, slots=True)
+class MotorState:
+    t: float                     # clock time the reply was received
+    position: float              # rad, unwrapped raw output-shaft angle
+    velocity: float              # rad/s
+    torque: float                # N m (motor's estimate)
+    temperature_c: float | None
+    error: int
+
+
+@dataclass
+class AkCounters:
+    commands: int = 0
+    specials: int = 0
+    send_failures: int = 0
+    replies: int = 0
+    misses: int = 0              # commands without a reply within reply_timeout_s
+    consecutive_misses: int = 0
+    ignored: int = 0             # standard frames addressed to another motor
+    malformed: int = 0           # standard frames that cannot be a reply (DLC not 6 / 8)
+    during_zero: int = 0         # replies discarded while the zero was settling
+    saturated: int = 0           # commands limited to torque_limit / velocity_limit
+    unwrap_turns: int = 0
+
+
+class Ak60Device:
+    """Driver for one motor; `motor` is an AkMotorConfig, `ak` the AkConfig it belongs to."""
+
+    def __init__(self, transport: CanTransport, motor: Any, ak: Any, *,
+                 clock: Callable[[], float], miss_limit: int = 3,
+                 codec: MitCodec | None = None) -> None:
+        self.transport = transport
+        self.name: str = motor.name
+        self.can_id: int = motor.can_id
+        self.clock = clock
+        self.codec = codec or MitCodec.from_config(ak)
+        self.reply_timeout_s: float = ak.reply_timeout_s
+        self.zero_settle_s: float = ak.zero_settle_s
+        self.torque_limit: float = min(ak.torque_limit, self.codec.t_max)
+        self.velocity_limit: float = min(ak.velocity_limit, self.codec.v_max)
+        self.temperature_limit_c: float = ak.temperature_limit_c
+        self.miss_limit = miss_limit
+        self.counters = AkCounters()
+        self.enabled = False
+        self.state: MotorState | None = None
+        self._period = 2 * self.codec.p_max * 65536 / 65535  # one wrap = 65536 position codes
+        self._outstanding: deque[float] = deque(maxlen=MAX_OUTSTANDING)
+        self._zero_until = -float("inf")
+        self._turns = 0
+        self._reply_event = asyncio.Event()
+        transport.add_handler(self._on_frame, extended=False)
+
+    # ---- status ---------------------------------------------------------------------------
+    @property
+    def answering(self) -> bool:
+        """False after miss_limit consecutive commands went unanswered."""
+        self._expire(self.clock())
+        return self.counters.consecutive_misses < self.miss_limit
+
+    def age(self) -> float:
+        """Seconds since the last reply (inf before the first)."""
+        return float("inf") if self.state is None else self.clock() - self.state.t
+
+    @property
+    def fault(self) -> bool:
+        return self.state is not None and self.state.error != ERROR_NONE
+
+    @property
+    def fault_name(self) -> str:
+        return error_name(self.state.error if self.state else ERROR_NONE)
+
+    @property
+    def over_temperature(self) -> bool:
+        s = self.state
+        if s is None:
+            return False
+        return s.error == ERROR_OVER_TEMPERATURE or (
+            s.temperature_c is not None and s.temperature_c >= self.temperature_limit_c)
+
+    @property
+    def zeroing(self) -> bool:
+        return self.clock() < self._zero_until
+
+    # ---- commands -------------------------------------------------------------------------
+    def command(self, p: float, v: float, kp: float, kd: float, t_ff: float) -> bool:
+        """Send one MIT command now (non-blocking). The feed-forward torque and the velocity
+        target are limited to the configured peak values (not just the encoding range).
+        NaN is refused (ValueError): a controller bug must not reach the motor."""
+        tl, vl = self.torque_limit, self.velocity_limit
+        if t_ff > tl or t_ff < -tl or v > vl or v < -vl:
+            self.counters.saturated += 1
+            t_ff = tl if t_ff > tl else -tl if t_ff < -tl else t_ff
+            v = vl if v > vl else -vl if v < -vl else v
+        data = self.codec.encode_command(p, v, kp, kd, t_ff)
+        self.counters.commands += 1
+        return self._send(data)
+
+    def poll(self) -> bool:
+        """Ask for a state reply without changing the command (the enter frame is idempotent
+        in motor mode). Only while enabled: in rest mode it would enable the motor."""
+        if not self.enabled:
+            raise RuntimeError(f"{self.name}: poll() while disabled would enable the motor")
+        return self._special(ENTER_MOTOR_MODE)
+
+    async def enable(self, timeout: float | None = None) -> bool:
+        """Enter motor mode without a kick: first a zero-gain command replaces whatever stale
+        setpoint the motor holds, then the enter frame. True once the motor answered."""
+        self.command(0.0, 0.0, 0.0, 0.0, 0.0)
+        self._special(ENTER_MOTOR_MODE)
+        self.enabled = True
+        return await self.wait_reply(timeout)
+
+    async def disable(self, timeout: float | None = None) -> bool:
+        """Zero command (no kick on the way out), then exit motor mode (the motor goes limp)."""
+        self.command(0.0, 0.0, 0.0, 0.0, 0.0)
+        self._special(EXIT_MOTOR_MODE)
+        self.enabled = False
+        return await self.wait_reply(timeout)
+
+    async def set_zero(self) -> None:
+        """Make the current position the zero. The motor is silent for about a second: wait
+        zero_settle_s, discarding anything that arrives, then restart unwrapping from scratch."""
+        self._special(SET_ZERO)
+        self._outstanding.clear()
+        now = self.clock()
+        self._zero_until = now + self.zero_settle_s
+        await asyncio.sleep(self.zero_settle_s)
+        self._zero_until = -float("inf")
+        self._outstanding.clear()
+        self.state = None
+
+    async def wait_reply(self, timeout: float | None = None) -> bool:
+        """Wait (event, no polling) for the next reply; timeout defaults to reply_timeout_s."""
+        self._reply_event.clear()
+        try:
+            await asyncio.wait_for(self._reply_event.wait(),
+                                   self.reply_timeout_s if timeout is None else timeout)
+        except asyncio.TimeoutError:
+            self._expire(self.clock())
+            return False
+        return True
+
+    def _special(self, data: bytes) -> bool:
+        self.counters.specials += 1
+        if data == SET_ZERO:
+            return self.transport.send(self.can_id, data, extended=False)
+        return self._send(data)
+
+    def _send(self, data: bytes) -> bool:
+        now = self.clock()
+        self._expire(now)
+        if not self.transport.send(self.can_id, data, extended=False):
+            self.counters.send_failures += 1
+            return False
+        self._outstanding.append(now)
+        return True
+
+    def _expire(self, now: float) -> None:
+        q = self._outstanding
+        limit = now - self.reply_timeout_s
+        while q and q[0] < limit:
+            q.popleft()
+            self.counters.misses += 1
+            self.counters.consecutive_misses += 1
+
+    # ---- replies --------------------------------------------------------------------------
+    def _on_frame(self, msg: can.Message) -> None:
+        data = msg.data
+        n = len(data)
+        if n != 8 and n != 6:
+            self.counters.malformed += 1
+            return
+        if data[0] != self.can_id:
+            self.counters.ignored += 1
+            return
+        now = self.clock()
+        if now < self._zero_until:
+            self.counters.during_zero += 1
+            return
+        reply = self.codec.decode_reply(data)
+        assert reply is not None
+        c = self.counters
+        self._expire(now)
+        if self._outstanding:
+            self._outstanding.popleft()
+        c.replies += 1
+        c.consecutive_misses = 0
+        self.state = MotorState(now, self._unwrap(reply.position, now), reply.velocity,
+                                reply.torque, reply.temperature_c, reply.error)
+        self._reply_event.set()
+
+    def _unwrap(self, raw: float, now: float) -> float:
+        """Nearest copy of raw (mod one wrap) to where the last state predicts the motor is."""
+        prev = self.state
+        if prev is None:
+            self._turns = 0
+            return raw
+        predicted = prev.position + prev.velocity * (now - prev.t)
+        turns = round((predicted - raw) / self._period)
+        if turns != self._turns:
+            self.counters.unwrap_turns += abs(turns - self._turns)
+            self._turns = turns
+        return raw + turns * self._period

@@ -1,0 +1,644 @@
+"""CAN transport, AK60-6 device and VESC device against minimal in-test responders on REAL
+python-can virtual buses (two Bus objects on one channel) and, for the VESC UART, a real pty."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import itertools
+import math
+import os
+import time
+from pathlib import Path
+
+import can
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from onboard import vesc as vc
+from onboard.ak60 import ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO, MitCodec, float_to_uint
+from onboard.ak60_device import Ak60Device
+from onboard.can_transport import CanTransport, CanTransportError
+from onboard.config import CanConfig, load_device
+from onboard.vesc_device import LengthDrive, StallDetector, VescDevice
+
+CFG = Path(__file__).resolve().parents[1] / "firmware_cfg" / "devices"
+AK = dataclasses.replace(load_device("tail_motors", CFG / "ak60_6.yaml"), zero_settle_s=0.05)
+VESC = load_device("vesc", CFG / "vesc.yaml")
+CODEC = MitCodec.from_config(AK)
+_channels = itertools.count()
+
+
+class Clock:
+    """Virtual clock: time moves only when the test says so."""
+
+    def __init__(self, t: float = 100.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+    def advance(self, dt: float) -> None:
+        self.t += dt
+
+
+def channel() -> str:
+    return f"tailright-test-{os.getpid()}-{next(_channels)}"
+
+
+async def until(pred, timeout: float = 2.0) -> None:
+    """Wait (real time, sleeping) for frames to cross the virtual bus's threads."""
+    end = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > end:
+            raise AssertionError("condition not reached in time")
+        await asyncio.sleep(0.001)
+
+
+def run(coro):
+    return asyncio.run(asyncio.wait_for(coro, 20))
+
+
+# ---- minimal AK60-6 responder (MIT semantics: one reply per frame, wrap at 65536 codes) ----
+class AkSim:
+    def __init__(self, ch: str, motor_id: int, temp_byte: int = 65, dlc: int = 8) -> None:
+        self.bus = can.Bus(interface="virtual", channel=ch)
+        self.id = motor_id
+        self.position = 0.0
+        self.velocity = 0.0
+        self.torque = 0.0
+        self.temp_byte = temp_byte
+        self.error = 0
+        self.dlc = dlc
+        self.answering = True
+        self.mode = False
+        self.silent = False
+        self.received: list[bytes] = []
+        self.notifier = can.Notifier(self.bus, [self.on_msg], timeout=0.05)
+
+    def on_msg(self, msg: can.Message) -> None:
+        if msg.is_extended_id or msg.arbitration_id != self.id or msg.is_error_frame:
+            return
+        data = bytes(msg.data)
+        self.received.append(data)
+        if data == SET_ZERO:
+            self.position = 0.0
+            return          # silent while zeroing
+        if data == ENTER_MOTOR_MODE:
+            self.mode = True
+        elif data == EXIT_MOTOR_MODE:
+            self.mode = False
+        if self.answering and not self.silent:
+            self.reply()
+
+    def reply(self) -> None:
+        pu = math.floor((self.position + 12.5) * 65535 / 25) & 0xFFFF  # firmware: no clamp
+        vu = float_to_uint(self.velocity, -45, 45, 12)
+        tu = float_to_uint(self.torque, -15, 15, 12)
+        raw = (pu << 24) | (vu << 12) | tu
+        data = bytes([self.id]) + raw.to_bytes(5, "big") + bytes([self.temp_byte, self.error])
+        self.bus.send(can.Message(arbitration_id=0, data=data[:self.dlc], is_extended_id=False))
+
+    def close(self) -> None:
+        self.notifier.stop()
+        self.bus.shutdown()
+
+
+async def ak_setup(ch: str, clock, motor_index: int = 0):
+    transport = CanTransport(can.Bus(interface="virtual", channel=ch), clock=clock)
+    await transport.start()
+    dev = Ak60Device(transport, AK.motors[motor_index], AK, clock=clock)
+    return transport, dev
+
+
+# ---- transport ----------------------------------------------------------------------------
+def test_transport_dispatch_errors_and_send_failures():
+    async def main():
+        ch = channel()
+        events: list[str] = []
+        t = CanTransport.from_config(CanConfig(interface="virtual", channel=ch, bitrate=1000000),
+                                     clock=time.monotonic, on_event=lambda s, e: events.append(s))
+        std, ext = [], []
+        t.add_handler(std.append, extended=False)
+        t.add_handler(ext.append, extended=True)
+        await t.start()
+        peer = can.Bus(interface="virtual", channel=ch)
+        peer.send(can.Message(arbitration_id=0x001, data=b"\x01", is_extended_id=False))
+        peer.send(can.Message(arbitration_id=0x090A, data=bytes(8), is_extended_id=True))
+        peer.send(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))
+        peer.send(can.Message(arbitration_id=0x004, is_error_frame=True,
+                              data=b"\x00\x01" + bytes(6)))
+        await until(lambda: t.counters.rx_frames == 4)
+        assert [m.arbitration_id for m in std] == [1] and [m.arbitration_id for m in ext] == [0x90A]
+        c = t.counters
+        assert c.error_frames == 2 and c.bus_off_events == 1 and c.rx_overflows == 1
+        assert c.error_classes == {"bus-off": 1, "controller": 1}
+        assert t.bus_off and any("bus-off" in e for e in events)
+        peer.send(can.Message(arbitration_id=0x002, data=b"", is_extended_id=False))
+        await until(lambda: not t.bus_off)
+        # a receiver whose queue is full makes the virtual bus's send fail: counted, no raise
+        stuck = can.Bus(interface="virtual", channel=ch, rx_queue_size=1)
+        assert t.send(0x10, b"\x00", extended=False)
+        assert not t.send(0x10, b"\x00", extended=False)
+        assert not t.send(0x10, b"\x00", extended=False)
+        assert c.tx_failures == 2
+        assert sum("send failed" in e for e in events) == 1   # once per run of failures
+        stuck.recv(0)
+        assert t.send(0x10, b"\x00", extended=False)
+        assert events[-1] == "CAN send works again"
+        stuck.shutdown()
+        peer.shutdown()
+        t.close()
+    run(main())
+
+
+def test_transport_handler_exception_is_counted_not_fatal():
+    async def main():
+        ch = channel()
+        t = CanTransport(can.Bus(interface="virtual", channel=ch), clock=time.monotonic)
+        got = []
+
+        def broken(msg):
+            raise RuntimeError("bug")
+        t.add_handler(broken, extended=False)
+        t.add_handler(got.append, extended=False)
+        await t.start()
+        peer = can.Bus(interface="virtual", channel=ch)
+        peer.send(can.Message(arbitration_id=5, data=b"", is_extended_id=False))
+        peer.send(can.Message(arbitration_id=6, data=b"", is_extended_id=True))
+        await until(lambda: t.counters.rx_frames == 2)
+        assert t.counters.handler_errors == 1 and len(got) == 1 and t.counters.unhandled == 1
+        peer.shutdown()
+        t.close()
+    run(main())
+
+
+def test_transport_open_error_names_config():
+    with pytest.raises(CanTransportError, match="can.channel='nonexistent9'"):
+        CanTransport.from_config(CanConfig(interface="socketcan", channel="nonexistent9",
+                                           bitrate=1000000), clock=time.monotonic)
+
+
+# ---- AK60-6 -------------------------------------------------------------------------------
+def test_ak_enable_command_reply_disable():
+    async def main():
+        ch = channel()
+        sim = AkSim(ch, 1)
+        sim2 = AkSim(ch, 2)
+        clock = time.monotonic
+        transport, dev = await ak_setup(ch, clock)
+        assert await dev.enable(timeout=1.0)
+        # kick avoidance: a zero-gain command replaces the stale setpoint before enabling
+        await until(lambda: len(sim.received) >= 2)
+        assert sim.received[0] == CODEC.encode_command(0, 0, 0, 0, 0)
+        assert sim.received[1] == ENTER_MOTOR_MODE and sim.mode
+        sim.position, sim.velocity, sim.torque = 1.0, -2.0, 0.5
+        assert dev.command(1.0, 0.0, 20.0, 0.5, 0.3)
+        assert await dev.wait_reply(1.0)
+        assert sim.received[-1] == CODEC.encode_command(1.0, 0.0, 20.0, 0.5, 0.3)
+        s = dev.state
+        assert s.position == pytest.approx(1.0, abs=4e-4)
+        assert s.velocity == pytest.approx(-2.0, abs=0.03)
+        assert s.torque == pytest.approx(0.5, abs=0.01)
+        assert s.temperature_c == 65 - 40 and not dev.fault and not dev.over_temperature
+        assert 0 <= dev.age() < 1.0 and dev.answering
+        # the other motor's replies are ignored by this device, counted
+        dev2 = Ak60Device(transport, AK.motors[1], AK, clock=clock)
+        assert await dev2.enable(timeout=1.0)
+        await until(lambda: dev.counters.ignored >= 2)
+        assert dev.counters.replies == 3 and dev2.counters.replies == 2
+        assert await dev.disable(timeout=1.0)
+        await until(lambda: sim.received[-1] == EXIT_MOTOR_MODE)
+        await until(lambda: dev2.counters.ignored == 2)
+        assert sim.received[-2] == CODEC.encode_command(0, 0, 0, 0, 0) and not sim.mode
+        for s_ in (sim, sim2):
+            s_.close()
+        transport.close()
+    run(main())
+
+
+def test_ak_limits_feed_forward_to_peak_torque():
+    async def main():
+        ch = channel()
+        sim = AkSim(ch, 1)
+        transport, dev = await ak_setup(ch, time.monotonic)
+        dev.command(0, 100.0, 0, 0, 14.0)
+        await until(lambda: sim.received)
+        assert sim.received[-1] == CODEC.encode_command(0, AK.velocity_limit, 0, 0, AK.torque_limit)
+        assert dev.counters.saturated == 1
+        with pytest.raises(ValueError, match="NaN"):
+            dev.command(math.nan, 0, 0, 0, 0)
+        sim.close()
+        transport.close()
+    run(main())
+
+
+def test_ak_reply_timeout_and_stops_answering():
+    async def main():
+        ch = channel()
+        sim = AkSim(ch, 1)
+        clock = Clock()
+        transport, dev = await ak_setup(ch, clock)
+        assert await dev.enable(timeout=1.0)
+        await until(lambda: dev.counters.replies == 2)
+        sim.answering = False
+        for k in range(3):
+            dev.command(0, 0, 0, 0, 0)
+            assert dev.answering or k == 2
+            clock.advance(AK.reply_timeout_s * 1.5)
+        assert not dev.answering              # evaluates the expiry of the third command
+        assert dev.counters.misses == 3 and dev.counters.consecutive_misses == 3
+        assert not await dev.wait_reply(0.05)
+        sim.answering = True
+        dev.command(0, 0, 0, 0, 0)
+        assert await dev.wait_reply(1.0)
+        assert dev.answering and dev.counters.consecutive_misses == 0
+        sim.close()
+        transport.close()
+    run(main())
+
+
+def test_ak_unwraps_across_the_position_range():
+    async def main():
+        ch = channel()
+        sim = AkSim(ch, 1, dlc=6)
+        transport, dev = await ak_setup(ch, time.monotonic)
+        assert await dev.enable(timeout=1.0)
+        path = [x * 0.7 for x in range(0, 60)] + [41.3 - x * 0.9 for x in range(0, 93)]
+        for x in path:                 # 0 -> +41.3 rad -> -42.4 rad: six wraps of 25 rad
+            sim.position = x
+            dev.command(x, 0, 0, 0, 0)
+            assert await dev.wait_reply(1.0)
+            assert dev.state.position == pytest.approx(x, abs=25 / 65535 * 1.01), x
+            assert dev.state.temperature_c is None
+        assert dev.counters.unwrap_turns == 6
+        sim.close()
+        transport.close()
+    run(main())
+
+
+def test_ak_set_zero_waits_silently_then_restarts_unwrapping():
+    async def main():
+        ch = channel()
+        sim = AkSim(ch, 1)
+        transport, dev = await ak_setup(ch, time.monotonic)
+        sim.position = 20.0
+        assert await dev.enable(timeout=1.0)
+        await dev.set_zero()
+        assert SET_ZERO in sim.received and dev.state is None
+        dev.command(0, 0, 0, 0, 0)
+        assert await dev.wait_reply(1.0)
+        assert dev.state.position == pytest.approx(0.0, abs=1e-3)
+        sim.close()
+        transport.close()
+    run(main())
+
+
+def test_ak_fault_and_over_temperature_flags():
+    async def main():
+        ch = channel()
+        sim = AkSim(ch, 1, temp_byte=125)          # 85 deg C with the -40 offset
+        transport, dev = await ak_setup(ch, time.monotonic)
+        assert await dev.enable(timeout=1.0)
+        assert dev.over_temperature and not dev.fault
+        sim.temp_byte, sim.error = 60, 1
+        dev.poll()
+        assert await dev.wait_reply(1.0)
+        assert dev.fault and dev.over_temperature and dev.fault_name == "over-temperature"
+        sim.error = 5
+        dev.poll()
+        assert await dev.wait_reply(1.0)
+        assert dev.fault_name == "encoder fault" and not dev.over_temperature
+        sim.close()
+        transport.close()
+    run(main())
+
+
+def _bare_transport() -> CanTransport:
+    """A transport on a real virtual bus, not started: frames are injected with dispatch()."""
+    return CanTransport(can.Bus(interface="virtual", channel=channel()), clock=time.monotonic)
+
+
+frames_st = st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(max_size=8)), max_size=60)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(frames_st)
+def test_ak_any_frames_never_raise_and_are_all_accounted(frames):
+    transport = _bare_transport()
+    dev = Ak60Device(transport, AK.motors[0], AK, clock=time.monotonic)
+    for arb, data in frames:
+        transport.dispatch(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+        if dev.state is not None:
+            assert -45 <= dev.state.velocity <= 45 and -15 <= dev.state.torque <= 15
+    c = dev.counters
+    assert c.replies + c.ignored + c.malformed == len(frames)
+    assert c.ignored == sum(1 for _, d in frames if len(d) in (6, 8) and d[0] != 1)
+    transport.close()
+
+
+# ---- VESC over CAN ------------------------------------------------------------------------
+class VescSim:
+    """Minimal VESC on the virtual bus: records setpoints, integrates the tachometer from the
+    commanded ERPM (an ideal speed loop), sends STATUS 1/4/5 on step(), and answers
+    COMM_GET_VALUES / COMM_FW_VERSION through the multi-frame buffer."""
+
+    def __init__(self, ch: str, vesc_id: int = 10) -> None:
+        self.bus = can.Bus(interface="virtual", channel=ch)
+        self.id = vesc_id
+        self.setpoints: list[tuple[int, int]] = []
+        self.erpm = 0.0
+        self.current = 0.0
+        self.tacho = 0
+        self.stuck = False
+        self.asm = vc.CanBufferAssembler()
+        self.notifier = can.Notifier(self.bus, [self.on_msg], timeout=0.05)
+
+    def on_msg(self, msg: can.Message) -> None:
+        cmd, node = vc.split_can_id(msg.arbitration_id)
+        if not msg.is_extended_id or node != self.id:
+            return
+        if cmd in (vc.CanPacket.SET_CURRENT, vc.CanPacket.SET_CURRENT_BRAKE, vc.CanPacket.SET_RPM):
+            value = int.from_bytes(msg.data[:4], "big", signed=True)
+            self.setpoints.append((cmd, value))
+            if cmd == vc.CanPacket.SET_RPM:
+                self.erpm = 0.0 if self.stuck else float(value)
+            return
+        packet = self.asm.feed(cmd, msg.data)
+        if packet is None:
+            return
+        if packet.payload[0] == vc.Comm.GET_VALUES:
+            reply = vc.encode_get_values_reply(vc.VescValues(
+                temp_fet=30.0, temp_motor=31.0, avg_motor_current=self.current,
+                avg_input_current=1.0, avg_id=0.0, avg_iq=0.0, duty_now=0.1, rpm=self.erpm,
+                v_in=24.0, amp_hours=0.0, amp_hours_charged=0.0, watt_hours=0.0,
+                watt_hours_charged=0.0, tachometer=self.tacho, tachometer_abs=abs(self.tacho),
+                fault_code=0, pid_pos_now=0.0, controller_id=self.id, temp_mos=(30.0,) * 3,
+                avg_vd=0.0, avg_vq=0.0, status=0))
+        elif packet.payload[0] == vc.Comm.FW_VERSION:
+            reply = bytes([0, 6, 5]) + b"60_MK6\x00" + bytes(12) + bytes(8) + b"tail\x00"
+        else:
+            return
+        for arb, data in vc.encode_can_buffer(reply, packet.sender_id, self.id,
+                                              vc.SendMode.IS_REPLY):
+            self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=True))
+
+    def step(self, dt: float) -> None:
+        self.tacho += round(self.erpm * 6 / 60 * dt)
+        self.send(vc.CanPacket.STATUS, vc.struct.pack(">ihh", round(self.erpm),
+                                                      round(self.current * 10), 100))
+        self.send(vc.CanPacket.STATUS_5, vc.struct.pack(">ihh", self.tacho, 240, 0))
+
+    def send(self, cmd: int, data: bytes) -> None:
+        self.bus.send(can.Message(arbitration_id=vc.can_id(cmd, self.id), data=data,
+                                  is_extended_id=True))
+
+    def close(self) -> None:
+        self.notifier.stop()
+        self.bus.shutdown()
+
+
+async def vesc_setup(ch: str, clock):
+    transport = CanTransport(can.Bus(interface="virtual", channel=ch), clock=clock)
+    await transport.start()
+    return transport, VescDevice(VESC, clock=clock, can_transport=transport)
+
+
+def test_vesc_can_setpoints_status_and_get_values():
+    async def main():
+        ch = channel()
+        sim = VescSim(ch)
+        transport, dev = await vesc_setup(ch, time.monotonic)
+        dev.set_current(5.0)
+        dev.set_rpm(1e6)                          # limited to erpm_limit
+        dev.brake(3.0)
+        await until(lambda: len(sim.setpoints) == 3)
+        assert sim.setpoints == [(1, 5000), (3, 40000), (2, 3000)]
+        sim.erpm, sim.current, sim.tacho = 3000.0, 5.0, -840
+        sim.step(0.0)
+        sim.send(vc.CanPacket.STATUS_4, vc.struct.pack(">hhhh", 355, 401, 25, 0))
+        other = vc.can_id(vc.CanPacket.STATUS, 11)                # another VESC
+        sim.bus.send(can.Message(arbitration_id=other, data=bytes(8), is_extended_id=True))
+        await until(lambda: dev.counters.status_frames == 3 and dev.counters.ignored == 1)
+        t = dev.telemetry
+        assert (t.erpm, t.current, t.tachometer, t.temp_fet, t.temp_motor) == (
+            3000.0, 5.0, -840, 35.5, 40.1)
+        assert dev.answering
+        dev.set_length_reference(0.12)
+        assert dev.length == pytest.approx(0.12)
+        values = await dev.request_values(timeout=1.0)
+        assert values is not None and values.tachometer == -840 and values.controller_id == 10
+        fw = await dev.fw_version(timeout=1.0)
+        assert (fw.major, fw.minor, fw.hw_name, fw.fw_name) == (6, 5, "60_MK6", "tail")
+        sim.close()
+        transport.close()
+    run(main())
+
+
+def test_vesc_keepalive_cadence_on_virtual_clock():
+    async def main():
+        ch = channel()
+        sim = VescSim(ch)
+        clock = Clock()
+        transport, dev = await vesc_setup(ch, clock)
+        start = clock.t
+        dev.set_rpm(3000)
+        times: list[float] = []
+        for _ in range(50):                       # 0.5 s of 10 ms ticks
+            dev.tick()
+            await until(lambda: len(sim.setpoints) == transport.counters.tx_frames)
+            times += [clock.t - start] * (len(sim.setpoints) - len(times))
+            clock.advance(0.01)
+        assert all(sp == (vc.CanPacket.SET_RPM, 3000) for sp in sim.setpoints)
+        gaps = [b - a for a, b in zip(times, times[1:])]
+        assert dev.counters.keepalives == 9
+        assert max(gaps) <= VESC.keepalive_period_s + 1e-9 < VESC.command_timeout_s
+        assert min(gaps) >= VESC.keepalive_period_s - 0.01 - 1e-9
+        sim.close()
+        transport.close()
+    run(main())
+
+
+async def _wait_step(sim: VescSim, dev: VescDevice, clock: Clock, dt: float) -> None:
+    n_sp = len(sim.setpoints)
+    clock.advance(dt)
+    sim.step(dt)
+    await until(lambda: dev.telemetry.t_tacho == clock.t)
+    if dev._mode != "direct":
+        await until(lambda: len(sim.setpoints) > n_sp)
+    dev.tick()
+
+
+def test_vesc_length_loop_converges_and_retracts():
+    async def main():
+        ch = channel()
+        sim = VescSim(ch)
+        clock = Clock()
+        transport, dev = await vesc_setup(ch, clock)
+        await _wait_step(sim, dev, clock, 0.02)
+        dev.set_length_reference(0.12)
+        dev.set_length_target(0.40)
+        await until(lambda: sim.setpoints)
+        assert sim.setpoints[-1][1] == -VESC.erpm_limit   # extending = negative counts here
+        for _ in range(60):
+            await _wait_step(sim, dev, clock, 0.02)
+            if dev.at_target:
+                break
+        assert dev.length == pytest.approx(0.40, abs=VESC.length_tolerance)
+        assert sim.setpoints[-1] == (vc.CanPacket.SET_RPM, 0)
+        dev.retract(1.0)
+        speeds = []
+        for _ in range(60):
+            await _wait_step(sim, dev, clock, 0.02)
+            speeds.append(dev.length_speed)
+            if dev.at_target:
+                break
+        assert dev.length == pytest.approx(0.12, abs=VESC.length_tolerance)
+        assert min(speeds) == pytest.approx(-1.0, rel=0.02)    # retracting at the asked speed
+        assert not dev.stalled
+        sim.close()
+        transport.close()
+    run(main())
+
+
+def test_vesc_retraction_stall_detected():
+    async def main():
+        ch = channel()
+        sim = VescSim(ch)
+        clock = Clock()
+        transport, dev = await vesc_setup(ch, clock)
+        await _wait_step(sim, dev, clock, 0.01)
+        dev.set_length_reference(0.45)
+        sim.stuck, sim.current = True, 0.97 * VESC.current_limit   # centrifugal load wins
+        dev.retract(2.0)
+        for k in range(6):
+            await _wait_step(sim, dev, clock, 0.01)
+            assert dev.stalled == (k >= 3), k        # 30 ms of high current, no motion
+        assert dev.stall.events == 1
+        sim.close()
+        transport.close()
+    run(main())
+
+
+def test_vesc_length_mode_releases_when_tachometer_goes_stale():
+    async def main():
+        ch = channel()
+        sim = VescSim(ch)
+        clock = Clock()
+        transport, dev = await vesc_setup(ch, clock)
+        await _wait_step(sim, dev, clock, 0.01)
+        dev.set_length_reference(0.12)
+        dev.set_length_target(0.3)
+        clock.advance(0.5)
+        dev.tick()
+        await until(lambda: sim.setpoints[-1:] == [(vc.CanPacket.SET_CURRENT, 0)])
+        assert dev.counters.feedback_lost == 1
+        sim.close()
+        transport.close()
+    run(main())
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.integers(0, 0xFFFF).filter(lambda i: i & 0xFF != 254),
+                          st.binary(max_size=8)), max_size=60),
+       st.lists(st.tuples(st.integers(5, 8), st.binary(max_size=8)), max_size=30))
+def test_vesc_any_frames_never_raise_and_are_accounted(frames, host_frames):
+    transport = _bare_transport()
+    dev = VescDevice(VESC, clock=time.monotonic, can_transport=transport)
+    for arb, data in frames:
+        transport.dispatch(can.Message(arbitration_id=arb, data=data, is_extended_id=True))
+    c = dev.counters
+    assert c.status_frames + c.ignored + c.malformed == len(frames)
+    t = dev.telemetry
+    assert abs(t.current) <= 3276.8 and abs(t.temp_fet) <= 3276.8
+    for cmd, data in host_frames:          # buffer frames to our host id: no crash
+        transport.dispatch(can.Message(arbitration_id=vc.can_id(cmd, 254), data=data,
+                                       is_extended_id=True))
+    transport.close()
+
+
+# ---- pure length / stall pieces ------------------------------------------------------------
+def test_length_drive_p_loop_limits():
+    drive = LengthDrive.from_config(VESC, (0.12, 0.49))
+    drive.reference(0.12, 0)
+    assert drive.length(0) == 0.12
+    assert drive.erpm_for(0.30, 0.30) == 0.0                        # inside tolerance
+    assert drive.erpm_for(0.49, 0.12) == -VESC.erpm_limit           # saturated
+    assert drive.erpm_for(5.0, 0.48) == drive.erpm_for(0.49, 0.48)  # target clamped to stroke
+    small = drive.erpm_for(0.13, 0.12)
+    assert drive.speed(small) == pytest.approx(VESC.length_kp * 0.01)
+    assert drive.speed(drive.erpm_for(0.12, 0.4, max_speed=2.0)) == pytest.approx(-2.0)
+    with pytest.raises(RuntimeError, match="reference"):
+        LengthDrive.from_config(VESC, (0.12, 0.49)).length(0)
+
+
+def test_stall_detector_needs_sustained_condition():
+    s = StallDetector(30.0, 0.95, 0.05, 0.03)
+    assert not s.update(0.00, 29.0, 0.0)
+    assert not s.update(0.02, -29.0, 0.01)
+    assert s.update(0.03, 29.0, 0.0)
+    assert not s.update(0.04, 29.0, 0.2)                           # moving again
+    assert not s.update(0.05, 10.0, 0.0) and s.events == 1
+
+
+# ---- VESC over UART (real pty) --------------------------------------------------------------
+class UartVescSim:
+    """The VESC end of a pty: answers GET_VALUES and records setpoints."""
+
+    def __init__(self, master_fd: int) -> None:
+        self.fd = master_fd
+        self.parser = vc.UartPacketParser()
+        self.setpoints: list[bytes] = []
+        self.tacho = 1234
+        os.set_blocking(master_fd, False)
+        asyncio.get_running_loop().add_reader(master_fd, self.on_readable)
+
+    def on_readable(self) -> None:
+        try:
+            chunk = os.read(self.fd, 4096)
+        except BlockingIOError:
+            return
+        for payload in self.parser.feed(chunk):
+            if payload[0] == vc.Comm.GET_VALUES:
+                reply = bytearray(74)
+                reply[0] = 4
+                vc.struct.pack_into(">i", reply, 23, -2000)
+                vc.struct.pack_into(">i", reply, 45, self.tacho)
+                os.write(self.fd, b"\x02\x55junk" + vc.encode_packet(bytes(reply)))
+            else:
+                self.setpoints.append(payload)
+
+    def close(self) -> None:
+        asyncio.get_running_loop().remove_reader(self.fd)
+
+
+def test_vesc_uart_over_pty():
+    async def main():
+        from onboard.serial_transport import SerialTransport
+        master, slave = os.openpty()
+        sim = UartVescSim(master)
+        clock = Clock()
+        cfg = dataclasses.replace(VESC, transport="uart", uart_port=os.ttyname(slave))
+        serial = SerialTransport(cfg.uart_port, cfg.uart_baud)
+        await serial.open()
+        dev = VescDevice(cfg, clock=clock, serial=serial, poll_period_s=0.02)
+        dev.set_current(2.0)
+        dev.set_rpm(3000)
+        await until(lambda: len(sim.setpoints) == 2)
+        assert sim.setpoints == [vc.comm_set_current(2.0), vc.comm_set_rpm(3000)]
+        dev.tick()                                   # first poll
+        await until(lambda: dev.telemetry.t_tacho is not None)
+        assert dev.telemetry.tachometer == 1234 and dev.telemetry.erpm == -2000
+        assert dev.parser.counters.bytes_discarded == 6      # the junk before the reply
+        values = await dev.request_values(timeout=1.0)
+        assert values.rpm == -2000
+        clock.advance(VESC.keepalive_period_s)
+        dev.tick()
+        await until(lambda: len(sim.setpoints) == 3)
+        assert sim.setpoints[-1] == vc.comm_set_rpm(3000) and dev.counters.keepalives == 1
+        sim.close()
+        serial.close()
+        os.close(master)
+        os.close(slave)
+    run(main())
