@@ -132,7 +132,8 @@ class Momentum:
     com: np.ndarray
     com_vel: np.ndarray
     angmom: np.ndarray
-    tail_angmom: np.ndarray  # the tail body's share, about the same CoM: the momentum scale
+    tail_angmom: np.ndarray  # the tail body's share, about the same CoM
+    tail_scale: float  # m_t |rho| |rho'| + |own spin|: host_tools.model's tail_momentum_scale
 
 
 def momentum(model: mujoco.MjModel, data: mujoco.MjData) -> Momentum:
@@ -145,8 +146,10 @@ def momentum(model: mujoco.MjModel, data: mujoco.MjData) -> Momentum:
     vcom = data.subtree_linvel[root].copy()
     r = data.subtree_com[tail] - com
     v = data.subtree_linvel[tail] - vcom
-    tail_h = model.body_mass[tail] * np.cross(r, v) + data.subtree_angmom[tail]
-    return Momentum(com, vcom, data.subtree_angmom[root].copy(), tail_h)
+    spin = data.subtree_angmom[tail]
+    tail_h = model.body_mass[tail] * np.cross(r, v) + spin
+    scale = float(model.body_mass[tail] * np.linalg.norm(r) * np.linalg.norm(v) + np.linalg.norm(spin))
+    return Momentum(com, vcom, data.subtree_angmom[root].copy(), tail_h, scale)
 
 
 # --------------------------------------------------------------------------- legs and contacts
