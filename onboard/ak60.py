@@ -82,7 +82,7 @@ class MitCodec:
 
     __slots__ = (
         "p_max", "v_max", "t_max", "kp_max", "kd_max", "temperature_offset_c",
-        "_p_span", "_v_span", "_t_span", "_p_dec", "_v_dec", "_t_dec",
+        "_p_span", "_v_span", "_t_span", "_enc", "_dec",
     )
 
     def __init__(self, p_max: float, v_max: float, t_max: float, kp_max: float,
@@ -100,9 +100,10 @@ class MitCodec:
         self._p_span = 2.0 * self.p_max
         self._v_span = 2.0 * self.v_max
         self._t_span = 2.0 * self.t_max
-        self._p_dec = self._p_span / 65535.0
-        self._v_dec = self._v_span / 4095.0
-        self._t_dec = self._t_span / 4095.0
+        self._enc = (self.p_max, self.v_max, self.t_max, self.kp_max, self.kd_max,
+                     self._p_span, self._v_span, self._t_span)
+        self._dec = (self.p_max, self.v_max, self.t_max, self._p_span, self._v_span,
+                     self._t_span, self.temperature_offset_c)
 
     @classmethod
     def from_config(cls, ak: Any) -> "MitCodec":
@@ -126,17 +127,18 @@ class MitCodec:
             raise ValueError(
                 f"NaN in MIT command (p={p}, v={v}, kp={kp}, kd={kd}, t_ff={t_ff}); "
                 "every field must be a number")
-        pm, vm, tm = self.p_max, self.v_max, self.t_max
+        pm, vm, tm, kpm, kdm, ps, vs, ts = self._enc
         p = -pm if p < -pm else pm if p > pm else p
         v = -vm if v < -vm else vm if v > vm else v
         t_ff = -tm if t_ff < -tm else tm if t_ff > tm else t_ff
-        kp = 0.0 if kp < 0.0 else self.kp_max if kp > self.kp_max else kp
-        kd = 0.0 if kd < 0.0 else self.kd_max if kd > self.kd_max else kd
-        pu = min(int((p + pm) * 65535 / self._p_span), 65535)
-        vu = min(int((v + vm) * 4095 / self._v_span), 4095)
-        kpu = min(int(kp * 4095 / self.kp_max), 4095)
-        kdu = min(int(kd * 4095 / self.kd_max), 4095)
-        tu = min(int((t_ff + tm) * 4095 / self._t_span), 4095)
+        kp = 0.0 if kp < 0.0 else kpm if kp > kpm else kp
+        kd = 0.0 if kd < 0.0 else kdm if kd > kdm else kd
+        # Clamped first, so each code is <= its maximum: span * N / span rounds to N at most.
+        pu = int((p + pm) * 65535 / ps)
+        vu = int((v + vm) * 4095 / vs)
+        kpu = int(kp * 4095 / kpm)
+        kdu = int(kd * 4095 / kdm)
+        tu = int((t_ff + tm) * 4095 / ts)
         word = (pu << 48) | (vu << 36) | (kpu << 24) | (kdu << 12) | tu
         if word >= _SPECIAL_LOW:
             word = _demote_special(word)
@@ -152,19 +154,15 @@ class MitCodec:
         n = len(data)
         if n != 8 and n != 6:
             return None
+        pm, vm, tm, ps, vs, ts, toff = self._dec
         raw = int.from_bytes(data[1:6], "big")
-        pu = raw >> 24
-        vu = (raw >> 12) & 0xFFF
-        tu = raw & 0xFFF
         if n == 8:
-            temperature = data[6] + self.temperature_offset_c
-            error = data[7]
-        else:
-            temperature = None
-            error = 0
-        return MitReply(data[0], pu * self._p_span / 65535 - self.p_max,
-                        vu * self._v_span / 4095 - self.v_max,
-                        tu * self._t_span / 4095 - self.t_max, temperature, error)
+            return MitReply(data[0], (raw >> 24) * ps / 65535 - pm,
+                            ((raw >> 12) & 0xFFF) * vs / 4095 - vm,
+                            (raw & 0xFFF) * ts / 4095 - tm, data[6] + toff, data[7])
+        return MitReply(data[0], (raw >> 24) * ps / 65535 - pm,
+                        ((raw >> 12) & 0xFFF) * vs / 4095 - vm,
+                        (raw & 0xFFF) * ts / 4095 - tm, None, 0)
 
     @staticmethod
     def reply_motor_id(data: bytes | bytearray) -> int | None:

@@ -17,7 +17,7 @@ import asyncio
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import can
 
@@ -28,8 +28,9 @@ from onboard.can_transport import CanTransport
 MAX_OUTSTANDING = 64
 
 
-@dataclass(frozen=True, slots=True)
-class MotorState:
+class MotorState(NamedTuple):
+    """A NamedTuple, not a frozen dataclass: built twice per tick, it costs a third."""
+
     t: float                     # clock time the reply was received
     position: float              # rad, unwrapped raw output-shaft angle
     velocity: float              # rad/s

@@ -1,0 +1,122 @@
+"""Cost of the CAN-side drivers per control tick on this machine.
+
+One tick's codec work: two AK60-6 replies decoded, one VESC status frame decoded and three
+commands encoded (two MIT commands, one VESC SET_RPM). Also the same traffic through the
+device layer (transport dispatch -> device handler -> state record) and one UART
+COMM_GET_VALUES reply parsed. Anchor: the 2 ms control period at 500 Hz.
+Each figure is the median / p99 of individually timed calls (includes ~0.1 us timer overhead).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+
+from host_tools.bench import Figure
+from onboard import vesc
+from onboard.ak60 import MitCodec
+from onboard.ak60_device import Ak60Device
+from onboard.can_transport import CanTransport
+from onboard.config import load_device
+from onboard.vesc_device import VescDevice
+
+PERIOD_US = 2000.0
+CFG = Path(__file__).resolve().parents[2] / "firmware_cfg" / "devices"
+
+
+def _per_call_us(fn, calls: int = 20000) -> tuple[float, float]:
+    clock = time.perf_counter_ns
+    for _ in range(500):
+        fn()
+    times = np.empty(calls)
+    for i in range(calls):
+        t0 = clock()
+        fn()
+        times[i] = clock() - t0
+    times *= 1e-3
+    return float(np.median(times)), float(np.percentile(times, 99))
+
+
+def _codec_tick():
+    ak = load_device("tail_motors", CFG / "ak60_6.yaml")
+    codec = MitCodec.from_config(ak)
+    reply_a = bytes.fromhex("01 80 00 7F F8 01 32 00")
+    reply_b = bytes.fromhex("02 7F 00 80 08 01 33 00")
+    status_id, status = 0x090A, bytes.fromhex("00 00 0B B8 00 32 00 64")
+    decode, encode = codec.decode_reply, codec.encode_command
+    decode_status, set_rpm = vesc.decode_status, vesc.can_set_rpm
+
+    def tick():
+        decode(reply_a)
+        decode(reply_b)
+        decode_status(status_id, status)
+        encode(0.1, 0.0, 0.0, 0.05, 1.2)
+        encode(-0.2, 0.0, 0.0, 0.05, -0.7)
+        set_rpm(10, 12000.0)
+    return tick
+
+
+def _device_tick():
+    ak = load_device("tail_motors", CFG / "ak60_6.yaml")
+    vcfg = load_device("vesc", CFG / "vesc.yaml")
+    transport = CanTransport(can.Bus(interface="virtual", channel="bench-can-codecs"),
+                             clock=time.monotonic)
+    a = Ak60Device(transport, ak.motors[0], ak, clock=time.monotonic)
+    Ak60Device(transport, ak.motors[1], ak, clock=time.monotonic)
+    VescDevice(vcfg, clock=time.monotonic, can_transport=transport)
+    msgs = [can.Message(arbitration_id=0, data=bytes.fromhex("01 80 00 7F F8 01 32 00"),
+                        is_extended_id=False),
+            can.Message(arbitration_id=0, data=bytes.fromhex("02 7F 00 80 08 01 33 00"),
+                        is_extended_id=False),
+            can.Message(arbitration_id=0x090A, data=bytes.fromhex("00 00 0B B8 00 32 00 64"),
+                        is_extended_id=True)]
+    dispatch = transport.dispatch
+
+    def tick():
+        for m in msgs:
+            dispatch(m)
+        a._outstanding.clear()     # no commands are sent in this loop: keep the queue empty
+    return tick, transport
+
+
+def _uart_values():
+    frame = vesc.encode_packet(bytes([4]) + bytes(73))
+    parser = vesc.UartPacketParser()
+
+    def parse():
+        for payload in parser.feed(frame):
+            vesc.parse_get_values(payload)
+    return parse
+
+
+def run() -> list[Figure]:
+    figures = []
+    med, p99 = _per_call_us(_codec_tick())
+    figures += [
+        Figure("can codecs: 2 AK decode+1 VESC decode+3 encode", med, "us", "2 ms tick",
+               PERIOD_US, "median"),
+        Figure("can codecs: same, p99", p99, "us", "2 ms tick", PERIOD_US, "p99"),
+    ]
+    tick, transport = _device_tick()
+    med, p99 = _per_call_us(tick)
+    transport.close()
+    figures += [
+        Figure("can devices: dispatch 2 AK replies + 1 status", med, "us", "2 ms tick",
+               PERIOD_US, "median"),
+        Figure("can devices: same, p99", p99, "us", "2 ms tick", PERIOD_US, "p99"),
+    ]
+    med, p99 = _per_call_us(_uart_values(), calls=5000)
+    figures += [
+        Figure("vesc uart: frame+parse GET_VALUES reply", med, "us", "2 ms tick", PERIOD_US,
+               "median"),
+        Figure("vesc uart: same, p99", p99, "us", "2 ms tick", PERIOD_US, "p99"),
+    ]
+    return figures
+
+
+if __name__ == "__main__":
+    from host_tools.bench import format_row
+    for f in run():
+        print(format_row(f))
