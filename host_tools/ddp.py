@@ -415,11 +415,13 @@ class _Solver:
         xnext = np.empty((p.N, p.nx))
         xs_new[0] = xs[0]
         kff, K = alpha * bw.kff, bw.K
+        has_feedback = np.any(K != 0.0, axis=(1, 2)).tolist()  # saturated nodes have none
         boxed = p.u_lower is not None
         with np.errstate(all="ignore"):
             for k in range(p.N):
-                dx = p.diff(xs[k : k + 1], xs_new[k : k + 1])[0]
-                u = us[k] + kff[k] + K[k] @ dx
+                u = us[k] + kff[k]
+                if has_feedback[k]:
+                    u = u + K[k] @ p.diff(xs[k : k + 1], xs_new[k : k + 1])[0]
                 if boxed:
                     u = np.minimum(np.maximum(u, p.u_lower), p.u_upper)
                 us_new[k] = u

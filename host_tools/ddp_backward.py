@@ -55,7 +55,7 @@ def box_qp(
     if len(g) in _FACES:
         found = _box_qp_faces(H, g, lo, hi)
         if found is not None:
-            return found
+            return np.array(found[0]), np.array([c == 0 for c in found[1]])
     x = _box_qp_newton(H, g, lo, hi, x0)
     grad = g + H @ x
     free = ~(((x <= lo) & (grad > 0.0)) | ((x >= hi) & (grad < 0.0)))
@@ -84,7 +84,8 @@ def _solve_small(M: list[list[float]], r: list[float]) -> list[float]:
 
 def _box_qp_faces(
     H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray
-) -> tuple[np.ndarray, np.ndarray] | None:
+) -> tuple[list[float], tuple[int, ...]] | None:
+    """The face (codes) whose minimiser meets the KKT conditions, and that minimiser."""
     Hl, gl, lol, hil = H.tolist(), g.tolist(), lo.tolist(), hi.tolist()
     n = len(gl)
     tol = 1e-10 * (1.0 + max(map(abs, gl)))
@@ -109,7 +110,7 @@ def _box_qp_faces(
                 ok = False
                 break
         if ok:
-            return np.array(x), np.array([c == 0 for c in face])
+            return x, face
     return None
 
 
@@ -229,13 +230,22 @@ def _clamped_gains(
     warm: np.ndarray,
 ) -> np.ndarray:
     """Gains [K k] under the box: box-QP for k, zero feedback rows for the clamped inputs."""
-    k, free = box_qp(H, Quz[:, -1], lo, hi, warm)
+    nu = len(lo)
+    found = _box_qp_faces(H, Quz[:, -1], lo, hi) if nu in _FACES else None
+    if found is None:
+        k, free = box_qp(H, Quz[:, -1], lo, hi, warm)
+        free_idx = np.flatnonzero(free).tolist()
+    else:
+        k, face = found
+        free_idx = [i for i in range(nu) if face[i] == 0]
     Kb = np.zeros_like(Quz)
-    if free.all():
+    if len(free_idx) == nu:
         Kb[:, :-1] = -Hinv @ Quz[:, :-1]
-    elif free.any():
-        idx = np.flatnonzero(free)
-        Kb[idx, :-1] = -_inverse_pd(H[idx][:, idx]) @ Quz[idx, :-1]
+    elif len(free_idx) == 1:
+        i = free_idx[0]
+        Kb[i, :-1] = Quz[i, :-1] * (-1.0 / H[i, i])
+    elif free_idx:
+        Kb[free_idx, :-1] = -_inverse_pd(H[np.ix_(free_idx, free_idx)]) @ Quz[free_idx, :-1]
     Kb[:, -1] = k
     return Kb
 
