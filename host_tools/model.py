@@ -5,13 +5,19 @@ State x = (p, quat xyzw body->world, q_t, dp world, omega body, dq_t); 2-DoF q_t
 body-frame right perturbation R <- R exp(dtheta). Input u = (tau_pitch, tau_yaw[, v_l]).
 See ../shared/benchmarks/reorientation_problem.md for the reference problem this reproduces.
 
-Schemes (named, because they differ by ~5e-6 rad over 0.4 s):
-  "rk4"         the reference: classic RK4, the quaternion as four coordinates
-                (dq/dt = 1/2 q (x) (omega, 0); the rotation of a stage uses q/|q|), renormalised
-                after the step.
-  "rk4_mujoco"  MuJoCo's mj_RungeKutta: classic RK weights for the velocities, but every stage
-                position and the final position is q0 integrated with the combined velocity by
-                mj_integratePos (quat <- normalize(quat) (x) exp(omega h), the rest added).
+Schemes (named, because they differ by up to ~5e-6 rad over 0.4 s):
+  "rk4"          the reference: classic RK4, the quaternion as four coordinates
+                 (dq/dt = 1/2 q (x) (omega, 0); a stage's rotation uses q/|q|), renormalised
+                 after the step. Fourth order.
+  "rk4_mujoco"   MuJoCo >= 4.0's mj_RungeKutta (changelog 4.0.0, commit 9a7f240f0): classic RK
+                 for velocities and linear/joint positions, Runge-Kutta-Munthe-Kaas for the free
+                 joint's orientation (q_i = q0 (x) exp(h a_i k_{i-1}), k_i = dexp^-1(omega_i),
+                 final q0 (x) exp(h sum b_i k_i), exact dexp^-1). Fourth order. Matches mj_step
+                 of the installed MuJoCo 4.0.1 per step to 5e-15 rad (tests/test_model.py).
+  "rk4_mujoco3"  MuJoCo 3.x's mj_RungeKutta: every stage and the final position is q0
+                 integrated with the combined velocity by mj_integratePos (normalize(q) (x)
+                 exp(omega h)); no Munthe-Kaas correction, so second order in the orientation:
+                 this is the scheme that differs from "rk4" by ~5e-6 rad over the horizon.
 
 3-DoF length drive. The worm gear is not backdrivable, so the length is velocity-controlled:
 at the start of a step dl jumps from the state's value to v_l = u[2]. The jump is an internal

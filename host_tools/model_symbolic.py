@@ -23,7 +23,7 @@ import casadi as ca
 
 from host_tools.model_params import ModelParams
 
-SCHEMES = ("rk4", "rk4_mujoco")
+SCHEMES = ("rk4", "rk4_mujoco", "rk4_mujoco3")
 
 
 @dataclass(frozen=True)
@@ -351,34 +351,69 @@ def step_rk4(cont: Continuous, x: ca.SX, u: ca.SX, h: ca.SX) -> ca.SX:
     return ca.vertcat(xn[0:3], quat, xn[7:])
 
 
-def integrate_pos(lay: Layout, qpos: ca.SX, v: ca.SX, h: ca.SX) -> ca.SX:
-    """MuJoCo's mj_integratePos for a free joint + hinges/slide: q <- normalize(q) (x) exp(omega h)."""
-    quat = qpos[3:7] / ca.norm_2(qpos[3:7])
-    quat = qmul(quat, quat_exp(v[3:6] * h))
+def integrate_pos(lay: Layout, qpos: ca.SX, v: ca.SX, h: ca.SX, rotvec: ca.SX | None = None) -> ca.SX:
+    """MuJoCo's mj_integratePos for a free joint + hinges/slide: q <- normalize(q) (x) exp(phi),
+    phi = omega h unless the rotation vector is given; the rest is added."""
+    phi = v[3:6] * h if rotvec is None else rotvec
+    quat = qmul(qpos[3:7] / ca.norm_2(qpos[3:7]), quat_exp(phi))
     return ca.vertcat(qpos[0:3] + h * v[0:3], quat, qpos[7:] + h * v[6:])
 
 
+def dexp_inv(theta: ca.SX, w: ca.SX) -> ca.SX:
+    """Rate of theta with q = q0 (x) exp(theta) and body rate w (exact, smooth through 0):
+    w + 1/2 theta x w + c(|theta|) theta x (theta x w), c = (1 - (t/2) cot(t/2)) / t^2."""
+    t2 = ca.dot(theta, theta)
+    small = t2 < 1e-4
+    t = ca.sqrt(ca.if_else(small, 1.0, t2))
+    c_big = (1 - (t / 2) * ca.cos(t / 2) / ca.sin(t / 2)) / (t * t)
+    c = ca.if_else(small, 1.0 / 12 + t2 / 720 + t2 * t2 / 30240, c_big)
+    tw = ca.cross(theta, w)
+    return w + 0.5 * tw + c * ca.cross(theta, tw)
+
+
+RK4_A = (0.5, 0.5, 1.0)
+RK4_B = (1.0 / 6, 1.0 / 3, 1.0 / 3, 1.0 / 6)
+
+
 def step_rk4_mujoco(cont: Continuous, x: ca.SX, u: ca.SX, h: ca.SX) -> ca.SX:
-    """mj_RungeKutta(N=4): stage and final positions by integrate_pos of the combined velocity."""
+    """mj_RungeKutta(N=4) of MuJoCo >= 4.0: Runge-Kutta-Munthe-Kaas for the free joint's
+    orientation (stage rotation vectors theta_i = h a_i k_{i-1}, k_i = dexp_inv(theta_i, omega_i),
+    final exp(h sum b_i k_i)), classic RK for every other coordinate. Fourth order."""
     lay = cont.lay
     x0, tau = split_input(lay, x, u, cont)
     q0, v0 = x0[0 : lay.nq], x0[lay.nq :]
-    a1 = cont.accel(q0, v0, tau)
-    v2 = v0 + 0.5 * h * a1
-    q2 = integrate_pos(lay, q0, 0.5 * v0, h)
-    a2 = cont.accel(q2, v2, tau)
-    v3 = v0 + 0.5 * h * a2
-    q3 = integrate_pos(lay, q0, 0.5 * v2, h)
-    a3 = cont.accel(q3, v3, tau)
-    v4 = v0 + h * a3
-    q4 = integrate_pos(lay, q0, v3, h)
-    a4 = cont.accel(q4, v4, tau)
-    v_comb = (v0 + 2 * v2 + 2 * v3 + v4) / 6.0
-    a_comb = (a1 + 2 * a2 + 2 * a3 + a4) / 6.0
+    vs, accs, ks = [v0], [cont.accel(q0, v0, tau)], [v0[3:6]]
+    for a in RK4_A:
+        theta = h * a * ks[-1]
+        q = integrate_pos(lay, q0, a * vs[-1], h, rotvec=theta)
+        v = v0 + a * h * accs[-1]
+        vs.append(v)
+        accs.append(cont.accel(q, v, tau))
+        ks.append(dexp_inv(theta, v[3:6]))
+    v_comb = sum(b * v for b, v in zip(RK4_B, vs))
+    a_comb = sum(b * a for b, a in zip(RK4_B, accs))
+    theta = h * sum(b * k for b, k in zip(RK4_B, ks))
+    return ca.vertcat(integrate_pos(lay, q0, v_comb, h, rotvec=theta), v0 + h * a_comb)
+
+
+def step_rk4_mujoco3(cont: Continuous, x: ca.SX, u: ca.SX, h: ca.SX) -> ca.SX:
+    """mj_RungeKutta(N=4) of MuJoCo 3.x: stage and final positions by integrate_pos of the
+    combined velocity; no Munthe-Kaas correction, so second order in the orientation."""
+    lay = cont.lay
+    x0, tau = split_input(lay, x, u, cont)
+    q0, v0 = x0[0 : lay.nq], x0[lay.nq :]
+    vs, accs = [v0], [cont.accel(q0, v0, tau)]
+    for a in RK4_A:
+        q = integrate_pos(lay, q0, a * vs[-1], h)
+        v = v0 + a * h * accs[-1]
+        vs.append(v)
+        accs.append(cont.accel(q, v, tau))
+    v_comb = sum(b * v for b, v in zip(RK4_B, vs))
+    a_comb = sum(b * a for b, a in zip(RK4_B, accs))
     return ca.vertcat(integrate_pos(lay, q0, v_comb, h), v0 + h * a_comb)
 
 
-STEPS = {"rk4": step_rk4, "rk4_mujoco": step_rk4_mujoco}
+STEPS = {"rk4": step_rk4, "rk4_mujoco": step_rk4_mujoco, "rk4_mujoco3": step_rk4_mujoco3}
 
 
 # ---------------------------------------------------------------- tangent space

@@ -163,9 +163,9 @@ def test_kinetic_energy_is_conserved_without_torque_and_gravity(tail, scheme):
         e = kinetic_energy(m, xs)
         drifts.append(np.abs(e - e[0]).max() / e[0])
     assert drifts[0] < 2e-7, drifts
-    # MuJoCo's RK4 integrates the attitude with the combined body rate, dropping the Magnus
-    # commutator term: second order in the attitude, which the world-frame dp exposes.
-    expected_ratio = {"rk4": 16.0, "rk4_mujoco": 4.0}[scheme]
+    # MuJoCo 3.x's RK4 integrated the attitude with the combined body rate, without the
+    # Munthe-Kaas correction: second order in the attitude, which the world-frame dp exposes.
+    expected_ratio = {"rk4": 16.0, "rk4_mujoco": 16.0, "rk4_mujoco3": 4.0}[scheme]
     assert drifts[0] / drifts[1] > 0.6 * expected_ratio, drifts
 
 
@@ -308,3 +308,46 @@ def test_compiler_falls_back_to_the_vm_without_a_compiler(tmp_path):
     fn = m.casadi_function("accel")
     assert comp.compile(fn) is fn
     assert "no C compiler" in comp.log[0]
+
+
+# ------------------------------------------------------------------ MuJoCo's integrator
+MJCF = """<mujoco><option timestep="0.002" integrator="RK4" gravity="0 0 -{g}"><flag contact="disable"/></option>
+<worldbody><body pos="0 0 1.85"><freejoint/><inertial pos="0 0 0" mass="{mb}" diaginertia="{ib}"/>
+<body pos="{r}"><joint type="hinge" axis="0 1 0"/><inertial pos="0 0 0" mass="1e-9" diaginertia="1e-12 1e-12 1e-12"/>
+<body><joint type="hinge" axis="0 0 1"/><inertial pos="-{ell} 0 0" mass="{mt}" diaginertia="{il}"/>
+</body></body></body></worldbody><actuator><motor joint="pitch"/><motor joint="yaw"/></actuator></mujoco>"""
+
+
+def test_rk4_mujoco_is_mujocos_step():
+    """Per step from the same state, the named scheme reproduces mj_step's orientation to
+    rounding (velocities differ by ~1e-11 only through the 1e-9 kg pitch link of the MJCF)."""
+    mujoco = pytest.importorskip("mujoco")
+    new = int(mujoco.__version__.split(".")[0]) >= 4
+    scheme, other = ("rk4_mujoco", "rk4_mujoco3") if new else ("rk4_mujoco3", "rk4_mujoco")
+    par = PARAMS.with_(link_inertia=(1e-6, 1e-6, 1e-6))  # MuJoCo needs a positive inertia
+    xml = MJCF.format(g=par.gravity, mb=par.body_mass, ib=" ".join(map(str, par.body_inertia)),
+                      r=" ".join(map(str, par.tail_base)), ell=par.max_length, mt=par.tail_mass,
+                      il=" ".join(map(str, par.link_inertia)))
+    xml = xml.replace('type="hinge" axis="0 1 0"', 'name="pitch" type="hinge" axis="0 1 0"')
+    xml = xml.replace('type="hinge" axis="0 0 1"', 'name="yaw" type="hinge" axis="0 0 1"')
+    mm = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(mm)
+    worst = {}
+    for name in (scheme, other):
+        m = TailModel(par, tail="2dof", scheme=name, compiler=VM)
+        x = m.initial_state((15, 25, 35))
+        x[9:] = [0.3, -0.2, 0.5, 3.0, -2.0, 5.0, 4.0, -3.0]  # tumbling: the schemes differ
+        err = 0.0
+        for k in range(100):
+            u = np.array([6 * np.sin(20 * k * 0.002), 4 * np.cos(14 * k * 0.002)])
+            data.qpos[:] = np.r_[x[:3], x[6], x[3:6], x[7:9]]
+            data.qvel[:] = x[9:]
+            data.ctrl[:] = u
+            mujoco.mj_step(mm, data)
+            x = m.step(x, u, 0.002)
+            q_mj = np.r_[data.qpos[4:7], data.qpos[3]]
+            err = max(err, np.linalg.norm(so3.quat_log(so3.quat_mul(so3.quat_conj(x[3:7]), q_mj))))
+            np.testing.assert_allclose(data.qvel, x[9:], atol=1e-9)
+        worst[name] = err
+    assert worst[scheme] < 1e-13, worst
+    assert worst[other] > 1e4 * worst[scheme]  # the check can tell MuJoCo's versions apart
