@@ -1,0 +1,361 @@
+"""The logger process: records from the shared-memory ring to one MCAP file per armed session.
+
+Serialising JSON, compressing chunks and writing to an SD card take unpredictable time, so none
+of it happens in the control process (the same reason Klipper moves its file writing to a
+re-niced child). The control process only `put`s fixed-size records (logrec.LogRing); this
+process drains them, encodes each as JSON on a JSON-schema channel and writes MCAP with:
+  * small chunks: the current chunk is closed at least every `flush_interval_s` (a timer calling
+    the writer's public flush(), which ends the chunk and flushes the stream), so a crash or a
+    power cut loses at most that much; `chunk_size` bounds a chunk's bytes too;
+  * fsync on every phase change (the moments worth keeping: release, touch-down, faults);
+  * configuration and library identity as MCAP metadata records;
+  * a summary written on a clean session end; a cut-off file still reads (see `read_log`).
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import queue
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from onboard.logrec import (
+    CHANNEL_BY_ID,
+    CHANNELS,
+    SESSION,
+    SESSION_END,
+    SESSION_NAME_BYTES,
+    SESSION_START,
+    PHASE,
+    ChannelSpec,
+    LogRing,
+    RingHandle,
+    json_schema,
+    to_message,
+)
+
+_SAFE_NAME = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+@dataclass(frozen=True)
+class LoggerSettings:
+    log_dir: Path
+    flush_interval_s: float = 0.25     # chunk closed at least this often (<= 0.5 s required)
+    chunk_size: int = 256 * 1024       # bytes; a chunk closes earlier if it grows this big
+    compression: str = "zstd"          # zstd | lz4 | none
+    nice: int = 10                     # the logger yields the CPU to the control process
+    idle_sleep_s: float = 0.005
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.flush_interval_s <= 0.5:
+            raise ValueError(f"logger flush_interval_s must be in (0, 0.5] s, got {self.flush_interval_s}")
+        if self.compression not in ("zstd", "lz4", "none"):
+            raise ValueError(f"logger compression {self.compression!r}: allowed zstd, lz4, none")
+
+
+@dataclass
+class LoggerCounters:
+    records: int = 0
+    written: int = 0
+    outside_session: int = 0  # records that arrived while no session was open
+    unknown_channel: int = 0
+    bad_records: int = 0
+    sessions: int = 0
+    fsyncs: int = 0
+    flushes: int = 0
+
+
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+def session_path(log_dir: Path, name: str) -> Path:
+    """A fresh file for a session name (made filesystem-safe; never overwrites a log)."""
+    stem = _SAFE_NAME.sub("_", name).strip("._") or "session"
+    path = log_dir / f"{stem}.mcap"
+    k = 1
+    while path.exists():
+        path = log_dir / f"{stem}-{k}.mcap"
+        k += 1
+    return path
+
+
+class McapSession:
+    """One open MCAP log file."""
+
+    def __init__(self, path: Path, settings: LoggerSettings, metadata: dict[str, dict[str, str]]) -> None:
+        self.path = path
+        self._file: IO[bytes] = open(path, "xb")
+        self._writer = Writer(self._file, chunk_size=settings.chunk_size,
+                              compression=_COMPRESSION[settings.compression])
+        self._writer.start(profile="", library="tailright")
+        self._channel_ids: dict[int, int] = {}
+        for spec in CHANNELS:
+            schema_id = self._writer.register_schema(
+                name=spec.topic.strip("/"), encoding="jsonschema",
+                data=json.dumps(json_schema(spec)).encode())
+            self._channel_ids[spec.id] = self._writer.register_channel(
+                topic=spec.topic, message_encoding="json", schema_id=schema_id)
+        self._seq = 0
+        self.add_metadata(metadata)
+        self.flush(fsync=True)
+
+    def add_metadata(self, metadata: dict[str, dict[str, str]]) -> None:
+        for name, data in metadata.items():
+            self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
+    def write(self, spec: ChannelSpec, payload: bytes) -> None:
+        msg = to_message(spec, payload)
+        t = int(msg["t_ns"])
+        self._seq += 1
+        self._writer.add_message(channel_id=self._channel_ids[spec.id], log_time=max(t, 0),
+                                 publish_time=max(t, 0), sequence=self._seq & 0xFFFFFFFF,
+                                 data=json.dumps(msg, separators=(",", ":"), allow_nan=False).encode())
+
+    def flush(self, fsync: bool) -> None:
+        self._writer.flush()  # ends the current chunk and flushes the stream
+        if fsync:
+            os.fsync(self._file.fileno())
+
+    def finish(self) -> None:
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+
+
+class LoggerCore:
+    """The logger's work, separate from its process so it can be driven step by step."""
+
+    def __init__(self, ring: LogRing, settings: LoggerSettings, metadata_q: Any,
+                 clock: Any = time.monotonic) -> None:
+        self.ring = ring
+        self.settings = settings
+        self.metadata_q = metadata_q
+        self.clock = clock
+        self.session: McapSession | None = None
+        self.session_no = -1
+        self.counters = LoggerCounters()
+        self.paths: list[Path] = []
+        self._pending_meta: dict[int, dict[str, dict[str, str]]] = {}
+        self._last_flush = clock()
+
+    def _take_metadata(self) -> None:
+        while True:
+            try:
+                no, meta = self.metadata_q.get_nowait()
+            except queue.Empty:
+                return
+            self._pending_meta[int(no)] = meta
+
+    def _open(self, no: int, name: str) -> None:
+        self._close()
+        self._take_metadata()
+        self.settings.log_dir.mkdir(parents=True, exist_ok=True)
+        path = session_path(self.settings.log_dir, name)
+        self.session = McapSession(path, self.settings, self._pending_meta.pop(no, {}))
+        self.session_no = no
+        self.paths.append(path)
+        self.counters.sessions += 1
+        self._last_flush = self.clock()
+
+    def _close(self) -> None:
+        if self.session is not None:
+            self.session.finish()
+            self.session = None
+            self.session_no = -1
+
+    def step(self, max_records: int = 4096) -> int:
+        """Drain the ring once, write, flush on the timer / fsync on phase change; records taken."""
+        self.ring.beat(time.monotonic_ns())
+        fsync = False
+        n = 0
+        for ch, payload in self.ring.drain(max_records):
+            n += 1
+            self.counters.records += 1
+            spec = CHANNEL_BY_ID.get(ch)
+            if spec is None or len(payload) != spec.dtype.itemsize:
+                self.counters.unknown_channel += spec is None
+                self.counters.bad_records += spec is not None
+                continue
+            if spec is SESSION:
+                fsync |= self._session_record(payload)
+                continue
+            if self.session is None:
+                self.counters.outside_session += 1
+                continue
+            try:
+                self.session.write(spec, payload)
+            except (ValueError, TypeError, IndexError):
+                self.counters.bad_records += 1  # a malformed record never stops the log
+                continue
+            self.counters.written += 1
+            fsync |= spec is PHASE
+        if self.session is not None:
+            self._take_metadata()
+            meta = self._pending_meta.pop(self.session_no, None)
+            if meta:
+                self.session.add_metadata(meta)
+            now = self.clock()
+            if fsync or now - self._last_flush >= self.settings.flush_interval_s:
+                self.session.flush(fsync=fsync)
+                self.counters.flushes += 1
+                self.counters.fsyncs += fsync
+                self._last_flush = now
+        self.ring.set_written(self.counters.written)
+        return n
+
+    def _session_record(self, payload: bytes) -> bool:
+        rec = np.frombuffer(payload, dtype=SESSION.dtype, count=1)[0]
+        action, no = int(rec["action"]), int(rec["session"])
+        if action == SESSION_START:
+            self._open(no, rec["name"].decode("utf-8", "replace"))
+            self.session.write(SESSION, payload)
+            return True
+        if action == SESSION_END and self.session is not None and no == self.session_no:
+            self.session.write(SESSION, payload)
+            self._close()
+        return False
+
+    def close(self) -> None:
+        self._close()
+
+
+def logger_main(handle: RingHandle, metadata_q: Any, stop: Any, settings: LoggerSettings) -> None:
+    """Entry point of the logger process: drain until `stop` is set, then finish the file."""
+    try:
+        os.nice(settings.nice)
+    except OSError:
+        pass  # not fatal: the log still gets written, only with the same priority
+    ring = LogRing.attach(handle)
+    core = LoggerCore(ring, settings, metadata_q)
+    try:
+        while not stop.is_set():
+            if core.step() == 0:
+                time.sleep(settings.idle_sleep_s)
+        while core.step():
+            pass
+    finally:
+        core.close()
+        ring.close()
+
+
+class Logger:
+    """Control-process side of the log: the ring, the logger process, session boundaries.
+
+    Everything here is non-blocking except start() and stop(), which run outside the ticks.
+    """
+
+    def __init__(self, settings: LoggerSettings, capacity: int = 8192, ctx: Any = None) -> None:
+        self.settings = settings
+        self._ctx = multiprocessing.get_context("spawn") if ctx is None else ctx
+        self.ring = LogRing.create(capacity, ctx=self._ctx)
+        self._meta_q = self._ctx.Queue(maxsize=16)
+        self._stop = self._ctx.Event()
+        self._proc: Any = None
+        self._session_no = 0
+        self._session_rec = SESSION.new_record()
+        self.metadata_dropped = 0
+
+    def start(self) -> None:
+        self._proc = self._ctx.Process(target=logger_main, name="tailright-logger",
+                                       args=(self.ring.handle, self._meta_q, self._stop, self.settings),
+                                       daemon=True)
+        self._proc.start()
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    def put(self, spec: ChannelSpec, record: np.ndarray) -> bool:
+        return self.ring.put(spec.id, record)
+
+    def begin_session(self, t_ns: int, name: str, metadata: dict[str, dict[str, str]] | None = None) -> int:
+        """Open a new log file (at arming); metadata: MCAP metadata records (name -> str map)."""
+        self._session_no += 1
+        if metadata:
+            try:
+                self._meta_q.put_nowait((self._session_no, metadata))
+            except queue.Full:
+                self.metadata_dropped += 1
+        self._session_record_put(t_ns, SESSION_START, name)
+        return self._session_no
+
+    def end_session(self, t_ns: int) -> None:
+        self._session_record_put(t_ns, SESSION_END, "")
+
+    def _session_record_put(self, t_ns: int, action: int, name: str) -> None:
+        rec = self._session_rec
+        rec["t_ns"] = t_ns
+        rec["action"] = action
+        rec["session"] = self._session_no
+        rec["name"] = name.encode("utf-8")[:SESSION_NAME_BYTES]
+        self.ring.put(SESSION.id, rec)
+
+    def alive(self, now_ns: int, max_age_s: float = 0.5) -> bool:
+        """The logger_running pre-arm fact: its process is up and its heartbeat is fresh."""
+        return (self._proc is not None and self._proc.is_alive()
+                and now_ns - self.ring.heartbeat_ns <= max_age_s * 1e9)
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self.ring.flush()
+        self._stop.set()
+        if self._proc is not None:
+            self._proc.join(timeout)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(1.0)
+        self._meta_q.close()
+        self.ring.close()
+
+
+# -- reading ---------------------------------------------------------------------------------
+
+@dataclass
+class LogContents:
+    """A log read back: messages per topic (decoded JSON), metadata, and whether it was complete."""
+
+    messages: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    schemas: dict[str, dict[str, Any]] = field(default_factory=dict)
+    complete: bool = False
+    error: str = ""
+
+
+def read_log(path: str | os.PathLike[str]) -> LogContents:
+    """Read every complete record of a tailright MCAP log, also one cut off by a crash.
+
+    A cut-off file has no summary (make_reader fails on it); iterating the records in file order
+    returns every complete chunk before the cut. `complete` says whether the footer was reached;
+    `error` says why not.
+    """
+    out = LogContents()
+    channels: dict[int, str] = {}
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Schema):
+                    out.schemas[record.name] = json.loads(record.data)
+                elif isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                    out.messages.setdefault(record.topic, [])
+                elif isinstance(record, Message):
+                    out.messages[channels[record.channel_id]].append(json.loads(record.data))
+                elif isinstance(record, Metadata):
+                    out.metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Footer):
+                    out.complete = True
+        except (McapError, EOFError, ValueError, KeyError) as exc:
+            out.error = f"{path}: log is incomplete (cut off after the last complete record): {type(exc).__name__} {exc}"
+    if not out.complete and not out.error:
+        out.error = f"{path}: log is incomplete (no footer)"
+    return out

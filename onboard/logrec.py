@@ -1,0 +1,326 @@
+"""Fixed-size log records and the shared-memory ring that carries them off the control path.
+
+The control process fills preallocated numpy structured records (one dtype per channel, every
+record starts with `t_ns`, the injected clock in nanoseconds) and `LogRing.put`s them: a copy
+into a slot of a single-producer / single-consumer ring in shared memory. `put` never blocks and
+never allocates: when the ring is full, or the consumer holds the index lock at that instant,
+the record is dropped or its publication deferred, and counted. The logger process (logger.py)
+drains the ring, turns records into JSON and writes MCAP.
+
+Why a lock at all in a lock-free design: the Pi's Cortex-A53 orders memory weakly, and Python
+offers no fences; the semaphore behind multiprocessing.Lock is the barrier that makes a slot's
+bytes visible before the index that publishes it. The producer only ever try-acquires it.
+"""
+from __future__ import annotations
+
+import math
+import multiprocessing
+from dataclasses import dataclass, field
+from multiprocessing import shared_memory
+from typing import Any, Iterator
+
+import numpy as np
+
+from onboard.phases import EventKind, FaultReason, LengthMode, Phase, TailMode
+
+DETAIL_BYTES = 120  # event detail text, UTF-8, truncated
+MAX_NDX = 18
+MAX_NU = 3
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """One log channel: MCAP topic, record layout, names for enum codes, field descriptions."""
+
+    id: int
+    topic: str
+    dtype: np.dtype
+    description: str
+    enums: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    fields: dict[str, str] = field(default_factory=dict)
+
+    def new_record(self) -> np.ndarray:
+        """A zeroed record (shape (1,)) to fill and put; allocate once, reuse every tick."""
+        return np.zeros(1, dtype=self.dtype)
+
+
+def _names(enum: Any) -> tuple[str, ...]:
+    return tuple(m.name.lower() for m in sorted(enum, key=int))
+
+
+_F8 = "<f8"
+IMU = ChannelSpec(
+    1, "/imu", np.dtype([("t_ns", "<i8"), ("sensor_timestamp", "<u4"), ("quat_xyzw", _F8, 4),
+                         ("gyro_rad_s", _F8, 3), ("acc_m_s2", _F8, 3)]),
+    "IMU sample in the body frame: attitude body to world, body rate, specific force",
+)
+TAIL_STATE = ChannelSpec(
+    2, "/tail_state", np.dtype([("t_ns", "<i8"), ("pitch_rad", _F8), ("yaw_rad", _F8), ("length_m", _F8),
+                                ("pitch_rate_rad_s", _F8), ("yaw_rate_rad_s", _F8), ("length_rate_m_s", _F8),
+                                ("motor_torque_nm", _F8, 2), ("motor_temp_c", _F8, 2),
+                                ("vesc_current_a", _F8)]),
+    "Tail joints from the motors through the differential, length from the VESC",
+)
+COMMANDS = ChannelSpec(
+    3, "/commands", np.dtype([("t_ns", "<i8"), ("tail_mode", "u1"), ("length_mode", "u1"),
+                              ("motor_p_rad", _F8, 2), ("motor_v_rad_s", _F8, 2), ("motor_kp", _F8, 2),
+                              ("motor_kd", _F8, 2), ("motor_torque_ff_nm", _F8, 2),
+                              ("length_rate_cmd_m_s", _F8)]),
+    "What was sent: MIT set points per motor (raw motor coordinates) and the length-rate command",
+    enums={"tail_mode": _names(TailMode), "length_mode": _names(LengthMode)},
+)
+PHASE = ChannelSpec(
+    4, "/phase", np.dtype([("t_ns", "<i8"), ("phase", "u1"), ("event", "u1"), ("phase_from", "u1"),
+                           ("fault", "u1"), ("detail", f"S{DETAIL_BYTES}")]),
+    "Phase-machine events; phase is the phase after the event",
+    enums={"phase": _names(Phase), "phase_from": _names(Phase), "event": _names(EventKind),
+           "fault": _names(FaultReason)},
+)
+CONTROL = ChannelSpec(
+    5, "/control", np.dtype([("t_ns", "<i8"), ("plan_time_s", _F8), ("q_ref_xyzw", _F8, 4),
+                             ("tangent_error", _F8, MAX_NDX), ("n_tangent", "u1"),
+                             ("tau_ref", _F8, MAX_NU), ("tau_law", _F8, MAX_NU), ("tau_out", _F8, MAX_NU),
+                             ("attitude_error_rad", _F8), ("target_error_rad", _F8), ("saturated", "u1")]),
+    "Tracking-law internals: reference, tangent error (dp, dtheta, dq_t, ddp, domega, ddq_t; "
+    "first n_tangent entries valid), feed-forward, law output, saturated output",
+    fields={"tau_ref": "feed-forward (tau_pitch N m, tau_yaw N m, length rate m/s)",
+            "tau_law": "tau_ref + K dx before saturation", "tau_out": "after saturation"},
+)
+LOOP_STATS = ChannelSpec(
+    6, "/loop_stats", np.dtype([("t_ns", "<i8"), ("loop", "u1"), ("cycles", "<u8"),
+                                ("period_p50_s", _F8), ("period_p99_s", _F8), ("period_max_s", _F8),
+                                ("lateness_p50_s", _F8), ("lateness_p99_s", _F8), ("lateness_max_s", _F8),
+                                ("work_p50_s", _F8), ("work_p99_s", _F8), ("work_max_s", _F8),
+                                ("overruns", "<u8"), ("skipped", "<u8")]),
+    "Timing of a fixed-rate loop over its recent window (maxima over its lifetime)",
+    enums={"loop": ("control", "telemetry", "health")},
+)
+HEALTH = ChannelSpec(
+    7, "/health", np.dtype([("t_ns", "<i8"), ("imu_rate_hz", _F8), ("imu_age_s", _F8),
+                            ("motor_reply_age_s", _F8, 2), ("vesc_reply_age_s", _F8), ("bus_off", "u1"),
+                            ("motor_temp_c", _F8, 2), ("imu_parse_errors", "<u8"), ("can_errors", "<u8"),
+                            ("log_dropped", "<u8")]),
+    "Device health as the daemon sees it; ages are time since the last good frame",
+)
+
+SESSION_NAME_BYTES = 64
+SESSION = ChannelSpec(
+    8, "/session", np.dtype([("t_ns", "<i8"), ("action", "u1"), ("session", "<u4"),
+                             ("name", f"S{SESSION_NAME_BYTES}")]),
+    "Start and end of an armed session (one log file each); carried in the ring so that the "
+    "boundary is ordered exactly with the records around it",
+    enums={"action": ("start", "end")},
+)
+SESSION_START, SESSION_END = 0, 1
+
+CHANNELS: tuple[ChannelSpec, ...] = (IMU, TAIL_STATE, COMMANDS, PHASE, CONTROL, LOOP_STATS, HEALTH, SESSION)
+CHANNEL_BY_ID = {c.id: c for c in CHANNELS}
+SLOT_HEADER = 8  # u32 channel id, u32 payload size
+
+
+def _field_schema(spec: ChannelSpec, name: str, dt: np.dtype) -> dict[str, Any]:
+    if name in spec.enums:
+        out: dict[str, Any] = {"type": "string", "enum": list(spec.enums[name])}
+    elif dt.subdtype is not None:
+        base, shape = dt.subdtype
+        item = _field_schema(spec, "", base)
+        out = {"type": "array", "items": item, "minItems": int(np.prod(shape)), "maxItems": int(np.prod(shape))}
+    elif dt.kind == "S":
+        out = {"type": "string"}
+    elif dt.kind in "iu":
+        out = {"type": "integer"}
+    else:
+        out = {"type": ["number", "null"]}  # null: NaN/inf, which JSON cannot hold
+    if name in spec.fields:
+        out["description"] = spec.fields[name]
+    elif name == "t_ns":
+        out["description"] = "time of the record, ns on the daemon's monotonic clock"
+    return out
+
+
+def json_schema(spec: ChannelSpec) -> dict[str, Any]:
+    """JSON schema (draft 2020-12) of the messages `to_message` makes for this channel."""
+    props = {name: _field_schema(spec, name, spec.dtype.fields[name][0]) for name in spec.dtype.names}
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": spec.topic.strip("/"),
+            "description": spec.description, "type": "object", "properties": props,
+            "required": list(spec.dtype.names)}
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    if isinstance(value, list):
+        return [_plain(v) for v in value]
+    return value
+
+
+def to_message(spec: ChannelSpec, payload: bytes) -> dict[str, Any]:
+    """A record's bytes as a JSON-ready dict with readable names (enum codes become names)."""
+    rec = np.frombuffer(payload, dtype=spec.dtype, count=1)[0]
+    out = {}
+    for name in spec.dtype.names:
+        value = _plain(rec[name].tolist())
+        names = spec.enums.get(name)
+        if names is not None:
+            value = names[value] if value < len(names) else f"unknown_{value}"
+        out[name] = value
+    return out
+
+
+def set_detail(record: np.ndarray, text: str) -> None:
+    """Store event text, truncated to the field on a UTF-8 character boundary."""
+    raw = text.encode("utf-8")[:DETAIL_BYTES]
+    record["detail"] = raw.decode("utf-8", "ignore").encode("utf-8")
+
+
+# -- the ring -------------------------------------------------------------------------------
+
+_HEAD, _TAIL, _DROPPED, _HEARTBEAT, _WRITTEN = range(5)
+_HEADER_WORDS = 8
+
+
+@dataclass(frozen=True)
+class RingHandle:
+    """What a child process needs to attach to a ring (picklable)."""
+
+    name: str
+    capacity: int
+    slot_size: int
+    lock: Any
+
+
+class LogRing:
+    """SPSC ring of fixed-size slots in shared memory; put() never blocks.
+
+    Create it in the control process (`LogRing.create`), hand `handle` to the logger process,
+    which `attach`es. Counters: `dropped` (ring full), `deferred` (index published late).
+    """
+
+    def __init__(self, shm: shared_memory.SharedMemory, handle: RingHandle, owner: bool) -> None:
+        self._shm = shm
+        self.handle = handle
+        self._owner = owner
+        self.capacity = handle.capacity
+        self.slot_size = handle.slot_size
+        self._lock = handle.lock
+        self._hdr = np.ndarray((_HEADER_WORDS,), dtype="<i8", buffer=shm.buf, offset=0)
+        self._slots = np.ndarray((handle.capacity, handle.slot_size), dtype=np.uint8, buffer=shm.buf,
+                                 offset=_HEADER_WORDS * 8)
+        self._slot_words = self._slots.view("<u4")
+        self._head = int(self._hdr[_HEAD])   # producer's own head (may be ahead of the published one)
+        self._tail_seen = int(self._hdr[_TAIL])
+        self.dropped = 0
+        self.deferred = 0
+
+    @classmethod
+    def create(cls, capacity: int = 8192, slot_size: int | None = None, ctx: Any = None) -> "LogRing":
+        need = SLOT_HEADER + max(c.dtype.itemsize for c in CHANNELS)
+        slot_size = -(-need // 8) * 8 if slot_size is None else slot_size
+        if slot_size < need or slot_size % 8:
+            raise ValueError(f"log ring slot_size must be a multiple of 8 and >= {need} bytes, got {slot_size}")
+        if capacity < 1:
+            raise ValueError(f"log ring capacity must be >= 1, got {capacity}")
+        ctx = multiprocessing.get_context() if ctx is None else ctx
+        shm = shared_memory.SharedMemory(create=True, size=_HEADER_WORDS * 8 + capacity * slot_size)
+        shm.buf[:_HEADER_WORDS * 8] = bytes(_HEADER_WORDS * 8)
+        return cls(shm, RingHandle(shm.name, capacity, slot_size, ctx.Lock()), owner=True)
+
+    @classmethod
+    def attach(cls, handle: RingHandle) -> "LogRing":
+        shm = shared_memory.SharedMemory(name=handle.name)
+        return cls(shm, handle, owner=False)
+
+    # -- producer side ----------------------------------------------------------------------
+    def put(self, channel: int, record: np.ndarray) -> bool:
+        """Copy one record into the ring; False (and counted) if the ring is full. Never blocks."""
+        payload = record.view(np.uint8)
+        n = payload.shape[0]
+        if n + SLOT_HEADER > self.slot_size:
+            raise ValueError(f"record of {n} bytes does not fit a {self.slot_size}-byte slot")
+        if self._head - self._tail_seen >= self.capacity:
+            self.publish()
+            if self._head - self._tail_seen >= self.capacity:
+                self.dropped += 1
+                self._hdr[_DROPPED] = self.dropped  # a counter: readers may see it a bit late
+                return False
+        i = self._head % self.capacity
+        self._slot_words[i, 0] = channel
+        self._slot_words[i, 1] = n
+        self._slots[i, SLOT_HEADER:SLOT_HEADER + n] = payload
+        self._head += 1
+        self.publish()
+        return True
+
+    def publish(self) -> bool:
+        """Make written records visible (try-lock); False if deferred to the next put."""
+        if not self._lock.acquire(False):
+            self.deferred += 1
+            return False
+        try:
+            self._hdr[_HEAD] = self._head
+            self._tail_seen = int(self._hdr[_TAIL])
+        finally:
+            self._lock.release()
+        return True
+
+    def flush(self, timeout: float = 0.05) -> bool:
+        """Publish with a bounded wait: for the end of a session, never inside a tick."""
+        if not self._lock.acquire(True, timeout):
+            return False
+        try:
+            self._hdr[_HEAD] = self._head
+            self._tail_seen = int(self._hdr[_TAIL])
+        finally:
+            self._lock.release()
+        return True
+
+    # -- consumer side ----------------------------------------------------------------------
+    def drain(self, max_records: int | None = None) -> Iterator[tuple[int, bytes]]:
+        """Take the published records (channel id, payload bytes) and free their slots."""
+        with self._lock:
+            head = int(self._hdr[_HEAD])
+            tail = int(self._hdr[_TAIL])
+        if max_records is not None:
+            head = min(head, tail + max_records)
+        # Slots in [tail, head) are not rewritten until TAIL moves past them: copy without the lock.
+        out = []
+        for k in range(tail, head):
+            i = k % self.capacity
+            ch, n = int(self._slot_words[i, 0]), int(self._slot_words[i, 1])
+            if n + SLOT_HEADER > self.slot_size:
+                n = 0  # never read past the slot, whatever the bytes say
+            out.append((ch, self._slots[i, SLOT_HEADER:SLOT_HEADER + n].tobytes()))
+        if head != tail:
+            with self._lock:
+                self._hdr[_TAIL] = head
+        return iter(out)
+
+    def beat(self, t_ns: int) -> None:
+        """Consumer heartbeat (monotonic ns), so the control process can tell the logger runs."""
+        self._hdr[_HEARTBEAT] = t_ns
+
+    @property
+    def heartbeat_ns(self) -> int:
+        return int(self._hdr[_HEARTBEAT])
+
+    def set_written(self, n: int) -> None:
+        self._hdr[_WRITTEN] = n
+
+    @property
+    def written(self) -> int:
+        """Messages the logger has written to files (set by the consumer)."""
+        return int(self._hdr[_WRITTEN])
+
+    @property
+    def dropped_total(self) -> int:
+        """Drops as counted by the producer, readable from either side."""
+        return int(self._hdr[_DROPPED])
+
+    def close(self) -> None:
+        # Views into the buffer must go before the mapping can close.
+        del self._hdr, self._slots, self._slot_words
+        self._shm.close()
+        if self._owner:
+            self._shm.unlink()
