@@ -84,9 +84,10 @@ class Ak60Device:
     # ---- status ---------------------------------------------------------------------------
     @property
     def answering(self) -> bool:
-        """False after miss_limit consecutive commands went unanswered."""
+        """True once the motor has replied and fewer than miss_limit consecutive commands
+        since went unanswered."""
         self._expire(self.clock())
-        return self.counters.consecutive_misses < self.miss_limit
+        return self.state is not None and self.counters.consecutive_misses < self.miss_limit
 
     def age(self) -> float:
         """Seconds since the last reply (inf before the first)."""

@@ -103,6 +103,16 @@ class LengthDrive:
         return lim if erpm > lim else -lim if erpm < -lim else erpm
 
 
+    def erpm_for_rate(self, speed: float, length: float) -> float:
+        """ERPM for an extension speed, 0 once the stroke end in that direction is reached."""
+        if (speed > 0 and length >= self.length_max - self.tolerance) or (
+                speed < 0 and length <= self.length_min + self.tolerance):
+            return 0.0
+        erpm = self.gearing.erpm(speed)
+        lim = self.erpm_limit
+        return lim if erpm > lim else -lim if erpm < -lim else erpm
+
+
 class StallDetector:
     """Stalled = |current| >= fraction * limit and |speed| < min_speed, continuously for
     stall_time_s. Time comes from the samples, so it works on any clock."""
@@ -221,8 +231,9 @@ class VescDevice:
         self._last_poll = -float("inf")
         self._poll_outstanding = False
         self._last_rx = -float("inf")
-        self._mode: str = "direct"         # direct | length | retract
+        self._mode: str = "direct"         # direct | length | retract | rate
         self._target = 0.0
+        self._rate = 0.0
         self._max_speed: float | None = None
         self._waiters: dict[int, list[asyncio.Future[bytes]]] = {}
         self._last_error: Exception | None = None
@@ -303,10 +314,18 @@ class VescDevice:
         self.stall.reset()
         self._run_length_loop()
 
+    def set_length_rate(self, speed: float) -> None:
+        """Extend (+) or retract (-) at `speed` m/s (a 3-DoF plan's length-rate command),
+        stopping at the ends of the stroke. Without a length reference it does not move."""
+        if speed != speed:
+            raise ValueError("NaN length rate refused; a finite number is required")
+        self._mode, self._rate = "rate", speed
+        self._run_length_loop()
+
     @property
     def at_target(self) -> bool:
         length = self.length
-        return (self._mode != "direct" and length is not None
+        return (self._mode in ("length", "retract") and length is not None
                 and abs(length - min(max(self._target, self.drive.length_min),
                                      self.drive.length_max)) <= self.drive.tolerance)
 
@@ -316,9 +335,12 @@ class VescDevice:
 
     def _run_length_loop(self) -> None:
         length = self.length
-        if length is None:
+        if self._mode == "rate":
+            erpm = 0.0 if length is None else self.drive.erpm_for_rate(self._rate, length)
+        elif length is None:
             return
-        erpm = self.drive.erpm_for(self._target, length, self._max_speed)
+        else:
+            erpm = self.drive.erpm_for(self._target, length, self._max_speed)
         self._setpoint = ("rpm", erpm)
         self.counters.commands += 1
         self._send_setpoint()

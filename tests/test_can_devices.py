@@ -436,6 +436,23 @@ def test_vesc_can_setpoints_status_and_get_values():
     run(main())
 
 
+def test_vesc_can_polls_get_values_through_the_buffer():
+    async def main():
+        ch = channel()
+        sim = VescSim(ch)
+        sim.tacho, sim.erpm = 4321, 1500.0
+        transport = CanTransport(can.Bus(interface="virtual", channel=ch), clock=time.monotonic)
+        await transport.start()
+        dev = VescDevice(VESC, clock=time.monotonic, can_transport=transport, poll_values=True)
+        dev.tick()
+        await until(lambda: dev.telemetry.values is not None)
+        assert dev.telemetry.tachometer == 4321 and dev.telemetry.erpm == 1500.0
+        assert dev.counters.polls == 1 and dev.assembler.counters.packets == 1
+        sim.close()
+        transport.close()
+    run(main())
+
+
 def test_vesc_keepalive_cadence_on_virtual_clock():
     async def main():
         ch = channel()
@@ -571,6 +588,35 @@ def test_length_drive_p_loop_limits():
     assert drive.speed(drive.erpm_for(0.12, 0.4, max_speed=2.0)) == pytest.approx(-2.0)
     with pytest.raises(RuntimeError, match="reference"):
         LengthDrive.from_config(VESC, (0.12, 0.49)).length(0)
+
+
+def test_length_rate_stops_at_the_stroke_ends():
+    drive = LengthDrive.from_config(VESC, (0.12, 0.49))
+    assert drive.speed(drive.erpm_for_rate(0.5, 0.3)) == pytest.approx(0.5)
+    assert drive.erpm_for_rate(0.5, 0.49) == 0.0 and drive.erpm_for_rate(-0.5, 0.12) == 0.0
+    assert drive.erpm_for_rate(-0.5, 0.49) != 0.0
+    assert abs(drive.erpm_for_rate(100.0, 0.3)) == VESC.erpm_limit
+
+
+def test_vesc_length_rate_mode_on_the_bus():
+    async def main():
+        ch = channel()
+        sim = VescSim(ch)
+        clock = Clock()
+        transport, dev = await vesc_setup(ch, clock)
+        dev.set_length_rate(0.5)                   # no reference yet: must not move
+        await until(lambda: sim.setpoints)
+        assert sim.setpoints[-1] == (vc.CanPacket.SET_RPM, 0)
+        await _wait_step(sim, dev, clock, 0.02)
+        dev.set_length_reference(0.40)
+        dev.set_length_rate(1.0)
+        for _ in range(10):
+            await _wait_step(sim, dev, clock, 0.02)
+        assert dev.length == pytest.approx(0.49, abs=0.03)
+        assert sim.setpoints[-1] == (vc.CanPacket.SET_RPM, 0)   # held at the end of the stroke
+        sim.close()
+        transport.close()
+    run(main())
 
 
 def test_stall_detector_needs_sustained_condition():

@@ -224,23 +224,24 @@ def test_uart_byte_by_byte():
     assert out == [p for p, _ in UART_WORKED]
 
 
-@settings(max_examples=150)
+@settings(max_examples=200)
 @given(st.binary(max_size=80), st.lists(st.binary(min_size=1, max_size=40), max_size=4),
-       st.integers(1, 17))
-def test_uart_resyncs_after_garbage_and_accounts_every_byte(garbage, payloads, chunk):
-    """After arbitrary corruption, a parser is back in sync by the next good frame: every
-    good frame after the garbage plus a flush is delivered, and counters sum to the input."""
+       st.integers(1, 17), st.booleans())
+def test_uart_resyncs_after_garbage_and_accounts_every_byte(garbage, payloads, chunk, flush):
+    """After arbitrary corruption the parser is back in sync by the next good frame, with or
+    without the flush a silence would trigger, and the counters sum to the input."""
     parser = UartPacketParser()
-    parser.feed(garbage)
-    parser.flush()       # the silence that follows a corrupted burst
+    out = parser.feed(garbage)
+    if flush:
+        parser.flush()
     stream = b"".join(encode_packet(p) for p in payloads)
-    out = []
     for i in range(0, len(stream), chunk):
         out += parser.feed(stream[i:i + chunk])
-    assert out == payloads
+    assert out[len(out) - len(payloads):] == payloads
     c = parser.counters
     assert c.bytes_in == c.bytes_framed + c.bytes_discarded + parser.pending
-    assert parser.pending == 0
+    if payloads:
+        assert parser.pending == 0
 
 
 @settings(max_examples=150)
