@@ -208,6 +208,58 @@ def test_state_constraint_matches_slsqp():
     assert res.multipliers is not None and res.multipliers.max() > 0.0
 
 
+def test_nonlinear_constraint_with_input_box_matches_slsqp():
+    """Planar point mass kept inside the unit disk (g = |p|^2 - 1), inputs boxed, target outside."""
+    dt, N = 0.1, 25
+    I2 = np.eye(2)
+    A = np.block([[I2, dt * I2], [0 * I2, I2]])
+    B = np.vstack([0.5 * dt * dt * I2, dt * I2])
+    Q, R, Qf = np.diag([1.0, 1.0, 0.01, 0.01]), 0.05 * I2, np.diag([20.0, 20.0, 1.0, 1.0])
+    target, x0 = np.array([1.5, 0.8, 0.0, 0.0]), np.array([-0.5, 0.0, 0.0, 0.0])
+    lo, hi = np.array([-1.5, -1.5]), np.array([1.5, 1.5])
+
+    def g(xs):
+        return np.sum(xs[:, :2] ** 2, axis=1, keepdims=True) - 1.0
+
+    def derivs(xs):
+        G = np.zeros((len(xs), 1, 4))
+        G[:, 0, :2] = 2.0 * xs[:, :2]
+        return g(xs), G
+
+    data = (A, B, Q, R, Qf, x0, N, target)
+    cons = StateConstraints(nc=1, g=g, derivs=derivs, names=("disk",))
+    res = solve(lq_problem(*data, u_lower=lo, u_upper=hi, constraints=cons))
+
+    rows, rhs, const = lq_least_squares(*data)
+    Sx, Su = condensed(A, B, N, x0)
+    pos = np.array([[4 * k, 4 * k + 1] for k in range(N)])
+
+    def disk(U):
+        X = Sx + Su @ U
+        return 1.0 - X[pos[:, 0]] ** 2 - X[pos[:, 1]] ** 2
+
+    def disk_jac(U):
+        X = Sx + Su @ U
+        return -2.0 * (X[pos[:, 0], None] * Su[pos[:, 0]] + X[pos[:, 1], None] * Su[pos[:, 1]])
+
+    ref = minimize(
+        lambda U: 0.5 * np.sum((rows @ U - rhs) ** 2) + const,
+        np.zeros(2 * N),
+        jac=lambda U: rows.T @ (rows @ U - rhs),
+        bounds=list(zip(np.tile(lo, N), np.tile(hi, N))),
+        constraints=[{"type": "ineq", "fun": disk, "jac": disk_jac}],
+        method="SLSQP",
+        options={"ftol": 1e-14, "maxiter": 1000},
+    )
+    assert ref.success, ref.message
+    assert np.min(disk(ref.x)) < 1e-8, "the disk must be active"
+    assert np.any(np.isclose(ref.x, np.tile(lo, N)) | np.isclose(ref.x, np.tile(hi, N))), "a bound must be active"
+    assert res.converged, res.status
+    assert res.max_violation <= 1e-5
+    assert res.cost == pytest.approx(ref.fun, rel=1e-4)
+    np.testing.assert_allclose(res.us, ref.x.reshape(N, 2), atol=1e-3)
+
+
 def test_warm_start_from_constrained_solution():
     data, cons, _ = ceiling_problem()
     problem = lq_problem(*data, constraints=cons)
