@@ -264,6 +264,9 @@ class PlanTracker:
         self._pos_final = np.concatenate([xs[-1, 0:3], np.zeros(3), xs[-1, 7:7 + nq]])
         self._nv = vel.shape[1]
 
+        self._t_list = t.tolist()
+        self._h_list = self.h.tolist()
+        self._err = [0.0] * ndx
         self._powers = np.ones(4)
         self.dx = np.zeros(ndx)          # last tangent error, for the log
         self.u_ref = np.zeros(nu)        # last feed-forward
@@ -283,7 +286,7 @@ class PlanTracker:
             k = min(int(s / self._dt), self.n - 1)
         else:
             k = min(int(np.searchsorted(self.t, s, side="right")) - 1, self.n - 1)
-        return k, (s - float(self.t[k])) / float(self.h[k])
+        return k, (s - self._t_list[k]) / self._h_list[k]
 
     def reference(self, s: float) -> tuple[Quat, np.ndarray, np.ndarray]:
         """(q_ref world, configuration [p, r, q_t], linear part [dp, omega, dq_t, u, K flat]) at s."""
@@ -296,7 +299,8 @@ class PlanTracker:
         pw[3] = tau * tau * tau
         pos = pw @ self._pcoef[k]
         lin = self._lin0[k] + tau * self._dlin[k]
-        q_ref = _qmul(self._knot_quat[k], _qexp(float(pos[3]), float(pos[4]), float(pos[5])))
+        r = pos[3:6].tolist()
+        q_ref = _qmul(self._knot_quat[k], _qexp(r[0], r[1], r[2]))
         return q_ref, pos, lin
 
     def reference_state(self, s: float) -> np.ndarray:
@@ -321,24 +325,42 @@ class PlanTracker:
         """One control tick: estimate (body quat xyzw, body rate, tail joints and rates) -> commands."""
         q_ref, pos, lin = self.reference(s)
         nq, nu, ndx, nv = self.nq, self.nu, self.ndx, self._nv
+        ref_q = pos[6:].tolist()
+        ref_v = lin[3:nv].tolist()  # omega(3), dq_t(nq)
         dth = _qlog(_qmul(_conj(q_ref), quat))
-        dx = self.dx
+        e = self._err
         # dp and ddp stay zero: position and linear velocity are not measured in flight.
-        dx[3] = dth[0]
-        dx[4] = dth[1]
-        dx[5] = dth[2]
-        o = 6 + nq + 3  # domega
-        for i in range(nq):
-            dx[6 + i] = q_t[i] - pos[6 + i]
-            dx[o + 3 + i] = dq_t[i] - lin[3 + 3 + i]
+        e[3], e[4], e[5] = dth
+        o = 9 + nq  # start of domega
         for i in range(3):
-            dx[o + i] = omega[i] - lin[3 + i]
+            e[o + i] = omega[i] - ref_v[i]
+        for i in range(nq):
+            e[6 + i] = q_t[i] - ref_q[i]
+            e[o + 3 + i] = dq_t[i] - ref_v[3 + i]
+        dx = self.dx
+        dx[:] = e
         u_ref = lin[nv:nv + nu]
         u = u_ref + lin[nv + nu:].reshape(nu, ndx) @ dx
         self.u_ref[:] = u_ref
         self.u[:] = u
         self.q_ref = q_ref
         return self._saturate_and_mix(u, q_t, math.sqrt(dth[0] ** 2 + dth[1] ** 2 + dth[2] ** 2))
+
+    def log_into(self, rec: np.ndarray, t_ns: int, s: float, out: ControlOutput,
+                 target_error: float = math.nan) -> None:
+        """Fill a logrec.CONTROL record (preallocated) with this tick's internals."""
+        r = rec[0]
+        r["t_ns"] = t_ns
+        r["plan_time_s"] = s
+        r["q_ref_xyzw"] = self.q_ref
+        r["tangent_error"][:self.ndx] = self.dx
+        r["n_tangent"] = self.ndx
+        r["tau_ref"][:self.nu] = self.u_ref
+        r["tau_law"][:self.nu] = self.u
+        r["tau_out"] = (out.tau_pitch, out.tau_yaw, out.length_rate)
+        r["attitude_error_rad"] = out.attitude_error
+        r["target_error_rad"] = target_error
+        r["saturated"] = out.saturated
 
     def _saturate_and_mix(self, u: np.ndarray, q_t: Sequence[float], att_err: float) -> ControlOutput:
         lim = self.limits

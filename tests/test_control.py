@@ -339,3 +339,19 @@ def test_inconsistent_plan_shapes_rejected() -> None:
                us=plan.us, K=plan.K, length=plan.length, retract_start=0.3, touchdown_time=0.6)
     with pytest.raises(ValueError, match="bad"):
         PlanTracker(bad, LIMITS, DIFF)
+
+
+def test_log_into_control_record() -> None:
+    from onboard.logrec import CONTROL, to_message
+    plan = quiet_plan("3dof")
+    tr = PlanTracker(plan, LIMITS, DIFF)
+    x = tr.reference_state(0.1)
+    q, om, qt, dqt = estimate_from_state(x, 3)
+    out = tr.update(0.1, q, om, qt + 0.01, dqt)
+    rec = CONTROL.new_record()
+    tr.log_into(rec, 123, 0.1, out, tr.target_error(q))
+    msg = to_message(CONTROL, rec.tobytes())
+    assert msg["t_ns"] == 123 and msg["n_tangent"] == 18
+    assert msg["tangent_error"] == pytest.approx(tr.dx.tolist())
+    assert msg["tau_out"] == pytest.approx([out.tau_pitch, out.tau_yaw, out.length_rate])
+    assert msg["tau_ref"] == pytest.approx(tr.u_ref.tolist())
