@@ -73,6 +73,7 @@ class LoggerCounters:
     sessions: int = 0
     fsyncs: int = 0
     flushes: int = 0
+    io_errors: int = 0
 
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
@@ -125,6 +126,12 @@ class McapSession:
         self._writer.flush()  # ends the current chunk and flushes the stream
         if fsync:
             os.fsync(self._file.fileno())
+
+    def close_quietly(self) -> None:
+        try:
+            self._file.close()
+        except OSError:
+            pass
 
     def finish(self) -> None:
         self._writer.finish()
@@ -226,6 +233,15 @@ class LoggerCore:
             self._close()
         return False
 
+    def abandon(self) -> None:
+        """Drop the open file after an I/O error without writing more to it."""
+        if self.session is not None:
+            try:
+                self.session.close_quietly()
+            finally:
+                self.session = None
+                self.session_no = -1
+
     def close(self) -> None:
         self._close()
 
@@ -240,7 +256,15 @@ def logger_main(handle: RingHandle, metadata_q: Any, stop: Any, settings: Logger
     core = LoggerCore(ring, settings, metadata_q)
     try:
         while not stop.is_set():
-            if core.step() == 0:
+            try:
+                taken = core.step()
+            except OSError:
+                # Disk full or gone: keep draining (the ring must not fill) without a file;
+                # the next session start tries a new one.
+                core.counters.io_errors += 1
+                core.abandon()
+                taken = 0
+            if taken == 0:
                 time.sleep(settings.idle_sleep_s)
         while core.step():
             pass

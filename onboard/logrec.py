@@ -93,7 +93,7 @@ LOOP_STATS = ChannelSpec(
                                 ("work_p50_s", _F8), ("work_p99_s", _F8), ("work_max_s", _F8),
                                 ("overruns", "<u8"), ("skipped", "<u8")]),
     "Timing of a fixed-rate loop over its recent window (maxima over its lifetime)",
-    enums={"loop": ("control", "telemetry", "health")},
+    enums={"loop": ("control", "telemetry", "health")},  # order of LOOP_CODES
 )
 HEALTH = ChannelSpec(
     7, "/health", np.dtype([("t_ns", "<i8"), ("imu_rate_hz", _F8), ("imu_age_s", _F8),
@@ -167,6 +167,18 @@ def to_message(spec: ChannelSpec, payload: bytes) -> dict[str, Any]:
             value = names[value] if value < len(names) else f"unknown_{value}"
         out[name] = value
     return out
+
+
+LOOP_CODES = {"control": 0, "telemetry": 1, "health": 2}
+
+
+def fill_loop_stats(record: np.ndarray, t_ns: int, loop: str, summary: Any) -> None:
+    """A LOOP_STATS record from a loop_stats.LoopSummary."""
+    r = record[0]
+    r["t_ns"] = t_ns
+    r["loop"] = LOOP_CODES[loop]
+    for name in LOOP_STATS.dtype.names[2:]:
+        r[name] = getattr(summary, name.removesuffix("_s"))
 
 
 def set_detail(record: np.ndarray, text: str) -> None:

@@ -118,3 +118,17 @@ def test_loop_stats_memory_is_bounded_and_max_is_lifetime() -> None:
 def test_loop_stats_rejects_negative_skips() -> None:
     with pytest.raises(ValueError, match="skipped"):
         LoopStats(PERIOD).record_skipped(-1)
+
+
+def test_summary_fills_a_loop_stats_log_record() -> None:
+    from onboard.logrec import LOOP_STATS, fill_loop_stats, to_message
+    stats = LoopStats(PERIOD)
+    for k in range(5):
+        stats.record(k * PERIOD, k * PERIOD + 0.0001, k * PERIOD + 0.0003)
+    stats.record_skipped(3)
+    rec = LOOP_STATS.new_record()
+    fill_loop_stats(rec, 42, "control", stats.summary())
+    msg = to_message(LOOP_STATS, rec.tobytes())
+    assert msg["loop"] == "control" and msg["cycles"] == 5 and msg["skipped"] == 3
+    assert msg["lateness_p50_s"] == pytest.approx(0.0001)
+    assert msg["period_max_s"] == pytest.approx(PERIOD)
