@@ -8,6 +8,7 @@ import dataclasses
 import itertools
 import math
 import os
+import struct
 import time
 from pathlib import Path
 
@@ -386,9 +387,9 @@ class VescSim:
 
     def step(self, dt: float) -> None:
         self.tacho += round(self.erpm * 6 / 60 * dt)
-        self.send(vc.CanPacket.STATUS, vc.struct.pack(">ihh", round(self.erpm),
+        self.send(vc.CanPacket.STATUS, struct.pack(">ihh", round(self.erpm),
                                                       round(self.current * 10), 100))
-        self.send(vc.CanPacket.STATUS_5, vc.struct.pack(">ihh", self.tacho, 240, 0))
+        self.send(vc.CanPacket.STATUS_5, struct.pack(">ihh", self.tacho, 240, 0))
 
     def send(self, cmd: int, data: bytes) -> None:
         self.bus.send(can.Message(arbitration_id=vc.can_id(cmd, self.id), data=data,
@@ -417,7 +418,7 @@ def test_vesc_can_setpoints_status_and_get_values():
         assert sim.setpoints == [(1, 5000), (3, 40000), (2, 3000)]
         sim.erpm, sim.current, sim.tacho = 3000.0, 5.0, -840
         sim.step(0.0)
-        sim.send(vc.CanPacket.STATUS_4, vc.struct.pack(">hhhh", 355, 401, 25, 0))
+        sim.send(vc.CanPacket.STATUS_4, struct.pack(">hhhh", 355, 401, 25, 0))
         other = vc.can_id(vc.CanPacket.STATUS, 11)                # another VESC
         sim.bus.send(can.Message(arbitration_id=other, data=bytes(8), is_extended_id=True))
         await until(lambda: dev.counters.status_frames == 3 and dev.counters.ignored == 1)
@@ -649,8 +650,8 @@ class UartVescSim:
             if payload[0] == vc.Comm.GET_VALUES:
                 reply = bytearray(74)
                 reply[0] = 4
-                vc.struct.pack_into(">i", reply, 23, -2000)
-                vc.struct.pack_into(">i", reply, 45, self.tacho)
+                struct.pack_into(">i", reply, 23, -2000)
+                struct.pack_into(">i", reply, 45, self.tacho)
                 os.write(self.fd, b"\x02\x55junk" + vc.encode_packet(bytes(reply)))
             else:
                 self.setpoints.append(payload)
