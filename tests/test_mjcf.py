@@ -352,3 +352,47 @@ def test_platform_cushion_has_the_yaml_stiffness(platform):
     sag = -data.qpos[model.jnt_qposadr[mjsim.joint_id(model, "cushion_z")]]
     assert sag == pytest.approx(supported * platform.gravity / platform.landing.cushion_stiffness, rel=1e-3)
     assert mjsim.trunk_ground_contact(model, data)  # the platform rests on the cushion
+
+
+def test_accelerometer_reads_zero_in_free_fall(a1):
+    model = mjcf.load_model(a1, "a1", "2dof")
+    data = _data(model)
+    s = model.sensor("imu_accel")
+    np.testing.assert_allclose(data.sensordata[s.adr[0]:s.adr[0] + 3], 0.0, atol=1e-9)
+
+
+def test_freefall_summary(a1):
+    summary = mjsim.freefall_summary(a1, seconds=0.45, height=1.0)
+    # Foot bottom starts 1.0 - 0.2486 - 0.02 m above the ground.
+    expect = np.sqrt(2 * (1.0 - 0.2486 - a1.legs.foot_radius) / a1.gravity)
+    assert summary.first_contact_time == pytest.approx(expect, abs=3e-3)
+    assert summary.first_contact_foot in {"FR", "FL", "RR", "RL"}
+    assert summary.momentum_drift < 1e-9 and not summary.trunk_contact
+    # implicitfast is first order: the CoM lags the parabola by about g h t / 2.
+    assert summary.com_parabola_error < a1.gravity * 0.001 * 0.4
+    assert max(abs(a) for a in summary.trunk_ypr_deg_at_contact) < 0.1
+    text = summary.format()
+    assert "first foot contact" in text and "steps/s" in text
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    mass=st.floats(5.0, 20.0), mass_t=st.floats(0.3, 3.0),
+    inertia=st.tuples(st.floats(0.05, 0.5), st.floats(0.05, 0.5), st.floats(0.05, 0.5)).filter(
+        lambda i: max(i) <= sum(i) - max(i)),
+    base=st.tuples(st.floats(-0.3, 0.3), st.floats(-0.1, 0.1), st.floats(-0.1, 0.1)),
+    l_max=st.floats(0.5, 0.8),  # landing_length_fraction 0.25 must stay above the 0.12 m minimum
+)
+def test_tsrbd_model_follows_any_valid_yaml(mass, mass_t, inertia, base, l_max):
+    robot = load_robot("a1_tail")
+    robot = dataclasses.replace(
+        robot, body=dataclasses.replace(robot.body, mass=mass, inertia_diag=inertia),
+        tail=dataclasses.replace(robot.tail, mass=mass_t, base_position=base, length_range=(0.12, l_max)))
+    for tail in ("2dof", "3dof"):
+        model = mjcf.load_model(robot, "tsrbd", tail)
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)  # qpos0: identity, tail at zero and (3-DoF) full length
+        assert model.body_mass.sum() == pytest.approx(mass + mass_t, rel=1e-14)
+        np.testing.assert_allclose(model.body_inertia[mjsim.body_id(model, "body")], inertia, rtol=1e-14)
+        end = data.xipos[mjsim.body_id(model, mjcf.TAIL_BODY)] - data.xpos[mjsim.body_id(model, "body")]
+        np.testing.assert_allclose(end, np.asarray(base) + [-l_max, 0, 0], atol=1e-12)
