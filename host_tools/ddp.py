@@ -163,6 +163,8 @@ class SolverOptions:
     max_inner: int = 100  # iterations per AL / barrier stage
     tol: float = 1e-5  # final max violation (state constraints, bounds, gaps)
     stop_tol: float = 1e-9  # inner convergence: Newton decrement <= stop_tol * (1 + |J|)
+    al_inner_rel: float = 1e-3  # AL stages stop early: decrement <= this * violation * (1 + |J|)
+    barrier_inner_rel: float = 0.1  # barrier stages stop early: decrement <= this * weight
     gap_tol: float = 1e-9  # inner convergence: max |gap|
     reg_init: float = 1e-9
     reg_min: float = 1e-9
@@ -182,6 +184,29 @@ class SolverOptions:
     barrier_decrease: float = 0.1
     barrier_weight_min: float = 1e-9
     cost_tol: float = 1e-6  # relative true-cost change between barrier stages to stop
+
+    def __post_init__(self) -> None:
+        positive = ("tol", "stop_tol", "gap_tol", "reg_max", "armijo", "alpha_min", "al_penalty0",
+                    "al_switch_tol", "barrier_weight0", "barrier_weight_min", "cost_tol")
+        for name in positive:
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"SolverOptions.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("max_iter", "max_inner", "max_outer"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"SolverOptions.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("barrier_decrease", "al_shrink", "armijo", "alpha_min"):
+            if not 0.0 < getattr(self, name) < 1.0:
+                raise ValueError(f"SolverOptions.{name} must be in (0, 1), got {getattr(self, name)}")
+        if not (self.reg_factor > 1.0 and self.al_penalty_factor > 1.0):
+            raise ValueError(
+                f"SolverOptions.reg_factor and al_penalty_factor must be > 1, got "
+                f"{self.reg_factor} and {self.al_penalty_factor}"
+            )
+        if not 0.0 <= self.reg_min <= self.reg_init <= self.reg_max:
+            raise ValueError(
+                f"SolverOptions needs 0 <= reg_min <= reg_init <= reg_max, got "
+                f"{self.reg_min}, {self.reg_init}, {self.reg_max}"
+            )
 
 
 @dataclass(frozen=True)
@@ -213,6 +238,15 @@ class IterationRecord:
 
 @dataclass(frozen=True)
 class Result:
+    """A solve's trajectory and policy, as plain arrays.
+
+    Tracking law: u_k = us[k] + K[k] @ diff(xs[k], x) (x ⊖ xs[k] on the tangent space). K and
+    k_ff come from the last backward pass — at a converged solve, the one at the solution — so
+    they include the curvature of the final penalty (AL or barrier) and zero rows for inputs
+    clamped at a bound. `multipliers` are the AL multipliers of the last subproblem, or the
+    barrier's estimate t * beta'(-g); `warm_start()` hands the solve on to a neighbour.
+    """
+
     xs: Array  # (N+1, nx)
     us: Array  # (N, nu)
     k_ff: Array  # (N, nu) feed-forward of the last backward pass
@@ -279,10 +313,13 @@ class _Solver:
         self.phase = "ddp"
         self.penalty: AugmentedLagrangian | RelaxedBarrier | None = None
         self.barrier_scale = 1.0
+        self.outer = 0
+        self.prev_violation = math.inf
         xs, us = self._initial_guess(warm)
         self.kff_warm = np.zeros((problem.N, problem.nu))
         self._start_phase(warm)
         self.cur = self._evaluate(xs, us, None)
+        self.prev_cost = self.cur.cost
         self.derivs: _Derivs | None = None
 
     # ---- setup -------------------------------------------------------------------------
@@ -466,10 +503,28 @@ class _Solver:
             )
         )
 
-    def _inner(self) -> str:
-        """DDP iterations on the current penalised problem: 'converged', 'limit' or 'failed'."""
+    def _inner_tol(self) -> float:
+        """Newton-decrement threshold of the current stage.
+
+        Early AL and barrier stages are only waypoints, so they are solved as far as their
+        own inexactness warrants (violation, barrier weight), not to machine precision.
+        """
         o = self.o
-        for _ in range(o.max_inner):
+        scale = 1.0 + abs(self.cur.merit)
+        if isinstance(self.penalty, AugmentedLagrangian):
+            return max(o.stop_tol, o.al_inner_rel * self.cur.violation) * scale
+        if isinstance(self.penalty, RelaxedBarrier):
+            return max(o.stop_tol * scale, o.barrier_inner_rel * self.penalty.weight)
+        return o.stop_tol * scale
+
+    def _inner(self) -> str:
+        """DDP iterations on the current penalised problem: 'converged', 'limit' or 'failed'.
+
+        A stage gets `max_inner` iterations; plain DDP (no state constraints) gets `max_iter`.
+        """
+        o = self.o
+        budget = o.max_iter if self.phase == "ddp" else o.max_inner
+        for _ in range(budget):
             if self.iterations >= o.max_iter:
                 return "limit"
             self.iterations += 1
@@ -483,7 +538,7 @@ class _Solver:
             self.last_bw = bw
             self.kff_warm = bw.kff
             gap_max = float(np.max(np.abs(d.gaps)))
-            if bw.stop <= o.stop_tol * (1.0 + abs(self.cur.merit)) and gap_max <= o.gap_tol:
+            if bw.stop <= self._inner_tol() and gap_max <= o.gap_tol:
                 self._record(0.0)
                 return "converged"
             d1, d2 = step_model(d.Lx, d.Lxx, d.lu, d.luu, d.lux, d.A, d.B, d.gaps, bw.kff, bw.K)
@@ -508,49 +563,55 @@ class _Solver:
         self.derivs = None
 
     def run(self) -> Result:
-        o = self.o
-        outer = 0
-        prev_violation = math.inf
-        prev_cost = self.cur.cost
+        """Stages until one of them ends the solve: DDP alone, or AL stages then barrier stages."""
         while True:
             inner = self._inner()
-            if inner in ("failed",):
+            if inner == "failed":
                 return self._result(False, "failed: regularisation exceeded reg_max")
-            if self.iterations >= o.max_iter and inner != "converged":
-                return self._result(False, f"stopped: max_iter={o.max_iter} reached")
-            v = self.cur.violation
-            if self.phase == "ddp":
-                ok = inner == "converged"
-                return self._result(ok, "converged" if ok else "stopped: max_inner reached")
-            if self.phase == "al":
-                outer += 1
-                if v <= o.al_switch_tol and o.polish:
-                    prev_cost = self.cur.cost
-                    self.barrier_scale = max(1.0, float(self.penalty.lam.max()))
-                    self._set_barrier(o.barrier_weight0)
-                    self._reprice()
-                    continue
-                if v <= o.tol and not o.polish and inner == "converged":
-                    return self._result(True, "converged")
-                if outer >= o.max_outer:
-                    return self._result(False, f"stopped: max_outer={o.max_outer} AL updates")
-                self._update_multipliers(v, prev_violation)
-                prev_violation = v
-                continue
-            # barrier polish
-            change = abs(self.cur.cost - prev_cost) / max(1.0, abs(self.cur.cost))
-            weight = self.penalty.weight
-            if v <= o.tol and inner == "converged" and (
-                change <= o.cost_tol or weight <= o.barrier_weight_min
-            ):
+            if self.iterations >= self.o.max_iter and inner != "converged":
+                return self._result(False, f"stopped: max_iter={self.o.max_iter} reached")
+            if self.phase == "ddp":  # its budget is max_iter, so here it converged
                 return self._result(True, "converged")
-            if weight <= o.barrier_weight_min:
-                return self._result(
-                    False, f"stopped: barrier weight at minimum, violation {v:.3g} > tol {o.tol:g}"
-                )
-            prev_cost = self.cur.cost
-            self._set_barrier(max(weight * o.barrier_decrease, o.barrier_weight_min))
+            done = self._after_al(inner) if self.phase == "al" else self._after_barrier(inner)
+            if done is not None:
+                return done
+
+    def _after_al(self, inner: str) -> Result | None:
+        o = self.o
+        v = self.cur.violation
+        self.outer += 1
+        if v <= o.al_switch_tol and o.polish:
+            self.prev_cost = self.cur.cost
+            self.barrier_scale = max(1.0, float(self.penalty.lam.max()))
+            self._set_barrier(o.barrier_weight0)
             self._reprice()
+            return None
+        if v <= o.tol and not o.polish and inner == "converged":
+            return self._result(True, "converged")
+        if self.outer >= o.max_outer:
+            return self._result(False, f"stopped: max_outer={o.max_outer} AL updates")
+        self._update_multipliers(v, self.prev_violation)
+        self.prev_violation = v
+        return None
+
+    def _after_barrier(self, inner: str) -> Result | None:
+        o = self.o
+        v = self.cur.violation
+        change = abs(self.cur.cost - self.prev_cost) / max(1.0, abs(self.cur.cost))
+        weight = self.penalty.weight
+        at_min = weight <= o.barrier_weight_min
+        if v <= o.tol and inner == "converged" and (change <= o.cost_tol or at_min):
+            return self._result(True, "converged")
+        if at_min:
+            return self._result(
+                False,
+                f"stopped: barrier weight at minimum {weight:g} with violation {v:.3g} "
+                f"(tol {o.tol:g}), last stage {inner}",
+            )
+        self.prev_cost = self.cur.cost
+        self._set_barrier(max(weight * o.barrier_decrease, o.barrier_weight_min))
+        self._reprice()
+        return None
 
     def _update_multipliers(self, violation: float, prev_violation: float) -> None:
         al = self.penalty
@@ -579,7 +640,7 @@ class _Solver:
         if self.penalty is not None:
             g = self._constraint_values(self.cur.xs)
             if isinstance(self.penalty, AugmentedLagrangian):
-                multipliers, penalty = self.penalty.multipliers(g), self.penalty.mu
+                multipliers, penalty = self.penalty.lam.copy(), self.penalty.mu
             else:
                 multipliers, weight = self.penalty.multipliers(g), self.penalty.weight
         return Result(

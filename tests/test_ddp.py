@@ -181,10 +181,11 @@ def ceiling_problem(ceiling=0.7, N=30, dt=0.1):
     return (A, B, Q, R, Qf, x0, N, target), cons, ceiling
 
 
-def test_state_constraint_matches_slsqp():
+@pytest.mark.parametrize("polish", [True, False], ids=["al+barrier", "al-only"])
+def test_state_constraint_matches_slsqp(polish):
     data, cons, ceiling = ceiling_problem()
     A, B, Q, R, Qf, x0, N, target = data
-    res = solve(lq_problem(*data, constraints=cons))
+    res = solve(lq_problem(*data, constraints=cons), SolverOptions(polish=polish))
     rows, rhs, const = lq_least_squares(*data)
     Sx, Su = condensed(A, B, N, x0)
     pos = np.arange(N) * 2
@@ -204,8 +205,9 @@ def test_state_constraint_matches_slsqp():
     assert res.max_violation <= 1e-5
     assert res.cost == pytest.approx(ref.fun, rel=1e-4)
     phases = [r.phase for r in res.log]
-    assert phases[0] == "al" and phases[-1] == "barrier"
+    assert phases[0] == "al" and phases[-1] == ("barrier" if polish else "al")
     assert res.multipliers is not None and res.multipliers.max() > 0.0
+    assert (res.barrier_weight is not None) == polish
 
 
 def test_nonlinear_constraint_with_input_box_matches_slsqp():
@@ -260,11 +262,13 @@ def test_nonlinear_constraint_with_input_box_matches_slsqp():
     np.testing.assert_allclose(res.us, ref.x.reshape(N, 2), atol=1e-3)
 
 
-def test_warm_start_from_constrained_solution():
+@pytest.mark.parametrize("polish", [True, False], ids=["al+barrier", "al-only"])
+def test_warm_start_from_constrained_solution(polish):
     data, cons, _ = ceiling_problem()
     problem = lq_problem(*data, constraints=cons)
-    first = solve(problem)
-    again = solve(problem, warm=first.warm_start())
+    options = SolverOptions(polish=polish)
+    first = solve(problem, options)
+    again = solve(problem, options, warm=first.warm_start())
     assert again.converged, again.status
     assert again.iterations <= 2
     assert again.cost == pytest.approx(first.cost, rel=1e-9)
@@ -523,6 +527,14 @@ def test_callback_with_wrong_shape_is_named():
     bad = Problem(**{**problem.__dict__, "step_derivs": lambda xs, us: (xs, xs, xs)})
     with pytest.raises(ValueError, match=r"step_derivs \(A\) returned shape"):
         solve(bad)
+
+
+@pytest.mark.parametrize(
+    "bad", [{"tol": 0.0}, {"barrier_decrease": 1.0}, {"max_iter": 0}, {"reg_init": 1e-12}]
+)
+def test_bad_options_are_named(bad):
+    with pytest.raises(ValueError, match="SolverOptions"):
+        SolverOptions(**bad)
 
 
 def test_options_bound_iterations():
