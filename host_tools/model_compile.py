@@ -1,7 +1,7 @@
 """Compile CasADi Functions to native code once, cache the shared object, fall back to the VM.
 
 CasADi's own `jit=True` recompiles in a temporary directory every time a Function is built
-(tens of seconds for the step Jacobians at -O3). Here the generated C source is hashed
+(seconds to tens of seconds for the step Jacobians). Here the generated C source is hashed
 (source + compiler + flags + CasADi version), compiled with the system C compiler into
 `<cache>/<hash>.so` and loaded with `casadi.external`; the next process loads it in
 milliseconds. Any failure (no compiler, read-only cache, a compile error) returns the
@@ -9,6 +9,7 @@ interpreted Function unchanged, so the model always works, only slower.
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import os
 import shutil
@@ -19,7 +20,10 @@ from pathlib import Path
 
 import casadi as ca
 
-DEFAULT_FLAGS = ("-O3", "-fPIC", "-shared")  # no -march=native: a cache may be shared
+# -O1: measured on the 2-DoF step Jacobians (N = 200), -O1 runs as fast as -O3 (1.96 vs 1.99 ms)
+# and compiles in 7 s instead of 17 s (-O0: 2.5 s but 8.2 ms). No -march=native: a cache
+# directory may be shared between machines.
+DEFAULT_FLAGS = ("-O1", "-fPIC", "-shared")
 
 
 def default_cache_dir() -> Path:
@@ -74,11 +78,18 @@ class Compiler:
             so = self.cache_dir / f"{fn.name()}_{key}.so"
             if not so.exists():
                 self.cache_dir.mkdir(parents=True, exist_ok=True)
-                part = so.with_suffix(f".{os.getpid()}.part")
-                cmd = [cc, *self.flags, str(Path(tmp, c_name)), "-o", str(part), "-lm"]
-                res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-                if res.returncode != 0:
-                    raise RuntimeError(f"{' '.join(cmd)}: {res.stderr.strip()[:400]}")
-                os.replace(part, so)  # atomic: a parallel process never loads half a file
-                self.log.append(f"{fn.name()}: compiled {so}")
+                # one compiler per artefact: parallel test workers wait, then load
+                with open(so.with_suffix(".lock"), "w") as lock:
+                    fcntl.flock(lock, fcntl.LOCK_EX)
+                    if not so.exists():
+                        self._build(cc, Path(tmp, c_name), so)
+                        self.log.append(f"{fn.name()}: compiled {so}")
         return ca.external(fn.name(), str(so))
+
+    def _build(self, cc: str, source: Path, so: Path) -> None:
+        part = so.with_suffix(f".{os.getpid()}.part")
+        cmd = [cc, *self.flags, str(source), "-o", str(part), "-lm"]
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        if res.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)}: {res.stderr.strip()[:400]}")
+        os.replace(part, so)  # atomic: a reader never loads half a file

@@ -351,3 +351,14 @@ def test_rk4_mujoco_is_mujocos_step():
         worst[name] = err
     assert worst[scheme] < 1e-13, worst
     assert worst[other] > 1e4 * worst[scheme]  # the check can tell MuJoCo's versions apart
+
+
+def test_params_reject_unphysical_numbers_by_name():
+    with pytest.raises(ValueError, match="masses"):
+        PARAMS.with_(tail_mass=0.0)
+    with pytest.raises(ValueError, match="body inertia"):
+        PARAMS.with_(body_inertia=(0.1, -0.2, 0.3))
+    with pytest.raises(ValueError, match="length_range"):
+        PARAMS.with_(length_range=(0.5, 0.2))
+    assert PARAMS.total_mass == pytest.approx(13.7)
+    assert PARAMS.pitch_range == pytest.approx((-np.pi / 2, np.pi))

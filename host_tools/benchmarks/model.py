@@ -3,7 +3,7 @@
 Figures: native (C, cached) against the CasADi VM evaluating the same graph, against central
 finite differences with the native batched step (2 ndx steps per node), and a thread map
 against the serial one. The states are a seeded random horizon; timing is the best of several
-runs (the machine is shared). The one-off compile (about 17 s at -O3 for the 2-DoF graph) is
+runs (the machine is shared). The one-off compile (about 7 s at -O1 for the 2-DoF graph) is
 not timed here: it is cached under host_tools.model_compile.default_cache_dir().
 """
 from __future__ import annotations
