@@ -362,3 +362,14 @@ def test_params_reject_unphysical_numbers_by_name():
         PARAMS.with_(length_range=(0.5, 0.2))
     assert PARAMS.total_mass == pytest.approx(13.7)
     assert PARAMS.pitch_range == pytest.approx((-np.pi / 2, np.pi))
+
+
+def test_drive_force_is_the_centripetal_pull_of_a_spinning_tail():
+    """Joint at the CoM, body still, tail swinging at w: the drive pulls mu l w^2 inward."""
+    par = PARAMS.with_(tail_base=(0.0, 0.0, 0.0), gravity=0.0)
+    m = TailModel(par, tail="3dof", compiler=VM)
+    for length, rate in ((0.49, 10.0), (0.2, -7.0)):
+        x = m.initial_state(q_t=np.array([0.3, 0.0, length]))
+        x[m.nq + 6] = rate
+        force = m.drive_force(x, np.zeros(3))
+        assert force == pytest.approx(-par.reduced_mass * length * rate**2, rel=1e-12)
