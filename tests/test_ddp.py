@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -255,7 +257,8 @@ def test_nonlinear_constraint_with_input_box_matches_slsqp():
     )
     assert ref.success, ref.message
     assert np.min(disk(ref.x)) < 1e-8, "the disk must be active"
-    assert np.any(np.isclose(ref.x, np.tile(lo, N)) | np.isclose(ref.x, np.tile(hi, N))), "a bound must be active"
+    at_bound = np.isclose(ref.x, np.tile(lo, N)) | np.isclose(ref.x, np.tile(hi, N))
+    assert np.any(at_bound), "a bound must be active"
     assert res.converged, res.status
     assert res.max_violation <= 1e-5
     assert res.cost == pytest.approx(ref.fun, rel=1e-4)
@@ -281,7 +284,8 @@ def test_warm_start_from_constrained_solution(polish):
 def qmul(a, b):
     av, aw = a[..., :3], a[..., 3:]
     bv, bw = b[..., :3], b[..., 3:]
-    return np.concatenate([aw * bv + bw * av + np.cross(av, bv), aw * bw - np.sum(av * bv, -1, keepdims=True)], -1)
+    vec = aw * bv + bw * av + np.cross(av, bv)
+    return np.concatenate([vec, aw * bw - np.sum(av * bv, -1, keepdims=True)], -1)
 
 
 def qconj(q):
@@ -415,7 +419,8 @@ def test_attitude_converges_from_zero_inputs(attitude_solution):
     err = np.linalg.norm(qlog(qmul(qconj(Q_GOAL), res.xs[-1, :4])))
     assert err < np.deg2rad(1.0)
     assert np.linalg.norm(res.xs[-1, 4:]) < 0.05
-    zero_input_cost = np.sum(problem.running_cost(np.tile(problem.x0, (problem.N, 1)), np.zeros((problem.N, 3))))
+    rest = np.tile(problem.x0, (problem.N, 1))
+    zero_input_cost = np.sum(problem.running_cost(rest, np.zeros((problem.N, 3))))
     assert res.cost < 0.05 * (zero_input_cost + problem.terminal_cost(problem.x0))
 
 
@@ -524,7 +529,7 @@ def test_problem_rejects_bad_shapes():
 
 def test_callback_with_wrong_shape_is_named():
     problem = lq_problem(*random_lq())
-    bad = Problem(**{**problem.__dict__, "step_derivs": lambda xs, us: (xs, xs, xs)})
+    bad = dataclasses.replace(problem, step_derivs=lambda xs, us: (xs, xs, xs))
     with pytest.raises(ValueError, match=r"step_derivs \(A\) returned shape"):
         solve(bad)
 
