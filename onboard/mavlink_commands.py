@@ -1,0 +1,169 @@
+"""COMMAND_LONG -> COMMAND_ACK for the tail controller.
+
+Why a table of our own: only a handful of commands make sense for this robot, and each must
+answer precisely -- a refused arm says which pre-arm check failed, a busy link says "try again",
+anything else is UNSUPPORTED rather than silently ignored.
+
+Commands (COMMAND_LONG params are float32):
+
+  MAV_CMD_COMPONENT_ARM_DISARM (400)
+      param1 = 1 arm, 0 disarm. Arming runs the daemon's pre-arm checks (`CommandTarget.arm`);
+      refused -> DENIED and a STATUSTEXT naming every failing check. The "force" value in param2
+      (21196) is ignored: pre-arm checks are never bypassed from the ground. Disarm is always
+      accepted, even while the link is busy (the operator always wins).
+  MAV_CMD_USER_1 (31010) "release"
+      Manual release (a drop rig's trigger): the daemon enters FLIGHT as if free fall had been
+      detected. Only while ARMED; otherwise DENIED with the reason. No parameters.
+  MAV_CMD_USER_2 (31011) "select library"
+      param1 = slot N (0..99): validate library_dir/slot<N>.tlib completely and make it the active
+      library (onboard.mavlink_library). param4 = 1: also require the file's MAVLink CRC32 to be
+      param2 + 65536 * param3 (low and high 16-bit halves, exact in float32), so the uploader
+      knows the validated bytes are the ones it sent. Refused while armed. The ACK comes after
+      validation (ACCEPTED, or DENIED with a STATUSTEXT giving the reason; the old library stays).
+  MAV_CMD_REQUEST_MESSAGE (512) for AUTOPILOT_VERSION (148): ACCEPTED, the link sends it.
+
+While a library activation runs, every command but disarm is TEMPORARILY_REJECTED. Everything
+else is UNSUPPORTED.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from onboard.mavlink_library import MAX_SLOT, ActivationError, Activated, LibraryActivator
+
+ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+RELEASE = mavlink.MAV_CMD_USER_1
+SELECT_LIBRARY = mavlink.MAV_CMD_USER_2
+REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE
+AUTOPILOT_VERSION_ID = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+
+INFO, WARNING, ERROR = mavlink.MAV_SEVERITY_INFO, mavlink.MAV_SEVERITY_WARNING, mavlink.MAV_SEVERITY_ERROR
+
+
+class CommandTarget(Protocol):
+    """What the daemon provides to the command handler (all called on the event loop)."""
+
+    def is_armed(self) -> bool: ...
+
+    def arm(self) -> tuple[str, ...]:
+        """Run the pre-arm checks and arm if they pass; return the names of the failing ones."""
+
+    def disarm(self) -> None: ...
+
+    def release(self) -> str:
+        """Trigger a manual release; "" if accepted, else why not."""
+
+    def library_activated(self, activated: Activated) -> None:
+        """A new library is now the active file: load it (it has been validated)."""
+
+
+@dataclass(frozen=True)
+class CommandOutcome:
+    """The COMMAND_ACK result, an optional STATUSTEXT, and work to finish off the event loop."""
+
+    result: int
+    text: str = ""
+    severity: int = INFO
+    deferred: Callable[[], "CommandOutcome"] | None = None  # run in a worker thread, then acked
+    on_loop: Callable[[], None] | None = None              # run on the loop before the ack
+    send_message: int | None = None                         # a message id the link should send
+
+
+def split_crc(crc: int) -> tuple[float, float]:
+    """param2, param3 for SELECT_LIBRARY carrying a CRC32 exactly in two float32 values."""
+    return float(crc & 0xFFFF), float(crc >> 16)
+
+
+def join_crc(low: float, high: float) -> int | None:
+    if not all(math.isfinite(v) and v == int(v) and 0 <= v <= 0xFFFF for v in (low, high)):
+        return None
+    return int(low) | int(high) << 16
+
+
+class CommandHandler:
+    def __init__(self, target: CommandTarget, activator: LibraryActivator) -> None:
+        self.target, self.activator = target, activator
+        self.busy = False
+        self.counts: dict[str, int] = {"accepted": 0, "denied": 0, "unsupported": 0, "busy": 0}
+
+    def handle(self, command: int, params: tuple[float, ...]) -> CommandOutcome:
+        """Decide one COMMAND_LONG; `params` are its 7 float params."""
+        outcome = self._decide(int(command), tuple(params) + (0.0,) * (7 - len(params)))
+        key = {mavlink.MAV_RESULT_ACCEPTED: "accepted", mavlink.MAV_RESULT_UNSUPPORTED: "unsupported",
+               mavlink.MAV_RESULT_TEMPORARILY_REJECTED: "busy"}.get(outcome.result, "denied")
+        if outcome.deferred is None:
+            self.counts[key] += 1
+        return outcome
+
+    def _decide(self, command: int, p: tuple[float, ...]) -> CommandOutcome:
+        if command == ARM_DISARM and p[0] == 0:
+            self.target.disarm()
+            return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "disarmed")
+        if self.busy and command in (ARM_DISARM, RELEASE, SELECT_LIBRARY):
+            return CommandOutcome(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "busy: library activation running", WARNING)
+        if command == ARM_DISARM:
+            return self._arm(p[0])
+        if command == RELEASE:
+            reason = self.target.release()
+            if reason:
+                return CommandOutcome(mavlink.MAV_RESULT_DENIED, f"release refused: {reason}", WARNING)
+            return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "release")
+        if command == SELECT_LIBRARY:
+            return self._select(p)
+        if command == REQUEST_MESSAGE and p[0] == AUTOPILOT_VERSION_ID:
+            return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, send_message=AUTOPILOT_VERSION_ID)
+        return CommandOutcome(mavlink.MAV_RESULT_UNSUPPORTED)
+
+    def _arm(self, value: float) -> CommandOutcome:
+        if value != 1:
+            return CommandOutcome(mavlink.MAV_RESULT_DENIED, f"arm: param1 = {value:g} (allowed: 1 arm, 0 disarm)",
+                                  WARNING)
+        if self.target.is_armed():
+            return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED)
+        failing = self.target.arm()
+        if failing:
+            return CommandOutcome(mavlink.MAV_RESULT_DENIED, "arm refused: " + ", ".join(failing), WARNING)
+        return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "armed")
+
+    def _select(self, p: tuple[float, ...]) -> CommandOutcome:
+        slot = p[0]
+        if not (math.isfinite(slot) and slot == int(slot) and 0 <= slot <= MAX_SLOT):
+            return CommandOutcome(mavlink.MAV_RESULT_DENIED,
+                                  f"select library: slot {slot:g} (allowed: 0..{MAX_SLOT})", WARNING)
+        crc = None
+        if p[3] == 1:
+            crc = join_crc(p[1], p[2])
+            if crc is None:
+                return CommandOutcome(mavlink.MAV_RESULT_DENIED, "select library: bad CRC halves", WARNING)
+        if self.target.is_armed():
+            return CommandOutcome(mavlink.MAV_RESULT_DENIED, "select library refused while armed", WARNING)
+        self.busy = True
+        return CommandOutcome(mavlink.MAV_RESULT_IN_PROGRESS, deferred=lambda: self._activate(int(slot), crc))
+
+    def _activate(self, slot: int, crc: int | None) -> CommandOutcome:
+        """Worker thread: validate and install; the loop then applies `on_loop` and acks."""
+        try:
+            activated = self.activator.activate(slot, crc)
+        except ActivationError as exc:
+            return self._finish(CommandOutcome(mavlink.MAV_RESULT_DENIED, f"library refused: {exc}", ERROR))
+        except OSError as exc:
+            return self._finish(CommandOutcome(mavlink.MAV_RESULT_FAILED, f"library install failed: {exc}", ERROR))
+        text = (f"library slot{slot} active: {len(activated.library.plans)} plans, "
+                f"crc 0x{activated.crc32:08x}")
+
+        def apply() -> None:
+            self.target.library_activated(activated)
+
+        return self._finish(CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, text, INFO, on_loop=apply))
+
+    def _finish(self, outcome: CommandOutcome) -> CommandOutcome:
+        self.counts["accepted" if outcome.result == mavlink.MAV_RESULT_ACCEPTED else "denied"] += 1
+        return outcome
+
+    def done(self) -> None:
+        """The link calls this on the loop once a deferred outcome has been acked."""
+        self.busy = False

@@ -1,0 +1,102 @@
+"""Activation of a plan library that arrived over the link: validate completely, then swap atomically.
+
+Why: an upload is written block by block by FTP and may be partial, corrupt, for another robot or
+outside this robot's limits. Nothing the daemon flies may come from it until `tlib.decode_library`
+has accepted every byte. The file bytes are read ONCE into memory, checked (size, the uploader's
+CRC32 if given, the full library validation against the robot), and those same bytes are written
+to a temp file beside the active library, fsynced and renamed onto it (then the directory is
+fsynced). So a later FTP write to the upload cannot change what was validated, and a power cut
+leaves the old library or the new one, never a mix. A refused upload leaves the active library
+untouched; the error says why.
+
+Uploads live in the library directory under slot names `slot<N>.tlib`, N = 0..MAX_SLOT; the
+"select library" command (MAV_CMD_USER_2, see onboard.mavlink_commands) names the slot.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from onboard.mavftp_server import mavlink_crc32
+from onboard.tlib import Library, LibraryError, decode_library
+
+MAX_SLOT = 99
+DEFAULT_MAX_BYTES = 64 * 1024 * 1024
+
+
+def slot_name(slot: int) -> str:
+    return f"slot{slot}.tlib"
+
+
+class ActivationError(Exception):
+    """An upload that was not activated; the message names the file and the reason."""
+
+
+@dataclass(frozen=True)
+class Activated:
+    library: Library
+    path: Path
+    size: int
+    crc32: int
+
+
+@dataclass(frozen=True)
+class LibraryActivator:
+    library_dir: Path
+    active_path: Path
+    robot: Any = None  # RobotConfig: hash and limits are checked when given
+    max_bytes: int = DEFAULT_MAX_BYTES
+
+    def slot_path(self, slot: int) -> Path:
+        if not 0 <= slot <= MAX_SLOT:
+            raise ActivationError(f"library slot {slot} out of range (allowed: 0..{MAX_SLOT})")
+        return self.library_dir / slot_name(slot)
+
+    def activate(self, slot: int, expected_crc: int | None = None) -> Activated:
+        """Validate slot `slot` and make it the active library (blocking: run it off the event loop)."""
+        path = self.slot_path(slot)
+        data = self._read(path)
+        crc = mavlink_crc32(data)
+        if expected_crc is not None and crc != expected_crc:
+            raise ActivationError(f"{path.name}: CRC32 0x{crc:08x} differs from the uploader's 0x{expected_crc:08x} "
+                                  "(upload incomplete or changed; upload again)")
+        try:
+            library = decode_library(data, robot=self.robot)
+        except LibraryError as exc:
+            raise ActivationError(f"{path.name}: {exc}") from None
+        self._install(data)
+        return Activated(library, self.active_path, len(data), crc)
+
+    def _read(self, path: Path) -> bytes:
+        try:
+            fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+        except FileNotFoundError:
+            raise ActivationError(f"{path.name}: no such upload in {self.library_dir}") from None
+        except OSError as exc:
+            raise ActivationError(f"{path.name}: cannot open: {exc.strerror}") from None
+        with os.fdopen(fd, "rb") as f:
+            data = f.read(self.max_bytes + 1)
+        if len(data) > self.max_bytes:
+            raise ActivationError(f"{path.name}: larger than {self.max_bytes} bytes")
+        return data
+
+    def _install(self, data: bytes) -> None:
+        target = self.active_path
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, target)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        dir_fd = os.open(target.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
