@@ -32,7 +32,11 @@ step (four dynamics evaluations, the 3-DoF jump, the renormalisation) as one exp
 and differentiates it exactly by AD; the retraction at both ends is applied by the chain rule
 inside the same graph. The graph is compiled once to C with the system compiler and cached
 (host_tools.model_compile), then mapped over the horizon in one call, so Python is touched once
-per horizon, not per node. Without a compiler the same graph runs in CasADi's VM.
+per horizon, not per node; inputs and outputs go through numpy memory directly
+(host_tools.model_eval). Without a compiler the same graph runs in CasADi's VM. Measured for
+N = 200, 2-DoF (host_tools/benchmarks/model.py, 2-core shared box): native 2.0 ms, VM 60-110 ms,
+central differences with the native step 35 ms; 3-DoF native 3.3 ms. A thread map gains
+nothing at this size. The first-ever call compiles (7 s 2-DoF, 12 s 3-DoF at -O1), then cached.
 
 Structure used (and what could be condensed): the system CoM falls on the parabola and the
 attitude/tail ("shape") dynamics depend only on (q_t, omega, dq_t), never on p, dp or the
