@@ -14,6 +14,7 @@ import sys
 from dataclasses import asdict, dataclass
 
 MODULES: tuple[str, ...] = (
+    "host_tools.benchmarks.model",
     "host_tools.benchmarks.can_codecs",
     "host_tools.benchmarks.plan_library",
     "host_tools.benchmarks.onboard_core",
