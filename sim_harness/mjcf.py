@@ -4,7 +4,9 @@ from the numbers the planner uses.
 Three kinds, all with the tail of ../shared/benchmarks/reorientation_problem.md (one body at the
 tail base; hinge "tail_pitch" about +y, then hinge "tail_yaw" about +z of the pitched frame, so
 R_bt = Ry(pitch) Rz(yaw); for 3-DoF a slide "tail_length" along -x whose qpos IS the length; the
-tail mass a point at the end):
+tail mass a point at the end). Actuators: torque motors "tail_pitch", "tail_yaw" (ctrl in N m,
+limited to tail.torque_limit); with 3 DoF the length servo "tail_length" (ctrl: target length, m)
+plus "tail_length_rate" (ctrl: target speed, m/s, feed-forward so a ramp is tracked without lag).
 
 - "tsrbd": the planner's tailed single rigid body. A free body whose origin is its CoM, the tail,
   no joint damping, no contacts, RK4 at 2 ms: the cross-check partner of host_tools.model.
@@ -39,6 +41,7 @@ INTEGRATORS = ("Euler", "RK4", "implicit", "implicitfast")
 ROOT_JOINT = "root"
 TAIL_BODY = "tail"
 TAIL_JOINTS = ("tail_pitch", "tail_yaw", "tail_length")
+LENGTH_RATE_ACTUATOR = "tail_length_rate"
 BODY_COM_SITE = "body_com"
 IMU_SITE = "imu"
 TRUNK_GEOM = "trunk_box"
@@ -49,11 +52,13 @@ LEG_JOINTS = ("hip", "thigh", "calf")
 # MuJoCo needs a positive inertia on every moving body; 1e-12 kg m^2 is 1e-11 of the body's
 # inertia, far below the 1e-6 rad cross-check tolerance, so the tail stays a point mass.
 POINT_INERTIA = 1e-12
-# The worm-gear length drive is non-backdrivable: a stiff position servo holds the commanded
-# length against the centrifugal load. 2e4 N/m moves a 1.25 kg end mass at 126 rad/s, well inside
-# what a 1 ms step resolves; critically damped.
-LENGTH_SERVO_KP = 2.0e4
-LENGTH_SERVO_DAMPRATIO = 1.0
+# The worm-gear length drive is non-backdrivable and stiff: in the host model the length is a
+# velocity-controlled coordinate. MuJoCo drives the slide with a PD servo split into two
+# actuators, "tail_length" (kp on the length target) and "tail_length_rate" (kv on the speed
+# target), so a moving target is tracked without the kv * speed lag of a plain position servo.
+# 1e5 N/m moves a 1.25 kg end mass at 283 rad/s: resolved by a 1 ms step, holds the 60 N
+# centrifugal load of a fast swing within 0.6 mm; critically damped.
+LENGTH_SERVO_KP = 1.0e5
 # Menagerie leg joint dynamics (a1_tail_model.md section 4). The armature (reflected rotor
 # inertia) matters at touch-down, where it about doubles the calf's inertia. MuJoCo adds it to the
 # joint's mass without a reaction on the trunk, so angular momentum is not exactly conserved when
@@ -276,8 +281,11 @@ def _tail_actuators(actuator: ET.Element, robot: Any, tail: str) -> None:
     for joint, limit in zip(TAIL_JOINTS[:2], t.torque_limit):
         _sub(actuator, "motor", name=joint, joint=joint, gear="1", ctrlrange=_v([-limit, limit]))
     if tail == "3dof":
+        kv = 2.0 * math.sqrt(LENGTH_SERVO_KP * float(t.mass))
         _sub(actuator, "position", name=TAIL_JOINTS[2], joint=TAIL_JOINTS[2], kp=_f(LENGTH_SERVO_KP),
-             dampratio=_f(LENGTH_SERVO_DAMPRATIO), ctrlrange=_v(t.length_range))
+             ctrlrange=_v(t.length_range))
+        _sub(actuator, "velocity", name=LENGTH_RATE_ACTUATOR, joint=TAIL_JOINTS[2], kv=_f(kv),
+             ctrlrange=_v([-t.retract_speed, t.retract_speed]))
 
 
 def _leg_signs(leg: str) -> tuple[float, float]:
@@ -306,6 +314,10 @@ def _add_leg(trunk: ET.Element, legs: Any, leg: str) -> None:
              damping=_f(LEG_DAMPING[part]), frictionloss=_f(LEG_FRICTIONLOSS), armature=_f(LEG_ARMATURE))
         parent = body
     foot = [0.0, 0.0, -legs.calf_length]
+    # condim 3 (sliding friction only): Menagerie's condim 6 adds torsional 0.02 and rolling 0.01
+    # friction that keep a standing robot's round feet from spinning and rolling; at touch-down
+    # those torques are negligible next to the leg servos' and they add solver parameters with no
+    # measured value. Elliptic cones and impratio 100 are kept from Menagerie (less foot creep).
     _sub(parent, "geom", name=f"{leg}_foot", type="sphere", size=_f(legs.foot_radius), pos=_v(foot),
          friction=_v([legs.foot_friction, 0.02, 0.01]), condim="3", priority="1", **_ROBOT_BITS)
     # Touch sensors count contacts whose point lies inside the site: a slightly larger sphere.
@@ -437,8 +449,9 @@ _DEFAULTS = {"tsrbd": ("RK4", 0.002), "a1": ("implicitfast", 0.001), "test_platf
 
 def build_mjcf(robot: Any, kind: str = "tsrbd", tail: str = "2dof", integrator: str | None = None,
                timestep: float | None = None) -> str:
-    """MJCF text of one model. Defaults: tsrbd RK4 at 2 ms (the planner's grid), a1 and
-    test_platform implicitfast at 1 ms (the paper's 1 kHz; stable with contacts and damping)."""
+    """MJCF text of one model. Defaults: tsrbd RK4 at 2 ms (the planner's grid; 1 ms with the
+    3-DoF tail, see below), a1 and test_platform implicitfast at 1 ms (the paper's 1 kHz; stable
+    with contacts and damping)."""
     if kind not in KINDS:
         raise ModelError(f"model kind {kind!r}: must be one of {', '.join(KINDS)}")
     if tail not in TAILS:
@@ -446,7 +459,11 @@ def build_mjcf(robot: Any, kind: str = "tsrbd", tail: str = "2dof", integrator: 
     integrator = integrator or _DEFAULTS[kind][0]
     if integrator not in INTEGRATORS:
         raise ModelError(f"integrator {integrator!r}: must be one of {', '.join(INTEGRATORS)}")
-    timestep = _DEFAULTS[kind][1] if timestep is None else float(timestep)
+    if timestep is None:
+        # The 3-DoF length servo (283 rad/s) needs 1 ms; at 2 ms RK4 a retracting swing loses
+        # ~1e-3 of the tail's angular momentum, at 1 ms 3e-5.
+        timestep = 0.001 if tail == "3dof" else _DEFAULTS[kind][1]
+    timestep = float(timestep)
     if not (math.isfinite(timestep) and 0.0 < timestep <= 0.05):
         raise ModelError(f"timestep {timestep!r} s: must be in (0, 0.05]")
     return _build(robot, kind, tail, integrator, timestep)

@@ -53,8 +53,10 @@ def test_quat_conversion_is_mujocos_rotation(q):
 @pytest.mark.parametrize("tail,nt", [("2dof", 2), ("3dof", 3)])
 def test_tsrbd_structure(a1, tail, nt):
     model = mjcf.load_model(a1, "tsrbd", tail)
-    assert model.nq == 7 + nt and model.nv == 6 + nt and model.nu == nt
-    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4 and model.opt.timestep == 0.002
+    assert model.nq == 7 + nt and model.nv == 6 + nt
+    assert model.nu == (2 if tail == "2dof" else 4)  # 3-DoF: length target and length-rate target
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    assert model.opt.timestep == (0.002 if tail == "2dof" else 0.001)
     assert model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
     np.testing.assert_allclose(model.opt.gravity, [0, 0, -a1.gravity])
     assert model.body_mass.sum() == pytest.approx(a1.body.mass + a1.tail.mass, abs=1e-12)
@@ -70,7 +72,7 @@ def test_a1_structure(a1):
     model = mjcf.load_model(a1, "a1", "3dof")
     assert model.opt.timestep == 0.001
     assert len(mjsim.leg_joint_names(model)) == 12
-    assert model.nu == 15
+    assert model.nu == 12 + 4
     assert model.body_mass.sum() == pytest.approx(a1.body.mass + a1.tail.mass, abs=1e-12)
     for name in mjsim.leg_joint_names(model):
         act = mjsim.actuator_id(model, name.removesuffix("_joint"))
@@ -204,6 +206,8 @@ def _random_run(model, data, steps, rng, pd=None, retract_to=None):
         if retract_to is not None:
             s = min(t / 0.25, 1.0)
             data.ctrl[mjsim.actuator_id(model, mjcf.TAIL_JOINTS[2])] = retract_to + (0.49 - retract_to) * 0.5 * (1 + np.cos(np.pi * s))
+            rate = -(0.49 - retract_to) * 0.5 * np.pi / 0.25 * np.sin(np.pi * s) if s < 1.0 else 0.0
+            data.ctrl[mjsim.actuator_id(model, mjcf.LENGTH_RATE_ACTUATOR)] = rate
         if pd is not None:
             pd.apply(data)
         mujoco.mj_step(model, data)
@@ -213,7 +217,7 @@ def _random_run(model, data, steps, rng, pd=None, retract_to=None):
     return h_max, scale
 
 
-def _tsrbd_run(robot, tail, dt):
+def _tsrbd_run(robot, tail, dt=None):
     model = mjcf.load_model(robot, "tsrbd", tail, timestep=dt)
     data = mujoco.MjData(model)
     x = np.zeros(17 if tail == "2dof" else 19)
@@ -223,7 +227,8 @@ def _tsrbd_run(robot, tail, dt):
         data.ctrl[mjsim.actuator_id(model, "tail_length")] = 0.49
     mjsim.set_mujoco_state(model, data, x)
     retract = 0.2 if tail == "3dof" else None  # retract while swinging
-    h_max, scale = _random_run(model, data, int(round(0.4 / dt)), np.random.default_rng(1), retract_to=retract)
+    steps = int(round(0.4 / model.opt.timestep))
+    h_max, scale = _random_run(model, data, steps, np.random.default_rng(1), retract_to=retract)
     return model, data, h_max, scale
 
 
@@ -237,13 +242,15 @@ def test_tsrbd_2dof_conserves_angular_momentum_from_rest(a1):
 
 
 def test_tsrbd_3dof_retracting_conserves_angular_momentum_up_to_integration_error(a1):
-    """Retracting spins the tail up six-fold, so RK4's error is larger than with 2 DoF; what
-    matters is that it is integration error (it shrinks with the step), not a leak in the model."""
-    _, _, h2, scale = _tsrbd_run(a1, "3dof", 0.002)
-    _, _, h1, _ = _tsrbd_run(a1, "3dof", 0.001)
+    """Retracting spins the tail up six-fold and the stiff length servo is a fast mode, so RK4's
+    error is larger than with 2 DoF; what matters is that it is integration error (it shrinks with
+    the step, here at fourth order), not a leak in the model."""
+    model, _, h1, scale = _tsrbd_run(a1, "3dof")  # the 3-DoF default step, 1 ms
+    assert model.opt.timestep == 0.001
+    _, _, h05, _ = _tsrbd_run(a1, "3dof", 0.0005)
     assert scale > 0.5
-    assert h2 < 2e-4 * scale
-    assert h2 / h1 > 6.0  # at least third order (MuJoCo's RK4 steps the quaternion on the group)
+    assert h1 < 1e-4 * scale
+    assert h1 / h05 > 12.0
 
 
 def test_a1_in_flight_conserves_angular_momentum_with_legs_on_pd(a1):

@@ -39,10 +39,9 @@ def test_host_reference_rk4_matches_mujoco_tsrbd(report):
     assert set(fig.details["cases"]) == {"[15, 25, 35]", "[40, 40, 30]", "[0, 30, 30]", "[0, 0, -50]"}
 
 
-@pytest.mark.xfail(strict=True, reason="mujoco 4.0.1's RK4 steps the quaternion like the host's 4-coordinate "
-                   "'rk4' (3e-11 rad), not on the group as host 'rk4_mujoco' assumes (4e-6 rad)")
 def test_host_rk4_mujoco_scheme_matches_mujoco_tsrbd(report):
-    assert _by_scheme(report, "rk4_mujoco").value <= 1e-6
+    fig = _by_scheme(report, "rk4_mujoco")
+    assert fig.passed and fig.value <= 1e-6
 
 
 def test_momentum_stays_zero_and_shrinks_with_the_step(report):
