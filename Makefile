@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python -m host_tools.cli demo
+	$(BIN)/tailright demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 tests
