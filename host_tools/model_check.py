@@ -42,7 +42,7 @@ TOL_MOMENTUM = 1e-6  # relative to the tail's momentum scale
 TOL_COM = 1e-6  # m
 TOL_PLANAR = 1e-9  # rad
 MIN_ORDER_RATIO_HOST = 12.0  # fourth order gives 16
-MIN_ORDER_RATIO_MUJOCO = 6.0  # MuJoCo (b): about 8 observed (third order); see the figure's note
+MIN_ORDER_RATIO_MUJOCO = 6.0  # MuJoCo (b): 8-14 observed; see the figure's note
 SEED = 20230529
 
 
@@ -238,7 +238,7 @@ def check_momentum(robot: Any) -> list[CheckFigure]:
         MIN_ORDER_RATIO_MUJOCO,
         "MuJoCo's own RK4 on the full multibody, momentum from mj_subtreeVel on the root; the leg PD "
         "is sampled per step and the frictionloss constraint's time constant follows the step, so "
-        "the ratio is 8-9 (third to fourth order), bounded here at 6 rather than 12",
+        "the ratio need not be 16 (8 to 14 seen while tuning the model); bounded at 6 rather than 12",
     )
     return figures
 
