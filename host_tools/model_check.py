@@ -365,8 +365,7 @@ def _mass_budget(robot: Any) -> dict[str, Any]:
 
 
 def run_checks(robot: Any) -> CheckReport:
-    """All figures for a robot with legs (model (b) is the A1); a robot without legs gets 1 and 4
-    and the host parts of 2 and 3 are still meaningful, but the MuJoCo (b) parts need legs."""
+    """All figures; figures 2 and 3 simulate model (b), so the robot needs a legs section."""
     import mujoco
 
     if getattr(robot, "legs", None) is None:
