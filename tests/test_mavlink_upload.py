@@ -1,0 +1,95 @@
+"""`tailright upload` end to end against the real link: upload, CRC check, activation, refusals."""
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import pytest
+
+from host_tools.upload import UploadError, upload_library
+from onboard.config import load_robot
+from onboard.mavftp_server import mavlink_crc32
+from onboard.mavlink_commands import SELECT_LIBRARY
+from onboard.tlib import encode_library, load_library
+from tests.mavlink_harness import Daemon, connect, library_bytes, make_cfg, run_link
+from tests.plan_builders import make_library, make_plan
+
+logging.getLogger().setLevel(logging.WARNING)
+
+
+def _write(tmp: Path, name: str, data: bytes) -> Path:
+    p = tmp / name
+    p.write_bytes(data)
+    return p
+
+
+def _upload(addr, path, **kw):
+    try:
+        return upload_library(path, f"udpout:{addr[0]}:{addr[1]}", timeout=kw.pop("timeout", 30), **kw)
+    except UploadError as exc:
+        return exc
+
+
+def test_upload_activates_a_valid_library(tmp_path: Path):
+    cfg, daemon = make_cfg(tmp_path), Daemon()
+    data = library_bytes(3, 30)
+    result = run_link(cfg, daemon, lambda addr: _upload(addr, _write(tmp_path, "lib.tlib", data)))
+    assert not isinstance(result, Exception), result
+    assert result.crc32 == mavlink_crc32(data) and result.size == len(data)
+    assert "3 plans" in result.robot_message
+    active = Path(cfg.paths.library)
+    assert active.read_bytes() == data
+    assert len(load_library(active, load_robot("a1_tail")).plans) == 3
+    assert [a.crc32 for a in daemon.activated] == [mavlink_crc32(data)]
+
+
+def test_library_for_another_robot_is_refused_and_old_one_stays(tmp_path: Path):
+    cfg, daemon = make_cfg(tmp_path), Daemon()
+    old = library_bytes(1, 10)
+    active = Path(cfg.paths.library)
+    active.write_bytes(old)
+    other = encode_library(make_library([make_plan("x", n=10)]))  # valid file, wrong robot hash
+    err = run_link(cfg, daemon, lambda addr: _upload(addr, _write(tmp_path, "other.tlib", other)))
+    assert isinstance(err, UploadError) and "robot refused the library" in str(err) and "hash" in str(err)
+    assert active.read_bytes() == old and daemon.activated == []
+
+
+def test_truncated_upload_is_refused_on_select(tmp_path: Path):
+    from pymavlink import mavftp, mavutil
+    cfg, daemon = make_cfg(tmp_path), Daemon()
+    data = library_bytes(2, 20)
+    short = _write(tmp_path, "short.tlib", data[:len(data) // 2])
+
+    def client(addr):
+        conn = connect(addr)
+        ftp = mavftp.MAVFTP(conn, 1, 191)
+        ftp.cmd_put([str(short), "slot3.tlib"])
+        assert ftp.process_ftp_reply("put", timeout=20).error_code == 0
+        conn.mav.command_long_send(1, 191, SELECT_LIBRARY, 0, 3, 0, 0, 0, 0, 0, 0)
+        ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
+        return ack.result
+
+    from pymavlink import mavutil as mu
+    assert run_link(cfg, daemon, client) == mu.mavlink.MAV_RESULT_DENIED
+    assert not Path(cfg.paths.library).exists() and daemon.activated == []
+
+
+def test_upload_refused_while_armed(tmp_path: Path):
+    cfg, daemon = make_cfg(tmp_path), Daemon()
+    daemon.armed = True
+    err = run_link(cfg, daemon, lambda addr: _upload(addr, _write(tmp_path, "lib.tlib", library_bytes(1, 10))))
+    assert isinstance(err, UploadError) and "FileProtected" in str(err)
+    assert list((tmp_path / "library").iterdir()) == []
+
+
+def test_local_file_checked_before_upload(tmp_path: Path):
+    bad = _write(tmp_path, "bad.tlib", b"TLIB" + bytes(60))
+    with pytest.raises(UploadError, match="not a valid plan library"):
+        upload_library(bad, "udpout:127.0.0.1:9", timeout=5)
+
+
+def test_no_robot_times_out_with_a_clear_error(tmp_path: Path):
+    path = _write(tmp_path, "lib.tlib", library_bytes(1, 10))
+    with pytest.raises(UploadError, match="no heartbeat"):
+        upload_library(path, "udpout:127.0.0.1:9", timeout=2)
