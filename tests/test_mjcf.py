@@ -90,7 +90,8 @@ def test_a1_structure(a1):
 
 
 def test_a1_feet_where_the_kinematics_say(a1):
-    """Flight posture (0, 0.9, -1.8): the foot is 0.2486 m below the trunk origin under the hip."""
+    """Feet sit where the planar two-link kinematics of the flight posture put them (tucked (0, 1.1, -2.2):
+    0.1814 m below the trunk origin, under the hip)."""
     model = mjcf.load_model(a1, "a1", "2dof")
     data = _data(model)
     trunk = data.xpos[mjsim.body_id(model, "trunk")]
@@ -100,7 +101,7 @@ def test_a1_feet_where_the_kinematics_say(a1):
         x = -0.2 * np.sin(q1) - 0.2 * np.sin(q1 + q2)
         z = -0.2 * np.cos(q1) - 0.2 * np.cos(q1 + q2)
         np.testing.assert_allclose(foot, [sx * 0.183 + x, sy * (0.047 + 0.08505), z], atol=1e-12)
-    assert z == pytest.approx(-0.2486, abs=1e-4)
+    assert z == pytest.approx(-0.4 * np.cos(1.1), abs=1e-4)
 
 
 def test_bad_requests_name_what_is_allowed(a1, platform):
@@ -269,19 +270,20 @@ def test_a1_mass_budget(a1):
     assert budget.trunk_mass == pytest.approx(a1.body.mass - 4 * sum(a1.legs.link_mass))
     eig = np.linalg.eigvalsh(budget.trunk_inertia)
     assert eig.min() > 0 and eig.max() <= eig.sum() - eig.max()
-    # The shipped flight posture cannot reach the paper's inertia (see the module docstring).
-    assert not budget.exact and 0 < budget.residual < 0.02
-    with pytest.raises(mjcf.ModelError, match="not reachable with legs.flight_posture"):
-        mjcf.a1_mass_budget(a1, strict=True)
+    # The shipped (tucked) flight posture reaches the paper's inertia exactly with a physical trunk.
+    assert budget.exact
+    np.testing.assert_allclose(budget.composite_inertia, np.diag(a1.body.inertia_diag), atol=1e-12)
     _check_budget_against_model(a1, budget)
 
 
-def test_a1_mass_budget_exact_where_reachable(a1):
-    tucked = dataclasses.replace(a1, legs=dataclasses.replace(a1.legs, flight_posture=(0.0, 1.5, -2.6)))
-    budget = mjcf.a1_mass_budget(tucked, strict=True)
-    assert budget.exact
-    np.testing.assert_allclose(budget.composite_inertia, np.diag(a1.body.inertia_diag), atol=1e-12)
-    _check_budget_against_model(tucked, budget)
+def test_a1_mass_budget_refuses_an_unreachable_posture(a1):
+    """Legs straight out at Menagerie's home posture already exceed Ixx 0.12: no trunk can close it."""
+    home = dataclasses.replace(a1, legs=dataclasses.replace(a1.legs, flight_posture=(0.0, 0.9, -1.8)))
+    budget = mjcf.a1_mass_budget(home)
+    assert not budget.exact and 0 < budget.residual < 0.02
+    with pytest.raises(mjcf.ModelError, match="not reachable with legs.flight_posture"):
+        mjcf.a1_mass_budget(home, strict=True)
+    _check_budget_against_model(home, budget)
 
 
 def _check_budget_against_model(robot, budget):
@@ -370,8 +372,10 @@ def test_accelerometer_reads_zero_in_free_fall(a1):
 
 def test_freefall_summary(a1):
     summary = mjsim.freefall_summary(a1, seconds=0.45, height=1.0)
-    # Foot bottom starts 1.0 - 0.2486 - 0.02 m above the ground.
-    expect = np.sqrt(2 * (1.0 - 0.2486 - a1.legs.foot_radius) / a1.gravity)
+    # Foot bottom starts 1.0 - (foot depth of the flight posture) - foot radius above the ground.
+    _, thigh, calf = a1.legs.flight_posture
+    depth = 0.2 * np.cos(thigh) + 0.2 * np.cos(thigh + calf)
+    expect = np.sqrt(2 * (1.0 - depth - a1.legs.foot_radius) / a1.gravity)
     assert summary.first_contact_time == pytest.approx(expect, abs=3e-3)
     assert summary.first_contact_foot in {"FR", "FL", "RR", "RL"}
     assert summary.momentum_drift < 1e-9 and not summary.trunk_contact

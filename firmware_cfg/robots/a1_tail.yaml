@@ -44,7 +44,8 @@ legs:
     - [0.000807752, 0.00055293, 0.000468983]
     - [0.00555739, 0.00513936, 0.00133944]
     - [0.00340344, 0.00339393, 0.0000354834]
-  flight_posture: [0.0, 0.9, -1.8] # rad per leg (Menagerie home; the paper's posture is not published)
+  flight_posture: [0.0, 1.1, -2.2] # rad per leg, tucked in the air: trunk + legs then have exactly the tSRBD inertia
+                                   # (the paper's postures are not published; landing = Menagerie home)
   landing_posture: [0.0, 0.9, -1.8]
   flight_kp: 60.0                  # N m/rad, stiff enough to hold the posture in the air
   flight_kd: 2.0
