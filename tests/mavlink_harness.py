@@ -122,3 +122,67 @@ def run_link(cfg: OnboardConfig, daemon: Daemon, client: Callable[[tuple[str, in
             link.close()
 
     return asyncio.run(main())
+
+
+class RawGcs:
+    """A ground station on a bare UDP socket: exact control over every frame (replays, garbage,
+    several frames in one datagram), with pymavlink's codec for building and reading frames."""
+
+    def __init__(self, addr: tuple[str, int], key: bytes | None = None, timestamp: int | None = None,
+                 source_system: int = GCS_SYS, source_component: int = GCS_COMP) -> None:
+        import socket
+
+        from pymavlink.dialects.v20 import common as mavlink
+        self.addr = addr
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.frames: list[bytes] = []
+        self.mav = mavlink.MAVLink(self, source_system, source_component)
+        self.mav.robust_parsing = True
+        self.rx = mavlink.MAVLink(None)
+        self.rx.robust_parsing = True
+        if key is not None:
+            import time as _time
+            self.mav.signing.secret_key = key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.link_id = 3
+            self.mav.signing.timestamp = timestamp if timestamp is not None else int(
+                (_time.time() - 1_420_070_400) * 100_000)
+
+    def write(self, frame: bytes) -> None:  # pymavlink's "file": keep the packed frame
+        self.frames.append(bytes(frame))
+
+    def frame(self, msg: Any) -> bytes:
+        self.mav.send(msg)
+        return self.frames[-1]
+
+    def send(self, msg: Any) -> bytes:
+        raw = self.frame(msg)
+        self.sock.sendto(raw, self.addr)
+        return raw
+
+    def send_raw(self, data: bytes) -> None:
+        self.sock.sendto(data, self.addr)
+
+    def collect(self, seconds: float, until: Callable[[Any], bool] | None = None) -> list[Any]:
+        """Messages received for `seconds` (or until `until(msg)` is true)."""
+        import socket
+        import time as _time
+        out: list[Any] = []
+        end = _time.monotonic() + seconds
+        while _time.monotonic() < end:
+            try:
+                data, _ = self.sock.recvfrom(65536)
+            except socket.timeout:
+                continue
+            for m in self.rx.parse_buffer(data) or []:
+                if m.get_type() == "BAD_DATA":
+                    continue
+                out.append(m)
+                if until is not None and until(m):
+                    return out
+        return out
+
+    def close(self) -> None:
+        self.sock.close()
