@@ -1,0 +1,357 @@
+"""VESC + Antigravity 5008 + self-locking worm: the telescoping tail drive.
+
+Protocol (protocols.md 3, vedderb/bldc behaviour):
+  * CAN simple commands to the VESC's id or 255: SET_DUTY / SET_CURRENT / SET_CURRENT_BRAKE /
+    SET_RPM (4-byte big-endian);
+  * COMM packets over CAN (FILL_RX_BUFFER[_LONG] + PROCESS_RX_BUFFER, PROCESS_SHORT_BUFFER),
+    replies with the same mechanism to the sender's id with send_mode 1; and over UART
+    (0x02/0x03 framing, CRC-16/XMODEM). COMM: FW_VERSION, GET_VALUES, SET_DUTY / CURRENT /
+    CURRENT_BRAKE / RPM, ALIVE, FORWARD_CAN (to itself); others are counted and ignored;
+  * status broadcasts (STATUS 1, 4, 5 by default) at `status_rate_hz` when enabled (the
+    current firmware enables none by default: VescParams.status_messages);
+  * command timeout: no SET_* / ALIVE for `command_timeout_s` -> release (0 A).
+
+Drive (per physics step, in `actuate`): the worm cannot be back-driven, so the slide only
+moves when the motor moves it. The motor follows a linear force-speed line
+(F_max at standstill, no-load speed at erpm_limit): the commanded speed is reached only while
+the load opposing the motion stays below the line; when it exceeds `force_limit_n` the drive
+stalls (no progress, current at current_limit). Current mode pushes with F = F_max I/I_max.
+The slide is coupled to the drive position by the plant (`set_length_drive`); the tachometer
+counts the drive's motion through onboard.tail_mechanism.LengthGearing (6 per electrical
+revolution, sign per extend_positive).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import can
+
+from onboard import vesc as V
+from onboard.tail_mechanism import LengthGearing
+
+
+@dataclass
+class VescParams:
+    """The emulated controller and drive (values not in the VESC YAML)."""
+
+    force_limit_n: float = 100.0        # drive force at current_limit (stall force)
+    status_rate_hz: float = 50.0
+    status_messages: tuple[int, ...] = (1, 4, 5)   # STATUS numbers enabled in App Settings
+    v_in: float = 24.0
+    temp_fet_c: float = 30.0
+    temp_motor_c: float = 30.0
+    idle_current: float = 0.3           # A while moving freely
+    fw_version: tuple[int, int] = (6, 2)
+    hw_name: str = "60"
+    fw_name: str = ""
+    controller_id: int | None = None    # None = the YAML's can_id
+    initial_tachometer: int = 0
+    silent: bool = False                # powered off: no replies, no status
+
+
+@dataclass
+class VescEmuCounters:
+    can_commands: int = 0
+    comm_packets: int = 0
+    comm_replies: int = 0
+    status_frames: int = 0
+    ignored: int = 0
+    unsupported: int = 0
+    timeouts: int = 0
+    stall_steps: int = 0
+
+
+def encode_status(vesc_id: int, number: int, *, erpm: float, current: float, duty: float,
+                  temp_fet: float, temp_motor: float, current_in: float, pid_pos: float,
+                  tachometer: int, v_in: float) -> tuple[int, bytes] | None:
+    """One status broadcast (the firmware's comm_can status encoders), or None if unknown."""
+    if number == 1:
+        return V.can_id(V.CanPacket.STATUS, vesc_id), struct.pack(
+            ">ihh", _i32(erpm), _i16(current * 10), _i16(duty * 1000))
+    if number == 4:
+        return V.can_id(V.CanPacket.STATUS_4, vesc_id), struct.pack(
+            ">hhhh", _i16(temp_fet * 10), _i16(temp_motor * 10), _i16(current_in * 10),
+            _i16(pid_pos * 50))
+    if number == 5:
+        return V.can_id(V.CanPacket.STATUS_5, vesc_id), struct.pack(
+            ">ihh", tachometer, _i16(v_in * 10), 0)
+    return None
+
+
+def _i16(x: float) -> int:
+    return max(-32768, min(32767, round(x)))
+
+
+def _i32(x: float) -> int:
+    return max(V.INT32_MIN, min(V.INT32_MAX, round(x)))
+
+
+class VescEmulator:
+    """The VESC node (CAN: on_frame / emit; UART: receive / send) and its worm drive.
+
+    `plant` must offer `length_state() -> (length, velocity)`, `length_force()` (the force the
+    drive exerted on the slide in the last step, + = extending) and
+    `set_length_drive(position, velocity)`; `dt`.
+    """
+
+    def __init__(self, cfg: Any, params: VescParams = VescParams(), *,
+                 clock: Callable[[], float] | None = None) -> None:
+        self.cfg = cfg
+        self.params = params
+        self.vesc_id: int = cfg.can_id if params.controller_id is None else params.controller_id
+        self.gearing = LengthGearing.from_config(cfg)
+        self.clock = clock
+        self.emit: Callable[[can.Message], None] | None = None
+        self.send: Callable[[bytes], None] | None = None
+        self.counters = VescEmuCounters()
+        self.assembler = V.CanBufferAssembler()
+        self.uart = V.UartPacketParser()
+        self.mode = "release"          # release | current | rpm | brake | duty
+        self.setpoint = 0.0
+        self.drive_position: float | None = None    # m, the worm nut (None until first look)
+        self.speed = 0.0               # m/s, of the drive
+        self.current = 0.0             # A, motor current
+        self.stalled = False
+        self.tachometer = params.initial_tachometer
+        self.tachometer_abs = 0
+        self._tacho_ref: float | None = None
+        self._now = 0.0
+        self._last_command = -math.inf
+        self._next_status: float | None = None
+        self.v_max = self.gearing.speed(cfg.erpm_limit)  # m/s (signed by the gearing)
+
+    def now(self) -> float:
+        return self.clock() if self.clock is not None else self._now
+
+    # ---- drive --------------------------------------------------------------------------
+    @property
+    def erpm(self) -> float:
+        return self.gearing.erpm(self.speed)
+
+    def _wanted(self) -> tuple[float | None, float | None]:
+        """(speed m/s, force N) the mode asks for; None = not that kind of command."""
+        cfg = self.cfg
+        if self.mode == "rpm":
+            erpm = max(-cfg.erpm_limit, min(cfg.erpm_limit, self.setpoint))
+            return self.gearing.speed(erpm), None
+        if self.mode == "duty":
+            duty = max(-1.0, min(1.0, self.setpoint))
+            return self.gearing.speed(duty * cfg.erpm_limit), None
+        if self.mode == "current":
+            amps = max(-cfg.current_limit, min(cfg.current_limit, self.setpoint))
+            # motor current direction is the ERPM direction; turn it into a slide force
+            sign = 1.0 if self.gearing.speed(1.0) > 0 else -1.0
+            return None, sign * self.params.force_limit_n * amps / cfg.current_limit
+        return 0.0, None  # release and brake: the worm holds
+
+    def actuate(self, plant: Any) -> None:
+        dt = plant.dt
+        length, _ = plant.length_state()
+        if self.drive_position is None:
+            self.drive_position = length
+            self._tacho_ref = length
+        now = self.now()
+        if self.mode not in ("release",) and now - self._last_command > self.cfg.command_timeout_s:
+            self.mode, self.setpoint = "release", 0.0
+            self.counters.timeouts += 1
+        f_prev = plant.length_force()
+        speed, force = self._wanted()
+        self.stalled = False
+        if speed is not None:
+            speed, current = self._speed_mode(speed, f_prev)
+        else:
+            assert force is not None
+            speed, current = self._force_mode(force, f_prev)
+        lo, hi = plant.length_range
+        new = min(max(self.drive_position + speed * dt, lo), hi)
+        if new != self.drive_position + speed * dt:      # end stop: the worm nut cannot go on
+            speed = (new - self.drive_position) / dt
+        self.speed = speed
+        self.current = current
+        self.drive_position = new
+        self._update_tacho()
+        plant.set_length_drive(new, speed)
+
+    def _speed_mode(self, want: float, f_prev: float) -> tuple[float, float]:
+        p, cfg = self.params, self.cfg
+        if want == 0.0:
+            return 0.0, 0.0
+        s = 1.0 if want > 0 else -1.0
+        opposing = max(0.0, s * f_prev)      # load the motor has to push against
+        if opposing >= p.force_limit_n:
+            self.stalled = True
+            self.counters.stall_steps += 1
+            return 0.0, self._current_sign(s) * cfg.current_limit
+        line = abs(self.v_max) * (1.0 - opposing / p.force_limit_n)
+        speed = s * min(abs(want), line)
+        amps = p.idle_current + cfg.current_limit * opposing / p.force_limit_n
+        if abs(want) > line:                 # on the current limit line
+            amps = cfg.current_limit
+        return speed, self._current_sign(s) * min(amps, cfg.current_limit)
+
+    def _force_mode(self, force: float, f_prev: float) -> tuple[float, float]:
+        p, cfg = self.params, self.cfg
+        if force == 0.0:
+            return 0.0, 0.0
+        s = 1.0 if force > 0 else -1.0
+        opposing = max(0.0, s * f_prev)
+        net = abs(force) - opposing
+        amps = cfg.current_limit * abs(force) / p.force_limit_n
+        if net <= 0.0:
+            self.stalled = True
+            self.counters.stall_steps += 1
+            return 0.0, self._current_sign(s) * amps
+        return s * abs(self.v_max) * net / p.force_limit_n, self._current_sign(s) * amps
+
+    def _current_sign(self, slide_direction: float) -> float:
+        """Motor current has the sign of the ERPM that moves the slide that way."""
+        return slide_direction * (1.0 if self.gearing.speed(1.0) > 0 else -1.0)
+
+    def _update_tacho(self) -> None:
+        assert self.drive_position is not None and self._tacho_ref is not None
+        counts = round(self.gearing.counts(self.drive_position - self._tacho_ref))
+        step = counts + self.params.initial_tachometer - self.tachometer
+        self.tachometer_abs += abs(step)
+        self.tachometer += step
+
+    # ---- status -------------------------------------------------------------------------
+    def sense(self, t: float, plant: Any) -> None:
+        self._now = t
+        if self.params.silent or not self.params.status_messages or self.emit is None:
+            return
+        period = 1.0 / self.params.status_rate_hz
+        if self._next_status is None:
+            self._next_status = t
+        if t + 1e-12 < self._next_status:
+            return
+        self._next_status += period * max(1, math.floor((t - self._next_status) / period) + 1)
+        for number in self.params.status_messages:
+            frame = encode_status(
+                self.vesc_id, number, erpm=self.erpm, current=self.current, duty=self._duty(),
+                temp_fet=self.params.temp_fet_c, temp_motor=self.params.temp_motor_c,
+                current_in=self._input_current(), pid_pos=0.0, tachometer=self.tachometer,
+                v_in=self.params.v_in)
+            if frame is not None:
+                self.counters.status_frames += 1
+                self.emit(can.Message(arbitration_id=frame[0], data=frame[1],
+                                      is_extended_id=True))
+
+    def _duty(self) -> float:
+        return max(-1.0, min(1.0, self.erpm / self.cfg.erpm_limit))
+
+    def _input_current(self) -> float:
+        return abs(self.current * self._duty())
+
+    # ---- CAN ----------------------------------------------------------------------------
+    def on_frame(self, msg: can.Message) -> None:
+        if not msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame \
+                or self.params.silent:
+            return
+        cmd, node = V.split_can_id(msg.arbitration_id)
+        data = bytes(msg.data)
+        if node not in (self.vesc_id, V.BROADCAST_ID):
+            return
+        if V.CanPacket.FILL_RX_BUFFER <= cmd <= V.CanPacket.PROCESS_SHORT_BUFFER:
+            if node != self.vesc_id:
+                return
+            packet = self.assembler.feed(cmd, data)
+            if packet is not None:
+                reply = self._comm(packet.payload)
+                if reply is not None and packet.send_mode in (V.SendMode.PROCESS_AND_REPLY,
+                                                              V.SendMode.PROCESS_REPLY_LOCAL):
+                    self._can_reply(packet.sender_id, reply)
+            return
+        if len(data) < 4:
+            self.counters.ignored += 1
+            return
+        value = struct.unpack_from(">i", data)[0]
+        if cmd == V.CanPacket.SET_DUTY:
+            self._set("duty", value / 1e5)
+        elif cmd == V.CanPacket.SET_CURRENT:
+            self._set("current", value / 1e3)
+        elif cmd == V.CanPacket.SET_CURRENT_BRAKE:
+            self._set("brake", value / 1e3)
+        elif cmd == V.CanPacket.SET_RPM:
+            self._set("rpm", float(value))
+        else:
+            self.counters.unsupported += 1
+            return
+        self.counters.can_commands += 1
+
+    def _can_reply(self, target: int, payload: bytes) -> None:
+        if self.emit is None:
+            return
+        self.counters.comm_replies += 1
+        for arb, data in V.encode_can_buffer(payload, target, self.vesc_id, V.SendMode.IS_REPLY):
+            self.emit(can.Message(arbitration_id=arb, data=data, is_extended_id=True))
+
+    # ---- UART ---------------------------------------------------------------------------
+    def receive(self, data: bytes) -> None:
+        if self.params.silent:
+            return
+        for payload in self.uart.feed(data):
+            reply = self._comm(payload)
+            if reply is not None and self.send is not None:
+                self.counters.comm_replies += 1
+                self.send(V.encode_packet(reply))
+
+    # ---- COMM ---------------------------------------------------------------------------
+    def _set(self, mode: str, value: float) -> None:
+        if value != value:
+            self.counters.ignored += 1
+            return
+        if mode == "current" and value == 0.0:
+            mode = "release"
+        self.mode, self.setpoint = mode, value
+        self._last_command = self.now()
+
+    def _comm(self, payload: bytes) -> bytes | None:
+        self.counters.comm_packets += 1
+        comm = payload[0]
+        body = payload[1:]
+        if comm == V.Comm.FW_VERSION:
+            return self._fw_version()
+        if comm == V.Comm.GET_VALUES:
+            return V.encode_get_values_reply(self.values())
+        if comm == V.Comm.ALIVE:
+            self._last_command = self.now()
+            return None
+        if comm == V.Comm.FORWARD_CAN and len(body) >= 2:
+            if body[0] == self.vesc_id:
+                return self._comm(bytes(body[1:]))
+            self.counters.ignored += 1   # no other VESC on this emulated bus
+            return None
+        setters = {V.Comm.SET_DUTY: ("duty", 1e5), V.Comm.SET_CURRENT: ("current", 1e3),
+                   V.Comm.SET_CURRENT_BRAKE: ("brake", 1e3), V.Comm.SET_RPM: ("rpm", 1.0)}
+        if comm in setters and len(body) >= 4:
+            mode, scale = setters[comm]
+            self._set(mode, struct.unpack_from(">i", body)[0] / scale)
+            return None
+        self.counters.unsupported += 1
+        return None
+
+    def _fw_version(self) -> bytes:
+        p = self.params
+        uuid = bytes(range(0x10, 0x1C))
+        return (bytes((V.Comm.FW_VERSION, p.fw_version[0], p.fw_version[1]))
+                + p.hw_name.encode() + b"\x00" + uuid + bytes((0, 0, 0, 1, 0, 0, 0, 0))
+                + p.fw_name.encode() + b"\x00" + (0).to_bytes(4, "big"))
+
+    def values(self) -> V.VescValues:
+        p = self.params
+        timeout = self.mode == "release" and math.isfinite(self._last_command) and \
+            self.now() - self._last_command > self.cfg.command_timeout_s
+        return V.VescValues(
+            temp_fet=p.temp_fet_c, temp_motor=p.temp_motor_c,
+            avg_motor_current=self.current, avg_input_current=self._input_current(),
+            avg_id=0.0, avg_iq=self.current, duty_now=self._duty(), rpm=self.erpm,
+            v_in=p.v_in, amp_hours=0.0, amp_hours_charged=0.0, watt_hours=0.0,
+            watt_hours_charged=0.0, tachometer=self.tachometer,
+            tachometer_abs=self.tachometer_abs, fault_code=0, pid_pos_now=0.0,
+            controller_id=self.vesc_id, temp_mos=(p.temp_fet_c,) * 3, avg_vd=0.0,
+            avg_vq=0.0, status=1 if timeout else 0)
