@@ -1,0 +1,1032 @@
+"""tailrightd: the devices, the three loops, the synchronous control tick and the safety reactions.
+
+Process model (DESIGN.md): one asyncio loop runs everything the control tick needs. The tick
+is paced by the IMU: each LPMS sample schedules one tick (several samples that arrive in one
+read make one tick with the newest sample: no burst), and a deadline guard runs the tick on
+time with the stale estimate when a sample is missing (counted as a miss; the phase machine's
+IMU-silence rule turns a run of misses into a fault). Telemetry (50 Hz) and health (10 Hz) run
+on absolute deadlines of the injected clock, skipping and counting missed cycles.
+
+One tick, all synchronous (no await): latest IMU sample -> estimate -> detectors -> phase step
+-> tracking law or the phase's action -> limits (safety.TailSafety) -> two MIT frames and the
+VESC command on the CAN bus -> fixed-size records into the log ring (never blocks).
+
+Safety reactions are the phase machine's (phases.py): IMU silence, motor or VESC reply
+timeout, bus-off, retraction stall and over-temperature latch FAULT while armed, whose action
+is zero tail torque with damping in the motors and the VESC stopped (the worm holds the length).
+What the daemon adds: a tick that raises, a motor error code, or a plan selection that refuses
+the estimate is reported to the phase machine as a fault with its reason. Nothing from a device
+or the link is acted on unless it parsed and passed its checks; everything else is counted.
+
+systemd: READY=1 when the devices are up, WATCHDOG=1 only from a tick that ran on a fresh IMU
+sample and finished, while the health loop is alive; STATUS= the phase, its fault, what is
+missing for arming.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Protocol, Sequence
+
+from onboard import logrec
+from onboard.ak60 import ERROR_NONE, ERROR_OVER_TEMPERATURE
+from onboard.ak60_device import Ak60Device
+from onboard.can_transport import CanTransport
+from onboard.control import (MitSetpoint, PlanTracker, TailLimits, damp_setpoints, hold_setpoints,
+                             torque_setpoints)
+from onboard.detectors import ReleaseDetector, TouchdownDetector
+from onboard.estimator import Estimate, Estimator, qmul
+from onboard.legs import LegPort, LegPostures
+from onboard.library import PlanIndex, Selection
+from onboard.loop_stats import DeadlineSchedule, LoopStats, LoopSummary
+from onboard.lpms_device import ByteTransport, LpmsDevice, LpmsDeviceError
+from onboard.phases import (AIRBORNE_PHASES, ARMED_PHASES, Actions, Command, Event, EventKind,
+                            FaultReason, Health, Inputs, LegMode, LengthMode, Phase, PhaseConfig,
+                            State, TailMode, actions_for, failing_checks, step)
+from onboard.safety import Limited, TailSafety
+from onboard.tail_mechanism import Differential
+from onboard.tlib import Library, LibraryError, load_library
+from onboard.vesc_device import VescDevice
+
+log = logging.getLogger("tailrightd")
+
+LOOP_NAMES = ("control", "telemetry", "health")
+SUMMARY_PERIOD_S = 1.0       # loop percentiles cost ~0.1 ms each: refreshed once a second
+MOTOR_ENABLE_TIMEOUT_S = 0.1
+VESC_FIRST_STATUS_S = 1.0
+REENABLE_PERIOD_S = 1.0      # a silent motor (power cycled: rest mode) is re-enabled in IDLE this often
+WATCHDOG_DEFAULT_PERIOD_S = 0.1
+HEALTH_STALE_S = 1.0         # the watchdog also needs a health loop that ran this recently
+DEFAULT_HOLD_GAINS = (150.0, 6.0)  # joint N m/rad, N m s/rad: ~3 deg sag of the full-length tail
+
+
+class DaemonError(RuntimeError):
+    """Start-up failed; the message names the device and what it usually means."""
+
+
+class LogSink(Protocol):
+    """What the daemon needs of onboard.logger.Logger (records go in; never blocks)."""
+
+    def put(self, spec: logrec.ChannelSpec, record: Any) -> bool: ...
+    def alive(self, now_ns: int, max_age_s: float = 0.5) -> bool: ...
+    def begin_session(self, t_ns: int, name: str, metadata: dict[str, dict[str, str]] | None = None) -> int: ...
+    def end_session(self, t_ns: int) -> None: ...
+
+
+class Notifier(Protocol):
+    watchdog_s: float | None
+
+    def ready(self, status: str = "") -> bool: ...
+    def status(self, text: str) -> bool: ...
+    def watchdog(self) -> bool: ...
+    def stopping(self, status: str = "") -> bool: ...
+
+
+class Link(Protocol):
+    """The MAVLink side: `tick` at the telemetry rate; commands come back as Daemon calls."""
+
+    def tick(self, now: float, status: "DaemonStatus") -> None: ...
+
+
+@dataclass
+class Transports:
+    """The byte streams and the bus the devices sit on (production or harness backends)."""
+
+    imu: ByteTransport
+    can: CanTransport
+    vesc_uart: Any = None      # ByteTransport when vesc.transport == uart
+
+
+@dataclass
+class DaemonCounters:
+    ticks: int = 0
+    sample_ticks: int = 0
+    deadline_ticks: int = 0       # guard fired: the IMU sample was missing (a miss)
+    coalesced_samples: int = 0    # samples that arrived before their tick ran (one tick for all)
+    early_samples: int = 0        # samples faster than the control rate (decimated)
+    tick_errors: int = 0
+    motor_errors: int = 0         # ticks that saw a motor error code
+    limited: dict[str, int] = field(default_factory=lambda: {f.name.lower(): 0 for f in Limited if f})
+    command_failures: int = 0     # an MIT/VESC send the transport refused
+    bad_commands: int = 0         # link / operator input refused
+    library_errors: int = 0
+    log_drops: int = 0
+    leg_errors: int = 0
+    link_errors: int = 0
+    loop_errors: int = 0
+    watchdog: int = 0
+    reenables: int = 0
+
+
+@dataclass(frozen=True)
+class DaemonStatus:
+    """One snapshot for telemetry (link.tick) and tests; times on the injected clock."""
+
+    t: float
+    phase: Phase
+    fault: FaultReason
+    fault_detail: str
+    plan_name: str
+    library_plans: int
+    failing_checks: tuple[str, ...]
+    control_healthy: bool
+    quat: tuple[float, float, float, float]
+    omega: tuple[float, float, float]
+    tail_pitch: float
+    tail_yaw: float
+    tail_length: float
+    imu_rate_hz: float
+    loops: dict[str, LoopSummary]
+    counters: dict[str, int]
+
+
+@dataclass
+class _Flight:
+    plan: Any
+    tracker: PlanTracker
+    heading: float
+    rz: tuple[float, float, float, float]       # Rz(heading): plan frame -> world
+    rz_inv: tuple[float, float, float, float]   # world -> plan frame
+    t_release: float
+    nq: int
+
+
+_LIMIT_NAMES = {f: f.name.lower() for f in Limited if f}
+_NO_SETPOINT = MitSetpoint(0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+class Daemon:
+    """The onboard daemon. `await start()`, `await run()` (until `stop()`), commands in between."""
+
+    def __init__(self, cfg: Any, *, clock: Callable[[], float], transports: Transports,
+                 legs: LegPort | None = None, notifier: Notifier | None = None,
+                 log_sink: LogSink | None = None, link: Link | None = None,
+                 hold_gains: tuple[float, float] = DEFAULT_HOLD_GAINS,
+                 session_prefix: str = "tailright", load_in_thread: bool = True) -> None:
+        self.cfg = cfg
+        self.clock = clock
+        self.transports = transports
+        self.legs = legs
+        self.notifier = notifier
+        self.log_sink = log_sink
+        self.link = link
+        self.session_prefix = session_prefix
+        self.load_in_thread = load_in_thread
+        self.counters = DaemonCounters()
+        robot, tail = cfg.robot, cfg.robot.tail
+        self.differential = Differential.from_config(cfg.differential, cfg.tail_motors)
+        self.safety = TailSafety.from_config(robot, cfg.tail_motors, self.differential)
+        self.limits = TailLimits.from_config(robot, cfg.tail_motors)
+        self.phase_cfg = PhaseConfig.from_onboard(cfg)
+        self.estimator = Estimator(robot.imu.mount_rpy_deg, self.differential)
+        self.release_detector = ReleaseDetector.from_config(cfg.detector, robot.gravity)
+        self.touchdown_detector = TouchdownDetector.from_config(cfg.detector, robot.gravity)
+        self.leg_postures = LegPostures.from_config(robot.legs) if (legs is not None and robot.legs) else None
+        self._damp = damp_setpoints(self.differential, cfg.phases.idle_damping)
+        self._hold = hold_setpoints(self.differential, *hold_gains)
+        self.full_length = tail.length_range[1]
+
+        self.imu = LpmsDevice(cfg.imu, clock, transport=transports.imu, on_sample=self.on_imu_sample)
+        self.motors = tuple(Ak60Device(transports.can, m, cfg.tail_motors, clock=clock)
+                            for m in cfg.tail_motors.motors)
+        uart = cfg.vesc.transport == "uart"
+        self.vesc = VescDevice(cfg.vesc, clock=clock, can_transport=None if uart else transports.can,
+                               serial=transports.vesc_uart if uart else None,
+                               length_range=tail.length_range, status_timeout_s=cfg.timeouts.vesc_reply_s)
+
+        # control pacing
+        self.period = 1.0 / cfg.loops.control_hz
+        self._slack = cfg.loops.deadline_slack * self.period
+        # An IMU faster than control_hz is decimated; at equal rates this tolerates 3/4 of a
+        # period of jitter before two samples would share one cycle.
+        self._min_spacing = self.period - 0.75 / cfg.imu.stream_rate_hz
+        self._anchor = -math.inf           # deadline of the last tick (sample arrival or guard)
+        self._last_tick_start = -math.inf
+        self._guard: asyncio.TimerHandle | None = None
+        self._sample: Any = None
+        self._new_sample = False
+        self._tick_scheduled = False
+        self.stats = {name: LoopStats(p) for name, p in zip(
+            LOOP_NAMES, (self.period, 1.0 / cfg.loops.telemetry_hz, 1.0 / cfg.loops.health_hz))}
+        self.summaries: dict[str, LoopSummary] = {}
+
+        # phase machine and flight
+        self.state = State()
+        self.actions: Actions = actions_for(self.state)
+        self._commands: deque[Command] = deque(maxlen=8)
+        self._pending_fault: tuple[FaultReason, str] | None = None
+        self._drop_height: float | None = None
+        self._prepare = False
+        self._flight: _Flight | None = None
+        self._selection: Selection | None = None
+        self.events: deque[Event] = deque(maxlen=256)
+        self.last_arm_refusal = ""
+
+        # library
+        self.library: Library | None = None
+        self.library_path: Path | None = None
+        self._index: PlanIndex | None = None
+        self._trackers: dict[int, PlanTracker] = {}
+
+        # applied outputs
+        self._length_applied: object = None
+        self._legs_applied: LegMode | None = None
+        self._length_rate_cmd = 0.0
+        self._setpoints: tuple[MitSetpoint, MitSetpoint] = (_NO_SETPOINT, _NO_SETPOINT)
+        self._control_out: Any = None
+        self._tau_out = (0.0, 0.0)
+
+        # health facts refreshed by the health loop
+        self._imu_rate = 0.0
+        self._logger_ok = False
+        self._health_last_t = -math.inf
+        self._last_watchdog = -math.inf
+        self._watchdog_period = WATCHDOG_DEFAULT_PERIOD_S
+        if notifier is not None and notifier.watchdog_s:
+            self._watchdog_period = min(WATCHDOG_DEFAULT_PERIOD_S, notifier.watchdog_s / 4)
+        self._last_reenable = -math.inf
+        self._last_tick_ok = False
+        self._status_text = ""
+        self._next_summary = -math.inf
+        self._session_no = 0
+        self._session_open = False
+
+        # life cycle
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._running = False
+        self._stopped: asyncio.Event | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self.ready = False
+        self.started_at = math.nan
+        self.ready_at = math.nan
+
+        self._rec = {spec.id: spec.new_record() for spec in logrec.CHANNELS}
+
+    # ================================================================ life cycle ==========
+    async def start(self) -> None:
+        """Bring the devices up, load the library, start the loops, then READY=1."""
+        self._loop = asyncio.get_running_loop()
+        self._stopped = asyncio.Event()
+        self.started_at = self.clock()
+        try:
+            await self._start_devices()
+        except BaseException:
+            await self._shutdown_devices()
+            raise
+        self._load_configured_library()
+        self._running = True
+        self._anchor = self.clock()
+        self._arm_guard()
+        self._tasks = [self._loop.create_task(self._periodic("telemetry", self._telemetry_cycle)),
+                       self._loop.create_task(self._periodic("health", self._health_cycle))]
+        self._health_cycle(self.clock())
+        self.ready = True
+        self.ready_at = self.clock()
+        if self.notifier is not None:
+            self.notifier.ready(self._status_line())
+        log.info("ready in %.2f s: %s", self.ready_at - self.started_at, self._status_line())
+
+    async def _start_devices(self) -> None:
+        can_transport = self.transports.can
+        if can_transport.on_event is None:
+            can_transport.on_event = lambda text, exc: log.warning("CAN: %s", text)
+        await can_transport.start()
+        if self.cfg.vesc.transport == "uart":
+            if self.transports.vesc_uart is not None:
+                await self.transports.vesc_uart.open()
+            await self.vesc.start()
+        try:
+            report = await self.imu.start()
+        except (LpmsDeviceError, OSError, ValueError) as exc:
+            raise DaemonError(f"IMU start-up failed: {exc}") from exc
+        for warning in report.warnings:
+            log.warning("IMU: %s", warning)
+        log.info("IMU %s (%s) streaming at %.1f Hz", report.model, report.firmware, report.measured_rate_hz)
+        for motor in self.motors:
+            if await motor.enable(MOTOR_ENABLE_TIMEOUT_S):
+                log.info("motor %s (CAN id %d) in motor mode", motor.name, motor.can_id)
+            else:
+                log.warning("motor %s (CAN id %d) did not answer ENTER_MOTOR_MODE within %.2f s: "
+                            "check its power and the CAN wiring; arming stays refused until it answers",
+                            motor.name, motor.can_id, MOTOR_ENABLE_TIMEOUT_S)
+        await self._start_vesc()
+
+    async def _start_vesc(self) -> None:
+        self.vesc.release()   # a defined set point (zero current) that the keep-alive repeats
+        loop = asyncio.get_running_loop()
+        end = loop.time() + VESC_FIRST_STATUS_S
+        while self.vesc.telemetry.t_tacho is None and loop.time() < end:
+            self.vesc.tick(self.clock())
+            await asyncio.sleep(0.01)
+        if self._reference_length():
+            log.info("VESC answering; length referenced at %.3f m (tail assumed retracted)", self.vesc.length)
+        else:
+            log.warning("VESC (%s, id %d) sent no tachometer within %.1f s: enable its CAN status 1, 4 "
+                        "and 5 messages (or check the UART); arming stays refused until it answers",
+                        self.cfg.vesc.transport, self.cfg.vesc.can_id, VESC_FIRST_STATUS_S)
+
+    def _reference_length(self) -> bool:
+        """The tachometer is relative: at power-up the worm holds the tail fully retracted."""
+        if self.vesc.drive.referenced:
+            return True
+        if self.vesc.telemetry.t_tacho is None:
+            return False
+        self.vesc.set_length_reference(self.cfg.robot.tail.length_range[0])
+        return True
+
+    async def run(self) -> None:
+        """Run until stop(); then the tail goes limp and the VESC is released."""
+        if not self._running:
+            await self.start()
+        assert self._stopped is not None
+        await self._stopped.wait()
+        await self._shutdown()
+
+    def stop(self) -> None:
+        """Ask run() to finish (safe from a signal handler)."""
+        if self._stopped is not None:
+            self._stopped.set()
+
+    async def _shutdown(self) -> None:
+        if self.notifier is not None:
+            self.notifier.stopping(f"stopping in {self.state.phase.name}")
+        self._running = False
+        if self._guard is not None:
+            self._guard.cancel()
+            self._guard = None
+        for task in self._tasks:
+            task.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+        self._tasks = []
+        self._end_session(self.clock())
+        await self._shutdown_devices()
+        log.info("stopped: tail limp, VESC released")
+
+    async def _shutdown_devices(self) -> None:
+        """Tail limp (zero command, then EXIT_MOTOR_MODE), VESC at zero current, ports closed."""
+        for motor in self.motors:
+            try:
+                await motor.disable(MOTOR_ENABLE_TIMEOUT_S)
+            except Exception as exc:  # noqa: BLE001 - every device still gets its stop
+                log.warning("motor %s: disable failed: %r", motor.name, exc)
+        try:
+            self.vesc.release()
+            self.vesc.close()
+        except Exception as exc:  # noqa: BLE001
+            log.warning("VESC: release failed: %r", exc)
+        try:
+            await self.imu.stop()
+        except Exception as exc:  # noqa: BLE001
+            log.warning("IMU: stop failed: %r", exc)
+        if self.transports.vesc_uart is not None:
+            self.transports.vesc_uart.close()
+        self.transports.can.close()
+
+    # ================================================================ commands ============
+    def arm(self, height: float | None = None) -> tuple[str, ...]:
+        """Queue ARM (the next tick decides); returns the pre-arm checks failing now.
+
+        `height` (m, optional) is the expected drop height: plan selection prefers plans made
+        for it among equally near ones.
+        """
+        if height is not None:
+            if isinstance(height, bool) or not isinstance(height, (int, float)) or not (
+                    math.isfinite(height) and 0.0 <= height <= 100.0):
+                self.counters.bad_commands += 1
+                log.warning("arm refused: drop height %r is not a number of metres in 0..100", height)
+                return ("drop_height",)
+            self._drop_height = float(height)
+        self._queue(Command.ARM)
+        if self.state.phase != Phase.IDLE:
+            return ()
+        now = self.clock()
+        return failing_checks(self._health_facts(now, self.estimator.estimate), now, self.phase_cfg)
+
+    def disarm(self) -> None:
+        self._queue(Command.DISARM)
+
+    def release(self) -> None:
+        """Manual release (a drop rig's trigger): FLIGHT from ARMED without the free-fall detector."""
+        self._queue(Command.RELEASE)
+
+    def prepare(self) -> str:
+        """IDLE only: hold the tail at the zero pose and extend it to full length, so that the
+        pre-arm checks tail_at_zero_pose and tail_at_full_length can pass. "" if accepted."""
+        if self.state.phase != Phase.IDLE:
+            self.counters.bad_commands += 1
+            return f"prepare refused in {self.state.phase.name} (allowed in IDLE only)"
+        self._prepare = True
+        return ""
+
+    def relax(self) -> None:
+        """End prepare(): the tail is damped again and the length drive stopped."""
+        self._prepare = False
+
+    def _queue(self, command: Command) -> None:
+        if not self._running and self.ready:
+            self.counters.bad_commands += 1
+            return
+        self._commands.append(command)
+
+    def load_library(self, path: str | Path) -> Library:
+        """Load and index a plan library now (blocking: start-up, tests). Raises LibraryError."""
+        if self.state.phase in ARMED_PHASES:
+            raise LibraryError(f"{path}: the library cannot change while {self.state.phase.name}")
+        library, index, trackers = self._prepare_library(Path(path))
+        self._install_library(Path(path), library, index, trackers)
+        return library
+
+    async def select_library(self, path: str | Path) -> str:
+        """Switch to another library file (from the link); "" on success, else the reason.
+
+        The file is read and checked in a worker thread, then installed between two ticks;
+        a bad file is counted and changes nothing.
+        """
+        if self.state.phase in ARMED_PHASES:
+            self.counters.bad_commands += 1
+            return f"library cannot change while {self.state.phase.name} (disarm first)"
+        try:
+            if self.load_in_thread:
+                loop = asyncio.get_running_loop()
+                prepared = await loop.run_in_executor(None, self._prepare_library, Path(path))
+            else:
+                prepared = self._prepare_library(Path(path))
+        except (LibraryError, ValueError, OSError) as exc:
+            self.counters.library_errors += 1
+            log.warning("library %s refused: %s", path, exc)
+            return str(exc)
+        if self.state.phase in ARMED_PHASES:
+            self.counters.bad_commands += 1
+            return f"library cannot change while {self.state.phase.name} (armed during loading)"
+        self._install_library(Path(path), *prepared)
+        return ""
+
+    def _prepare_library(self, path: Path) -> tuple[Library, PlanIndex, dict[int, PlanTracker]]:
+        library = load_library(path, robot=self.cfg.robot)
+        index = PlanIndex.from_library(library)
+        # Trackers are built at heading 0 once here: the release applies the heading to the
+        # estimate instead (identical error, see _Flight), so release costs no precomputation.
+        trackers = {}
+        for plan in library.plans:
+            try:
+                trackers[id(plan)] = PlanTracker(plan, self.limits, self.differential, heading=0.0)
+            except ValueError as exc:
+                raise LibraryError(f"{path}: plan {plan.name!r}: {exc}") from exc
+        return library, index, trackers
+
+    def _install_library(self, path: Path, library: Library, index: PlanIndex,
+                         trackers: dict[int, PlanTracker]) -> None:
+        self.library, self.library_path, self._index, self._trackers = library, path, index, trackers
+        log.info("library %s: %d plans for robot %s", path, len(library.plans), library.robot_name)
+
+    def _load_configured_library(self) -> None:
+        path = Path(self.cfg.paths.library)
+        if not path.is_file():
+            log.warning("no plan library at paths.library = %s: arming stays refused until one is "
+                        "uploaded", path)
+            return
+        try:
+            self.load_library(path)
+        except (LibraryError, ValueError, OSError) as exc:
+            self.counters.library_errors += 1
+            log.error("plan library refused: %s", exc)
+
+    # ================================================================ pacing =============
+    def on_imu_sample(self, sample: Any) -> None:
+        """LpmsDevice callback (in the loop): keep the newest sample, schedule one tick."""
+        if self._new_sample:
+            self.counters.coalesced_samples += 1
+        self._sample = sample
+        self._new_sample = True
+        if self._running and not self._tick_scheduled and self._loop is not None:
+            self._tick_scheduled = True
+            self._loop.call_soon(self._sample_tick)
+
+    def _sample_tick(self) -> None:
+        self._tick_scheduled = False
+        if not self._new_sample or not self._running:
+            return
+        if self._sample.t - self._last_tick_start < self._min_spacing:
+            self.counters.early_samples += 1     # too soon after the last tick: the next one takes it
+            return
+        now = self.clock()
+        deadline = self._sample.t
+        self._count_skipped(now)
+        self._anchor = deadline
+        self.run_tick(now, deadline, from_sample=True)
+        self._arm_guard()
+
+    def _on_guard(self) -> None:
+        self._guard = None
+        if not self._running:
+            return
+        if self._new_sample:        # a sample is queued behind this timer: it is the tick
+            self._sample_tick()
+            if self._guard is None:
+                self._arm_guard()
+            return
+        now = self.clock()
+        deadline = self._anchor + self.period + self._slack
+        self._count_skipped(now)
+        self.counters.deadline_ticks += 1
+        self._anchor += self.period     # the grid goes on where the sample should have been
+        if now - self._anchor > self.period:   # the loop was blocked: restart the grid at now
+            self._anchor = now - self._slack
+        self.run_tick(now, deadline, from_sample=False)
+        self._arm_guard()
+
+    def _count_skipped(self, now: float) -> None:
+        """Whole periods that passed since the last tick without one (a blocked loop)."""
+        missed = math.floor((now - self._anchor) / self.period + 1e-9) - 1
+        if missed > 0:
+            self.stats["control"].record_skipped(missed)
+
+    def _arm_guard(self) -> None:
+        """Run the tick on the deadline if the next sample is more than the slack late."""
+        if self._guard is not None:
+            self._guard.cancel()
+        if self._loop is None:
+            return
+        delay = self._anchor + self.period + self._slack - self.clock()
+        self._guard = self._loop.call_later(max(0.0, delay), self._on_guard)
+
+    # ================================================================ the tick ============
+    def run_tick(self, now: float, deadline: float, from_sample: bool) -> None:
+        """One control tick; never raises (a failure is a fault with its reason, and safe outputs)."""
+        c = self.counters
+        c.ticks += 1
+        self._last_tick_start = now
+        ok = False
+        try:
+            self._tick(now, from_sample)
+            ok = True
+        except Exception as exc:  # noqa: BLE001 - the daemon never dies in a tick
+            c.tick_errors += 1
+            self._pending_fault = (FaultReason.DEVICE_ERROR, f"control tick raised {exc!r}")
+            if c.tick_errors <= 10 or c.tick_errors % 1000 == 0:
+                log.exception("control tick %d failed (%d so far)", c.ticks, c.tick_errors)
+            self._safe_outputs()
+        finished = self.clock()
+        self.stats["control"].record(deadline, now, finished)
+        self._last_tick_ok = ok
+        if ok and from_sample:
+            c.sample_ticks += 1
+            self._feed_watchdog(finished)
+
+    def _tick(self, now: float, from_sample: bool) -> None:
+        est = self.estimator.estimate
+        fresh = False
+        if from_sample:
+            self._new_sample = False
+            fresh = self.estimator.update_imu(self._sample)
+        ma, mb = self.motors[0].state, self.motors[1].state
+        self.estimator.update_tail(ma, mb, self.vesc.length, self.vesc.length_speed)
+        health = self._health_facts(now, est)
+        self._check_motor_errors()
+        state = self.state
+        phase = state.phase
+        free_fall, release_t, touchdown = False, None, False
+        if fresh:
+            if phase == Phase.ARMED:
+                ev = self.release_detector.update(est.t, est.acc)
+                if ev is not None:
+                    free_fall, release_t = True, ev.t_release
+            elif phase in AIRBORNE_PHASES:
+                touchdown = self.touchdown_detector.update(est.t, est.quat, est.acc) is not None
+        command = self._commands.popleft() if self._commands else Command.NONE
+        plan = None
+        if phase == Phase.ARMED and (free_fall or command == Command.RELEASE):
+            plan = self._select_plan(est)
+        attitude_error = math.inf
+        flight = self._flight
+        if flight is not None and phase in AIRBORNE_PHASES:
+            attitude_error = flight.tracker.target_error(qmul(flight.rz_inv, est.quat))
+        fault, detail = self._pending_fault or (FaultReason.NONE, "")
+        self._pending_fault = None
+        inputs = Inputs(now, health, command, free_fall, release_t, touchdown, attitude_error, plan,
+                        fault, detail)
+        self.state, events, self.actions = step(state, inputs, self.phase_cfg)
+        if events:
+            self._on_events(events, now)
+        self._apply(now, est)
+        self._log_tick(now, est, fresh)
+
+    def _health_facts(self, now: float, est: Estimate) -> Health:
+        tele = self.vesc.telemetry
+        vesc_t = max((x for x in (tele.t_motion, tele.t_tacho, tele.t_temps) if x is not None),
+                     default=-math.inf)
+        return Health(
+            imu_last_t=est.t,
+            imu_rate_hz=self._imu_rate,
+            motor_last_reply_t=tuple(-math.inf if m.state is None else m.state.t for m in self.motors),
+            motor_temp_c=tuple(self._motor_temp(m) for m in self.motors),
+            vesc_last_reply_t=vesc_t,
+            bus_off=self.transports.can.bus_off,
+            retract_stalled=self.vesc.stalled,
+            library_valid=self._index is not None,
+            logger_running=self._logger_ok,
+            tail_pitch=est.pitch, tail_yaw=est.yaw, tail_length=est.length,
+        )
+
+    @staticmethod
+    def _motor_temp(m: Ak60Device) -> float:
+        s = m.state
+        if s is None:
+            return math.nan
+        if s.error == ERROR_OVER_TEMPERATURE:
+            return math.inf   # the motor's own over-temperature flag: above any limit
+        return math.nan if s.temperature_c is None else s.temperature_c
+
+    def _check_motor_errors(self) -> None:
+        for m in self.motors:
+            s = m.state
+            if s is not None and s.error not in (ERROR_NONE, ERROR_OVER_TEMPERATURE):
+                self.counters.motor_errors += 1
+                if self.state.phase != Phase.FAULT and self._pending_fault is None:
+                    self._pending_fault = (FaultReason.DEVICE_ERROR,
+                                           f"motor {m.name} reports error {s.error} ({m.fault_name})")
+
+    def _select_plan(self, est: Estimate) -> Any:
+        if self._index is None:
+            return None
+        try:
+            sel = self._index.select(est.quat, self._drop_height)
+        except ValueError as exc:
+            self._pending_fault = (FaultReason.BAD_LIBRARY, f"plan selection refused: {exc}")
+            return None
+        self._selection = sel
+        return sel.plan
+
+    # ---------------------------------------------------------------- events -------------
+    def _on_events(self, events: Sequence[Event], now: float) -> None:
+        for ev in events:
+            self.events.append(ev)
+            kind = ev.kind
+            if kind == EventKind.ARMED:
+                self._begin_session(now)     # the ARMED event is the first record of the session
+            self._log_event(ev)
+            if kind == EventKind.RELEASE:
+                self._begin_flight()
+            elif kind == EventKind.ARMED:
+                self._prepare = False
+                self.release_detector.reset()
+            elif kind == EventKind.ARM_REFUSED:
+                self.last_arm_refusal = ev.detail
+            elif kind == EventKind.DISARMED:
+                self._flight = None
+                self._selection = None
+                self._prepare = False
+                self.release_detector.reset()
+                self.touchdown_detector.reset()
+                self._end_session(now)
+            elif kind == EventKind.FAULT:
+                self._prepare = False
+                self.touchdown_detector.reset()
+            level = logging.WARNING if kind in (EventKind.FAULT, EventKind.ARM_REFUSED) else logging.INFO
+            log.log(level, "%s: %s -> %s %s", kind.name, ev.phase_from.name, ev.phase_to.name, ev.detail)
+
+    def _begin_flight(self) -> None:
+        sel = self._selection
+        assert sel is not None
+        tracker = self._trackers[id(sel.plan)]
+        h = sel.heading_rad
+        rz = (0.0, 0.0, math.sin(0.5 * h), math.cos(0.5 * h))
+        self._flight = _Flight(sel.plan, tracker, h, rz, (0.0, 0.0, -rz[2], rz[3]),
+                               self.state.t_release, tracker.nq)
+        self.touchdown_detector.arm(self.state.t_release)
+        self.release_detector.reset()
+
+    # ---------------------------------------------------------------- outputs ------------
+    def _apply(self, now: float, est: Estimate) -> None:
+        actions = self.actions
+        tail_mode, length_mode = actions.tail, actions.length
+        if self._prepare and self.state.phase == Phase.IDLE:
+            tail_mode, length_mode = TailMode.HOLD_ZERO, _EXTEND
+        out = None
+        if tail_mode == TailMode.TRACK and self._flight is not None:
+            out = self._track(now, est)
+            pa, pb = self._track_setpoints(est, out.tau_pitch, out.tau_yaw)
+        elif tail_mode == TailMode.HOLD_ZERO:
+            pa, pb = self._mit_limited(self._hold)
+        else:
+            pa, pb = self._mit_limited(self._damp)
+        self._send_motors(pa, pb)
+        self._apply_length(length_mode, out)
+        self.vesc.tick(now)
+        self._apply_legs(actions.legs)
+
+    def _track(self, now: float, est: Estimate) -> Any:
+        f = self._flight
+        assert f is not None
+        q = qmul(f.rz_inv, est.quat)
+        if f.nq == 3:
+            q_t = (est.pitch, est.yaw, est.length)
+            dq_t = (est.dpitch, est.dyaw, est.dlength)
+        else:
+            q_t = (est.pitch, est.yaw)
+            dq_t = (est.dpitch, est.dyaw)
+        out = f.tracker.update(now - f.t_release, q, est.omega, q_t, dq_t)
+        self._control_out = out
+        return out
+
+    def _track_setpoints(self, est: Estimate, tau_p: float, tau_y: float) -> tuple[MitSetpoint, MitSetpoint]:
+        tp, ty, f1 = self.safety.joint_torques(est.pitch, est.yaw, tau_p, tau_y)
+        ma, mb, f2 = self.safety.motor_torques(tp, ty)
+        self._tau_out = (tp, ty)
+        self._count_limits(f1 | f2)
+        return torque_setpoints((ma, mb))
+
+    def _mit_limited(self, sps: tuple[MitSetpoint, MitSetpoint]) -> tuple[MitSetpoint, MitSetpoint]:
+        out = []
+        flags = Limited.NONE
+        for m, sp in zip(self.motors, sps):
+            s = m.state
+            pos, vel = (math.nan, math.nan) if s is None else (s.position, s.velocity)
+            limited, f = self.safety.mit(sp, pos, vel)
+            flags |= f
+            out.append(limited)
+        if flags:
+            self._count_limits(flags & ~Limited.UNKNOWN_STATE)
+        return out[0], out[1]
+
+    def _count_limits(self, flags: Limited) -> None:
+        if flags:
+            for f, name in _LIMIT_NAMES.items():
+                if flags & f:
+                    self.counters.limited[name] += 1
+
+    def _send_motors(self, pa: MitSetpoint, pb: MitSetpoint) -> None:
+        self._setpoints = (pa, pb)
+        ok_a = self.motors[0].command(pa.p, pa.v, pa.kp, pa.kd, pa.t_ff)
+        ok_b = self.motors[1].command(pb.p, pb.v, pb.kp, pb.kd, pb.t_ff)
+        if not (ok_a and ok_b):
+            self.counters.command_failures += 1
+
+    def _apply_length(self, mode: object, out: Any) -> None:
+        vesc = self.vesc
+        if mode != self._length_applied:
+            self._length_applied = mode
+            if mode == LengthMode.STOP:
+                vesc.release()
+            elif mode == LengthMode.RETRACT:
+                vesc.retract(self.cfg.robot.tail.retract_speed)
+            elif mode == _EXTEND:
+                vesc.set_length_target(self.full_length)
+        if mode == LengthMode.FOLLOW_PLAN:
+            rate = out.length_rate if out is not None else 0.0
+            if math.isfinite(rate) and vesc.length is not None:
+                self._length_rate_cmd = rate
+                if not vesc.set_rpm(vesc.drive.gearing.erpm(rate)):
+                    self.counters.command_failures += 1
+            else:
+                self._length_rate_cmd = 0.0
+                vesc.release()
+        elif mode == LengthMode.STOP:
+            self._length_rate_cmd = 0.0
+        else:
+            self._length_rate_cmd = vesc.length_speed
+
+    def _apply_legs(self, mode: LegMode) -> None:
+        if mode == self._legs_applied or self.legs is None or self.leg_postures is None:
+            return
+        self._legs_applied = mode
+        cmd = self.leg_postures.for_mode(mode)
+        if cmd is None:
+            return
+        try:
+            self.legs.apply(cmd)
+        except Exception as exc:  # noqa: BLE001 - a leg backend failure must not stop the tail
+            self.counters.leg_errors += 1
+            log.warning("legs: %s failed: %r", mode.name, exc)
+
+    def _safe_outputs(self) -> None:
+        """After a failed tick: damping in the motors, VESC stopped, whatever else broke."""
+        try:
+            self._send_motors(*self._damp)
+        except Exception:  # noqa: BLE001
+            self.counters.command_failures += 1
+        try:
+            self.vesc.release()
+            self._length_applied = LengthMode.STOP
+        except Exception:  # noqa: BLE001
+            self.counters.command_failures += 1
+
+    # ---------------------------------------------------------------- watchdog -----------
+    def _feed_watchdog(self, now: float) -> None:
+        if self.notifier is None or now - self._last_watchdog < self._watchdog_period:
+            return
+        if now - self.estimator.estimate.t > self.phase_cfg.imu_silence_s:
+            return      # the sample was rejected or late: not a healthy loop
+        if now - self._health_last_t > HEALTH_STALE_S:
+            return
+        if self.notifier.watchdog():
+            self._last_watchdog = now
+            self.counters.watchdog += 1
+
+    @property
+    def control_healthy(self) -> bool:
+        """The tick runs on fresh IMU samples and finishes (what the watchdog certifies)."""
+        now = self.clock()
+        return (self._running and self._last_tick_ok
+                and now - self.estimator.estimate.t <= self.phase_cfg.imu_silence_s)
+
+    # ================================================================ logging =============
+    def _put(self, spec: logrec.ChannelSpec, rec: Any) -> None:
+        if self.log_sink is not None and not self.log_sink.put(spec, rec):
+            self.counters.log_drops += 1
+
+    def _log_tick(self, now: float, est: Estimate, fresh: bool) -> None:
+        if self.log_sink is None:
+            return
+        t_ns = int(now * 1e9)
+        r = self._rec
+        if fresh:
+            rec = r[logrec.IMU.id]
+            rec[0] = (int(est.t * 1e9), est.sensor_timestamp & 0xFFFFFFFF, est.quat, est.omega, est.acc)
+            self._put(logrec.IMU, rec)
+        rec = r[logrec.TAIL_STATE.id]
+        rec[0] = (t_ns, est.pitch, est.yaw, est.length, est.dpitch, est.dyaw, est.dlength,
+                  est.motor_torque, est.motor_temp, self.vesc.telemetry.current)
+        self._put(logrec.TAIL_STATE, rec)
+        pa, pb = self._setpoints
+        rec = r[logrec.COMMANDS.id]
+        rec[0] = (t_ns, int(self.actions.tail), int(self.actions.length), (pa.p, pb.p), (pa.v, pb.v),
+                  (pa.kp, pb.kp), (pa.kd, pb.kd), (pa.t_ff, pb.t_ff), self._length_rate_cmd)
+        self._put(logrec.COMMANDS, rec)
+        f = self._flight
+        if f is not None and self.actions.tail == TailMode.TRACK:
+            self._log_control(t_ns, now, f, est)
+
+    def _log_control(self, t_ns: int, now: float, f: _Flight, est: Estimate) -> None:
+        tr = f.tracker
+        out = self._control_out
+        rec = self._rec[logrec.CONTROL.id]
+        n, nu = tr.ndx, tr.nu
+        rec["t_ns"] = t_ns
+        rec["plan_time_s"] = now - f.t_release
+        rec["q_ref_xyzw"] = qmul(f.rz, tr.q_ref)
+        rec["tangent_error"][0, :n] = tr.dx
+        rec["n_tangent"] = n
+        rec["tau_ref"][0, :nu] = tr.u_ref
+        rec["tau_law"][0, :nu] = tr.u
+        rec["tau_out"][0, :3] = (self._tau_out[0], self._tau_out[1], out.length_rate)
+        rec["attitude_error_rad"] = out.attitude_error
+        rec["target_error_rad"] = tr.target_error(qmul(f.rz_inv, est.quat))
+        rec["saturated"] = int(out.saturated)
+        self._put(logrec.CONTROL, rec)
+
+    def _log_event(self, ev: Event) -> None:
+        if self.log_sink is None:
+            return
+        rec = self._rec[logrec.PHASE.id]
+        rec["t_ns"] = int(ev.t * 1e9)
+        rec["phase"] = int(ev.phase_to)
+        rec["event"] = int(ev.kind)
+        rec["phase_from"] = int(ev.phase_from)
+        rec["fault"] = int(self.state.fault) if ev.kind == EventKind.FAULT else 0
+        logrec.set_detail(rec, ev.detail)
+        self._put(logrec.PHASE, rec)
+
+    def _begin_session(self, now: float) -> None:
+        if self.log_sink is None:
+            return
+        self._end_session(now)
+        self._session_no += 1
+        lib = self.library
+        meta = {"config": {"source": str(self.cfg.source), "robot": self.cfg.robot.name,
+                           "robot_hash": self.cfg.robot.hash()},
+                "library": {"path": str(self.library_path), "plans": str(len(lib.plans) if lib else 0),
+                            "robot_hash": lib.robot_hash if lib else "", "created_utc": lib.created_utc if lib else ""}}
+        try:
+            self.log_sink.begin_session(int(now * 1e9), f"{self.session_prefix}-{self._session_no:03d}", meta)
+            self._session_open = True
+        except Exception as exc:  # noqa: BLE001
+            self.counters.log_drops += 1
+            log.warning("log session start failed: %r", exc)
+
+    def _end_session(self, now: float) -> None:
+        if self.log_sink is None or not self._session_open:
+            return
+        self._session_open = False
+        try:
+            self.log_sink.end_session(int(now * 1e9))
+        except Exception as exc:  # noqa: BLE001
+            log.warning("log session end failed: %r", exc)
+
+    # ================================================================ slow loops ==========
+    async def _periodic(self, name: str, body: Callable[[float], None]) -> None:
+        stats = self.stats[name]
+        sched = DeadlineSchedule(self.clock(), stats.period)
+        while self._running:
+            await asyncio.sleep(sched.wait_time(self.clock()))
+            started = self.clock()
+            try:
+                body(started)
+            except Exception as exc:  # noqa: BLE001 - a slow-loop bug must not end the loop
+                self.counters.loop_errors += 1
+                if self.counters.loop_errors <= 10:
+                    log.exception("%s loop failed: %r", name, exc)
+            finished = self.clock()
+            stats.record(sched.deadline, started, finished)
+            stats.record_skipped(sched.advance(finished))
+
+    def _telemetry_cycle(self, now: float) -> None:
+        if self.link is None:
+            return
+        try:
+            self.link.tick(now, self.status(now))
+        except Exception as exc:  # noqa: BLE001 - a link bug must not reach the tail
+            self.counters.link_errors += 1
+            if self.counters.link_errors <= 10:
+                log.warning("link tick failed: %r", exc)
+
+    def _health_cycle(self, now: float) -> None:
+        self._health_last_t = now
+        self._imu_rate = self.imu.health().rate_hz
+        sink = self.log_sink
+        self._logger_ok = sink is not None and bool(sink.alive(int(now * 1e9)))
+        self._reference_length()
+        self._reenable_motors(now)
+        text = self._status_line()
+        if text != self._status_text:
+            self._status_text = text
+            if self.notifier is not None:
+                self.notifier.status(text)
+        self._log_health(now)
+        if now >= self._next_summary:
+            self._next_summary = now + SUMMARY_PERIOD_S
+            self._refresh_summaries(now)
+
+    def _reenable_motors(self, now: float) -> None:
+        if self.state.phase != Phase.IDLE or now - self._last_reenable < REENABLE_PERIOD_S:
+            return
+        silent = [m for m in self.motors if now - (m.state.t if m.state else -math.inf)
+                  > self.phase_cfg.motor_reply_s * 10]
+        if not silent or self._loop is None:
+            return
+        self._last_reenable = now
+        for m in silent:
+            self.counters.reenables += 1
+            self._loop.create_task(m.enable(MOTOR_ENABLE_TIMEOUT_S))
+
+    def _status_line(self) -> str:
+        st = self.state
+        text = st.phase.name
+        if st.phase == Phase.FAULT:
+            text += f" {st.fault.name}: {st.fault_detail}"
+        elif st.phase == Phase.IDLE:
+            now = self.clock()
+            failing = failing_checks(self._health_facts(now, self.estimator.estimate), now, self.phase_cfg)
+            text += "; not ready: " + ", ".join(failing) if failing else "; ready to arm"
+            if self._prepare:
+                text += " (preparing)"
+        elif st.plan_name:
+            text += f" plan {st.plan_name}"
+        return text
+
+    def _log_health(self, now: float) -> None:
+        if self.log_sink is None:
+            return
+        rec = self._rec[logrec.HEALTH.id]
+        tele = self.vesc.telemetry
+        last = [x for x in (tele.t_motion, tele.t_tacho, tele.t_temps) if x is not None]
+        imu = self.imu.parser.counters
+        can_c = self.transports.can.counters
+        rec[0] = (int(now * 1e9), self._imu_rate, now - self.estimator.estimate.t,
+                  tuple(m.age() for m in self.motors), now - max(last) if last else math.inf,
+                  int(self.transports.can.bus_off), tuple(self._motor_temp(m) for m in self.motors),
+                  imu.bad_checksum + imu.resyncs, can_c.error_frames + can_c.rx_errors + can_c.tx_failures,
+                  self.counters.log_drops)
+        self._put(logrec.HEALTH, rec)
+
+    def _refresh_summaries(self, now: float) -> None:
+        self.summaries = {name: s.summary() for name, s in self.stats.items()}
+        if self.log_sink is None:
+            return
+        rec = self._rec[logrec.LOOP_STATS.id]
+        for name, summary in self.summaries.items():
+            logrec.fill_loop_stats(rec, int(now * 1e9), name, summary)
+            self._put(logrec.LOOP_STATS, rec)
+
+    # ================================================================ status ==============
+    def status(self, now: float | None = None) -> DaemonStatus:
+        now = self.clock() if now is None else now
+        est = self.estimator.estimate
+        st = self.state
+        failing = failing_checks(self._health_facts(now, est), now, self.phase_cfg) \
+            if st.phase == Phase.IDLE else ()
+        c = self.counters
+        counters = {k: v for k, v in vars(c).items() if isinstance(v, int)}
+        return DaemonStatus(
+            t=now, phase=st.phase, fault=st.fault, fault_detail=st.fault_detail, plan_name=st.plan_name,
+            library_plans=len(self.library.plans) if self.library else 0, failing_checks=failing,
+            control_healthy=self.control_healthy, quat=est.quat, omega=est.omega,
+            tail_pitch=est.pitch, tail_yaw=est.yaw, tail_length=est.length, imu_rate_hz=self._imu_rate,
+            loops=dict(self.summaries), counters=counters)
+
+
+_EXTEND = "extend"   # prepare(): the IDLE length target is the full length

@@ -1,0 +1,158 @@
+"""The daemon's state estimate: body attitude and rate from the IMU, tail state from the drives.
+
+Body: the LPMS reports its own (sensor) frame; the body frame follows through the mount
+rotation R_bs (robot.imu.mount_rpy_deg, sensor frame in the body frame, intrinsic Z-Y-X from
+[roll, pitch, yaw]): q_wb = q_ws (x) conj(q_bs), omega_b = R_bs omega_s, a_b = R_bs a_s.
+Tail: joints (pitch, yaw) and their rates from the two motors through the differential, the
+length and its rate from the VESC's tachometer.
+
+Scalar arithmetic on preallocated slots: this runs every 2 ms on a Pi 3B+, where one numpy call
+costs more than the whole update. A sample that lacks a field or holds a non-finite value is
+counted and not used: the previous estimate stays, and its age shows it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+from onboard.tail_mechanism import Differential
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+
+NAN = math.nan
+
+
+def qmul(a: Sequence[float], b: Sequence[float]) -> Quat:
+    """Hamilton product of (x, y, z, w) quaternions, scalar code."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
+def quat_from_rpy_deg(rpy_deg: Sequence[float]) -> Quat:
+    """Rz(yaw) Ry(pitch) Rx(roll) from [roll, pitch, yaw] in degrees."""
+    r, p, y = (math.radians(float(v)) * 0.5 for v in rpy_deg)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
+
+
+def rot_from_quat(q: Sequence[float]) -> tuple[float, ...]:
+    """Row-major 3x3 rotation matrix of a unit quaternion."""
+    x, y, z, w = q
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))
+
+
+def _finite(v: Sequence[float]) -> bool:
+    # math.fsum would be slower; a NaN or inf makes the sum non-finite.
+    s = 0.0
+    for c in v:
+        s += c
+    return s - s == 0.0
+
+
+@dataclass
+class EstimatorCounters:
+    samples: int = 0
+    rejected: int = 0        # missing field or non-finite value
+    tail_updates: int = 0
+
+
+class Estimate:
+    """The latest estimate; the estimator overwrites its slots in place every tick."""
+
+    __slots__ = ("t", "sensor_timestamp", "quat", "omega", "acc", "pitch", "yaw", "dpitch", "dyaw",
+                 "length", "dlength", "motor_torque", "motor_temp", "tail_t")
+
+    def __init__(self) -> None:
+        self.t = -math.inf                   # time of the IMU sample (injected clock)
+        self.sensor_timestamp = 0
+        self.quat: Quat = (0.0, 0.0, 0.0, 1.0)  # body to world, (x, y, z, w)
+        self.omega: Vec3 = (0.0, 0.0, 0.0)      # body rate, body frame, rad/s
+        self.acc: Vec3 = (NAN, NAN, NAN)        # specific force, body frame, m/s^2
+        self.pitch = NAN
+        self.yaw = NAN
+        self.dpitch = NAN
+        self.dyaw = NAN
+        self.length = NAN
+        self.dlength = NAN
+        self.motor_torque: tuple[float, float] = (NAN, NAN)
+        self.motor_temp: tuple[float, float] = (NAN, NAN)
+        self.tail_t = -math.inf              # time of the older of the two motor replies
+
+    @property
+    def has_attitude(self) -> bool:
+        return self.t > -math.inf
+
+
+class Estimator:
+    """IMU samples and drive states -> Estimate (see the module docstring for the frames)."""
+
+    def __init__(self, mount_rpy_deg: Sequence[float], differential: Differential) -> None:
+        self.differential = differential
+        q_bs = quat_from_rpy_deg(mount_rpy_deg)
+        self._identity = all(abs(float(v)) == 0.0 for v in mount_rpy_deg)
+        self._q_sb: Quat = (-q_bs[0], -q_bs[1], -q_bs[2], q_bs[3])
+        self._r_bs = rot_from_quat(q_bs)
+        self.estimate = Estimate()
+        self.counters = EstimatorCounters()
+
+    def _rotate(self, v: Sequence[float]) -> Vec3:
+        r = self._r_bs
+        return (r[0] * v[0] + r[1] * v[1] + r[2] * v[2],
+                r[3] * v[0] + r[4] * v[1] + r[5] * v[2],
+                r[6] * v[0] + r[7] * v[1] + r[8] * v[2])
+
+    def update_imu(self, sample: Any) -> bool:
+        """Take one lpms.ImuSample; False (counted, estimate unchanged) if it cannot be used."""
+        quat = sample.quat
+        gyro = sample.gyro
+        if gyro is None:
+            gyro = sample.angular_velocity or sample.gyro_bias_calibrated or sample.gyro_raw
+        acc = sample.acc if sample.acc is not None else sample.acc_raw
+        if quat is None or gyro is None or acc is None or not (
+                _finite(quat) and _finite(gyro) and _finite(acc)):
+            self.counters.rejected += 1
+            return False
+        e = self.estimate
+        if self._identity:
+            e.quat, e.omega, e.acc = tuple(quat), tuple(gyro), tuple(acc)
+        else:
+            e.quat = qmul(quat, self._q_sb)
+            e.omega = self._rotate(gyro)
+            e.acc = self._rotate(acc)
+        e.t = sample.t
+        e.sensor_timestamp = sample.timestamp
+        self.counters.samples += 1
+        return True
+
+    def update_tail(self, motor_a: Any, motor_b: Any, length: float | None, length_rate: float) -> None:
+        """Motor states (ak60_device.MotorState or None) and the VESC length (None: unknown)."""
+        e = self.estimate
+        diff = self.differential
+        if motor_a is not None and motor_b is not None:
+            e.pitch, e.yaw = diff.joint_angles(motor_a.position, motor_b.position)
+            e.dpitch, e.dyaw = diff.joint_velocities(motor_a.velocity, motor_b.velocity)
+            e.motor_torque = (motor_a.torque, motor_b.torque)
+            e.motor_temp = (_temp(motor_a), _temp(motor_b))
+            e.tail_t = motor_a.t if motor_a.t < motor_b.t else motor_b.t
+        else:
+            e.pitch = e.yaw = e.dpitch = e.dyaw = NAN
+            e.motor_torque = (NAN, NAN)
+            e.tail_t = -math.inf
+        if length is None:
+            e.length = e.dlength = NAN
+        else:
+            e.length, e.dlength = length, length_rate
+        self.counters.tail_updates += 1
+
+
+def _temp(state: Any) -> float:
+    return NAN if state.temperature_c is None else float(state.temperature_c)

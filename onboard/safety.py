@@ -1,0 +1,128 @@
+"""Limits every tail command passes on its way to the motors: torque, joint range, cone.
+
+The tracking law saturates its own output, but the phase actions (hold, damp) and any future
+mode must meet the same limits, and a limit enforced in one place cannot be forgotten in another.
+So the daemon runs every command through `TailSafety` right before encoding it:
+
+  * joint torque: |tau_pitch|, |tau_yaw| <= robot.tail.torque_limit;
+  * joint range: at or beyond a limit of robot.tail.{pitch,yaw}_range_deg, torque that would push
+    the joint further out is removed (torque back into the range is kept);
+  * cone: cos(pitch) cos(yaw) >= robot.tail.cone_min_cos keeps the tail out of the forward cone
+    around the body; on or inside the cone boundary the torque component that drives deeper into
+    it (against the gradient of cos(pitch) cos(yaw)) is removed;
+  * motor torque: after the differential, both motors are scaled together to the AK60-6 peak
+    torque (the joint torque keeps its direction);
+  * MIT set points (hold, damp): the torque the motor's own PD would produce at the measured
+    state is predicted, and the set point is moved (p_des toward the position, or kd down) so that
+    it stays within the motor torque limit.
+A command computed from an unknown tail state (NaN) or holding a non-finite value becomes zero
+torque: nothing derived from bad input reaches a motor.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntFlag
+from typing import Any
+
+from onboard.control import MitSetpoint
+from onboard.tail_mechanism import Differential
+
+
+class Limited(IntFlag):
+    NONE = 0
+    TORQUE = 1
+    POSITION = 2
+    CONE = 4
+    MOTOR = 8
+    NONFINITE = 16
+    UNKNOWN_STATE = 32
+
+
+@dataclass(frozen=True)
+class TailSafety:
+    torque_limit: tuple[float, float]
+    pitch_range: tuple[float, float]
+    yaw_range: tuple[float, float]
+    cone_min_cos: float
+    motor_torque_limit: float
+    differential: Differential
+
+    @classmethod
+    def from_config(cls, robot: Any, ak: Any, differential: Differential) -> "TailSafety":
+        t = robot.tail
+        return cls(tuple(t.torque_limit), t.pitch_range, t.yaw_range, t.cone_min_cos,
+                   ak.torque_limit, differential)
+
+    def joint_torques(self, pitch: float, yaw: float, tau_p: float,
+                      tau_y: float) -> tuple[float, float, Limited]:
+        """Limited joint torques for the joint state (pitch, yaw) in rad."""
+        if not (math.isfinite(tau_p) and math.isfinite(tau_y)):
+            return 0.0, 0.0, Limited.NONFINITE
+        if not (math.isfinite(pitch) and math.isfinite(yaw)):
+            return 0.0, 0.0, Limited.UNKNOWN_STATE
+        flags = Limited.NONE
+        lp, ly = self.torque_limit
+        if tau_p > lp or tau_p < -lp or tau_y > ly or tau_y < -ly:
+            flags |= Limited.TORQUE
+            tau_p = lp if tau_p > lp else -lp if tau_p < -lp else tau_p
+            tau_y = ly if tau_y > ly else -ly if tau_y < -ly else tau_y
+        tau_p, hit_p = _keep_inside(pitch, self.pitch_range, tau_p)
+        tau_y, hit_y = _keep_inside(yaw, self.yaw_range, tau_y)
+        if hit_p or hit_y:
+            flags |= Limited.POSITION
+        cp, sp, cy, sy = math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+        if cp * cy <= self.cone_min_cos:
+            gp, gy = -sp * cy, -cp * sy  # gradient of cos(pitch) cos(yaw): out of the cone
+            along = tau_p * gp + tau_y * gy
+            if along < 0.0:
+                g2 = gp * gp + gy * gy
+                if g2 > 1e-12:
+                    tau_p -= along * gp / g2
+                    tau_y -= along * gy / g2
+                else:
+                    tau_p = tau_y = 0.0
+                flags |= Limited.CONE
+        return tau_p, tau_y, flags
+
+    def motor_torques(self, tau_p: float, tau_y: float) -> tuple[float, float, Limited]:
+        """Raw motor torques through the differential, scaled together to the motor limit."""
+        ma, mb = self.differential.raw_torques(tau_p, tau_y)
+        peak = max(abs(ma), abs(mb))
+        if peak > self.motor_torque_limit:
+            scale = self.motor_torque_limit / peak
+            return ma * scale, mb * scale, Limited.MOTOR
+        return ma, mb, Limited.NONE
+
+    def mit(self, sp: MitSetpoint, position: float, velocity: float) -> tuple[MitSetpoint, Limited]:
+        """A motor PD set point whose predicted torque at (position, velocity) is within the limit."""
+        values = (sp.p, sp.v, sp.kp, sp.kd, sp.t_ff)
+        if not all(math.isfinite(v) for v in values):
+            return MitSetpoint(0.0, 0.0, 0.0, 0.0, 0.0), Limited.NONFINITE
+        if not (math.isfinite(position) and math.isfinite(velocity)):
+            # Unknown state: no stiffness (a wrong p_des would yank the tail), damping only.
+            return MitSetpoint(0.0, 0.0, 0.0, sp.kd, 0.0), Limited.UNKNOWN_STATE if sp.kp else Limited.NONE
+        limit = self.motor_torque_limit
+        flags = Limited.NONE
+        if sp.t_ff > limit or sp.t_ff < -limit:
+            sp = sp._replace(t_ff=limit if sp.t_ff > 0 else -limit)
+            flags = Limited.MOTOR
+        damp = sp.kd * (sp.v - velocity)
+        tau = sp.kp * (sp.p - position) + damp + sp.t_ff
+        if -limit <= tau <= limit:
+            return sp, flags
+        target = limit if tau > 0 else -limit
+        if sp.kp > 0.0:
+            # Move the set point toward the measured position until the PD gives the limit.
+            p = position + (target - damp - sp.t_ff) / sp.kp
+            return sp._replace(p=p), Limited.MOTOR
+        # Damping only (kp = 0, so damp != 0 here): scale kd to reach the limit.
+        kd = max(0.0, sp.kd * (target - sp.t_ff) / damp)
+        return sp._replace(kd=kd), Limited.MOTOR
+
+
+def _keep_inside(q: float, rng: tuple[float, float], tau: float) -> tuple[float, bool]:
+    lo, hi = rng
+    if (q >= hi and tau > 0.0) or (q <= lo and tau < 0.0):
+        return 0.0, True
+    return tau, False
