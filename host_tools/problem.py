@@ -312,6 +312,8 @@ def _diff1(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     if qw < 0.0:
         qx, qy, qz, qw = -qx, -qy, -qz, -qw
     s = math.sqrt(qx * qx + qy * qy + qz * qz)
+    if not (s >= 1e-12 or qw > 0.0):  # a zero or non-finite quaternion from a diverged trial
+        return np.full(x.shape[0] - 1, math.nan)
     k = 2.0 / qw if s < 1e-12 else 2.0 * math.atan2(s, qw) / s
     out = np.empty(x.shape[0] - 1)
     out[0:3] = y[0:3] - x[0:3]

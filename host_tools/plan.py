@@ -1,0 +1,333 @@
+"""One plan: solve a reorientation problem and make it an `onboard.tlib.Plan`; `tailright plan`.
+
+    tailright plan --robot a1_tail --init-ypr 15,25,35 [--height 1.85] [--tail 2dof|3dof]
+                   [--reference] [--compare-retraction] [--json] [-o sim-a.tlib]
+
+`--reference` solves the reference problem exactly (reorientation_problem.md); otherwise the
+flight problem (host_tools.problem: level and still at the predicted touch-down).
+
+Gains. The DDP's own gains are the LQR of the PLANNING cost, whose input weight (1e-3) is
+tiny against the terminal weights: near touch-down they become dead-beat (up to 3e4 N m/rad
+for the short 3-DoF tail, beyond tlib's GAIN_BOUND) and, with a 1.4x heavier tail in the
+model, left the 3-DoF body turning at 1 rad/s at touch-down. Flight plans therefore carry the
+gains of a time-varying LQR on the plan's own linearisation with TRACKING weights (`TrackingWeights`:
+attitude 100, body rate 1, joints 10, joint rates 0.1, torque 0.01, length rate 1 per node,
+and the planning terminal cost at the end). Measured on sim-a at 1.85 m with 1.4x tail mass
+(closed loop on the model, p/dp errors not measured, saturation as onboard): final error
+2-DoF 21 deg open loop, 2.0 deg with DDP gains, 1.6 deg with these; 3-DoF 8.2 / 1.5 (still
+turning) / 1.06 deg, with |K| <= ~110. The reference plan keeps the DDP gains (the benchmark's).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from host_tools import ddp
+from host_tools import problem as P
+from host_tools.ddp_backward import backward_pass, sweep_data
+from host_tools.model import TailModel
+from onboard import so3
+from onboard.tlib import Library, Plan, write_library
+
+
+def tool_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return f"tailright {version('tailright')}"
+    except Exception:  # not installed as a distribution (a source checkout)
+        return "tailright 0.0.0+source"
+
+
+@dataclass(frozen=True)
+class TrackingWeights:
+    """Per-node weights of the tracking LQR whose gains a flight plan carries (docstring)."""
+
+    attitude: float = 100.0
+    omega: float = 1.0
+    joints: float = 10.0
+    joint_rates: float = 0.1
+    torque: float = 0.01
+    length_rate: float = 1.0
+
+
+@dataclass(frozen=True)
+class PlanOutcome:
+    plan: Plan
+    problem: P.TailProblem
+    result: ddp.Result
+    solve_time_s: float
+    figures: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def converged(self) -> bool:
+        return self.result.converged
+
+
+class Models:
+    """Models per tail variant, built once (the CasADi graphs take a fraction of a second)."""
+
+    def __init__(self, robot: Any) -> None:
+        self.robot = robot
+        self._models: dict[str, TailModel] = {}
+
+    def get(self, tail: str) -> TailModel:
+        if tail not in self._models:
+            self._models[tail] = TailModel.from_robot(self.robot, tail)
+        return self._models[tail]
+
+
+def build_problem(robot: Any, model: TailModel, ypr_deg: tuple[float, float, float], height: float,
+                  reference: bool = False, N: int | None = None) -> tuple[P.TailProblem, P.FlightSchedule]:
+    """The problem of one plan and its schedule (the reference problem gets a flat one)."""
+    if reference:
+        prob = P.reference_problem(model, ypr_deg, height, N=N or P.REFERENCE_N)
+        full = float(robot.tail.length_range[1])
+        sched = P.FlightSchedule(N=prob.N, dt=prob.dt, touchdown_time=max(P.touchdown_time(robot, height), prob.N * prob.dt),
+                                 retract_start=prob.N * prob.dt, length=np.full(prob.N + 1, full))
+        return prob, sched
+    return P.flight_problem(model, robot, ypr_deg, height, N=N)
+
+
+def tracking_gains(prob: P.TailProblem, xs: np.ndarray, us: np.ndarray,
+                   w: TrackingWeights = TrackingWeights()) -> np.ndarray:
+    """K (N, nu, ndx) of the time-varying LQR around (xs, us) with tracking weights."""
+    m, N = prob.model, prob.N
+    ndx, nu, nv, nt = m.ndx, m.nu, m.nv, m.layout.nt
+    _, A, B = m.step_derivs(xs[:-1], us, prob.dt)
+    diag = np.zeros(ndx)
+    diag[3:6] = w.attitude
+    diag[6 : 6 + nt] = w.joints
+    diag[ndx - nv + 3 : ndx - nv + 6] = w.omega
+    diag[ndx - nv + 6 :] = w.joint_rates
+    Lxx = np.broadcast_to(np.diag(diag), (N + 1, ndx, ndx)).copy()
+    Lxx[N] += prob.terminal_derivs(xs[-1]).lfxx
+    r = [w.torque, w.torque] + ([w.length_rate] if nu == 3 else [])
+    luu = np.broadcast_to(np.diag(r), (N, nu, nu)).copy()
+    data = sweep_data(np.zeros((N + 1, ndx)), Lxx, np.zeros((N, nu)), luu, np.zeros((N, nu, ndx)), A, B,
+                      np.zeros((N, ndx)))
+    bw = backward_pass(data, 0.0, None, None, np.zeros((N, nu)))
+    if bw is None:  # cannot happen with R > 0 and PSD Lxx; say so rather than fly nothing
+        raise RuntimeError("tracking LQR: Quu not positive definite")
+    return bw.K
+
+
+def simulate_tracking(prob: P.TailProblem, xs: np.ndarray, us: np.ndarray, K: np.ndarray,
+                      model: TailModel) -> np.ndarray:
+    """Closed loop of the onboard law u = sat(u_ref + K (x (-) x_ref)) on `model` (p, dp unmeasured)."""
+    ref = prob.model
+    nv, ndx = ref.nv, ref.ndx
+    lo_l, hi_l = ref.params.length_range
+    x = prob.x0.copy()
+    out = np.empty_like(xs)
+    out[0] = x
+    for k in range(prob.N):
+        dx = ref.diff(xs[k], x)
+        dx[0:3] = 0.0
+        dx[ndx - nv : ndx - nv + 3] = 0.0
+        u = np.clip(us[k] + K[k] @ dx, prob.u_lower, prob.u_upper)
+        if ref.nu == 3 and ((x[9] <= lo_l and u[2] < 0) or (x[9] >= hi_l and u[2] > 0)):
+            u[2] = 0.0
+        x = model.step(x, u, prob.dt)
+        out[k + 1] = x
+    return out
+
+
+def _plan_name(tail: str, ypr: tuple[float, float, float], height: float, reference: bool) -> str:
+    y, p, r = (f"{v:+g}" for v in ypr)
+    return f"{'ref' if reference else tail}_y{y}_p{p}_r{r}_h{height:g}"
+
+
+def make_plan(name: str, prob: P.TailProblem, sched: P.FlightSchedule, height: float, xs: np.ndarray,
+              us: np.ndarray, K: np.ndarray, figures: dict[str, float]) -> Plan:
+    tail = prob.model.tail
+    xs = xs.copy()
+    xs[:, 3:7] /= np.linalg.norm(xs[:, 3:7], axis=1, keepdims=True)
+    if tail == "3dof":
+        length = xs[:, 9].copy()
+        # retraction starts where the plan first commands a real retraction rate (the barrier
+        # keeps the length a few mm inside its maximum before that)
+        fast = np.flatnonzero(us[:, 2] < -0.1 * prob.model.params.retract_speed)
+        retract_start = float(prob.times[int(fast[0])]) if fast.size else float(sched.touchdown_time)
+    else:
+        length, retract_start = sched.length.copy(), float(sched.retract_start)
+    return Plan(name=name, tail=tail, init_quat=xs[0, 3:7].copy(), height=float(height), t=prob.times,
+                xs=xs, us=us.copy(), K=K.copy(), length=length, retract_start=retract_start,
+                touchdown_time=float(sched.touchdown_time), figures=dict(figures))
+
+
+def solve_plan(robot: Any, ypr_deg: tuple[float, float, float], height: float = P.REFERENCE_HEIGHT,
+               tail: str = "2dof", reference: bool = False, *, models: Models | None = None,
+               options: ddp.SolverOptions | None = None, warm: ddp.WarmStart | None = None,
+               name: str | None = None, N: int | None = None, gains: str | None = None,
+               robustness: bool = False) -> PlanOutcome:
+    """Solve one plan. gains: "ddp" (the solver's) or "tracking" (default for flight plans)."""
+    models = models or Models(robot)
+    model = models.get(tail)
+    prob, sched = build_problem(robot, model, ypr_deg, height, reference, N)
+    t0 = time.perf_counter()
+    res = ddp.solve(prob.to_ddp(), options, warm)
+    solve_time = time.perf_counter() - t0
+    gains = gains or ("ddp" if reference else "tracking")
+    if gains not in ("ddp", "tracking"):
+        raise ValueError(f"gains must be 'ddp' or 'tracking', got {gains!r}")
+    K = res.K if gains == "ddp" else tracking_gains(prob, res.xs, res.us)
+    figures = {
+        "final_attitude_error_deg": prob.final_error_deg(res.xs),
+        "cost": float(res.cost),
+        "max_violation": float(res.max_violation),
+        "iterations": float(res.iterations),
+        "solve_time_s": float(solve_time),
+        "converged": float(res.converged),
+        "final_body_rate": float(np.linalg.norm(res.xs[-1, model.nq + 3 : model.nq + 6])),
+    }
+    if robustness:
+        heavy = TailModel(model.params.with_(tail_mass=1.4 * model.params.tail_mass), tail)
+        xs_h = simulate_tracking(prob, res.xs, res.us, K, heavy)
+        figures["tracking_error_1p4_tail_deg"] = prob.final_error_deg(xs_h)
+    name = name or _plan_name(tail, ypr_deg, height, reference)
+    plan = make_plan(name, prob, sched, height, res.xs, res.us, K, figures)
+    return PlanOutcome(plan=plan, problem=prob, result=res, solve_time_s=solve_time, figures=figures)
+
+
+# ---------------------------------------------------------------------------- 2-DoF vs 3-DoF
+@dataclass(frozen=True)
+class RetractionComparison:
+    """Attitude error at the predicted touch-down, both on the 3-DoF model."""
+
+    error_3dof_deg: float
+    error_2dof_retract_deg: float
+    error_2dof_plan_deg: float  # the 2-DoF plan on its own (full-length) model
+    touchdown_time: float
+
+
+def retract_open_loop(model3: TailModel, plan2: Plan, dt: float) -> np.ndarray:
+    """The 2-DoF plan's torques on the 3-DoF model, the length driven at the retract speed from
+    retract_start to the landing length (as the daemon does): states (N+1, 19)."""
+    x2 = plan2.xs[0]
+    full = model3.params.length_range[1]
+    x = np.concatenate([x2[:9], [full], x2[9:], [0.0]])
+    v = model3.params.retract_speed
+    out = [x]
+    for k in range(plan2.n_steps):
+        target = plan2.length[k + 1]
+        rate = float(np.clip((target - x[9]) / dt, -v, v))
+        x = model3.step(x, np.array([plan2.us[k, 0], plan2.us[k, 1], rate]), dt)
+        out.append(x)
+    return np.array(out)
+
+
+def compare_retraction(robot: Any, ypr_deg: tuple[float, float, float], height: float,
+                       models: Models | None = None, N: int | None = None) -> RetractionComparison:
+    """3-DoF plan vs 2-DoF plan + separate open-loop retraction, at the same touch-down time."""
+    models = models or Models(robot)
+    o3 = solve_plan(robot, ypr_deg, height, "3dof", models=models, N=N)
+    o2 = solve_plan(robot, ypr_deg, height, "2dof", models=models, N=N)
+    xs = retract_open_loop(models.get("3dof"), o2.plan, o2.problem.dt)
+    target = o2.problem.target
+    err = float(np.degrees(so3.geodesic_angle(target, xs[-1, 3:7])))
+    return RetractionComparison(
+        error_3dof_deg=o3.figures["final_attitude_error_deg"], error_2dof_retract_deg=err,
+        error_2dof_plan_deg=o2.figures["final_attitude_error_deg"], touchdown_time=o3.plan.touchdown_time,
+    )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------- CLI
+def parse_ypr(text: str) -> tuple[float, float, float]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"--init-ypr {text!r}: need yaw,pitch,roll in degrees, e.g. 15,25,35")
+    return vals  # type: ignore[return-value]
+
+
+def one_plan_library(robot: Any, plans: list[Plan], meta: dict[str, Any] | None = None) -> Library:
+    from datetime import datetime, timezone
+
+    return Library(plans=tuple(plans), robot_name=robot.name, robot_hash=robot.hash(),
+                   created_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                   tool_version=tool_version(), meta=meta or {})
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register `tailright plan`."""
+    p = subparsers.add_parser("plan", help="solve one reorientation plan (print figures, write a .tlib)")
+    p.add_argument("--robot", default="a1_tail", help="robot name or YAML path (default a1_tail)")
+    p.add_argument("--init-ypr", type=parse_ypr, required=True, metavar="Y,P,R",
+                   help="initial attitude [yaw, pitch, roll] in degrees (intrinsic Z-Y-X)")
+    p.add_argument("--height", type=float, default=P.REFERENCE_HEIGHT, help="drop height of the body CoM, m")
+    p.add_argument("--tail", choices=("2dof", "3dof"), default="2dof")
+    p.add_argument("--reference", action="store_true", help="the reference problem exactly (2dof only)")
+    p.add_argument("--gains", choices=("ddp", "tracking"), default=None,
+                   help="feedback gains written (default: tracking for flight plans, ddp for --reference)")
+    p.add_argument("--max-iter", type=int, default=None, help="solver iteration cap")
+    p.add_argument("--robustness", action="store_true", help="also track the plan with a 1.4x tail mass")
+    p.add_argument("--compare-retraction", action="store_true",
+                   help="3-DoF plan vs 2-DoF plan + open-loop retraction at touch-down (on the 3-DoF model)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("-o", "--output", default=None, help="write a one-plan .tlib here")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from onboard.config import ConfigError, load_robot
+
+    try:
+        robot = load_robot(args.robot)
+    except ConfigError as exc:
+        print(f"tailright plan: {exc}", file=sys.stderr)
+        return 2
+    if args.reference and args.tail != "2dof":
+        print("tailright plan: --reference is the 2dof reference problem; drop --tail 3dof", file=sys.stderr)
+        return 2
+    models = Models(robot)
+    options = ddp.SolverOptions(max_iter=args.max_iter) if args.max_iter else None
+    out = solve_plan(robot, args.init_ypr, args.height, args.tail, args.reference, models=models,
+                     options=options, gains=args.gains, robustness=args.robustness)
+    report: dict[str, Any] = {k: out.figures[k] for k in out.figures}
+    report.update(converged=out.converged, status=out.result.status, plan=out.plan.name, tail=args.tail,
+                  reference=bool(args.reference), horizon_s=float(out.plan.t[-1]),
+                  touchdown_time_s=out.plan.touchdown_time, retract_start_s=out.plan.retract_start)
+    if args.compare_retraction:
+        cmp = compare_retraction(robot, args.init_ypr, args.height, models)
+        report.update(touchdown_error_3dof_deg=cmp.error_3dof_deg,
+                      touchdown_error_2dof_retract_deg=cmp.error_2dof_retract_deg,
+                      touchdown_error_2dof_plan_deg=cmp.error_2dof_plan_deg)
+    if args.output:
+        write_library(args.output, one_plan_library(robot, [out.plan], {"command": "plan"}), robot=robot)
+        report["output"] = str(args.output)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        _print_report(report)
+    return 0 if out.converged else 1
+
+
+def _print_report(r: dict[str, Any]) -> None:
+    print(f"plan {r['plan']} ({'reference problem' if r['reference'] else 'flight'}, {r['tail']}): {r['status']}")
+    print(f"  final attitude error  {r['final_attitude_error_deg']:.3f} deg")
+    print(f"  cost                  {r['cost']:.6g}")
+    print(f"  max violation         {r['max_violation']:.3g}")
+    print(f"  iterations            {int(r['iterations'])}")
+    print(f"  wall time             {r['solve_time_s']:.3f} s")
+    print(f"  horizon {r['horizon_s']:.3f} s, retract at {r['retract_start_s']:.3f} s, "
+          f"touch-down {r['touchdown_time_s']:.3f} s")
+    if "tracking_error_1p4_tail_deg" in r:
+        print(f"  tracked with 1.4x tail mass: {r['tracking_error_1p4_tail_deg']:.3f} deg at the end")
+    if "touchdown_error_3dof_deg" in r:
+        print("  attitude error at touch-down (3-DoF model):")
+        print(f"    3-DoF plan                         {r['touchdown_error_3dof_deg']:8.3f} deg")
+        print(f"    2-DoF plan + open-loop retraction  {r['touchdown_error_2dof_retract_deg']:8.3f} deg")
+        print(f"    (2-DoF plan on its full-length model {r['touchdown_error_2dof_plan_deg']:.3f} deg)")
+    if "output" in r:
+        print(f"  wrote {r['output']}")

@@ -1,0 +1,121 @@
+"""`tailright plan`: one solved plan, its .tlib round trip, flight plans, 3-DoF vs 2-DoF + retraction."""
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from host_tools import plan as PL
+from host_tools import problem as P
+from onboard import so3
+from onboard.config import load_robot
+from onboard.library import select_plan
+from onboard.tlib import load_library
+
+SIM_A = P.REFERENCE_CASES["sim-a"]
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot("a1_tail")
+
+
+@pytest.fixture(scope="module")
+def models(robot):
+    return PL.Models(robot)
+
+
+def _cli(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="tailright")
+    PL.add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+def test_reference_plan_cli_writes_a_valid_one_plan_library(tmp_path, capsys, robot):
+    out = tmp_path / "sim-a.tlib"
+    rc = _cli(["plan", "--robot", "a1_tail", "--init-ypr", "15,25,35", "--reference", "--json", "-o", str(out)])
+    report = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    for key in ("final_attitude_error_deg", "cost", "max_violation", "iterations", "solve_time_s"):
+        assert isinstance(report[key], float), key
+    assert 2.6 <= report["final_attitude_error_deg"] <= 4.6  # the benchmark's 3.6 deg optimum
+    assert report["max_violation"] <= 1e-4
+    lib = load_library(out, robot)
+    assert lib.robot_hash == robot.hash() and lib.tool_version.startswith("tailright")
+    (plan,) = lib.plans
+    assert plan.tail == "2dof" and plan.xs.shape == (201, 17) and plan.K.shape == (200, 2, 16)
+    assert np.any(plan.K != 0.0)
+    assert plan.figures["cost"] == pytest.approx(report["cost"])
+    np.testing.assert_allclose(plan.init_quat, so3.quat_from_ypr(*np.radians(SIM_A)), atol=1e-12)
+    assert select_plan(lib, plan.init_quat).distance_rad < 1e-9
+
+
+def test_text_report_names_the_figures(capsys):
+    rc = _cli(["plan", "--init-ypr", "0,30,30", "--reference", "--max-iter", "3"])
+    text = capsys.readouterr().out
+    assert rc == 1  # three iterations do not converge: said, and the exit code says it too
+    for word in ("final attitude error", "cost", "max violation", "iterations", "wall time"):
+        assert word in text
+
+
+def test_bad_arguments_are_refused(capsys):
+    with pytest.raises(SystemExit):
+        _cli(["plan", "--init-ypr", "15,25"])
+    assert "yaw,pitch,roll" in capsys.readouterr().err
+    assert _cli(["plan", "--init-ypr", "1,2,3", "--reference", "--tail", "3dof"]) == 2
+    assert _cli(["plan", "--init-ypr", "1,2,3", "--robot", "no_such_robot"]) == 2
+
+
+def test_plan_round_trips_exactly(tmp_path, robot, models):
+    out = PL.solve_plan(robot, SIM_A, 1.85, "2dof", True, models=models, N=60)
+    path = tmp_path / "p.tlib"
+    from onboard.tlib import write_library
+
+    write_library(path, PL.one_plan_library(robot, [out.plan]), robot=robot)
+    assert load_library(path, robot).plans[0] == out.plan
+
+
+def test_flight_plan_2dof_is_level_and_still_with_a_retraction_schedule(robot, models):
+    out = PL.solve_plan(robot, SIM_A, 1.85, "2dof", models=models, robustness=True)
+    plan, prob = out.plan, out.problem
+    assert out.converged and out.figures["max_violation"] <= 1e-4
+    assert out.figures["final_attitude_error_deg"] < 1.5
+    assert out.figures["final_body_rate"] < 0.02
+    assert plan.touchdown_time == pytest.approx(P.touchdown_time(robot, 1.85), abs=1e-3)
+    hold = prob.times >= plan.retract_start
+    rates = np.linalg.norm(plan.xs[hold, 13:16], axis=1)
+    assert rates.max() < 0.1  # still while the tail retracts
+    assert plan.length[0] == robot.tail.length_range[1]
+    assert plan.length[-1] == pytest.approx(P.landing_length(robot))
+    heading = so3.heading(plan.init_quat)
+    assert abs(float(so3.heading(plan.xs[-1, 3:7])) - float(heading)) < np.radians(2.0)
+    # the tracking gains hold the plan against a 1.4x heavier tail far better than no feedback
+    open_loop = PL.simulate_tracking(prob, plan.xs, plan.us, 0 * plan.K, PL.TailModel(
+        models.get("2dof").params.with_(tail_mass=1.4 * robot.tail.mass), "2dof"))
+    assert out.figures["tracking_error_1p4_tail_deg"] < 0.25 * prob.final_error_deg(open_loop)
+    assert out.figures["tracking_error_1p4_tail_deg"] < 3.0
+
+
+def test_3dof_plan_beats_2dof_plan_with_separate_retraction(robot, models):
+    """The paper's A1 drop kept ~10 deg of error from retracting after the swing; the 3-DoF plan
+    retracts as part of the plan and compensates."""
+    cmp = PL.compare_retraction(robot, SIM_A, 1.85, models)
+    assert cmp.error_3dof_deg < 1.5
+    assert cmp.error_2dof_retract_deg > cmp.error_3dof_deg + 3.0
+    assert cmp.error_2dof_plan_deg < 1.5  # the 2-DoF plan itself was fine on its own model
+
+
+def test_3dof_plan_ends_at_landing_length_and_loads(tmp_path, robot, models):
+    out = PL.solve_plan(robot, (0.0, 30.0, 30.0), 1.0, "3dof", models=models)
+    plan = out.plan
+    assert out.converged
+    assert plan.length[-1] == pytest.approx(P.landing_length(robot), abs=2e-3)
+    assert np.all(np.abs(plan.us[:, 2]) <= robot.tail.retract_speed * (1 + 1e-9))
+    assert out.figures["final_attitude_error_deg"] < 3.0  # a 1 m drop: 2-DoF + retraction cannot do this
+    from onboard.tlib import write_library
+
+    write_library(tmp_path / "p3.tlib", PL.one_plan_library(robot, [plan]), robot=robot)
+    assert load_library(tmp_path / "p3.tlib", robot).plans[0].tail == "3dof"
