@@ -1,0 +1,641 @@
+"""`tailright review`: what happened in a drop, from its MCAP log.
+
+Reads a log written by onboard.logger (also one cut off by a crash: everything flushed before the
+cut is reviewed, and the summary says the log is incomplete) and summarises the flight: phase
+timeline, orientation at release and touch-down, the plan flown and how far the actual start was
+from it, tracking error, tail torques against their limits, tail length and retraction speed,
+touch-down detection latency against the harness's ground truth, loop timing, device errors and
+faults. `-o DIR` also writes the figures (host_tools.review_figures) and an HTML page.
+
+Contracts this module reads (written by others):
+  * MCAP metadata "plan" (the daemon, at release): name, tail, distance_rad, heading_rad,
+    touchdown_time_s -- the selection as the daemon made it (onboard.library.Selection).
+    Without it the plan name comes from the release event's detail and the distance is
+    estimated from the first tracked tick.
+  * MCAP metadata "limits" (the daemon, optional): torque_limit_pitch_nm, torque_limit_yaw_nm,
+    motor_torque_limit_nm, retract_speed_m_s, landing_length_m. Without it: the repo's config.
+  * Ground truth of a simulated drop, GROUND_TRUTH_KEYS, as MCAP metadata named "sim" or as a
+    JSON object in a file `sim_ground_truth.json` beside the log (the harness writes one of the
+    two). Times are integers in ns on the daemon's clock (the harness's virtual clock).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+from onboard import so3
+from onboard.logger import LogContents
+
+GROUND_TRUTH_METADATA = "sim"
+GROUND_TRUTH_FILE = "sim_ground_truth.json"
+# first_contact_t_ns: first contact of any part of the robot with the ground; release_t_ns: the
+# instant the rig let go. Both required for the latencies they give; others are reported as is.
+GROUND_TRUTH_KEYS = ("release_t_ns", "first_contact_t_ns")
+LENGTH_TOLERANCE_M = 0.005  # "at the landing length" (the VESC config's length tolerance)
+
+
+# -- the log as arrays --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class PhaseEvent:
+    t: float          # s, daemon clock
+    event: str
+    phase: str        # the phase after the event
+    phase_from: str
+    fault: str
+    detail: str
+
+
+@dataclass
+class Flight:
+    """One log's channels as arrays (times in s on the daemon clock); NaN where a value was null."""
+
+    path: Path
+    complete: bool
+    error: str
+    metadata: dict[str, dict[str, str]]
+    counts: dict[str, int]
+    events: list[PhaseEvent]
+    arrays: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    ground_truth: dict[str, Any] = field(default_factory=dict)
+
+    def channel(self, topic: str) -> dict[str, np.ndarray]:
+        return self.arrays.get(topic, {})
+
+    def first_event(self, name: str, after: float = -math.inf) -> PhaseEvent | None:
+        return next((e for e in self.events if e.event == name and e.t >= after), None)
+
+    @property
+    def release(self) -> PhaseEvent | None:
+        return self.first_event("release")
+
+    @property
+    def t0(self) -> float:
+        """Time origin of plots: the release, else the first record."""
+        rel = self.release
+        if rel is not None:
+            return rel.t
+        starts = [a["t"][0] for a in self.arrays.values() if a.get("t") is not None and a["t"].size]
+        return min(starts) if starts else 0.0
+
+
+def _numeric(values: list[Any]) -> np.ndarray:
+    def clean(v: Any) -> Any:
+        if isinstance(v, list):
+            return [clean(x) for x in v]
+        return math.nan if v is None or isinstance(v, (str, bool)) else v
+    try:
+        return np.asarray([clean(v) for v in values], dtype=float)
+    except (ValueError, TypeError):  # ragged arrays: a malformed message; keep what is regular
+        return np.full(len(values), math.nan)
+
+
+_ARRAY_FIELDS = {
+    "/imu": ("quat_xyzw", "gyro_rad_s", "acc_m_s2"),
+    "/tail_state": ("pitch_rad", "yaw_rad", "length_m", "length_rate_m_s", "motor_torque_nm"),
+    "/commands": ("motor_torque_ff_nm", "length_rate_cmd_m_s"),
+    "/control": ("plan_time_s", "q_ref_xyzw", "tangent_error", "n_tangent", "tau_ref", "tau_out",
+                 "attitude_error_rad", "target_error_rad", "saturated"),
+    "/health": ("imu_rate_hz", "imu_age_s", "motor_reply_age_s", "vesc_reply_age_s", "bus_off",
+                "motor_temp_c", "imu_parse_errors", "can_errors", "log_dropped"),
+}
+
+
+def _arrays(msgs: list[dict[str, Any]], names: Sequence[str]) -> dict[str, np.ndarray]:
+    msgs = [m for m in msgs if isinstance(m.get("t_ns"), int)]
+    out = {"t": np.asarray([m["t_ns"] for m in msgs], dtype=float) * 1e-9}
+    for name in names:
+        out[name] = _numeric([m.get(name) for m in msgs])
+    return out
+
+
+def _events(msgs: list[dict[str, Any]]) -> list[PhaseEvent]:
+    out = []
+    for m in msgs:
+        if not isinstance(m.get("t_ns"), int):
+            continue
+        out.append(PhaseEvent(m["t_ns"] * 1e-9, str(m.get("event", "")), str(m.get("phase", "")),
+                              str(m.get("phase_from", "")), str(m.get("fault", "")), str(m.get("detail", ""))))
+    return out
+
+
+def load_ground_truth(path: Path, metadata: dict[str, dict[str, str]]) -> dict[str, Any]:
+    """The harness's ground truth: metadata "sim", else sim_ground_truth.json beside the log."""
+    raw: dict[str, Any] = dict(metadata.get(GROUND_TRUTH_METADATA, {}))
+    source = f"metadata {GROUND_TRUTH_METADATA!r}"
+    side = path.parent / GROUND_TRUTH_FILE
+    if not raw and side.is_file():
+        try:
+            raw = json.loads(side.read_text())
+            source = str(side)
+        except (OSError, ValueError) as exc:
+            return {"source": str(side), "error": f"{side}: not a JSON object ({exc})"}
+        if not isinstance(raw, dict):
+            return {"source": str(side), "error": f"{side}: not a JSON object"}
+    if not raw:
+        return {}
+    out: dict[str, Any] = {"source": source}
+    for key, value in raw.items():
+        if key.endswith("_t_ns"):
+            try:
+                out[key] = int(value)
+            except (TypeError, ValueError):
+                out.setdefault("error", f"{source}: {key}={value!r} is not an integer ns time")
+        else:
+            out[key] = value
+    return out
+
+
+def read_checked_log(path: Path) -> LogContents:
+    """Every record up to the first damage, with chunk CRCs checked; complete only with a footer.
+
+    Like onboard.logger.read_log, plus what a review needs: chunk CRCs are validated (a flipped
+    bit in a chunk must not pass as data) and any parse error ends the readable part (a cut can
+    fall inside any field; read_log lets struct.error through).
+    """
+    out = LogContents()
+    channels: dict[int, str] = {}
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False, validate_crcs=True).records:
+                if isinstance(record, Schema):
+                    out.schemas[record.name] = json.loads(record.data)
+                elif isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                    out.messages.setdefault(record.topic, [])
+                elif isinstance(record, Message):
+                    out.messages[channels[record.channel_id]].append(json.loads(record.data))
+                elif isinstance(record, Metadata):
+                    out.metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Footer):
+                    out.complete = True
+        except Exception as exc:  # noqa: BLE001 -- any damage ends the readable part
+            out.complete = False
+            out.error = (f"{path}: log is incomplete or damaged (read up to the last good record): "
+                         f"{type(exc).__name__} {exc}")
+    if not out.complete and not out.error:
+        out.error = f"{path}: log is incomplete (no footer: cut off before the session ended)"
+    return out
+
+
+def load_flight(path: str | Path) -> Flight:
+    """Read one log (complete or cut off) into arrays."""
+    path = Path(path)
+    log = read_checked_log(path)
+    arrays = {topic: _arrays(log.messages.get(topic, []), names) for topic, names in _ARRAY_FIELDS.items()}
+    loops = [m for m in log.messages.get("/loop_stats", []) if isinstance(m.get("t_ns"), int)]
+    flight = Flight(path=path, complete=log.complete, error=log.error, metadata=log.metadata,
+                    counts={t: len(v) for t, v in log.messages.items()},
+                    events=_events(log.messages.get("/phase", [])), arrays=arrays)
+    flight.arrays["/loop_stats"] = {"records": loops}  # type: ignore[dict-item]
+    flight.ground_truth = load_ground_truth(path, log.metadata)
+    return flight
+
+
+# -- limits -------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ReviewLimits:
+    torque_limit: tuple[float, float]
+    motor_torque_limit: float
+    retract_speed: float
+    landing_length: float
+    retract_tolerance_deg: float
+    source: str
+
+
+def review_limits(metadata: dict[str, dict[str, str]]) -> ReviewLimits:
+    """The limits the flight ran under: metadata "limits" if logged, else the repo's config."""
+    from onboard.config import load_onboard
+
+    cfg = load_onboard()
+    tail = cfg.robot.tail
+    lo, hi = tail.length_range
+    base = dict(torque_limit_pitch_nm=tail.torque_limit[0], torque_limit_yaw_nm=tail.torque_limit[1],
+                motor_torque_limit_nm=cfg.tail_motors.torque_limit, retract_speed_m_s=tail.retract_speed,
+                landing_length_m=max(lo, tail.landing_length_fraction * hi))
+    source = "repo config (firmware_cfg)"
+    logged = metadata.get("limits", {})
+    used = {}
+    for key in base:
+        try:
+            used[key] = float(logged[key])
+        except (KeyError, TypeError, ValueError):
+            used[key] = float(base[key])
+    if logged:
+        source = "log metadata 'limits'" + ("" if set(logged) >= set(base) else " + repo config")
+    return ReviewLimits((used["torque_limit_pitch_nm"], used["torque_limit_yaw_nm"]), used["motor_torque_limit_nm"],
+                        used["retract_speed_m_s"], used["landing_length_m"], cfg.phases.retract_tolerance_deg, source)
+
+
+# -- summary ------------------------------------------------------------------------------------
+
+def _r(x: float | None, nd: int = 3) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), nd)
+
+
+def _at(t: np.ndarray, when: float) -> int | None:
+    """Index of the last sample at or before `when` (None if none)."""
+    if t.size == 0:
+        return None
+    i = int(np.searchsorted(t, when, side="right")) - 1
+    return i if i >= 0 else None
+
+
+def attitude(q: np.ndarray) -> dict[str, Any]:
+    """[yaw, pitch, roll] (deg, intrinsic Z-Y-X) and tilt (deg, body z from world z) of a quat xyzw."""
+    q = np.asarray(q, dtype=float)
+    if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 0.5:
+        return {"ypr_deg": None, "tilt_deg": None}
+    q = q / np.linalg.norm(q)
+    ypr = np.degrees(so3.quat_to_ypr(q))
+    tilt = math.degrees(math.acos(float(np.clip(1.0 - 2.0 * (q[0] ** 2 + q[1] ** 2), -1.0, 1.0))))
+    return {"ypr_deg": [round(float(a), 2) for a in ypr], "tilt_deg": round(tilt, 2)}
+
+
+def _attitude_at(f: Flight, when: float | None) -> dict[str, Any] | None:
+    if when is None:
+        return None
+    imu = f.channel("/imu")
+    i = _at(imu.get("t", np.empty(0)), when)
+    if i is None:
+        return None
+    return {"t_s": _r(float(imu["t"][i])), **attitude(imu["quat_xyzw"][i])}
+
+
+def _timeline(f: Flight) -> dict[str, Any]:
+    rel = f.release
+    t_rel = rel.t if rel else None
+    names = {"armed": "armed", "release": "release", "retract": "retract", "touchdown": "touchdown",
+             "disarmed": "disarmed"}
+    out: dict[str, Any] = {}
+    for key, ev in names.items():
+        e = f.first_event(ev, after=t_rel if (t_rel is not None and key != "armed") else -math.inf)
+        out[f"{key}_s"] = _r(e.t) if e else None
+        if t_rel is not None and e is not None and key in ("retract", "touchdown"):
+            out[f"{key}_after_release_s"] = _r(e.t - t_rel)
+    if rel is not None:
+        ctrl = f.channel("/control")
+        if ctrl.get("t", np.empty(0)).size:
+            # The tracker's clock: t - plan_time is the release time the detector dated.
+            out["release_estimated_s"] = _r(float(ctrl["t"][0] - ctrl["plan_time_s"][0]), 4)
+        out["release_detail"] = rel.detail
+    td = f.first_event("touchdown", after=t_rel if t_rel is not None else -math.inf)
+    out["touchdown_detail"] = td.detail if td else None
+    out["events"] = [{"t_s": _r(e.t), "event": e.event, "phase": e.phase, "detail": e.detail} for e in f.events]
+    return out
+
+
+def _plan(f: Flight) -> dict[str, Any] | None:
+    rel = f.release
+    meta = f.metadata.get("plan")
+    if meta:
+        def num(key: str) -> float | None:
+            try:
+                return float(meta[key])
+            except (KeyError, TypeError, ValueError):
+                return None
+        d, h = num("distance_rad"), num("heading_rad")
+        return {"name": meta.get("name"), "tail": meta.get("tail"), "source": "log metadata 'plan'",
+                "distance_deg": _r(math.degrees(d), 2) if d is not None else None,
+                "heading_deg": _r(math.degrees(h), 2) if h is not None else None,
+                "touchdown_time_s": num("touchdown_time_s")}
+    if rel is None:
+        return None
+    m = re.search(r"plan (\S+)", rel.detail)
+    out: dict[str, Any] = {"name": m.group(1) if m else None, "tail": None, "distance_deg": None,
+                           "heading_deg": None, "source": "release event detail"}
+    ctrl = f.channel("/control")
+    if ctrl.get("t", np.empty(0)).size:
+        out["distance_deg"] = _r(math.degrees(ctrl["attitude_error_rad"][0]), 2)
+        out["source"] += "; distance estimated: attitude error at the first tracked tick " \
+                         f"({1e3 * ctrl['plan_time_s'][0]:.0f} ms after release)"
+    return out
+
+
+def _tracking(f: Flight, limits: ReviewLimits) -> dict[str, Any] | None:
+    ctrl = f.channel("/control")
+    if not ctrl.get("t", np.empty(0)).size:
+        return None
+    err = np.degrees(ctrl["attitude_error_rad"])
+    ok = np.isfinite(err)
+    if not ok.any():
+        return {"samples": int(err.size), "rms_deg": None, "max_deg": None}
+    e = err[ok]
+    target = np.degrees(ctrl["target_error_rad"])
+    return {"samples": int(e.size), "rms_deg": _r(float(np.sqrt(np.mean(e * e))), 3),
+            "max_deg": _r(float(e.max()), 3), "final_deg": _r(float(e[-1]), 3),
+            "final_target_error_deg": _r(float(target[np.isfinite(target)][-1]) if np.isfinite(target).any() else None, 3),
+            "retract_tolerance_deg": limits.retract_tolerance_deg,
+            "saturated_share": _r(float(np.nanmean(ctrl["saturated"])), 4)}
+
+
+def _torques(f: Flight, limits: ReviewLimits) -> dict[str, Any] | None:
+    ctrl = f.channel("/control")
+    if not ctrl.get("t", np.empty(0)).size:
+        return None
+    out: dict[str, Any] = {"limits_source": limits.source}
+    for i, axis in enumerate(("pitch", "yaw")):
+        tau = np.abs(ctrl["tau_out"][:, i])
+        peak = float(np.nanmax(tau)) if np.isfinite(tau).any() else math.nan
+        out[axis] = {"peak_nm": _r(peak), "limit_nm": limits.torque_limit[i],
+                     "share": _r(peak / limits.torque_limit[i], 3)}
+    cmd = f.channel("/commands")
+    ff = np.abs(cmd.get("motor_torque_ff_nm", np.empty((0, 2))))
+    if ff.size and np.isfinite(ff).any():
+        peak = float(np.nanmax(ff))
+        out["motor"] = {"peak_nm": _r(peak), "limit_nm": limits.motor_torque_limit,
+                        "share": _r(peak / limits.motor_torque_limit, 3)}
+    return out
+
+
+def _length(f: Flight, limits: ReviewLimits) -> dict[str, Any] | None:
+    ts = f.channel("/tail_state")
+    t = ts.get("t", np.empty(0))
+    if not t.size:
+        return None
+    L = ts["length_m"]
+    rel = f.release
+    ret = f.first_event("retract", after=rel.t if rel else -math.inf) if rel else None
+    td = f.first_event("touchdown", after=rel.t if rel else -math.inf) if rel else None
+
+    def length_at(e: PhaseEvent | None) -> float | None:
+        i = _at(t, e.t) if e else None
+        return _r(float(L[i]), 4) if i is not None else None
+
+    out: dict[str, Any] = {"at_release_m": length_at(rel), "at_retract_m": length_at(ret),
+                           "at_touchdown_m": length_at(td), "min_m": _r(float(np.nanmin(L)), 4),
+                           "landing_length_m": _r(limits.landing_length, 4), "retract_speed_limit_m_s": limits.retract_speed}
+    if ret is None:
+        return out
+    i0 = _at(t, ret.t) or 0
+    end = td.t if td else t[-1]
+    seg = slice(i0, int(np.searchsorted(t, end, side="right")))
+    reached = np.nonzero(L[seg] <= limits.landing_length + LENGTH_TOLERANCE_M)[0]
+    rate = -ts["length_rate_m_s"][seg]
+    out["retract_speed_peak_m_s"] = _r(float(np.nanmax(rate)), 3) if np.isfinite(rate).any() else None
+    if reached.size:
+        j = i0 + int(reached[0])
+        dt = t[j] - t[i0]
+        out["landing_length_reached_s"] = _r(float(t[j]))
+        out["retract_duration_s"] = _r(float(dt))
+        out["retract_speed_mean_m_s"] = _r(float((L[i0] - L[j]) / dt), 3) if dt > 0 else None
+        out["landing_length_before_touchdown"] = bool(td is None or t[j] <= td.t)
+    else:
+        out["landing_length_before_touchdown"] = False
+    return out
+
+
+def _latency(f: Flight) -> dict[str, Any]:
+    gt = f.ground_truth
+    if not gt:
+        return {"available": False, "reason": f"no ground truth (metadata {GROUND_TRUTH_METADATA!r} or "
+                                              f"{GROUND_TRUTH_FILE} beside the log)"}
+    out: dict[str, Any] = {"available": True, "source": gt.get("source")}
+    if "error" in gt:
+        out["error"] = gt["error"]
+    rel = f.release
+    if "first_contact_t_ns" in gt:
+        contact = gt["first_contact_t_ns"] * 1e-9
+        out["first_contact_s"] = _r(contact, 4)
+        td = f.first_event("touchdown", after=rel.t if rel else -math.inf)
+        out["touchdown_detected_s"] = _r(td.t, 4) if td else None
+        out["touchdown_latency_ms"] = _r(1e3 * (td.t - contact), 2) if td else None
+    if "release_t_ns" in gt:
+        true_rel = gt["release_t_ns"] * 1e-9
+        out["true_release_s"] = _r(true_rel, 4)
+        out["release_detection_latency_ms"] = _r(1e3 * (rel.t - true_rel), 2) if rel else None
+        ctrl = f.channel("/control")
+        if ctrl.get("t", np.empty(0)).size:
+            est = float(ctrl["t"][0] - ctrl["plan_time_s"][0])
+            out["release_estimate_error_ms"] = _r(1e3 * (est - true_rel), 2)
+    out["other"] = {k: v for k, v in gt.items() if k not in (*GROUND_TRUTH_KEYS, "source", "error")}
+    return out
+
+
+def _loops(f: Flight) -> dict[str, Any]:
+    records = f.arrays.get("/loop_stats", {}).get("records", [])  # type: ignore[union-attr]
+    out: dict[str, Any] = {}
+    for name in dict.fromkeys(r.get("loop") for r in records):
+        rs = [r for r in records if r.get("loop") == name]
+
+        def vals(key: str) -> np.ndarray:
+            return _numeric([r.get(key) for r in rs])
+        last = rs[-1]
+        # Each record holds its recent window's percentiles and lifetime maxima: report the median
+        # window's p50, the worst window's p99 and the lifetime max.
+        out[str(name)] = {"reports": len(rs), "cycles": last.get("cycles"),
+                          "lateness_p50_ms": _r(1e3 * float(np.nanmedian(vals("lateness_p50_s"))), 3),
+                          "lateness_p99_ms": _r(1e3 * float(np.nanmax(vals("lateness_p99_s"))), 3),
+                          "lateness_max_ms": _r(1e3 * float(np.nanmax(vals("lateness_max_s"))), 3),
+                          "work_p99_ms": _r(1e3 * float(np.nanmax(vals("work_p99_s"))), 3),
+                          "overruns": last.get("overruns"), "skipped": last.get("skipped")}
+    return out
+
+
+def _devices(f: Flight) -> dict[str, Any]:
+    h = f.channel("/health")
+    out: dict[str, Any] = {"health_reports": int(h.get("t", np.empty(0)).size)}
+    if out["health_reports"]:
+        def last(key: str) -> int | None:
+            v = h[key]
+            return int(v[-1]) if np.isfinite(v[-1]) else None
+
+        def peak(key: str, scale: float = 1.0) -> float | None:
+            v = h[key]
+            return _r(scale * float(np.nanmax(v)), 2) if np.isfinite(v).any() else None
+        out.update(imu_parse_errors=last("imu_parse_errors"), can_errors=last("can_errors"),
+                   log_dropped=last("log_dropped"), bus_off=bool(np.nansum(h["bus_off"]) > 0),
+                   imu_rate_min_hz=_r(float(np.nanmin(h["imu_rate_hz"])), 1),
+                   imu_age_max_ms=peak("imu_age_s", 1e3), motor_reply_age_max_ms=peak("motor_reply_age_s", 1e3),
+                   vesc_reply_age_max_ms=peak("vesc_reply_age_s", 1e3), motor_temp_max_c=peak("motor_temp_c"))
+    imu_t = f.channel("/imu").get("t", np.empty(0))
+    if imu_t.size > 1:
+        out["imu_gap_max_ms"] = _r(1e3 * float(np.diff(imu_t).max()), 2)
+    out["arm_refused"] = [{"t_s": _r(e.t), "failing": e.detail} for e in f.events if e.event == "arm_refused"]
+    return out
+
+
+def summarise(f: Flight, limits: ReviewLimits | None = None) -> dict[str, Any]:
+    """One log's review as a JSON-ready dict (keys: see SUMMARY_KEYS)."""
+    limits = review_limits(f.metadata) if limits is None else limits
+    rel = f.release
+    td = f.first_event("touchdown", after=rel.t if rel else -math.inf) if rel else None
+    times = [a["t"] for a in f.arrays.values() if isinstance(a.get("t"), np.ndarray) and a["t"].size]
+    return {
+        "file": str(f.path),
+        "complete": f.complete,
+        "incomplete_reason": None if f.complete else f.error,
+        "duration_s": _r(max(t[-1] for t in times) - min(t[0] for t in times)) if times else 0.0,
+        "message_counts": f.counts,
+        "timeline": _timeline(f),
+        "orientation": {"release": _attitude_at(f, rel.t if rel else None),
+                        "touchdown": _attitude_at(f, td.t if td else None)},
+        "plan": _plan(f),
+        "tracking": _tracking(f, limits),
+        "torques": _torques(f, limits),
+        "length": _length(f, limits),
+        "touchdown_latency": _latency(f),
+        "loops": _loops(f),
+        "devices": _devices(f),
+        "faults": [{"t_s": _r(e.t), "reason": e.fault, "phase_from": e.phase_from, "detail": e.detail}
+                   for e in f.events if e.event == "fault"],
+    }
+
+
+SUMMARY_KEYS = ("file", "complete", "incomplete_reason", "duration_s", "message_counts", "timeline",
+                "orientation", "plan", "tracking", "torques", "length", "touchdown_latency", "loops",
+                "devices", "faults")
+
+
+# -- text ---------------------------------------------------------------------------------------
+
+def _fmt(x: Any, unit: str = "", nd: int = 3) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.{nd}f}{unit}"
+    return f"{x}{unit}"
+
+
+def _fmt_att(a: dict[str, Any] | None) -> str:
+    if not a or a.get("ypr_deg") is None:
+        return "-"
+    y, p, r = a["ypr_deg"]
+    return f"[yaw, pitch, roll] = [{y:.1f}, {p:.1f}, {r:.1f}] deg, tilt {a['tilt_deg']:.1f} deg (t={a['t_s']:.3f} s)"
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """The review as text for a terminal."""
+    lines = [f"== {s['file']}"]
+    if not s["complete"]:
+        lines.append(f"!! LOG INCOMPLETE: {s['incomplete_reason']} -- reviewing what was flushed")
+    counts = ", ".join(f"{k.strip('/')} {v}" for k, v in s["message_counts"].items())
+    lines.append(f"duration {s['duration_s']:.3f} s; messages: {counts}")
+    tl = s["timeline"]
+    lines.append("timeline (daemon clock, s):")
+    for key in ("armed", "release", "retract", "touchdown", "disarmed"):
+        after = tl.get(f"{key}_after_release_s")
+        extra = f"  (+{after:.3f} s after release)" if after is not None else ""
+        lines.append(f"  {key:<10} {_fmt(tl.get(key + '_s'))}{extra}")
+    if tl.get("release_estimated_s") is not None:
+        lines.append(f"  release dated by the detector at {tl['release_estimated_s']:.4f} s ({tl.get('release_detail')})")
+    if tl.get("release_s") is None:
+        lines.append("  no release in this log")
+    o = s["orientation"]
+    lines.append(f"orientation at release:    {_fmt_att(o['release'])}")
+    lines.append(f"orientation at touch-down: {_fmt_att(o['touchdown'])}")
+    p = s["plan"]
+    if p:
+        lines.append(f"plan {p['name']} ({p.get('tail') or '?'}): start {_fmt(p['distance_deg'], ' deg', 2)} "
+                     f"from the actual release attitude, heading {_fmt(p['heading_deg'], ' deg', 1)} [{p['source']}]")
+    tr = s["tracking"]
+    if tr:
+        lines.append(f"tracking: attitude error RMS {_fmt(tr['rms_deg'], ' deg')}, max {_fmt(tr['max_deg'], ' deg')}, "
+                     f"final {_fmt(tr.get('final_deg'), ' deg')}; to target at the end "
+                     f"{_fmt(tr.get('final_target_error_deg'), ' deg')} (retract at <= {tr.get('retract_tolerance_deg')} deg); "
+                     f"saturated {_fmt(100 * tr['saturated_share'] if tr.get('saturated_share') is not None else None, ' %', 1)} of ticks")
+    tq = s["torques"]
+    if tq:
+        parts = [f"{k} {tq[k]['peak_nm']:.2f}/{tq[k]['limit_nm']:.1f} N m ({100 * tq[k]['share']:.0f} %)"
+                 for k in ("pitch", "yaw", "motor") if k in tq and tq[k]["peak_nm"] is not None]
+        lines.append(f"peak tail torques: {', '.join(parts)} [limits: {tq['limits_source']}]")
+    ln = s["length"]
+    if ln:
+        lines.append(f"tail length: {_fmt(ln['at_release_m'], ' m')} at release, {_fmt(ln['at_retract_m'], ' m')} at "
+                     f"retraction start, {_fmt(ln['at_touchdown_m'], ' m')} at touch-down (landing length "
+                     f"{_fmt(ln['landing_length_m'], ' m')})")
+        if "retract_speed_peak_m_s" in ln:
+            lines.append(f"retraction: mean {_fmt(ln.get('retract_speed_mean_m_s'), ' m/s')}, peak "
+                         f"{_fmt(ln.get('retract_speed_peak_m_s'), ' m/s')} (limit {ln['retract_speed_limit_m_s']} m/s), "
+                         f"{_fmt(ln.get('retract_duration_s'), ' s')} to the landing length; reached before "
+                         f"touch-down: {'yes' if ln.get('landing_length_before_touchdown') else 'NO'}")
+    lat = s["touchdown_latency"]
+    if lat["available"]:
+        lines.append(f"touch-down detection: contact {_fmt(lat.get('first_contact_s'), ' s', 4)}, detected "
+                     f"{_fmt(lat.get('touchdown_detected_s'), ' s', 4)}, latency {_fmt(lat.get('touchdown_latency_ms'), ' ms', 1)}"
+                     f"; release detection latency {_fmt(lat.get('release_detection_latency_ms'), ' ms', 1)}, "
+                     f"release dated {_fmt(lat.get('release_estimate_error_ms'), ' ms', 1)} off [{lat['source']}]")
+        if lat.get("error"):
+            lines.append(f"  ground truth problem: {lat['error']}")
+    else:
+        lines.append(f"touch-down detection latency: n/a ({lat['reason']})")
+    for name, lp in s["loops"].items():
+        lines.append(f"loop {name}: lateness p50 {_fmt(lp['lateness_p50_ms'], ' ms')}, p99 {_fmt(lp['lateness_p99_ms'], ' ms')}, "
+                     f"max {_fmt(lp['lateness_max_ms'], ' ms')}; overruns {lp['overruns']}, skipped {lp['skipped']} "
+                     f"of {lp['cycles']} cycles")
+    if not s["loops"]:
+        lines.append("loops: no loop statistics in this log")
+    d = s["devices"]
+    if d["health_reports"]:
+        lines.append(f"devices: IMU parse errors {d['imu_parse_errors']}, CAN errors {d['can_errors']}, bus-off "
+                     f"{'YES' if d['bus_off'] else 'no'}, log records dropped {d['log_dropped']}; IMU rate min "
+                     f"{_fmt(d['imu_rate_min_hz'], ' Hz', 1)}, gap max {_fmt(d.get('imu_gap_max_ms'), ' ms', 1)}, "
+                     f"reply age max motor {_fmt(d['motor_reply_age_max_ms'], ' ms', 1)} / VESC "
+                     f"{_fmt(d['vesc_reply_age_max_ms'], ' ms', 1)}, motor temperature max {_fmt(d['motor_temp_max_c'], ' C', 1)}")
+    else:
+        lines.append("devices: no health reports in this log")
+    for r in d["arm_refused"]:
+        lines.append(f"arm refused at {r['t_s']:.3f} s: {r['failing']}")
+    for fl in s["faults"]:
+        lines.append(f"FAULT at {fl['t_s']:.3f} s in {fl['phase_from']}: {fl['reason']} -- {fl['detail']}")
+    if not s["faults"]:
+        lines.append("faults: none")
+    return "\n".join(lines)
+
+
+# -- command ------------------------------------------------------------------------------------
+
+def review(paths: Sequence[str | Path], out_dir: str | Path | None = None) -> dict[str, Any]:
+    """Review logs; with out_dir, write the figures and the HTML page there. One JSON-ready dict."""
+    flights, logs, errors = [], [], []
+    for p in paths:
+        try:
+            f = load_flight(p)
+        except OSError as exc:
+            errors.append(f"{p}: cannot read the log ({exc.strerror or exc})")
+            continue
+        flights.append(f)
+        logs.append(summarise(f))
+    result: dict[str, Any] = {"logs": logs, "errors": errors, "figures": []}
+    if out_dir is not None and flights:
+        from host_tools.review_figures import write_report
+
+        result["figures"] = [str(p) for p in write_report(flights, logs, Path(out_dir))]
+    return result
+
+
+def _run(args: argparse.Namespace) -> int:
+    result = review(args.logs, args.output)
+    if args.json:
+        print(json.dumps(result, indent=None, allow_nan=False))
+    else:
+        for s in result["logs"]:
+            print(format_summary(s))
+            print()
+        for path in result["figures"]:
+            print(f"wrote {path}")
+    for e in result["errors"]:
+        print(f"error: {e}", file=__import__("sys").stderr)
+    return 1 if result["errors"] else 0
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register `tailright review LOG.mcap [LOG.mcap ...] [-o DIR] [--json]`."""
+    p = subparsers.add_parser("review", help="summarise drop logs (MCAP), figures and an HTML report with -o",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="logs to review (several: overlaid in the figures)")
+    p.add_argument("-o", "--output", metavar="DIR", help="write the figures (PNG) and report.html here")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(func=_run)
+    return p
