@@ -249,6 +249,7 @@ class Daemon:
         if notifier is not None and notifier.watchdog_s:
             self._watchdog_period = min(WATCHDOG_DEFAULT_PERIOD_S, notifier.watchdog_s / 4)
         self._last_reenable = -math.inf
+        self._bus_off_events = 0
         self._last_tick_ok = False
         self._status_text = ""
         self._next_summary = -math.inf
@@ -259,6 +260,7 @@ class Daemon:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._running = False
         self._stopped: asyncio.Event | None = None
+        self._stop_requested = False
         self._tasks: list[asyncio.Task[None]] = []
         self.ready = False
         self.started_at = math.nan
@@ -271,6 +273,8 @@ class Daemon:
         """Bring the devices up, load the library, start the loops, then READY=1."""
         self._loop = asyncio.get_running_loop()
         self._stopped = asyncio.Event()
+        if self._stop_requested:
+            self._stopped.set()
         self.started_at = self.clock()
         try:
             await self._start_devices()
@@ -347,7 +351,8 @@ class Daemon:
         await self._shutdown()
 
     def stop(self) -> None:
-        """Ask run() to finish (safe from a signal handler)."""
+        """Ask run() to finish (safe from a signal handler, also during start())."""
+        self._stop_requested = True
         if self._stopped is not None:
             self._stopped.set()
 
@@ -585,7 +590,7 @@ class Daemon:
             fresh = self.estimator.update_imu(self._sample)
         ma, mb = self.motors[0].state, self.motors[1].state
         self.estimator.update_tail(ma, mb, self.vesc.length, self.vesc.length_speed)
-        health = self._health_facts(now, est)
+        health = self._health_facts(now, est, self._bus_off())
         self._check_motor_errors()
         state = self.state
         phase = state.phase
@@ -615,7 +620,7 @@ class Daemon:
         self._apply(now, est)
         self._log_tick(now, est, fresh)
 
-    def _health_facts(self, now: float, est: Estimate) -> Health:
+    def _health_facts(self, now: float, est: Estimate, bus_off: bool | None = None) -> Health:
         tele = self.vesc.telemetry
         vesc_t = max((x for x in (tele.t_motion, tele.t_tacho, tele.t_temps) if x is not None),
                      default=-math.inf)
@@ -625,12 +630,22 @@ class Daemon:
             motor_last_reply_t=tuple(-math.inf if m.state is None else m.state.t for m in self.motors),
             motor_temp_c=tuple(self._motor_temp(m) for m in self.motors),
             vesc_last_reply_t=vesc_t,
-            bus_off=self.transports.can.bus_off,
+            bus_off=self.transports.can.bus_off if bus_off is None else bus_off,
             retract_stalled=self.vesc.stalled,
             library_valid=self._index is not None,
             logger_running=self._logger_ok,
             tail_pitch=est.pitch, tail_yaw=est.yaw, tail_length=est.length,
         )
+
+    def _bus_off(self) -> bool:
+        """Bus-off now, or an episode since the last tick (the transport clears its flag as soon
+        as a frame gets through again, which can be before the tick looks)."""
+        can_transport = self.transports.can
+        events = can_transport.counters.bus_off_events
+        if events != self._bus_off_events:
+            self._bus_off_events = events
+            return True
+        return can_transport.bus_off
 
     @staticmethod
     def _motor_temp(m: Ak60Device) -> float:

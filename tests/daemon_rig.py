@@ -231,3 +231,11 @@ def pitch_quat(angle: float) -> tuple[float, float, float, float]:
 
 __all__ = ["Rig", "ImuSim", "NotifySocket", "make_config", "write_test_library", "until", "run",
            "with_rig", "pitch_quat", "RATE_HZ"]
+
+
+async def arm_rig(rig: Rig) -> None:
+    """prepare(), then arm; returns in ARMED."""
+    from onboard.phases import Phase
+    await rig.prepared()
+    assert rig.daemon.arm() == ()
+    await until(lambda: rig.daemon.state.phase == Phase.ARMED, 3.0, what=lambda: rig.daemon.events)
