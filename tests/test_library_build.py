@@ -1,0 +1,125 @@
+"""`tailright library`: grid parsing, wavefront warm starts, failures left out, a valid library."""
+from __future__ import annotations
+
+import argparse
+import io
+import json
+from concurrent.futures import Future
+
+import numpy as np
+import pytest
+
+from host_tools import library_build as LB
+from onboard.config import load_robot
+from onboard.library import select_plan
+from onboard.tlib import load_library
+from onboard import so3
+
+
+def _cli(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="tailright")
+    LB.add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+def test_parse_axis_ranges_and_lists():
+    assert LB.parse_axis("-60:60:10", "roll") == tuple(float(v) for v in range(-60, 61, 10))
+    pitch = LB.parse_axis("-45:45:7.5", "pitch")
+    assert len(pitch) == 13 and pitch[0] == -45.0 and pitch[-1] == 45.0
+    assert LB.parse_axis("1.0,1.85", "height") == (1.0, 1.85)
+    for bad in ("1:0:1", "0:1:0", "a,b", "1,1", "nan", ""):
+        with pytest.raises(argparse.ArgumentTypeError, match="--roll"):
+            LB.parse_axis(bad, "roll")
+
+
+def test_neighbours_and_seeds():
+    pts = LB.grid((1.0, 1.85), (-10.0, 0.0, 10.0), (-20.0, 0.0, 20.0))
+    by_index = {p.index: p for p in pts}
+    centre = by_index[(0, 1, 1)]
+    assert len(LB.neighbours(centre, by_index)) == 8
+    assert all(n.height == 1.0 for n in LB.neighbours(centre, by_index))
+    assert len(LB.neighbours(by_index[(1, 0, 0)], by_index)) == 3
+    assert [(s.height, s.pitch, s.roll) for s in LB.seeds(pts)] == [(1.0, 0.0, 0.0), (1.85, 0.0, 0.0)]
+    assert len({p.name for p in pts}) == len(pts)
+
+
+def _instant(fn):
+    def submit(point, warm):
+        f: Future = Future()
+        f.set_result(fn(point, warm))
+        return f
+    return submit
+
+
+def test_wavefront_warm_starts_from_converged_neighbours_and_restarts_cut_off_points():
+    pts = LB.grid((1.0,), (0.0, 10.0, 20.0, 30.0), (0.0,))
+    fail = {(0, 1, 0)}  # the seed's only neighbour fails: the rest is cut off
+    calls = []
+
+    def solve(p, warm):
+        calls.append((p.index, warm))
+        ok = p.index not in fail
+        w = LB.ddp.WarmStart(np.array([p.pitch]), np.zeros(1)) if ok else None
+        return LB.PointResult(p, None, w, "converged" if ok else "stopped", ok, 1, 0.0)
+
+    results = LB.run_wavefront(pts, _instant(solve))
+    assert [r.point for r in results] == pts
+    order = [c[0] for c in calls]
+    assert order[0] == (0, 0, 0) and calls[0][1] is None  # the seed, cold
+    assert sorted(order) == sorted(p.index for p in pts) and len(order) == len(pts)  # each point once
+    by = dict(calls)
+    assert by[(0, 1, 0)].xs[0] == 0.0  # warm from the seed
+    assert by[(0, 2, 0)] is None  # cut off by the failure: restarted cold
+    assert by[(0, 3, 0)].xs[0] == 20.0  # then warm from its converged neighbour
+    assert [r.ok for r in results] == [True, False, True, True]
+
+
+def test_progress_bar_shows_counts_and_eta():
+    s = io.StringIO()
+    bar = LB.Progress(4, s)
+    bar.update(True)
+    bar.update(False)
+    bar.close()
+    text = s.getvalue()
+    assert "2/4 plans, 1 failed" in text and "ETA" in text and text.endswith("\n")
+
+
+def test_library_command_writes_a_valid_library(tmp_path, capsys):
+    out = tmp_path / "tiny.tlib"
+    rc = _cli(["library", "--robot", "a1_tail", "--roll", "0,15", "--pitch", "0,10", "--height", "0.8",
+               "--jobs", "2", "-o", str(out)])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert "4/4 plans converged" in cap.out and "ETA" in cap.err
+    robot = load_robot("a1_tail")
+    lib = load_library(out, robot)
+    assert len(lib.plans) == 4 and lib.robot_hash == robot.hash()
+    assert lib.meta["grid"]["roll_deg"] == [0.0, 15.0] and lib.meta["left_out"] == []
+    assert all(p.figures["converged"] == 1.0 and p.figures["max_violation"] <= 1e-4 for p in lib.plans)
+    q = so3.quat_from_ypr(np.radians(70.0), np.radians(10.0), np.radians(15.0))  # any heading
+    chosen = select_plan(lib, q, 0.8)
+    assert chosen.plan.name == "h0.8_p+10_r+15" and chosen.distance_rad < 1e-6
+
+
+def test_failing_points_are_reported_and_left_out(tmp_path, capsys):
+    out = tmp_path / "capped.tlib"
+    # five iterations: enough for the level seed, too few for the tilted points
+    rc = _cli(["library", "--roll", "0,30", "--pitch", "0,20", "--height", "0.6", "--jobs", "2",
+               "--max-iter", "5", "-o", str(out)])
+    cap = capsys.readouterr()
+    assert rc == 1
+    left = [line for line in cap.err.splitlines() if line.startswith("left out")]
+    assert len(left) == 3 and all("max_iter=5" in line for line in left)
+    lib = load_library(out, load_robot("a1_tail"))
+    assert [p.name for p in lib.plans] == ["h0.6_p+0_r+0"]
+    assert len(lib.meta["left_out"]) == 3
+    json.dumps(lib.meta)  # plain JSON
+
+
+def test_nothing_converged_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "none.tlib"
+    rc = _cli(["library", "--roll", "30", "--pitch", "20", "--height", "0.6", "--jobs", "1", "--max-iter", "1",
+               "-o", str(out)])
+    assert rc == 2 and not out.exists()
+    assert "nothing written" in capsys.readouterr().err
