@@ -159,6 +159,7 @@ class LpmsEmulator:
         self._ts_offset = 0
         self._n = 0                       # index of the next sample on the sensor clock
         self._rate_epoch = 0.0            # sensor time at which sample 0 of this rate was due
+        self._epoch_ticks = 0             # timestamp counter at that time
         self._pipeline: deque[ImuReading] = deque()
         self._pending: deque[tuple[float, bytes]] = deque()
         self._last_emit = -math.inf
@@ -177,11 +178,12 @@ class LpmsEmulator:
         if not self._clock_started:  # the sensor's sample clock starts with the first look
             self._clock_started = True
             self._rate_epoch = t / (1.0 + self.imp.clock_ppm * 1e-6)
+            self._epoch_ticks = 0
             self._n = 0
         reading = plant.imu_reading()
         self._reading = reading
         while self._sample_time(self._n) <= t + 1e-12:
-            self._take_sample(self._sample_time(self._n), reading)
+            self._take_sample(self._sample_time(self._n), self._ticks(self._n), reading)
             self._n += 1
         while self._pending and self._pending[0][0] <= t + 1e-12:
             self._transmit(self._pending.popleft()[1])
@@ -202,12 +204,21 @@ class LpmsEmulator:
         period = 1.0 / self.settings.stream_rate_hz
         return (self._rate_epoch + n * period) * (1.0 + self.imp.clock_ppm * 1e-6)
 
+    def _ticks_per_sample(self) -> int:
+        return round(TIMESTAMP_HZ / self.settings.stream_rate_hz)
+
+    def _ticks(self, n: int) -> int:
+        """The sensor's timestamp counter (an integer clock: no float rounding jitter)."""
+        return (self._epoch_ticks + n * self._ticks_per_sample() + self._ts_offset) & 0xFFFFFFFF
+
     def _restart_clock(self, t: float) -> None:
         """Re-anchor the sample clock after a rate change: next sample one period from now."""
+        elapsed = (t / (1.0 + self.imp.clock_ppm * 1e-6) - self._rate_epoch) * TIMESTAMP_HZ
+        self._epoch_ticks += max(0, round(elapsed))
         self._rate_epoch = t / (1.0 + self.imp.clock_ppm * 1e-6)
         self._n = 1
 
-    def _take_sample(self, t_sample: float, reading: ImuReading) -> None:
+    def _take_sample(self, t_sample: float, ticks: int, reading: ImuReading) -> None:
         imp = self.imp
         self._pipeline.append(reading)
         if len(self._pipeline) <= imp.latency_samples:
@@ -218,17 +229,16 @@ class LpmsEmulator:
         if imp.dropout_prob and self.rng.random() < imp.dropout_prob:
             self.counters.dropped += 1
             return
-        packet = self._packet(t_sample, measured)
+        packet = self._packet(ticks, measured)
         emit_at = t_sample + (self.rng.uniform(0.0, imp.jitter_s) if imp.jitter_s > 0 else 0.0)
         emit_at = max(emit_at, self._last_emit)
         self._last_emit = emit_at
         self._pending.append((emit_at, packet))
 
-    def _packet(self, t_sample: float, r: ImuReading) -> bytes:
+    def _packet(self, ts: int, r: ImuReading) -> bytes:
         s = self.settings
         layout = self._layout
         assert layout is not None
-        ts = (round(t_sample * TIMESTAMP_HZ) + self._ts_offset) & 0xFFFFFFFF
         data = L.encode_packet(layout, ts, self._values(r))
         frame = bytearray(L._encode(s.sensor_id, L.Command.GET_IMU_DATA, data))
         if self.imp.corrupt_prob and self.rng.random() < self.imp.corrupt_prob:
@@ -333,7 +343,7 @@ class LpmsEmulator:
             self._ack()
         elif cmd == L.Command.GET_IMU_DATA:
             reading = self._reading or resting_reading(self._now)
-            self._transmit(self._packet(self._now, reading))
+            self._transmit(self._packet(self._ticks(self._n), reading))
         elif cmd in _TEXT_GETS:
             self._reply(cmd, _text(getattr(self.factory, _TEXT_GETS[cmd])))
         elif cmd in _U32_GETS:
@@ -402,7 +412,7 @@ class LpmsEmulator:
         elif cmd == L.Command.SET_UART_BAUDRATE:
             ok = self._set_baud(value)
         elif cmd == L.Command.SET_TIMESTAMP:
-            self._ts_offset = (value - round(self._now * TIMESTAMP_HZ)) & 0xFFFFFFFF
+            self._ts_offset = (self._ts_offset + value - self._ticks(self._n)) & 0xFFFFFFFF
         elif cmd == L.Command.SET_ORIENTATION_OFFSET:
             ok = value in (0, 1, 2)
         elif cmd == L.Command.SET_IMU_ID:
