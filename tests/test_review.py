@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import queue
+import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -432,3 +433,91 @@ def test_figures_and_html_for_overlaid_logs(drop_log: Path, tmp_path: Path,
     page = (out_dir / "report.html").read_text()
     assert page.count("data:image/png;base64,") == len(FIGURES)
     assert page.count("Log incomplete") == 1 and "cut.mcap" in page
+
+
+# -- the Foxglove layout ----------------------------------------------------------------------
+
+from host_tools import review_figures  # noqa: E402
+
+LAYOUT_FILE = Path(__file__).resolve().parents[1] / "firmware_cfg" / "foxglove" / "tailright_layout.json"
+
+
+def _leaves(node) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    return _leaves(node["first"]) + _leaves(node["second"])
+
+
+def _script_outputs(layout: dict) -> dict[str, tuple[str, set[str]]]:
+    """output topic -> (input topic, fields of its Out type), parsed from each script's source."""
+    out = {}
+    for node in layout["userNodes"].values():
+        src = node["sourceCode"]
+        topic = re.search(r'export const output = "([^"]+)"', src).group(1)
+        inp = re.search(r'export const inputs = \["([^"]+)"\]', src).group(1)
+        fields = set(re.findall(r"(\w+): number", re.search(r"type Out = \{(.*)\};", src).group(1)))
+        out[topic] = (inp, fields)
+    return out
+
+
+def test_committed_layout_is_the_generated_one() -> None:
+    expected = review_figures.foxglove_layout(load_onboard())
+    assert json.loads(LAYOUT_FILE.read_text()) == expected, \
+        "firmware_cfg/foxglove/tailright_layout.json is stale: python -m host_tools.review_figures"
+
+
+def test_layout_panels_and_paths_resolve_to_log_fields() -> None:
+    from onboard.logrec import CHANNELS, json_schema
+
+    layout = json.loads(LAYOUT_FILE.read_text())
+    assert sorted(_leaves(layout["layout"])) == sorted(layout["configById"])
+    schemas = {c.topic: json_schema(c)["properties"] for c in CHANNELS}
+    scripts = _script_outputs(layout)
+    assert all(inp in schemas for inp, _ in scripts.values())
+    assert all(t.startswith("/studio_script/") for t in scripts)
+    seen = set()
+    for panel_id, cfg in layout["configById"].items():
+        paths = [p["value"] for p in cfg.get("paths", [])] + ([cfg["topicPath"]] if "topicPath" in cfg else [])
+        for value in paths:
+            topic, _, rest = value.partition(".")
+            name = re.match(r"\w*", rest).group(0)
+            seen.add(topic)
+            if topic in scripts:
+                assert name in scripts[topic][1], f"{panel_id}: {value} not in the script's output"
+            else:
+                assert topic in schemas, f"{panel_id}: {value}: no such log channel"
+                assert not name or name in schemas[topic], f"{panel_id}: {value}: no such field"
+    assert {"/studio_script/body_euler", "/studio_script/reference", "/studio_script/tail", "/phase"} <= seen
+    ref = layout["userNodes"]["tailright-reference"]["sourceCode"]
+    tail = load_onboard().robot.tail
+    assert f"tau_pitch_limit_nm: {float(tail.torque_limit[0])}" in ref
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="node is not on PATH: the layout's scripts cannot run")
+def test_layout_scripts_compute_what_review_computes(drop_log: Path, tmp_path: Path) -> None:
+    """Run each user script (as JS) on logged messages; compare with review's own conversions."""
+    import subprocess
+
+    layout = review_figures.foxglove_layout(load_onboard())
+    log = read_log(drop_log)
+    for key, node in layout["userNodes"].items():
+        js = review_figures.user_script_as_js(node["sourceCode"])
+        topic = re.search(r'const inputs = \["([^"]+)"\]', js).group(1)
+        msgs = log.messages[topic][::40]
+        runner = tmp_path / f"{key}.js"
+        runner.write_text(js + f"const msgs = {json.dumps(msgs)};\n"
+                          "console.log(JSON.stringify(msgs.map((message) => script({ topic: inputs[0], message }))));\n")
+        got = json.loads(subprocess.run(["node", str(runner)], capture_output=True, text=True, check=True,
+                                        timeout=30).stdout)
+        for m, g in zip(msgs, got):
+            q = m.get("quat_xyzw", m.get("q_ref_xyzw"))
+            if q is not None:
+                a = review.attitude(np.array(q))
+                assert [g["yaw_deg"], g["pitch_deg"], g["roll_deg"]] == pytest.approx(a["ypr_deg"], abs=0.006)
+                assert g["tilt_deg"] == pytest.approx(a["tilt_deg"], abs=0.006)
+            if topic == "/control":
+                assert g["attitude_error_deg"] == pytest.approx(math.degrees(m["attitude_error_rad"]))
+                assert g["tau_yaw_nm"] == m["tau_out"][1] and g["tau_pitch_limit_nm"] == 9.0
+            if topic == "/tail_state":
+                assert g["pitch_deg"] == pytest.approx(math.degrees(m["pitch_rad"])) and g["length_m"] == m["length_m"]
+        assert len(got) == len(msgs) > 5
