@@ -146,10 +146,11 @@ class ParamStore:
             return {"__unreadable__": str(self.path)}
         return data if isinstance(data, dict) else {"__unreadable__": str(self.path)}
 
-    def write(self, values: dict[str, int | float]) -> None:
-        """Replace the file with `values` (safe to call from a worker thread)."""
-        text = yaml.safe_dump(dict(sorted(values.items())), default_flow_style=False)
+    def write(self, values: Callable[[], dict[str, int | float]]) -> None:
+        """Replace the file with `values()`, called under the lock: when writes from worker threads
+        finish out of order, the last one still writes the newest values."""
         with self._lock:
+            text = yaml.safe_dump(dict(sorted(values().items())), default_flow_style=False)
             self.path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
             try:
@@ -259,5 +260,4 @@ class ParamServer:
         self.config = new_cfg
         self._overrides[p.key] = _typed(p, value)
         self.on_change(new_cfg)
-        snapshot = dict(self._overrides)
-        return ParamReply((self._value(i),), persist=lambda: self.store.write(snapshot))
+        return ParamReply((self._value(i),), persist=lambda: self.store.write(self._overrides.copy))
