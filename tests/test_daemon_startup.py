@@ -79,3 +79,19 @@ def test_prepare_arm_release_touchdown_stance_idle_with_log(tmp_path):
     assert phases[:2] == ["armed", "release"] and "touchdown" in phases
     assert len(contents.messages["/imu"]) > 10 and len(contents.messages["/control"]) > 5
     assert contents.messages["/commands"][-1]["tail_mode"] == "damp"
+
+
+def test_stop_while_driving_releases_the_vesc_and_exits_motor_mode(tmp_path):
+    from onboard import vesc as vc
+    from onboard.ak60 import EXIT_MOTOR_MODE
+
+    async def body(rig):
+        assert rig.daemon.prepare() == ""   # the VESC drives the tail out
+        await until(lambda: any(c == vc.CanPacket.SET_RPM and v != 0 for c, v in rig.vesc_sim.setpoints))
+        await rig.stop()
+        return rig
+
+    rig = run(with_rig(tmp_path, body))
+    assert rig.vesc_sim.setpoints[-1] == (vc.CanPacket.SET_CURRENT, 0)
+    for m in rig.motors:
+        assert m.received[-1] == EXIT_MOTOR_MODE
