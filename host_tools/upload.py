@@ -163,15 +163,21 @@ def _join_texts(texts: list[str]) -> str:
     return refusals[-1] if refusals else (texts[-1] if texts else "")
 
 
-def progress_bar(stream: Any = sys.stderr, width: int = 30) -> Callable[[float | None], None]:
+def progress_bar(stream: Any = None, width: int = 30) -> Callable[[float | None], None]:
+    """A text progress bar on stderr for MAVFTP's progress callback (fractions 0..1, None at the end)."""
+    finished = False
+
     def show(fraction: float | None) -> None:
-        if fraction is None:
+        nonlocal finished
+        if fraction is None or finished:
             return
+        out = sys.stderr if stream is None else stream
         filled = int(round(fraction * width))
-        stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {fraction * 100:5.1f}%")
+        out.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {fraction * 100:5.1f}%")
         if fraction >= 1.0:
-            stream.write("\n")
-        stream.flush()
+            out.write("\n")
+            finished = True
+        out.flush()
     return show
 
 

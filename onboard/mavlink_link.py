@@ -47,6 +47,7 @@ from __future__ import annotations
 import asyncio
 import math
 import os
+import socket
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -187,6 +188,9 @@ class MavlinkLink:
 
     async def open(self) -> None:
         self._loop = asyncio.get_running_loop()
+        if self._fixed_peer is not None:  # resolve once: a name lookup per datagram would block the loop
+            infos = await self._loop.getaddrinfo(*self._fixed_peer, family=socket.AF_INET, type=socket.SOCK_DGRAM)
+            self._fixed_peer = infos[0][4][:2]
         self._transport, _ = await self._loop.create_datagram_endpoint(lambda: _Endpoint(self),
                                                                        local_addr=self._bind)
         for problem in self.params.load_problems:

@@ -93,3 +93,39 @@ def test_no_robot_times_out_with_a_clear_error(tmp_path: Path):
     path = _write(tmp_path, "lib.tlib", library_bytes(1, 10))
     with pytest.raises(UploadError, match="no heartbeat"):
         upload_library(path, "udpout:127.0.0.1:9", timeout=2)
+
+
+def _free_udp_port() -> int:
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_default_topology_robot_sends_to_the_ground_station(tmp_path: Path):
+    # onboard.yaml's link.url is udpout:<gcs>:14550; the ground station listens (`--to udp:...`)
+    port = _free_udp_port()
+    cfg, daemon = make_cfg(tmp_path, url=f"udpout:localhost:{port}"), Daemon()
+    path = _write(tmp_path, "lib.tlib", library_bytes(1, 10))
+    result = run_link(cfg, daemon, lambda addr: upload_library(path, f"udp:127.0.0.1:{port}", timeout=30))
+    assert result.size == path.stat().st_size and len(daemon.activated) == 1
+
+
+def test_cli_reports_errors_and_success(tmp_path: Path, capsys):
+    import argparse
+
+    from host_tools import upload
+    parser = argparse.ArgumentParser()
+    upload.add_parser(parser.add_subparsers())
+    path = _write(tmp_path, "lib.tlib", library_bytes(1, 10))
+    args = parser.parse_args(["upload", str(path), "--to", "udpout:127.0.0.1:9", "--timeout", "1.5"])
+    assert args.func(args) == 1 and "no heartbeat" in capsys.readouterr().err
+    cfg, daemon = make_cfg(tmp_path), Daemon()
+
+    def client(addr):
+        ok = parser.parse_args(["upload", str(path), "--to", f"udpout:{addr[0]}:{addr[1]}", "--slot", "7"])
+        return ok.func(ok)
+
+    assert run_link(cfg, daemon, client) == 0
+    out = capsys.readouterr()
+    assert "slot7.tlib" in out.out and "100.0%" in out.err and "active" in out.out
