@@ -67,10 +67,12 @@ class Flight:
     counts: dict[str, int]
     events: list[PhaseEvent]
     arrays: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    loop_records: list[dict[str, Any]] = field(default_factory=list)  # /loop_stats, as logged
     ground_truth: dict[str, Any] = field(default_factory=dict)
 
     def channel(self, topic: str) -> dict[str, np.ndarray]:
-        return self.arrays.get(topic, {})
+        """Arrays of a topic ("t" plus its fields); a topic not in the log has an empty "t" only."""
+        return self.arrays.get(topic, {"t": np.empty(0)})
 
     def first_event(self, name: str, after: float = -math.inf) -> PhaseEvent | None:
         return next((e for e in self.events if e.event == name and e.t >= after), None)
@@ -85,7 +87,7 @@ class Flight:
         rel = self.release
         if rel is not None:
             return rel.t
-        starts = [a["t"][0] for a in self.arrays.values() if a.get("t") is not None and a["t"].size]
+        starts = [a["t"][0] for a in self.arrays.values() if a["t"].size]
         return min(starts) if starts else 0.0
 
 
@@ -94,10 +96,23 @@ def _numeric(values: list[Any]) -> np.ndarray:
         if isinstance(v, list):
             return [clean(x) for x in v]
         return math.nan if v is None or isinstance(v, (str, bool)) else v
+    rows = [clean(v) for v in values]
     try:
-        return np.asarray([clean(v) for v in values], dtype=float)
-    except (ValueError, TypeError):  # ragged arrays: a malformed message; keep what is regular
-        return np.full(len(values), math.nan)
+        return np.asarray(rows, dtype=float)
+    except (ValueError, TypeError):
+        # Ragged or mixed: a malformed message. Pad every row to the widest with NaN, so one bad
+        # message costs its own values only.
+        width = max((len(r) for r in rows if isinstance(r, list)), default=1)
+        out = np.full((len(rows), width), math.nan)
+        for i, r in enumerate(rows):
+            r = r if isinstance(r, list) else [r]
+            try:
+                vals = np.asarray(r[:width], dtype=float)
+            except (ValueError, TypeError):
+                continue
+            if vals.ndim == 1:
+                out[i, :vals.size] = vals
+        return out
 
 
 _ARRAY_FIELDS = {
@@ -196,8 +211,7 @@ def load_flight(path: str | Path) -> Flight:
     loops = [m for m in log.messages.get("/loop_stats", []) if isinstance(m.get("t_ns"), int)]
     flight = Flight(path=path, complete=log.complete, error=log.error, metadata=log.metadata,
                     counts={t: len(v) for t, v in log.messages.items()},
-                    events=_events(log.messages.get("/phase", [])), arrays=arrays)
-    flight.arrays["/loop_stats"] = {"records": loops}  # type: ignore[dict-item]
+                    events=_events(log.messages.get("/phase", [])), arrays=arrays, loop_records=loops)
     flight.ground_truth = load_ground_truth(path, log.metadata)
     return flight
 
@@ -286,7 +300,7 @@ def _timeline(f: Flight) -> dict[str, Any]:
             out[f"{key}_after_release_s"] = _r(e.t - t_rel)
     if rel is not None:
         ctrl = f.channel("/control")
-        if ctrl.get("t", np.empty(0)).size:
+        if ctrl["t"].size:
             # The tracker's clock: t - plan_time is the release time the detector dated.
             out["release_estimated_s"] = _r(float(ctrl["t"][0] - ctrl["plan_time_s"][0]), 4)
         out["release_detail"] = rel.detail
@@ -316,7 +330,7 @@ def _plan(f: Flight) -> dict[str, Any] | None:
     out: dict[str, Any] = {"name": m.group(1) if m else None, "tail": None, "distance_deg": None,
                            "heading_deg": None, "source": "release event detail"}
     ctrl = f.channel("/control")
-    if ctrl.get("t", np.empty(0)).size:
+    if ctrl["t"].size:
         out["distance_deg"] = _r(math.degrees(ctrl["attitude_error_rad"][0]), 2)
         out["source"] += "; distance estimated: attitude error at the first tracked tick " \
                          f"({1e3 * ctrl['plan_time_s'][0]:.0f} ms after release)"
@@ -325,7 +339,7 @@ def _plan(f: Flight) -> dict[str, Any] | None:
 
 def _tracking(f: Flight, limits: ReviewLimits) -> dict[str, Any] | None:
     ctrl = f.channel("/control")
-    if not ctrl.get("t", np.empty(0)).size:
+    if not ctrl["t"].size:
         return None
     err = np.degrees(ctrl["attitude_error_rad"])
     ok = np.isfinite(err)
@@ -342,7 +356,7 @@ def _tracking(f: Flight, limits: ReviewLimits) -> dict[str, Any] | None:
 
 def _torques(f: Flight, limits: ReviewLimits) -> dict[str, Any] | None:
     ctrl = f.channel("/control")
-    if not ctrl.get("t", np.empty(0)).size:
+    if not ctrl["t"].size:
         return None
     out: dict[str, Any] = {"limits_source": limits.source}
     for i, axis in enumerate(("pitch", "yaw")):
@@ -416,7 +430,7 @@ def _latency(f: Flight) -> dict[str, Any]:
         out["true_release_s"] = _r(true_rel, 4)
         out["release_detection_latency_ms"] = _r(1e3 * (rel.t - true_rel), 2) if rel else None
         ctrl = f.channel("/control")
-        if ctrl.get("t", np.empty(0)).size:
+        if ctrl["t"].size:
             est = float(ctrl["t"][0] - ctrl["plan_time_s"][0])
             out["release_estimate_error_ms"] = _r(1e3 * (est - true_rel), 2)
     out["other"] = {k: v for k, v in gt.items() if k not in (*GROUND_TRUTH_KEYS, "source", "error")}
@@ -424,7 +438,7 @@ def _latency(f: Flight) -> dict[str, Any]:
 
 
 def _loops(f: Flight) -> dict[str, Any]:
-    records = f.arrays.get("/loop_stats", {}).get("records", [])  # type: ignore[union-attr]
+    records = f.loop_records
     out: dict[str, Any] = {}
     for name in dict.fromkeys(r.get("loop") for r in records):
         rs = [r for r in records if r.get("loop") == name]
@@ -445,7 +459,7 @@ def _loops(f: Flight) -> dict[str, Any]:
 
 def _devices(f: Flight) -> dict[str, Any]:
     h = f.channel("/health")
-    out: dict[str, Any] = {"health_reports": int(h.get("t", np.empty(0)).size)}
+    out: dict[str, Any] = {"health_reports": int(h["t"].size)}
     if out["health_reports"]:
         def last(key: str) -> int | None:
             v = h[key]
@@ -471,7 +485,7 @@ def summarise(f: Flight, limits: ReviewLimits | None = None) -> dict[str, Any]:
     limits = review_limits(f.metadata) if limits is None else limits
     rel = f.release
     td = f.first_event("touchdown", after=rel.t if rel else -math.inf) if rel else None
-    times = [a["t"] for a in f.arrays.values() if isinstance(a.get("t"), np.ndarray) and a["t"].size]
+    times = [a["t"] for a in f.arrays.values() if a["t"].size]
     return {
         "file": str(f.path),
         "complete": f.complete,

@@ -37,8 +37,7 @@ def _shade_phases(ax: Any, flight: Any) -> None:
     """Shade each phase interval of the first log (release at t = 0)."""
     t0 = flight.t0
     events = flight.events
-    end = max((a["t"][-1] for a in flight.arrays.values() if isinstance(a.get("t"), np.ndarray) and a["t"].size),
-              default=t0)
+    end = max((a["t"][-1] for a in flight.arrays.values() if a["t"].size), default=t0)
     for k, e in enumerate(events):
         stop = events[k + 1].t if k + 1 < len(events) else end
         color = PHASE_COLORS.get(e.phase)
@@ -83,12 +82,12 @@ def euler_figure(flights: Sequence[Any], path: Path) -> Path:
     for n, f in enumerate(flights):
         imu, ctrl = f.channel("/imu"), f.channel("/control")
         style = LOG_STYLES[n % len(LOG_STYLES)]
-        if imu.get("t") is not None and imu["t"].size:
+        if imu["t"].size:
             ypr = _ypr_deg(imu["quat_xyzw"])
             for i, name in enumerate(("yaw", "pitch", "roll")):
                 axes[i].plot(imu["t"] - f.t0, ypr[:, i], ls=style, color=ANGLE_COLORS[i], lw=1.2,
                              label=f"{name} {_label(f, many)}".strip())
-        if ctrl.get("t") is not None and ctrl["t"].size:
+        if ctrl["t"].size:
             ref = _ypr_deg(ctrl["q_ref_xyzw"])
             for i, name in enumerate(("yaw", "pitch", "roll")):
                 axes[i].plot(ctrl["t"] - f.t0, ref[:, i], ls=(0, (4, 2)), color="k", lw=0.9,
@@ -109,7 +108,7 @@ def _tail_reference(f: Any) -> tuple[np.ndarray, np.ndarray] | None:
     the tail state of the same tick, so this recovers the reference the tracker used.
     """
     ctrl, ts = f.channel("/control"), f.channel("/tail_state")
-    if ctrl.get("t") is None or not ctrl["t"].size or ts.get("t") is None or not ts["t"].size:
+    if not ctrl["t"].size or not ts["t"].size:
         return None
     idx = np.clip(np.searchsorted(ts["t"], ctrl["t"], side="right") - 1, 0, ts["t"].size - 1)
     q = np.stack([ts["pitch_rad"][idx], ts["yaw_rad"][idx]], axis=1)
@@ -122,7 +121,7 @@ def tail_angles_figure(flights: Sequence[Any], path: Path) -> Path:
     for n, f in enumerate(flights):
         ts = f.channel("/tail_state")
         style = LOG_STYLES[n % len(LOG_STYLES)]
-        if ts.get("t") is not None and ts["t"].size:
+        if ts["t"].size:
             for i, key in enumerate(("pitch_rad", "yaw_rad")):
                 axes[i].plot(ts["t"] - f.t0, np.degrees(ts[key]), ls=style, color=ANGLE_COLORS[i], lw=1.2,
                              label=_label(f, many) or key.split("_")[0])
@@ -146,7 +145,7 @@ def length_figure(flights: Sequence[Any], summaries: Sequence[dict[str, Any]], p
     for n, (f, s) in enumerate(zip(flights, summaries)):
         ts = f.channel("/tail_state")
         style = LOG_STYLES[n % len(LOG_STYLES)]
-        if ts.get("t") is not None and ts["t"].size:
+        if ts["t"].size:
             axes[0].plot(ts["t"] - f.t0, ts["length_m"], ls=style, color="tab:purple", lw=1.4,
                          label=_label(f, many) or "length")
         if n == 0:
@@ -165,7 +164,7 @@ def torque_figure(flights: Sequence[Any], summaries: Sequence[dict[str, Any]], p
     for n, (f, s) in enumerate(zip(flights, summaries)):
         ctrl = f.channel("/control")
         style = LOG_STYLES[n % len(LOG_STYLES)]
-        if ctrl.get("t") is not None and ctrl["t"].size:
+        if ctrl["t"].size:
             for i, name in enumerate(("pitch", "yaw")):
                 x = ctrl["t"] - f.t0
                 axes[i].plot(x, ctrl["tau_out"][:, i], ls=style, color=ANGLE_COLORS[i], lw=1.2,
@@ -195,7 +194,7 @@ def error_figure(flights: Sequence[Any], summaries: Sequence[dict[str, Any]], pa
     for n, (f, s) in enumerate(zip(flights, summaries)):
         ctrl = f.channel("/control")
         style = LOG_STYLES[n % len(LOG_STYLES)]
-        if ctrl.get("t") is not None and ctrl["t"].size:
+        if ctrl["t"].size:
             x = ctrl["t"] - f.t0
             tag = _label(f, many)
             axes[0].plot(x, np.degrees(ctrl["attitude_error_rad"]), ls=style, color="tab:red", lw=1.2,

@@ -521,3 +521,59 @@ def test_layout_scripts_compute_what_review_computes(drop_log: Path, tmp_path: P
             if topic == "/tail_state":
                 assert g["pitch_deg"] == pytest.approx(math.degrees(m["pitch_rad"])) and g["length_m"] == m["length_m"]
         assert len(got) == len(msgs) > 5
+
+
+# -- robustness ---------------------------------------------------------------------------------
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cut=st.floats(0.0, 1.0), flips=st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(1, 255)), max_size=4))
+def test_any_cut_or_damage_is_reviewed_never_raised(drop_log: Path, tmp_path: Path, cut: float,
+                                                     flips: list[tuple[float, int]]) -> None:
+    full = drop_log.read_bytes()
+    data = bytearray(full[:int(len(full) * cut)])
+    for where, mask in flips:
+        if data:
+            data[min(int(where * len(data)), len(data) - 1)] ^= mask
+    path = tmp_path / "damaged.mcap"
+    path.write_bytes(bytes(data))
+    s = review.summarise(review.load_flight(path))
+    json.dumps(s, allow_nan=False)
+    text = review.format_summary(s)
+    if len(data) < len(full) - 8:  # cut before the footer and the closing magic: never complete
+        assert not s["complete"]
+    if not s["complete"]:
+        assert "LOG INCOMPLETE" in text
+
+
+def test_malformed_messages_cost_only_their_own_values() -> None:
+    arr = review._numeric([[1.0, 2.0], [3.0], None, [4.0, "x"], [5.0, 6.0]])
+    assert arr.shape == (5, 2)
+    np.testing.assert_array_equal(arr[0], [1.0, 2.0])
+    np.testing.assert_array_equal(arr[1], [3.0, np.nan])
+    assert np.isnan(arr[2]).all() and np.isnan(arr[3, 1]) and arr[3, 0] == 4.0
+    np.testing.assert_array_equal(arr[4], [5.0, 6.0])
+
+
+# -- logs from the harness (`tailright drop` writes runs/NAME/flight.mcap) -----------------------
+
+HARNESS_LOGS = sorted((Path(__file__).resolve().parents[1] / "runs").glob("*/flight.mcap"))
+
+
+@pytest.mark.skipif(not HARNESS_LOGS, reason="no harness log: `tailright drop NAME` writes runs/NAME/flight.mcap")
+@pytest.mark.parametrize("path", HARNESS_LOGS, ids=[p.parent.name for p in HARNESS_LOGS])
+def test_harness_drop_log_reviews(path: Path, tmp_path: Path) -> None:
+    s = review.review([path], tmp_path)["logs"][0]
+    json.dumps(s, allow_nan=False)
+    assert s["message_counts"].get("/imu", 0) > 0
+    if s["complete"] and s["timeline"]["release_s"] is not None and not s["faults"]:
+        assert s["timeline"]["touchdown_s"] is not None
+        assert s["tracking"]["samples"] > 0 and s["orientation"]["touchdown"] is not None
+        lat = s["touchdown_latency"]
+        assert lat["available"], "the harness must write its ground truth (metadata 'sim')"
+        assert 0.0 <= lat["touchdown_latency_ms"] < 100.0
+    for name in review_figures.FIGURES:
+        assert (tmp_path / name).stat().st_size > 0
