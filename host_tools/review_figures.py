@@ -16,6 +16,7 @@ from typing import Any, Sequence
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.patches import Patch
 
 from onboard import so3
 
@@ -66,6 +67,8 @@ def _ypr_deg(q: np.ndarray) -> np.ndarray:
 
 def _finish(fig: Figure, axes: Any, path: Path, xlabel: str = "time from release (s)") -> Path:
     axes[-1].set_xlabel(xlabel)
+    fig.legend(handles=[Patch(color=c, alpha=0.6, label=p) for p, c in PHASE_COLORS.items()],
+               loc="outside lower center", ncols=len(PHASE_COLORS), fontsize="small", frameon=False)
     for ax in axes:
         ax.grid(True, alpha=0.3)
         handles, _ = ax.get_legend_handles_labels()
@@ -209,6 +212,7 @@ def error_figure(flights: Sequence[Any], summaries: Sequence[dict[str, Any]], pa
         _mark_events(axes[0], f, style)
     axes[0].set_ylabel("error (deg)")
     axes[0].set_yscale("symlog", linthresh=1.0)
+    axes[0].set_ylim(bottom=0.0)
     return _finish(fig, axes, path)
 
 
