@@ -24,6 +24,7 @@ import argparse
 import json
 import math
 import re
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -640,7 +641,7 @@ def _run(args: argparse.Namespace) -> int:
         for path in result["figures"]:
             print(f"wrote {path}")
     for e in result["errors"]:
-        print(f"error: {e}", file=__import__("sys").stderr)
+        print(f"error: {e}", file=sys.stderr)
     return 1 if result["errors"] else 0
 
 

@@ -19,7 +19,7 @@ from mcap.writer import CompressionType, Writer
 from host_tools.review import read_checked_log
 from onboard.logger import LoggerCore, LoggerSettings, read_log
 from onboard.logrec import CHANNELS, IMU, SESSION, SESSION_END, SESSION_START, LogRing, json_schema
-from tests.test_review import DropSpec, generate_drop
+from tests.test_review import generate_drop
 
 REPO = Path(__file__).resolve().parents[1]
 JS_DIR = REPO / "tests" / "js"
