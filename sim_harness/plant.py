@@ -6,10 +6,10 @@ physics. Per step (`step()`), in this order:
     applied as generalised forces (not through the MJCF's joint motors, whose ctrlrange of
     +-9 N m per JOINT would clip what two 9 N m motors can put on one joint together);
   * the length drive: the slide is tied to the worm nut's position and speed (set by the
-    VESC emulator; held where it is when nobody drives it, the worm is self-locking) by a
-    stiff, damped coupling (natural frequency `worm_natural_hz` with the tail mass; the
-    MJCF's own position servo is switched off because it damps absolute, not relative,
-    velocity and would make the slide lag the nut by centimetres at 2 m/s);
+    VESC emulator; held where it is when nobody drives it, the worm is self-locking) by the
+    MJCF's stiff split servo ("tail_length" kp on the nut position, "tail_length_rate" kv on
+    the nut speed, so a moving nut is followed without lag); their summed actuator force is
+    the force the worm transmits (`length_force`);
   * the leg torques set by the leg servo emulator (MJCF motors, +-33.5 N m);
   * mj_step; ground truth: first contact and trunk-ground contact.
 
@@ -80,8 +80,7 @@ class Plant:
     """Model (b) "a1" or (c) "test_platform" of `robot`, stepped at the model's timestep."""
 
     def __init__(self, robot: Any, kind: str = "a1", tail: str = "3dof", *,
-                 errors: ModelErrors = ModelErrors(), worm_natural_hz: float = 50.0,
-                 worm_damping_ratio: float = 0.7, timestep: float | None = None) -> None:
+                 errors: ModelErrors = ModelErrors(), timestep: float | None = None) -> None:
         if kind not in ("a1", "test_platform"):
             raise PlantError(f"plant kind {kind!r}: must be 'a1' or 'test_platform' "
                              "(the tsrbd model is the planner's cross-check, not a plant)")
@@ -94,11 +93,11 @@ class Plant:
         self.data = mujoco.MjData(self.model)
         self.dt = float(self.model.opt.timestep)
         self.length_range = tuple(float(x) for x in robot.tail.length_range)
-        self._index(worm_natural_hz, worm_damping_ratio)
+        self._index()
         self.reset()
 
     # ---- set-up -------------------------------------------------------------------------
-    def _index(self, worm_hz: float, zeta: float) -> None:
+    def _index(self) -> None:
         m, names = self.model, mjsim.tail_joint_names(self.model)
         self._root_q, self._root_v = (int(m.jnt_qposadr[mjsim.joint_id(m, mjcf.ROOT_JOINT)]),
                                       int(m.jnt_dofadr[mjsim.joint_id(m, mjcf.ROOT_JOINT)]))
@@ -106,13 +105,8 @@ class Plant:
         self._tail_v = np.array([m.jnt_dofadr[mjsim.joint_id(m, n)] for n in names])
         self.has_length = len(names) == 3
         if self.has_length:
-            act = mjsim.actuator_id(m, mjcf.TAIL_JOINTS[2])
-            m.actuator_gainprm[act, :] = 0.0   # the worm coupling below replaces the servo
-            m.actuator_biasprm[act, :] = 0.0
-            mass = float(m.body_mass[mjsim.body_id(m, mjcf.TAIL_BODY)])
-            w = 2 * math.pi * worm_hz
-            self.worm_stiffness = mass * w * w
-            self.worm_damping = 2 * zeta * math.sqrt(self.worm_stiffness * mass)
+            self._len_act = (mjsim.actuator_id(m, mjcf.TAIL_JOINTS[2]),
+                             mjsim.actuator_id(m, mjcf.LENGTH_RATE_ACTUATOR))
         legs = mjsim.leg_joint_names(m)
         self.has_legs = bool(legs)
         jids = [mjsim.joint_id(m, n) for n in legs]
@@ -178,14 +172,13 @@ class Plant:
         d.qfrc_applied[self._tail_v[0]] = self._tail_tau[0]
         d.qfrc_applied[self._tail_v[1]] = self._tail_tau[1]
         if self.has_length:
-            x, v = d.qpos[self._tail_q[2]], d.qvel[self._tail_v[2]]
-            pos, vel = self._drive
-            f = self.worm_stiffness * (pos - x) + self.worm_damping * (vel - v)
-            d.qfrc_applied[self._tail_v[2]] = f
-            self._length_force = float(f)
+            d.ctrl[self._len_act[0]], d.ctrl[self._len_act[1]] = self._drive
         if self.has_legs:
             d.ctrl[self._leg_act] = self._leg_tau
         mujoco.mj_step(self.model, d)
+        if self.has_length:  # the forward pass of this step computed the servo's force
+            self._length_force = float(d.actuator_force[self._len_act[0]]
+                                       + d.actuator_force[self._len_act[1]])
         self.steps += 1
         self._contacts()
 

@@ -40,6 +40,8 @@ class VescParams:
     """The emulated controller and drive (values not in the VESC YAML)."""
 
     force_limit_n: float = 100.0        # drive force at current_limit (stall force)
+    speed_tau_s: float = 0.01           # the VESC speed loop + rotor: first-order response
+    load_tau_s: float = 0.005           # how fast the current follows the transmitted force
     status_rate_hz: float = 50.0
     status_messages: tuple[int, ...] = (1, 4, 5)   # STATUS numbers enabled in App Settings
     v_in: float = 24.0
@@ -117,6 +119,7 @@ class VescEmulator:
         self.speed = 0.0               # m/s, of the drive
         self.current = 0.0             # A, motor current
         self.stalled = False
+        self.load = 0.0                # N, low-passed force the drive transmits (+ = extending)
         self.tachometer = params.initial_tachometer
         self.tachometer_abs = 0
         self._tacho_ref: float | None = None
@@ -159,14 +162,19 @@ class VescEmulator:
         if self.mode not in ("release",) and now - self._last_command > self.cfg.command_timeout_s:
             self.mode, self.setpoint = "release", 0.0
             self.counters.timeouts += 1
-        f_prev = plant.length_force()
-        speed, force = self._wanted()
+        p = self.params
+        self.load += (plant.length_force() - self.load) * min(1.0, dt / p.load_tau_s)
+        want, force = self._wanted()
         self.stalled = False
-        if speed is not None:
-            speed, current = self._speed_mode(speed, f_prev)
+        if want is not None:
+            target, current = self._speed_mode(want, self.load)
         else:
             assert force is not None
-            speed, current = self._force_mode(force, f_prev)
+            target, current = self._force_mode(force, self.load)
+        if self.stalled or self.mode in ("release", "brake"):
+            speed = 0.0      # self-locking: without drive (or against too much load) it stops
+        else:
+            speed = self.speed + (target - self.speed) * min(1.0, dt / p.speed_tau_s)
         lo, hi = plant.length_range
         new = min(max(self.drive_position + speed * dt, lo), hi)
         if new != self.drive_position + speed * dt:      # end stop: the worm nut cannot go on
