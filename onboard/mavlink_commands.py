@@ -150,7 +150,7 @@ class CommandHandler:
             activated = self.activator.activate(slot, crc)
         except ActivationError as exc:
             return self._finish(CommandOutcome(mavlink.MAV_RESULT_DENIED, f"library refused: {exc}", ERROR))
-        except OSError as exc:
+        except Exception as exc:  # disk full, memory, a bug: still one clean refusal, never a stuck busy flag
             return self._finish(CommandOutcome(mavlink.MAV_RESULT_FAILED, f"library install failed: {exc}", ERROR))
         text = (f"library slot{slot} active: {len(activated.library.plans)} plans, "
                 f"crc 0x{activated.crc32:08x}")

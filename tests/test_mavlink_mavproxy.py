@@ -1,4 +1,4 @@
-"""MAVProxy, headless, against the real link: connect, list and set a parameter, put and list a file.
+"""MAVProxy, headless, against the real link: parameters, FTP put and list, arming with a refusal.
 
 MAVProxy reads its commands from stdin; each step waits for MAVProxy's own output line before the
 next command is typed, so the test follows the conversation instead of sleeping.
@@ -82,11 +82,19 @@ def test_mavproxy_params_and_ftp(tmp_path: Path):
             sent = mp.expect("Sent file of length")
             mp.send("ftp list")
             listed = mp.expect("slot1.tlib")
-            return before, after, sent, listed
+            daemon.failing = ("tail_at_zero_pose",)
+            mp.send("arm throttle")
+            refusal = mp.expect("arm refused")
+            daemon.failing = ()
+            mp.send("arm throttle")
+            mp.expect("ACCEPTED")
+            return before, after, sent, listed, refusal
         finally:
             mp.close()
 
-    before, after, sent, listed = run_link(cfg, Daemon(), client, timeout=90)
+    daemon = Daemon()
+    before, after, sent, listed, refusal = run_link(cfg, daemon, client, timeout=90)
+    assert "tail_at_zero_pose" in refusal and daemon.armed
     assert float(before.split()[-1]) == 2.5 and float(after.split()[-1]) == pytest.approx(2.7, abs=1e-6)
     assert f"length {len(data)}" in sent and listed.split() == ["slot1.tlib", str(len(data))]
     assert (Path(cfg.paths.library_dir) / "slot1.tlib").read_bytes() == data
