@@ -129,3 +129,13 @@ def test_cli_reports_errors_and_success(tmp_path: Path, capsys):
     assert run_link(cfg, daemon, client) == 0
     out = capsys.readouterr()
     assert "slot7.tlib" in out.out and "100.0%" in out.err and "active" in out.out
+
+
+def test_crc_mismatch_stops_before_activation(tmp_path: Path, monkeypatch):
+    import host_tools.upload as upload_mod
+    real = upload_mod.mavlink_crc32
+    monkeypatch.setattr(upload_mod, "mavlink_crc32", lambda data: real(data) ^ 0x1)  # our side disagrees
+    cfg, daemon = make_cfg(tmp_path), Daemon()
+    err = run_link(cfg, daemon, lambda addr: _upload(addr, _write(tmp_path, "lib.tlib", library_bytes(1, 10))))
+    assert isinstance(err, UploadError) and "CRC32 mismatch" in str(err)
+    assert daemon.activated == [] and not Path(cfg.paths.library).exists()
