@@ -12,6 +12,7 @@ import sys
 # Modules that provide subcommands, in the order `tailright --help` lists them.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "host_tools.model_check",
+    "host_tools.review",
     "host_tools.upload",
     "host_tools.keygen",
     "host_tools.demo",
