@@ -34,7 +34,8 @@ UART_BITS_PER_BYTE = 10  # 8N1
 
 
 class BytePeer(Protocol):
-    """An emulator on the far end of a byte link."""
+    """An emulator on the far end of a byte link. If it has a `line_baud` attribute and that
+    differs from the link's baud, both directions arrive garbled (a baud mismatch)."""
 
     send: Callable[[bytes], None] | None
 
@@ -57,6 +58,7 @@ class LinkCounters:
     bytes_in: int = 0           # device -> host, delivered
     bytes_dropped_in: int = 0   # device sent while the host port was closed
     chunks_in: int = 0
+    garbled: int = 0            # bytes corrupted by a baud mismatch
 
 
 @dataclass
@@ -144,6 +146,9 @@ class SimByteLink:
         if self.state is not TransportState.OPEN:
             self.counters.bytes_dropped_in += len(chunk)
             return
+        if self._mismatch():
+            chunk = _garble(chunk)
+            self.counters.garbled += len(chunk)
         self.counters.bytes_in += len(chunk)
         self.counters.chunks_in += 1
         if self.traffic is not None and self._loop is not None:
@@ -173,7 +178,14 @@ class SimByteLink:
         if self.traffic is not None and self._loop is not None:
             self.traffic.add(self._loop.time(), "out", data)
         if self.peer is not None:
+            if self._mismatch():
+                data = _garble(data)
+                self.counters.garbled += len(data)
             self.peer.receive(data)
+
+    def _mismatch(self) -> bool:
+        line = getattr(self.peer, "line_baud", None)
+        return line is not None and line != self.baud
 
     def close(self) -> None:
         if self.state is not TransportState.CLOSED:
@@ -197,6 +209,17 @@ class SimByteLink:
         self.state = state
         if self.on_state is not None:
             self.on_state(state, error)
+
+
+def _garble(data: bytes) -> bytes:
+    """What a UART at the wrong baud makes of a byte stream: deterministic nonsense, shorter
+    or longer runs of framing errors; here a fixed byte permutation that never yields 0x3A
+    (LPBUS start) or 0x02 / 0x03 (VESC starts), so no valid frame can appear by accident."""
+    return bytes(_GARBLE[b] for b in data)
+
+
+_GARBLE = bytes((b * 167 + 89) % 256 if (b * 167 + 89) % 256 not in (0x3A, 0x02, 0x03, 0x04)
+                else 0xFF for b in range(256))
 
 
 # ------------------------------------------------------------------------------------- CAN

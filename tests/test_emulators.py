@@ -586,3 +586,71 @@ def test_leg_servos_pd_limit_and_bad_commands():
     with pytest.raises(ValueError):
         legs.set_gains(-1.0, 0.0)
     assert legs.target[1] == 0.5                    # the bad commands changed nothing
+
+
+# ---- LPMS link faults ------------------------------------------------------------------------
+
+def test_lpms_baud_mismatch_is_diagnosed():
+    with pytest.raises(LpmsDeviceError, match="baud mismatch"):
+        _lpms_start(factory=LpmsFactory(baud=115200), seconds=4.0)
+
+
+def test_lpms_device_reconfigures_after_unplug_and_power_loss():
+    async def main():
+        loop = asyncio.get_running_loop()
+        link, emu, plant = lpms_rig()
+        dev = LpmsDevice(IMU, loop.time, transport=link)
+        driver = asyncio.ensure_future(vl.run_lockstep(plant, [emu], 6.0))
+        await dev.start()
+        await asyncio.sleep(0.2)
+        link.unplug("USB adapter gone")
+        emu.power_cycle()                       # the sensor lost power with the adapter
+        unplugged = dev.state.value, emu.settings.stream_rate_hz
+        await asyncio.sleep(0.3)
+        link.replug()
+        await asyncio.sleep(2.5)
+        driver.cancel()
+        return unplugged, dev.health(), emu.settings.stream_rate_hz
+
+    (state, rate_after_loss), health, rate = vl.run(main())
+    assert state == "starting" and rate_after_loss == 100     # factory rate after power loss
+    assert health.healthy and health.reconnects == 1 and rate == 500
+
+
+# ---- the whole set, wired for the daemon ----------------------------------------------------
+
+def test_daemon_starts_against_the_emulator_set_in_lockstep_deterministically():
+    """The seam check: the unchanged onboard Daemon on EmulatorSet.lockstep_transports()."""
+    from onboard.config import load_onboard
+    from onboard.daemon import Daemon, Transports
+    from sim_harness.emulators import EmulatorSet
+    from sim_harness.plant import Plant
+
+    cfg = load_onboard()
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        emus = EmulatorSet.from_config(cfg)
+        wiring = emus.lockstep_transports(loop.time)
+        plant = Plant(cfg.robot)
+        plant.reset(height=20.0, length=cfg.robot.tail.length_range[0])
+        daemon = Daemon(cfg, clock=loop.time, legs=emus.legs, load_in_thread=False,
+                        transports=Transports(wiring.imu, wiring.can, wiring.vesc_uart))
+        driver = asyncio.ensure_future(vl.run_lockstep(plant, emus.devices, 3.0))
+        await daemon.start()
+        ready_at = loop.time()
+        runner = asyncio.ensure_future(daemon.run())
+        await asyncio.sleep(0.3)
+        status = daemon.status()
+        daemon.stop()
+        await runner
+        driver.cancel()
+        return (ready_at, status, [m.motor_mode for m in emus.tail.motors],
+                emus.lpms.settings.stream_rate_hz, wiring.digest())
+
+    ready_at, status, modes, rate, digest = vl.run(main())
+    assert ready_at < 1.5 and status.imu_rate_hz == pytest.approx(500.0)
+    assert status.counters["ticks"] >= 140 and status.counters["tick_errors"] == 0
+    assert status.tail_length == pytest.approx(0.12)
+    assert modes == [False, False] and rate == 500            # stop() left the motors limp
+    assert vl.run(main())[4] == digest

@@ -188,6 +188,11 @@ class LpmsEmulator:
         while self._pending and self._pending[0][0] <= t + 1e-12:
             self._transmit(self._pending.popleft()[1])
 
+    @property
+    def line_baud(self) -> int:
+        """The UART rate the sensor runs at (SimByteLink garbles both ways if it differs)."""
+        return self.settings.baud
+
     # ---- power --------------------------------------------------------------------------
     def power_cycle(self) -> None:
         """Lose power: unsaved settings revert to flash, the sensor comes back streaming."""

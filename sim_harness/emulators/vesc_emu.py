@@ -131,6 +131,11 @@ class VescEmulator:
     def now(self) -> float:
         return self.clock() if self.clock is not None else self._now
 
+    @property
+    def line_baud(self) -> int:
+        """UART rate of the VESC (App Settings); a link at another baud sees garbage."""
+        return self.cfg.uart_baud
+
     # ---- drive --------------------------------------------------------------------------
     @property
     def erpm(self) -> float:
