@@ -29,6 +29,8 @@ Guarantees (what tests may rely on):
     iteration, in heap order (deterministic, not specified);
   * a drain that does not finish within `max_drain_iterations` raises (a callback storm is a
     bug, not something to simulate);
+  * `run_in_executor` / `asyncio.to_thread` jobs run inline and take no virtual time (a real
+    thread would finish after an arbitrary amount of virtual time);
   * if nothing is scheduled at all and nothing is ready, the loop raises `LockstepDeadlock`
     after `deadlock_timeout_s` of real time instead of hanging (something waits on a thread
     or a real fd that lockstep does not have).
@@ -173,6 +175,16 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         raise LockstepError(
             f"drain did not settle within {self.max_drain_iterations} loop iterations at "
             f"t={self._now:.6f} s: some callback keeps rescheduling itself without waiting")
+
+    def run_in_executor(self, executor: Any, func: Callable[..., T], *args: Any) -> asyncio.Future[T]:
+        """Run the job inline: a thread would finish after an unknown amount of virtual time.
+        The job takes no virtual time; its result (or exception) is in the returned future."""
+        fut: asyncio.Future[T] = self.create_future()
+        try:
+            fut.set_result(func(*args))
+        except BaseException as exc:  # noqa: BLE001 - delivered to the awaiting caller
+            fut.set_exception(exc)
+        return fut
 
     async def sleep_until(self, when: float) -> None:
         """Wake at exactly `when` (a call_at timer, not a delta that float maths could round)."""

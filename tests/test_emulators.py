@@ -9,7 +9,6 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import math
-import struct
 
 import can
 import numpy as np
@@ -634,7 +633,7 @@ def test_daemon_starts_against_the_emulator_set_in_lockstep_deterministically():
         wiring = emus.lockstep_transports(loop.time)
         plant = Plant(cfg.robot)
         plant.reset(height=20.0, length=cfg.robot.tail.length_range[0])
-        daemon = Daemon(cfg, clock=loop.time, legs=emus.legs, load_in_thread=False,
+        daemon = Daemon(cfg, clock=loop.time, legs=emus.legs,
                         transports=Transports(wiring.imu, wiring.can, wiring.vesc_uart))
         driver = asyncio.ensure_future(vl.run_lockstep(plant, emus.devices, 3.0))
         await daemon.start()

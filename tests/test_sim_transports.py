@@ -64,6 +64,18 @@ def test_deadlock_is_reported_not_hung():
         vl.run(main(), deadlock_timeout_s=0.05)
 
 
+def test_executor_jobs_run_inline_in_zero_virtual_time():
+    async def main():
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        value = await asyncio.to_thread(sum, [1, 2, 3])
+        with pytest.raises(ZeroDivisionError):
+            await loop.run_in_executor(None, lambda: 1 / 0)
+        return value, loop.time() - t0
+
+    assert vl.run(main()) == (6, 0.0)
+
+
 def test_drain_runs_every_chained_callback_and_catches_livelock():
     async def main():
         loop = asyncio.get_running_loop()
