@@ -31,11 +31,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from mcap.records import Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 
 from onboard import so3
-from onboard.logger import LogContents
+from onboard.logger import read_log
 
 GROUND_TRUTH_METADATA = "sim"
 GROUND_TRUTH_FILE = "sim_ground_truth.json"
@@ -172,42 +170,10 @@ def load_ground_truth(path: Path, metadata: dict[str, dict[str, str]]) -> dict[s
     return out
 
 
-def read_checked_log(path: Path) -> LogContents:
-    """Every record up to the first damage, with chunk CRCs checked; complete only with a footer.
-
-    Like onboard.logger.read_log, plus what a review needs: chunk CRCs are validated (a flipped
-    bit in a chunk must not pass as data) and any parse error ends the readable part (a cut can
-    fall inside any field; read_log lets struct.error through).
-    """
-    out = LogContents()
-    channels: dict[int, str] = {}
-    with open(path, "rb") as f:
-        try:
-            for record in StreamReader(f, skip_magic=False, validate_crcs=True).records:
-                if isinstance(record, Schema):
-                    out.schemas[record.name] = json.loads(record.data)
-                elif isinstance(record, Channel):
-                    channels[record.id] = record.topic
-                    out.messages.setdefault(record.topic, [])
-                elif isinstance(record, Message):
-                    out.messages[channels[record.channel_id]].append(json.loads(record.data))
-                elif isinstance(record, Metadata):
-                    out.metadata[record.name] = dict(record.metadata)
-                elif isinstance(record, Footer):
-                    out.complete = True
-        except Exception as exc:  # noqa: BLE001 -- any damage ends the readable part
-            out.complete = False
-            out.error = (f"{path}: log is incomplete or damaged (read up to the last good record): "
-                         f"{type(exc).__name__} {exc}")
-    if not out.complete and not out.error:
-        out.error = f"{path}: log is incomplete (no footer: cut off before the session ended)"
-    return out
-
-
 def load_flight(path: str | Path) -> Flight:
     """Read one log (complete or cut off) into arrays."""
     path = Path(path)
-    log = read_checked_log(path)
+    log = read_log(path)
     arrays = {topic: _arrays(log.messages.get(topic, []), names) for topic, names in _ARRAY_FIELDS.items()}
     loops = [m for m in log.messages.get("/loop_stats", []) if isinstance(m.get("t_ns"), int)]
     flight = Flight(path=path, complete=log.complete, error=log.error, metadata=log.metadata,

@@ -24,7 +24,6 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
@@ -359,14 +358,15 @@ def read_log(path: str | os.PathLike[str]) -> LogContents:
     """Read every complete record of a tailright MCAP log, also one cut off by a crash.
 
     A cut-off file has no summary (make_reader fails on it); iterating the records in file order
-    returns every complete chunk before the cut. `complete` says whether the footer was reached;
+    returns every complete chunk before the cut. Chunk CRCs are checked, so a flipped bit ends the
+    readable part instead of passing as data. `complete` says whether the footer was reached;
     `error` says why not.
     """
     out = LogContents()
     channels: dict[int, str] = {}
     with open(path, "rb") as f:
         try:
-            for record in StreamReader(f, skip_magic=False).records:
+            for record in StreamReader(f, skip_magic=False, validate_crcs=True).records:
                 if isinstance(record, Schema):
                     out.schemas[record.name] = json.loads(record.data)
                 elif isinstance(record, Channel):
@@ -378,8 +378,11 @@ def read_log(path: str | os.PathLike[str]) -> LogContents:
                     out.metadata[record.name] = dict(record.metadata)
                 elif isinstance(record, Footer):
                     out.complete = True
-        except (McapError, EOFError, ValueError, KeyError) as exc:
-            out.error = f"{path}: log is incomplete (cut off after the last complete record): {type(exc).__name__} {exc}"
+        except Exception as exc:  # noqa: BLE001
+            # A cut or a flipped bit can land in any field or compressed chunk, and the mcap,
+            # zstd and lz4 libraries each raise their own types: any of them ends the readable part.
+            out.complete = False
+            out.error = f"{path}: log is incomplete or damaged (read up to the last good record): {type(exc).__name__} {exc}"
     if not out.complete and not out.error:
         out.error = f"{path}: log is incomplete (no footer)"
     return out

@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 from mcap.writer import CompressionType, Writer
 
-from host_tools.review import read_checked_log
+from onboard.logger import read_log
 from onboard.logger import LoggerCore, LoggerSettings, read_log
 from onboard.logrec import CHANNELS, IMU, SESSION, SESSION_END, SESSION_START, LogRing, json_schema
 from tests.test_review import generate_drop
@@ -69,7 +69,7 @@ def drop_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _python_counts(path: Path) -> dict[str, int]:
     # review's reader: onboard.logger.read_log raises struct.error on some cuts (reported)
-    return {topic: len(msgs) for topic, msgs in read_checked_log(path).messages.items()}
+    return {topic: len(msgs) for topic, msgs in read_log(path).messages.items()}
 
 
 def test_complete_log_matches_channels_schemas_counts_and_metadata(drop_log: Path, node_modules: Path) -> None:
