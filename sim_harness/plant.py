@@ -121,6 +121,10 @@ class Plant:
             if m.sensor_type[s] == mujoco.mjtSensor.mjSENS_TOUCH and name:
                 self._touch[name[: -len("_foot_touch")]] = int(m.sensor_adr[s])
         self._com_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, mjcf.BODY_COM_SITE)
+        self._trunk_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, mjcf.TRUNK_GEOM)
+        self._ground = np.array([g for g in (
+            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
+            for n in (mjcf.FLOOR_GEOM, mjcf.CUSHION_GEOM)) if g >= 0])
         self._trunk_body = int(m.jnt_bodyid[mjsim.joint_id(m, mjcf.ROOT_JOINT)])
 
     def reset(self, *, height: float = 1.0, quat: Any = (0.0, 0.0, 0.0, 1.0),
@@ -188,7 +192,7 @@ class Plant:
             hit = self._first_contact()
             if hit is not None:
                 self.first_contact_time, self.first_contact = t_state, hit
-        if self.trunk_contact_time is None and mjsim.trunk_ground_contact(self.model, self.data):
+        if self.trunk_contact_time is None and self.trunk_touches_ground():
             self.trunk_contact_time = t_state
 
     def _first_contact(self) -> str | None:
@@ -196,9 +200,22 @@ class Plant:
         for foot, adr in self._touch.items():
             if sd[adr] > 0.0:
                 return foot
-        if not self._touch and mjsim.trunk_ground_contact(self.model, self.data):
+        if not self._touch and self.trunk_touches_ground():
             return "body"
         return None
+
+    def trunk_touches_ground(self) -> bool:
+        """mjsim.trunk_ground_contact on the contact arrays (it runs every step)."""
+        d = self.data
+        n = d.ncon
+        if n == 0:
+            return False
+        pairs = d.contact.geom[:n]
+        touching = d.contact.dist[:n] <= 0.0
+        a, b = pairs[:, 0], pairs[:, 1]
+        hit = ((a == self._trunk_geom) & np.isin(b, self._ground)) | \
+              ((b == self._trunk_geom) & np.isin(a, self._ground))
+        return bool(np.any(hit & touching))
 
     # ---- sensors (for the LPMS emulator) -------------------------------------------------
     def imu_reading(self) -> ImuReading:

@@ -212,3 +212,15 @@ def test_bad_initial_state_is_refused():
         plant.reset(quat=(0, 0, 0, 0))
     with pytest.raises(PlantError, match="finite"):
         plant.set_tail_torques(math.nan, 0.0)
+
+
+def test_trunk_ground_contact_is_detected_and_agrees_with_mjsim():
+    plant = Plant(ROBOT)
+    plant.reset(height=0.6, quat=(math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)))   # on its side
+    agree = 0
+    for _ in range(400):
+        plant.step()
+        agree += plant.trunk_touches_ground() == mjsim.trunk_ground_contact(plant.model, plant.data)
+    assert agree == 400
+    assert plant.trunk_contact_time is not None
+    assert plant.first_contact_time is not None and plant.first_contact_time <= plant.trunk_contact_time
