@@ -27,10 +27,13 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import struct
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Protocol, Sequence
+
+import numpy as np
 
 from onboard import logrec
 from onboard.ak60 import ERROR_NONE, ERROR_OVER_TEMPERATURE
@@ -156,6 +159,38 @@ class _Flight:
 
 
 _LIMIT_NAMES = {f: f.name.lower() for f in Limited if f}
+_ZEROS = (0.0,) * 32
+# Stands in for the health facts where the phase machine does not read them (IDLE, FAULT
+# without an ARM command): building them costs more than the rest of an idle tick's decisions.
+_IDLE_HEALTH = Health()
+_STRUCT_CODES = {"i8": "q", "u8": "Q", "i4": "i", "u4": "I", "u1": "B", "f8": "d"}
+
+
+class _Packer:
+    """Fills one preallocated log record with struct.pack_into (flat values, dtype order):
+    about twice as fast as assigning a nested tuple to the numpy record."""
+
+    def __init__(self, spec: logrec.ChannelSpec, record: Any) -> None:
+        fmt = "<"
+        for name in spec.dtype.names:
+            dt = spec.dtype.fields[name][0]
+            if dt.subdtype is not None:
+                base, shape = dt.subdtype
+                fmt += f"{math.prod(shape)}{_STRUCT_CODES[base.str[1:]]}"
+            elif dt.kind == "S":
+                fmt += f"{dt.itemsize}s"
+            else:
+                fmt += _STRUCT_CODES[dt.str[1:]]
+        self._struct = struct.Struct(fmt)
+        if self._struct.size != spec.dtype.itemsize:
+            raise ValueError(f"log channel {spec.topic}: struct {fmt} is {self._struct.size} bytes, "
+                             f"the record {spec.dtype.itemsize}")
+        self.record = record
+        self._buf = record.view(np.uint8).data
+
+    def pack(self, *values: Any) -> Any:
+        self._struct.pack_into(self._buf, 0, *values)
+        return self.record
 _NO_SETPOINT = MitSetpoint(0.0, 0.0, 0.0, 0.0, 0.0)
 
 
@@ -267,6 +302,9 @@ class Daemon:
         self.ready_at = math.nan
 
         self._rec = {spec.id: spec.new_record() for spec in logrec.CHANNELS}
+        self._packers = {spec.id: _Packer(spec, self._rec[spec.id])
+                         for spec in (logrec.IMU, logrec.TAIL_STATE, logrec.COMMANDS, logrec.CONTROL)}
+        self._target_error = math.inf
 
     # ================================================================ life cycle ==========
     async def start(self) -> None:
@@ -503,7 +541,7 @@ class Daemon:
     # ================================================================ pacing =============
     def on_imu_sample(self, sample: Any) -> None:
         """LpmsDevice callback (in the loop): keep the newest sample, schedule one tick."""
-        if self._new_sample:
+        if self._new_sample and self._running:
             self.counters.coalesced_samples += 1
         self._sample = sample
         self._new_sample = True
@@ -590,10 +628,16 @@ class Daemon:
             fresh = self.estimator.update_imu(self._sample)
         ma, mb = self.motors[0].state, self.motors[1].state
         self.estimator.update_tail(ma, mb, self.vesc.length, self.vesc.length_speed)
-        health = self._health_facts(now, est, self._bus_off())
-        self._check_motor_errors()
         state = self.state
         phase = state.phase
+        command = self._commands.popleft() if self._commands else Command.NONE
+        bus_off = self._bus_off()
+        # Outside the armed phases the phase machine reads the health facts only for ARM.
+        if phase in ARMED_PHASES or command == Command.ARM:
+            health = self._health_facts(now, est, bus_off)
+        else:
+            health = _IDLE_HEALTH
+        self._check_motor_errors()
         free_fall, release_t, touchdown = False, None, False
         if fresh:
             if phase == Phase.ARMED:
@@ -602,7 +646,6 @@ class Daemon:
                     free_fall, release_t = True, ev.t_release
             elif phase in AIRBORNE_PHASES:
                 touchdown = self.touchdown_detector.update(est.t, est.quat, est.acc) is not None
-        command = self._commands.popleft() if self._commands else Command.NONE
         plan = None
         if phase == Phase.ARMED and (free_fall or command == Command.RELEASE):
             plan = self._select_plan(est)
@@ -610,6 +653,7 @@ class Daemon:
         flight = self._flight
         if flight is not None and phase in AIRBORNE_PHASES:
             attitude_error = flight.tracker.target_error(qmul(flight.rz_inv, est.quat))
+        self._target_error = attitude_error
         fault, detail = self._pending_fault or (FaultReason.NONE, "")
         self._pending_fault = None
         inputs = Inputs(now, health, command, free_fall, release_t, touchdown, attitude_error, plan,
@@ -627,8 +671,8 @@ class Daemon:
         return Health(
             imu_last_t=est.t,
             imu_rate_hz=self._imu_rate,
-            motor_last_reply_t=tuple(-math.inf if m.state is None else m.state.t for m in self.motors),
-            motor_temp_c=tuple(self._motor_temp(m) for m in self.motors),
+            motor_last_reply_t=self._reply_times(),
+            motor_temp_c=(self._motor_temp(self.motors[0]), self._motor_temp(self.motors[1])),
             vesc_last_reply_t=vesc_t,
             bus_off=self.transports.can.bus_off if bus_off is None else bus_off,
             retract_stalled=self.vesc.stalled,
@@ -636,6 +680,10 @@ class Daemon:
             logger_running=self._logger_ok,
             tail_pitch=est.pitch, tail_yaw=est.yaw, tail_length=est.length,
         )
+
+    def _reply_times(self) -> tuple[float, float]:
+        sa, sb = self.motors[0].state, self.motors[1].state
+        return (-math.inf if sa is None else sa.t, -math.inf if sb is None else sb.t)
 
     def _bus_off(self) -> bool:
         """Bus-off now, or an episode since the last tick (the transport clears its flag as soon
@@ -756,17 +804,13 @@ class Daemon:
         return torque_setpoints((ma, mb))
 
     def _mit_limited(self, sps: tuple[MitSetpoint, MitSetpoint]) -> tuple[MitSetpoint, MitSetpoint]:
-        out = []
-        flags = Limited.NONE
-        for m, sp in zip(self.motors, sps):
-            s = m.state
-            pos, vel = (math.nan, math.nan) if s is None else (s.position, s.velocity)
-            limited, f = self.safety.mit(sp, pos, vel)
-            flags |= f
-            out.append(limited)
-        if flags:
-            self._count_limits(flags & ~Limited.UNKNOWN_STATE)
-        return out[0], out[1]
+        sa, sb = self.motors[0].state, self.motors[1].state
+        mit = self.safety.mit
+        pa, fa = mit(sps[0], math.nan, math.nan) if sa is None else mit(sps[0], sa.position, sa.velocity)
+        pb, fb = mit(sps[1], math.nan, math.nan) if sb is None else mit(sps[1], sb.position, sb.velocity)
+        if fa or fb:
+            self._count_limits((fa | fb) & ~Limited.UNKNOWN_STATE)
+        return pa, pb
 
     def _count_limits(self, flags: Limited) -> None:
         if flags:
@@ -858,20 +902,19 @@ class Daemon:
         if self.log_sink is None:
             return
         t_ns = int(now * 1e9)
-        r = self._rec
+        p = self._packers
         if fresh:
-            rec = r[logrec.IMU.id]
-            rec[0] = (int(est.t * 1e9), est.sensor_timestamp & 0xFFFFFFFF, est.quat, est.omega, est.acc)
-            self._put(logrec.IMU, rec)
-        rec = r[logrec.TAIL_STATE.id]
-        rec[0] = (t_ns, est.pitch, est.yaw, est.length, est.dpitch, est.dyaw, est.dlength,
-                  est.motor_torque, est.motor_temp, self.vesc.telemetry.current)
-        self._put(logrec.TAIL_STATE, rec)
+            q, w, a = est.quat, est.omega, est.acc
+            self._put(logrec.IMU, p[logrec.IMU.id].pack(
+                int(est.t * 1e9), est.sensor_timestamp & 0xFFFFFFFF, *q, *w, *a))
+        mt, temp = est.motor_torque, est.motor_temp
+        self._put(logrec.TAIL_STATE, p[logrec.TAIL_STATE.id].pack(
+            t_ns, est.pitch, est.yaw, est.length, est.dpitch, est.dyaw, est.dlength,
+            mt[0], mt[1], temp[0], temp[1], self.vesc.telemetry.current))
         pa, pb = self._setpoints
-        rec = r[logrec.COMMANDS.id]
-        rec[0] = (t_ns, int(self.actions.tail), int(self.actions.length), (pa.p, pb.p), (pa.v, pb.v),
-                  (pa.kp, pb.kp), (pa.kd, pb.kd), (pa.t_ff, pb.t_ff), self._length_rate_cmd)
-        self._put(logrec.COMMANDS, rec)
+        self._put(logrec.COMMANDS, p[logrec.COMMANDS.id].pack(
+            t_ns, int(self.actions.tail), int(self.actions.length), pa.p, pb.p, pa.v, pb.v,
+            pa.kp, pb.kp, pa.kd, pb.kd, pa.t_ff, pb.t_ff, self._length_rate_cmd))
         f = self._flight
         if f is not None and self.actions.tail == TailMode.TRACK:
             self._log_control(t_ns, now, f, est)
@@ -879,20 +922,13 @@ class Daemon:
     def _log_control(self, t_ns: int, now: float, f: _Flight, est: Estimate) -> None:
         tr = f.tracker
         out = self._control_out
-        rec = self._rec[logrec.CONTROL.id]
         n, nu = tr.ndx, tr.nu
-        rec["t_ns"] = t_ns
-        rec["plan_time_s"] = now - f.t_release
-        rec["q_ref_xyzw"] = qmul(f.rz, tr.q_ref)
-        rec["tangent_error"][0, :n] = tr.dx
-        rec["n_tangent"] = n
-        rec["tau_ref"][0, :nu] = tr.u_ref
-        rec["tau_law"][0, :nu] = tr.u
-        rec["tau_out"][0, :3] = (self._tau_out[0], self._tau_out[1], out.length_rate)
-        rec["attitude_error_rad"] = out.attitude_error
-        rec["target_error_rad"] = tr.target_error(qmul(f.rz_inv, est.quat))
-        rec["saturated"] = int(out.saturated)
-        self._put(logrec.CONTROL, rec)
+        pad_x, pad_u = _ZEROS[:logrec.MAX_NDX - n], _ZEROS[:logrec.MAX_NU - nu]
+        self._put(logrec.CONTROL, self._packers[logrec.CONTROL.id].pack(
+            t_ns, now - f.t_release, *qmul(f.rz, tr.q_ref), *tr.dx.tolist(), *pad_x, n,
+            *tr.u_ref.tolist(), *pad_u, *tr.u.tolist(), *pad_u,
+            self._tau_out[0], self._tau_out[1], out.length_rate,
+            out.attitude_error, self._target_error, int(out.saturated)))
 
     def _log_event(self, ev: Event) -> None:
         if self.log_sink is None:

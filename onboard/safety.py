@@ -96,14 +96,15 @@ class TailSafety:
 
     def mit(self, sp: MitSetpoint, position: float, velocity: float) -> tuple[MitSetpoint, Limited]:
         """A motor PD set point whose predicted torque at (position, velocity) is within the limit."""
-        values = (sp.p, sp.v, sp.kp, sp.kd, sp.t_ff)
-        if not all(math.isfinite(v) for v in values):
+        total = sp.p + sp.v + sp.kp + sp.kd + sp.t_ff
+        if total - total != 0.0:     # NaN or inf somewhere (one test instead of five)
             return MitSetpoint(0.0, 0.0, 0.0, 0.0, 0.0), Limited.NONFINITE
-        if not (math.isfinite(position) and math.isfinite(velocity)):
+        state = position + velocity
+        if state - state != 0.0:
             # Unknown state: no stiffness (a wrong p_des would yank the tail), damping only.
             return MitSetpoint(0.0, 0.0, 0.0, sp.kd, 0.0), Limited.UNKNOWN_STATE if sp.kp else Limited.NONE
         limit = self.motor_torque_limit
-        flags = Limited.NONE
+        flags = _NONE
         if sp.t_ff > limit or sp.t_ff < -limit:
             sp = sp._replace(t_ff=limit if sp.t_ff > 0 else -limit)
             flags = Limited.MOTOR
@@ -119,6 +120,9 @@ class TailSafety:
         # Damping only (kp = 0, so damp != 0 here): scale kd to reach the limit.
         kd = max(0.0, sp.kd * (target - sp.t_ff) / damp)
         return sp._replace(kd=kd), Limited.MOTOR
+
+
+_NONE = Limited.NONE
 
 
 def _keep_inside(q: float, rng: tuple[float, float], tau: float) -> tuple[float, bool]:

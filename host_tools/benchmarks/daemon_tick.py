@@ -1,0 +1,300 @@
+"""CPU cost of tailrightd's control tick and its start-up time, in a scripted lockstep drop.
+
+The REAL daemon (onboard.daemon.Daemon, production config: 500 Hz) runs in the harness's
+virtual-time loop against the harness's device emulators (LPMS-BE1 on a SimByteLink, two
+AK60-6 and the VESC on a SimCanBus), wrapped around a small scripted plant instead of MuJoCo:
+the robot rests tilted on a rig, the tail joints integrate the motor torques on a point-mass
+inertia, the slide follows the worm nut; at `drop_at` the accelerometer reads free fall, at
+touch-down a 3 g spike. So the daemon goes through its whole life, through its own code paths
+and detectors: start-up handshake, prepare (hold and extend), arm, free-fall release, plan
+tracking (FLIGHT, RETRACT), touch-down, stance, back to IDLE.
+
+Every control tick's wall time is taken around `Daemon.run_tick` (perf_counter_ns); the
+virtual clock makes the run deterministic but says nothing about CPU time. The anchor is the
+100 us budget of a tick on this machine (a Pi 3B+ is ~8-10x slower: ~1 ms of the 2 ms period).
+Start-up to READY is measured on the virtual clock: the time the daemon needs with ideal,
+instantly answering devices (dominated by the LPMS rate measurement window).
+"""
+from __future__ import annotations
+
+import asyncio
+import math
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from onboard.config import load_onboard, with_overrides
+from onboard.phases import Phase
+
+TICK_BUDGET_US = 100.0
+START_BUDGET_S = 20.0       # TimeoutStartSec of systemd/tailright.service
+G = 9.81
+
+
+@dataclass
+class DropScript:
+    """When the scripted plant lets go and lands (virtual seconds from the run's start)."""
+
+    drop_at: float = 3.0
+    fall_s: float = 0.6
+    spike_s: float = 0.02
+    tilt_quat_wxyz: tuple[float, float, float, float] = (0.9363, 0.2896, 0.1987, 0.0)
+
+
+class ScriptedPlant:
+    """The Plant interface the emulators use (IMU, tail joints, length slide), without physics
+    of the body: what the daemon reads is scripted, what it commands moves the tail."""
+
+    def __init__(self, script: DropScript, length_range: tuple[float, float], dt: float = 0.001,
+                 tail_inertia: float = 0.3) -> None:
+        self.script = script
+        self.dt = dt
+        self.time = 0.0
+        self.length_range = length_range
+        self.inertia = tail_inertia
+        self.q = [0.0, 0.0]
+        self.dq = [0.0, 0.0]
+        self.tau = (0.0, 0.0)
+        self.length = length_range[0]
+        self.dlength = 0.0
+
+    def step(self) -> None:
+        for i in range(2):
+            self.dq[i] += self.tau[i] / self.inertia * self.dt
+            self.q[i] += self.dq[i] * self.dt
+        self.time += self.dt
+
+    def _specific_force(self) -> tuple[float, float, float]:
+        s = self.script
+        t = self.time - s.drop_at
+        if 0.0 <= t < s.fall_s:
+            return (0.0, 0.0, 0.0)
+        if s.fall_s <= t < s.fall_s + s.spike_s:
+            return (0.0, 0.0, 3.0 * G)
+        return (0.0, 0.0, G)
+
+    def imu_reading(self) -> Any:
+        from sim_harness.emulators.lpms_emu import ImuReading
+        w, x, y, z = self.script.tilt_quat_wxyz
+        # specific force in the sensor frame: world (0, 0, f) rotated into the tilted body
+        f = self._specific_force()[2]
+        body = (2 * (x * z - w * y) * f, 2 * (y * z + w * x) * f, (1 - 2 * (x * x + y * y)) * f)
+        return ImuReading(self.time, body, (0.0, 0.0, 0.0), self.script.tilt_quat_wxyz, (0.0, 0.0, -G))
+
+    def tail_joint_state(self) -> tuple[float, float, float, float]:
+        return self.q[0], self.q[1], self.dq[0], self.dq[1]
+
+    def set_tail_torques(self, tau_pitch: float, tau_yaw: float) -> None:
+        self.tau = (tau_pitch, tau_yaw)
+
+    def length_state(self) -> tuple[float, float]:
+        return self.length, self.dlength
+
+    def length_force(self) -> float:
+        return 0.0
+
+    def set_length_drive(self, position: float, velocity: float) -> None:
+        self.length, self.dlength = position, velocity
+
+
+@dataclass
+class ScenarioResult:
+    tick_us: dict[str, list[float]] = field(default_factory=dict)   # phase name -> wall us per tick
+    events: list[Any] = field(default_factory=list)
+    ready_after_s: float = math.nan          # virtual seconds from start() to READY
+    counters: dict[str, int] = field(default_factory=dict)
+    final_phase: Phase = Phase.IDLE
+    traffic_digest: str = ""                 # every byte and frame with its virtual time
+    log_records: int = 0
+
+
+def scripted_drop(duration_s: float = 6.5, script: DropScript = DropScript(), tail: str = "2dof",
+                  library_path: Path | None = None) -> ScenarioResult:
+    """Run the daemon through one scripted drop in lockstep; wall time per tick by phase."""
+    from sim_harness.virtual_loop import run
+    with tempfile.TemporaryDirectory() as tmp:
+        return run(_drop(Path(tmp), duration_s, script, tail, library_path))
+
+
+def _library(cfg: Any, path: Path, tail: str, q_wxyz: tuple[float, ...]) -> None:
+    from onboard import so3
+    from onboard.tlib import TAIL_DIMS, Library, Plan, write_library
+    w, x, y, z = q_wxyz
+    n = 200
+    dims = TAIL_DIMS[tail]
+    nq = 3 if tail == "3dof" else 2
+    t = np.linspace(0.0, 0.5, n + 1)
+    q0 = so3.quat_normalize(np.array([x, y, z, w]))
+    rel = so3.quat_log(so3.quat_conj(q0))
+    xs = np.zeros((n + 1, dims.nx))
+    xs[:, 2] = 1.5 - 0.5 * G * t ** 2
+    xs[:, 3:7] = so3.quat_mul(q0, so3.quat_exp(rel[None, :] * (t / t[-1])[:, None]))
+    xs[:, 7] = 0.8 * np.sin(np.pi * t / t[-1])
+    xs[:, 7 + nq + 2] = -G * t
+    lo, hi = cfg.robot.tail.length_range
+    length = np.full(n + 1, hi)
+    if tail == "3dof":
+        xs[:, 9] = hi
+    rng = np.random.default_rng(0)
+    us = rng.uniform(-2.0, 2.0, (n, dims.nu))
+    if tail == "3dof":
+        us[:, 2] = 0.0
+    K = rng.normal(0.0, 0.5, (n, dims.nu, dims.ndx))
+    plan = Plan(name="bench", tail=tail, init_quat=q0, height=1.5, t=t, xs=xs, us=us, K=K,
+                length=length, retract_start=0.35, touchdown_time=0.6)
+    write_library(path, Library(plans=(plan,), robot_name=cfg.robot.name, robot_hash=cfg.robot.hash(),
+                                created_utc="2026-01-01T00:00:00Z", tool_version="bench"), robot=cfg.robot)
+
+
+async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
+                library_path: Path | None) -> ScenarioResult:
+    from onboard.daemon import Daemon, Transports
+    from sim_harness.emulators.ak60_emu import TailMotorsEmulator
+    from sim_harness.emulators.lpms_emu import LpmsEmulator
+    from sim_harness.emulators.vesc_emu import VescEmulator
+    from sim_harness.sim_transports import SimByteLink, SimCanBus, sim_can_transport
+    from sim_harness.virtual_loop import run_lockstep
+
+    loop = asyncio.get_running_loop()
+    clock = loop.clock        # type: ignore[attr-defined]
+    cfg = with_overrides(load_onboard(), {
+        "paths.library": str(library_path or tmp / "active.tlib"), "paths.library_dir": str(tmp),
+        "paths.log_dir": str(tmp / "logs"), "paths.param_file": str(tmp / "params.yaml")})
+    if library_path is None:
+        _library(cfg, Path(cfg.paths.library), tail, script.tilt_quat_wxyz)
+    plant = ScriptedPlant(script, cfg.robot.tail.length_range)
+    lpms = LpmsEmulator()
+    link = SimByteLink(cfg.imu.port, cfg.imu.baud, record=True)
+    link.attach(lpms)
+    bus = SimCanBus(record=True)
+    can_transport = sim_can_transport(bus, clock=clock)
+    motors = TailMotorsEmulator.from_config(cfg.tail_motors, cfg.differential, clock=clock)
+    motors.attach(bus)
+    vesc = VescEmulator(cfg.vesc, clock=clock)
+    bus.attach(vesc)
+    sink = _LockstepLogSink()
+    daemon = Daemon(cfg, clock=clock, transports=Transports(imu=link, can=can_transport),
+                    log_sink=sink, load_in_thread=False)
+    result = ScenarioResult()
+    _time_ticks(daemon, result, [*motors.motors, vesc])
+
+    t_start = clock()
+    run_task = loop.create_task(daemon.run())
+    script_state = {"stage": "start"}
+
+    def on_step(k: int, t: float) -> None:
+        sink.drain()
+        stage = script_state["stage"]
+        if stage == "start" and daemon.ready:
+            result.ready_after_s = daemon.ready_at - t_start
+            daemon.prepare()
+            script_state["stage"] = "prepare"
+        elif stage == "prepare" and not daemon.status(t).failing_checks:
+            daemon.arm(height=1.5)
+            script_state["stage"] = "armed"
+
+    try:
+        await run_lockstep(plant, [lpms, motors, vesc], duration_s, on_step=on_step)
+        daemon.stop()
+        await run_task
+        sink.drain()
+    finally:
+        sink.close()
+    result.events = list(daemon.events)
+    result.counters = {k: v for k, v in vars(daemon.counters).items() if isinstance(v, int)}
+    result.final_phase = daemon.state.phase
+    result.traffic_digest = link.traffic.digest() + bus.traffic.digest()
+    result.log_records = sink.records
+    return result
+
+
+class _LockstepLogSink:
+    """The logger's shared-memory ring (the real put, whose cost is part of every tick), drained
+    by the driver between steps. The logger process itself cannot run in lockstep (a second
+    process on the wall clock), so it is reported alive."""
+
+    def __init__(self) -> None:
+        from onboard.logrec import LogRing
+        self.ring = LogRing.create(8192)
+        self.records = 0
+
+    def put(self, spec: Any, record: Any) -> bool:
+        return self.ring.put(spec.id, record)
+
+    def drain(self) -> None:
+        for _ in self.ring.drain():
+            self.records += 1
+
+    def alive(self, now_ns: int, max_age_s: float = 0.5) -> bool:
+        return True
+
+    def begin_session(self, t_ns: int, name: str, metadata: Any = None) -> int:
+        return 1
+
+    def end_session(self, t_ns: int) -> None:
+        pass
+
+    def close(self) -> None:
+        self.ring.close()
+
+
+def _time_ticks(daemon: Any, result: ScenarioResult, nodes: list[Any]) -> None:
+    """Wrap the daemon's tick with a wall-clock timer, filed under the phase it ran in.
+
+    SimCanBus hands every frame the daemon sends to the emulators synchronously, so their work
+    would count as the tick's: it is timed separately and subtracted (on the robot a send is
+    a socketcan write).
+    """
+    clock = time.perf_counter_ns
+    inside = [0]
+
+    def excluded(on_frame: Any) -> Any:
+        def timed_frame(msg: Any) -> None:
+            t0 = clock()
+            on_frame(msg)
+            inside[0] += clock() - t0
+        return timed_frame
+
+    for node in nodes:
+        node.on_frame = excluded(node.on_frame)
+    tick = daemon.run_tick
+
+    def timed(now: float, deadline: float, from_sample: bool) -> None:
+        phase = daemon.state.phase.name
+        inside[0] = 0
+        t0 = clock()
+        tick(now, deadline, from_sample)
+        result.tick_us.setdefault(phase, []).append((clock() - t0 - inside[0]) * 1e-3)
+
+    daemon.run_tick = timed
+
+
+def run() -> list[Any]:
+    from host_tools.bench import Figure
+    res = scripted_drop()
+    figures = []
+    all_ticks = np.concatenate([np.asarray(v) for v in res.tick_us.values()])
+    for name, values in (("all phases", all_ticks),
+                         ("FLIGHT+RETRACT (tracking)", np.asarray(res.tick_us.get("FLIGHT", []) +
+                                                                  res.tick_us.get("RETRACT", []))),
+                         ("IDLE (damping)", np.asarray(res.tick_us.get("IDLE", [])))):
+        if values.size == 0:
+            continue
+        note = f"{values.size} ticks"
+        figures.append(Figure(f"daemon tick median, {name}", float(np.median(values)), "us",
+                              "tick budget", TICK_BUDGET_US, note))
+        figures.append(Figure(f"daemon tick p99, {name}", float(np.percentile(values, 99)), "us",
+                              "tick budget", TICK_BUDGET_US, note))
+    figures.append(Figure("daemon start-up to READY (virtual, ideal devices)", res.ready_after_s, "s",
+                          "TimeoutStartSec", START_BUDGET_S,
+                          "LPMS handshake + 1 s rate window; +2 s with an slcan adapter"))
+    return figures
+
+
+if __name__ == "__main__":
+    for f in run():
+        print(f)
