@@ -254,46 +254,48 @@ class LpmsEmulator:
         return bytes(frame)
 
     def _values(self, r: ImuReading) -> dict[str, tuple[float, ...]]:
-        """Every field in sensor units (the layout picks the enabled ones)."""
+        """The enabled fields in sensor units (plain floats: this runs at up to 500 Hz)."""
         imp = self.imp
         s = self.settings
         rng = self.rng
-        f = np.asarray(r.specific_force, dtype=float) + np.asarray(imp.acc_bias)
-        w = np.asarray(r.gyro, dtype=float) + np.asarray(imp.gyro_bias)
+        fb, wb = imp.acc_bias, imp.gyro_bias
+        f = [r.specific_force[i] + fb[i] for i in range(3)]
+        w = [r.gyro[i] + wb[i] for i in range(3)]
         if imp.acc_noise:
-            f = f + rng.normal(0.0, imp.acc_noise, 3)
+            f = [a + b for a, b in zip(f, rng.normal(0.0, imp.acc_noise, 3))]
         if imp.gyro_noise:
-            w = w + rng.normal(0.0, imp.gyro_noise, 3)
-        q = np.array([r.quat_wxyz[1], r.quat_wxyz[2], r.quat_wxyz[3], r.quat_wxyz[0]])
+            w = [a + b for a, b in zip(w, rng.normal(0.0, imp.gyro_noise, 3))]
+        qw, qx, qy, qz = r.quat_wxyz
         if imp.quat_noise:
-            q = so3.quat_mul(q, so3.quat_exp(rng.normal(0.0, imp.quat_noise, 3)))
-        q = so3.quat_normalize(q)
+            qx, qy, qz, qw = (float(v) for v in so3.quat_mul(
+                np.array([qx, qy, qz, qw]), so3.quat_exp(rng.normal(0.0, imp.quat_noise, 3))))
+        norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        sign = -1.0 if qw < 0 else 1.0      # one sign, like so3.quat_normalize
+        qw, qx, qy, qz = (sign * v / norm for v in (qw, qx, qy, qz))
         acc_lim = s.acc_range_g * L.GRAVITY
         gyro_lim = s.gyro_range_dps * L.DEG
-        f_sat = np.clip(f, -acc_lim, acc_lim)
-        w_sat = np.clip(w, -gyro_lim, gyro_lim)
-        rot = so3.quat_to_rot(q)
-        lin = f_sat + rot.T @ np.asarray(r.gravity, dtype=float)
-        yaw, pitch, roll = (float(a) for a in so3.quat_to_ypr(q))
         ang = 1.0 if s.unit == L.AngleUnit.RAD else 1.0 / L.DEG
-        acc_g = tuple(float(v) for v in f_sat / L.GRAVITY)
-        gyro = tuple(float(v) * ang for v in w_sat)
-        return {
-            "acc_raw": acc_g,
-            "acc_calibrated": acc_g,
-            "gyro_raw": gyro,
-            "gyro_bias_calibrated": gyro,
-            "gyro_align_calibrated": gyro,
-            "angular_velocity": gyro,
-            "quaternion": (float(q[3]), float(q[0]), float(q[1]), float(q[2])),
-            "euler": (roll * ang, pitch * ang, yaw * ang),
-            "linear_acc": tuple(float(v) for v in lin / L.GRAVITY),
-            "temperature": (imp.temperature_c,),
+        f = [min(max(v, -acc_lim), acc_lim) for v in f]
+        acc_g = tuple(v / L.GRAVITY for v in f)
+        gyro = tuple(min(max(v, -gyro_lim), gyro_lim) * ang for v in w)
+        out: dict[str, tuple[float, ...]] = {
+            "acc_raw": acc_g, "acc_calibrated": acc_g, "gyro_raw": gyro,
+            "gyro_bias_calibrated": gyro, "gyro_align_calibrated": gyro, "angular_velocity": gyro,
+            "quaternion": (qw, qx, qy, qz), "temperature": (imp.temperature_c,),
         }
+        if self._needs_rotation:
+            q = np.array([qx, qy, qz, qw])
+            rot = so3.quat_to_rot(q)
+            lin = np.asarray(f) + rot.T @ np.asarray(r.gravity, dtype=float)
+            yaw, pitch, roll = (float(a) for a in so3.quat_to_ypr(q))
+            out["euler"] = (roll * ang, pitch * ang, yaw * ang)
+            out["linear_acc"] = tuple(float(v) / L.GRAVITY for v in lin)
+        return out
 
     def _rebuild(self) -> None:
         s = self.settings
         self._layout = L.PacketLayout(s.mask, s.precision, s.unit)
+        self._needs_rotation = bool({"euler", "linear_acc"} & set(self._layout.fields))
 
     def _transmit(self, data: bytes) -> None:
         if self.send is not None and not self.imp.silent:
