@@ -83,6 +83,10 @@ class TailSafety:
                 else:
                     tau_p = tau_y = 0.0
                 flags |= Limited.CONE
+                # The projection can lengthen one component past its limit: scale both (keeps
+                # the direction, so neither the cone nor a range limit is violated again).
+                scale = min(1.0, lp / abs(tau_p) if tau_p else 1.0, ly / abs(tau_y) if tau_y else 1.0)
+                tau_p, tau_y = tau_p * scale, tau_y * scale
         return tau_p, tau_y, flags
 
     def motor_torques(self, tau_p: float, tau_y: float) -> tuple[float, float, Limited]:
@@ -113,16 +117,19 @@ class TailSafety:
         if -limit <= tau <= limit:
             return sp, flags
         target = limit if tau > 0 else -limit
-        if sp.kp > 0.0:
+        if sp.kp > _MIN_GAIN:
             # Move the set point toward the measured position until the PD gives the limit.
             p = position + (target - damp - sp.t_ff) / sp.kp
             return sp._replace(p=p), Limited.MOTOR
-        # Damping only (kp = 0, so damp != 0 here): scale kd to reach the limit.
+        if damp == 0.0:       # only a negligible stiffness term was over: drop it
+            return sp._replace(kp=0.0), Limited.MOTOR
+        # Damping only: scale kd to reach the limit.
         kd = max(0.0, sp.kd * (target - sp.t_ff) / damp)
-        return sp._replace(kd=kd), Limited.MOTOR
+        return sp._replace(kp=0.0, kd=kd), Limited.MOTOR
 
 
 _NONE = Limited.NONE
+_MIN_GAIN = 1e-6   # N m/rad: below this a stiffness is noise (and 1/kp would overflow)
 
 
 def _keep_inside(q: float, rng: tuple[float, float], tau: float) -> tuple[float, bool]:
