@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import time
 
 import can
@@ -12,15 +11,14 @@ import pytest
 
 from onboard.ak60_device import Ak60Device
 from onboard.can_transport import CanTransport
-from onboard.config import DEFAULT_CONFIG_DIR, CanConfig, load_device, with_overrides
+from onboard.config import DEFAULT_CONFIG_DIR, load_device, load_onboard, with_overrides
 from onboard.lpms_device import LpmsDevice
 from onboard.serial_transport import TransportError
 from sim_harness import virtual_loop as vl
-from sim_harness.emulators import LpmsEmulator, TailMotorsEmulator
-from sim_harness.lpms_pty import LpmsPty
-from sim_harness.plant import StaticPlant
+from sim_harness.emulators import EmulatorSet, realtime_ports
+from sim_harness.plant import Plant, StaticPlant
 from sim_harness.sim_transports import SimByteLink, SimCanBus, can_frame_bits, sim_can_transport
-from sim_harness.slcan_pty import SlcanPty, format_frame, parse_frame
+from sim_harness.slcan_pty import format_frame, parse_frame
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -237,67 +235,49 @@ def test_slcan_line_codec_round_trip():
 # ---- real time over pseudo-terminals ---------------------------------------------------------
 
 def test_realtime_lpms_and_slcan_over_ptys():
-    """The production transports (pyserial, python-can slcan) on pty slaves, emulators on the
-    masters, paced in real time by run_realtime."""
+    """The production transports (pyserial, python-can slcan) on pty slaves, the whole emulator
+    set (A1 plant in free fall) on the masters, paced in real time by run_realtime."""
+    from onboard.vesc_device import VescDevice
+
+    cfg = load_onboard()
 
     async def main():
         loop = asyncio.get_running_loop()
-        emu = LpmsEmulator()
-        lpms = LpmsPty(emu)
-        adapter = SlcanPty()
-        tail = TailMotorsEmulator.from_config(AK, DIFF)
-        tail.attach(adapter)
-        lpms.start()
-        adapter.start()
-        plant = StaticPlant(dt=0.002)
-        tail_plant = _StillTail(plant)
-        driver = asyncio.ensure_future(vl.run_realtime(tail_plant, [emu, tail], 30.0))
-        cfg = with_overrides(IMU, {"port": lpms.slave_path, "stream_rate_hz": 100,
-                                   "rate_tolerance": 0.2, "startup_timeout_s": 3.0})
-        dev = LpmsDevice(cfg, loop.time)
-        can_cfg = CanConfig(interface="slcan", channel=adapter.slave_path, bitrate=1_000_000)
-        transport = CanTransport.from_config(can_cfg, clock=loop.time, sleep_after_open=0)
+        emus = EmulatorSet.from_config(cfg)
+        ports = realtime_ports(emus)
+        ports.start()
+        plant = Plant(cfg.robot)
+        plant.reset(height=100.0)
+        driver = asyncio.ensure_future(vl.run_realtime(plant, emus.devices, 30.0))
+        over = ports.overrides
+        rt_cfg = with_overrides(cfg, over)          # the production config, ptys for devices
+        imu_cfg = with_overrides(rt_cfg.imu, {"stream_rate_hz": 100, "rate_tolerance": 0.2})
+        dev = LpmsDevice(imu_cfg, loop.time)
+        transport = CanTransport.from_config(rt_cfg.can, clock=loop.time, sleep_after_open=0)
         try:
             report = await dev.start()
             await transport.start()
-            motor = Ak60Device(transport, AK.motors[0], AK, clock=loop.time)
+            motor = Ak60Device(transport, cfg.tail_motors.motors[0], cfg.tail_motors,
+                               clock=loop.time)
+            vesc = VescDevice(cfg.vesc, clock=loop.time, can_transport=transport)
             assert await motor.enable(timeout=1.0)
             assert motor.command(0.0, 0.0, 5.0, 0.5, 0.0)
             assert await motor.wait_reply(1.0)
-            return report, dev.health(), motor.state, adapter, tail
+            fw = await vesc.fw_version(timeout=1.0)
+            sample = await dev.samples.get()
+            return report, dev.health(), motor.state, fw, sample, ports, emus
         finally:
             driver.cancel()
             transport.close()
             await dev.stop()
-            lpms.close()
-            adapter.close()
+            ports.close()
 
-    report, health, state, adapter, tail = asyncio.run(asyncio.wait_for(main(), 40))
+    report, health, state, fw, sample, ports, emus = asyncio.run(asyncio.wait_for(main(), 40))
+    assert ports.overrides["can.interface"] == "slcan"
     assert report.model == "LPMS-BE1" and report.after.stream_rate_hz == 100
     assert report.rate_ok and health.checksum_errors == 0
-    assert adapter.bitrate == 1_000_000 and adapter.counters.frames_from_host >= 3
-    assert tail.motors[0].motor_mode and tail.motors[0].counters.replies >= 3
+    assert max(abs(a) for a in sample.acc) < 0.05        # free fall: the accelerometer reads ~0
+    assert ports.can.bitrate == 1_000_000 and ports.can.counters.frames_from_host >= 4
+    assert emus.tail.motors[0].motor_mode and emus.tail.motors[0].counters.replies >= 3
     assert state is not None and state.error == 0 and state.temperature_c == pytest.approx(25.0)
-
-
-@dataclasses.dataclass
-class _StillTail:
-    """StaticPlant plus a tail that stays where it is (no physics in this transport test)."""
-
-    base: StaticPlant
-
-    @property
-    def dt(self):
-        return self.base.dt
-
-    def step(self):
-        self.base.step()
-
-    def imu_reading(self):
-        return self.base.imu_reading()
-
-    def tail_joint_state(self):
-        return 0.0, 0.0, 0.0, 0.0
-
-    def set_tail_torques(self, tau_pitch, tau_yaw):
-        pass
+    assert fw is not None and fw.major == 6

@@ -7,7 +7,8 @@ to); CAN devices expose `on_frame(msg)` and an `emit` callback (set by the bus).
 
 `EmulatorSet.from_config(cfg)` builds the whole robot's set from an OnboardConfig, and
 `lockstep_transports()` wires it to SimByteLink / SimCanBus + the real CanTransport, ready to
-be handed to onboard.daemon.Transports.
+be handed to onboard.daemon.Transports; `realtime_ports(set)` serves it on pseudo-terminals
+for a daemon in its own process (real-time HIL).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from sim_harness.emulators.vesc_emu import VescEmulator, VescParams
 __all__ = [
     "Ak60Emulator", "AkMotorParams", "TailMotorsEmulator", "LegServos", "ImuReading",
     "LpmsEmulator", "LpmsFactory", "LpmsImperfections", "resting_reading", "VescEmulator",
-    "VescParams", "EmulatorSet", "LockstepWiring",
+    "VescParams", "EmulatorSet", "LockstepWiring", "RealtimeWiring", "realtime_ports",
 ]
 
 
@@ -104,3 +105,51 @@ class EmulatorSet:
             else:
                 bus.attach(self.vesc)
         return LockstepWiring(imu, sim_can_transport(bus, clock=clock), vesc_link, bus)
+
+
+@dataclass
+class RealtimeWiring:
+    """The emulators served on pseudo-terminals for a daemon in its own process.
+
+    `overrides` are the OnboardConfig keys to point the production config at them
+    (onboard.config.with_overrides takes them as they are)."""
+
+    lpms: Any                     # sim_harness.lpms_pty.LpmsPty
+    can: Any                      # sim_harness.slcan_pty.SlcanPty
+    vesc_uart: Any | None         # sim_harness.lpms_pty.PtyByteLink
+
+    @property
+    def overrides(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"imu.port": self.lpms.slave_path, "can.interface": "slcan",
+                               "can.channel": self.can.slave_path}
+        if self.vesc_uart is not None:
+            out["vesc.uart_port"] = self.vesc_uart.slave_path
+        return out
+
+    def start(self) -> None:
+        """Serve in the running loop (drive the emulators with virtual_loop.run_realtime)."""
+        for port in (self.lpms, self.can, self.vesc_uart):
+            if port is not None:
+                port.start()
+
+    def close(self) -> None:
+        for port in (self.lpms, self.can, self.vesc_uart):
+            if port is not None:
+                port.close()
+
+
+def realtime_ports(emulators: EmulatorSet, *, can_bitrate: int = 1_000_000) -> RealtimeWiring:
+    """Put every emulator of the set on its own pty (LPMS, SLCAN adapter, VESC UART if used)."""
+    from sim_harness.lpms_pty import LpmsPty, PtyByteLink
+    from sim_harness.slcan_pty import SlcanPty
+
+    lpms = LpmsPty(emulators.lpms)
+    adapter = SlcanPty(required_bitrate=can_bitrate)
+    emulators.tail.attach(adapter)
+    vesc_link = None
+    if emulators.vesc is not None:
+        if emulators.vesc_uart:
+            vesc_link = PtyByteLink(emulators.vesc)
+        else:
+            adapter.attach(emulators.vesc)
+    return RealtimeWiring(lpms, adapter, vesc_link)
