@@ -118,6 +118,8 @@ class CanTransport:
         """Start reading in the running loop."""
         self._loop = asyncio.get_running_loop()
         self._stop.clear()
+        if getattr(self.bus, "push_delivery", False):
+            return  # the backend calls dispatch() on the loop itself (the lockstep harness)
         try:
             fd = self.bus.fileno()
         except NotImplementedError:
