@@ -41,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the tail only and leave the legs to the A1's own controller")
     p.add_argument("--no-logger", action="store_true",
                    help="no MCAP logger process (bench use: arming is refused with logger_running)")
+    p.add_argument("--no-link", action="store_true", help="no MAVLink link (link.url is not opened)")
     p.add_argument("--check", action="store_true", help="load and check the configuration, then exit")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
@@ -93,6 +94,7 @@ async def _serve(cfg: Any, args: argparse.Namespace, legs: Any) -> int:
 
     clock = time.monotonic
     notifier = SdNotifier.from_environment()
+    link = None
     logger = None if args.no_logger else _start_logger(cfg)
     try:
         try:
@@ -105,6 +107,10 @@ async def _serve(cfg: Any, args: argparse.Namespace, legs: Any) -> int:
                                 vesc_uart=vesc_uart)
         daemon = Daemon(cfg, clock=clock, transports=transports, legs=legs, notifier=notifier,
                         log_sink=logger, session_prefix=time.strftime("tailright-%Y%m%d-%H%M%S"))
+        if not args.no_link:
+            link = await _open_link(cfg, daemon)
+            if link is None:
+                return EXIT_CONFIG
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, _on_signal, daemon, sig)
@@ -119,6 +125,8 @@ async def _serve(cfg: Any, args: argparse.Namespace, legs: Any) -> int:
         await daemon.run()
         return EXIT_OK
     finally:
+        if link is not None:
+            link.close()
         if logger is not None:
             logger.stop()
         notifier.close()
@@ -127,6 +135,21 @@ async def _serve(cfg: Any, args: argparse.Namespace, legs: Any) -> int:
 def _on_signal(daemon: Any, sig: signal.Signals) -> None:
     log.info("%s: stopping", sig.name)
     daemon.stop()
+
+
+async def _open_link(cfg: Any, daemon: Any) -> Any:
+    """The MAVLink link on link.url; the parameters persisted by it apply to the daemon."""
+    from onboard.mavlink_link import MavlinkLink
+    try:
+        link = MavlinkLink(cfg, daemon)
+        await link.open()
+    except (OSError, ValueError) as exc:     # bad url, port in use, unreadable signing key
+        log.error("MAVLink link (link.url = %s): %s", cfg.link.url, exc)
+        return None
+    daemon.link = link
+    if link.params.config != cfg:
+        daemon.params_changed(link.params.config)
+    return link
 
 
 def _start_logger(cfg: Any) -> Any:

@@ -47,6 +47,7 @@ from onboard.legs import LegPort, LegPostures
 from onboard.library import PlanIndex, Selection
 from onboard.loop_stats import DeadlineSchedule, LoopStats, LoopSummary
 from onboard.lpms_device import ByteTransport, LpmsDevice, LpmsDeviceError
+from onboard.mavlink_link import LinkStatus
 from onboard.phases import (AIRBORNE_PHASES, ARMED_PHASES, Actions, Command, Event, EventKind,
                             FaultReason, Health, Inputs, LegMode, LengthMode, Phase, PhaseConfig,
                             State, TailMode, actions_for, failing_checks, step)
@@ -90,9 +91,11 @@ class Notifier(Protocol):
 
 
 class Link(Protocol):
-    """The MAVLink side: `tick` at the telemetry rate; commands come back as Daemon calls."""
+    """The MAVLink side (onboard.mavlink_link.MavlinkLink): `tick` at the telemetry rate while
+    the control loop runs; commands come back as calls of arm / disarm / release / is_armed /
+    library_activated / params_changed."""
 
-    def tick(self, now: float, status: "DaemonStatus") -> None: ...
+    def tick(self, now: float, status: LinkStatus) -> None: ...
 
 
 @dataclass
@@ -443,7 +446,8 @@ class Daemon:
                 log.warning("arm refused: drop height %r is not a number of metres in 0..100", height)
                 return ("drop_height",)
             self._drop_height = float(height)
-        self._queue(Command.ARM)
+        if not self._queue(Command.ARM):
+            return ("daemon_running",)
         if self.state.phase != Phase.IDLE:
             return ()
         now = self.clock()
@@ -452,9 +456,56 @@ class Daemon:
     def disarm(self) -> None:
         self._queue(Command.DISARM)
 
-    def release(self) -> None:
-        """Manual release (a drop rig's trigger): FLIGHT from ARMED without the free-fall detector."""
+    def release(self) -> str:
+        """Manual release (a drop rig's trigger): FLIGHT from ARMED without the free-fall
+        detector. "" if queued, else why not."""
+        if self.state.phase != Phase.ARMED:
+            self.counters.bad_commands += 1
+            return f"release refused in {self.state.phase.name} (allowed in ARMED only)"
         self._queue(Command.RELEASE)
+        return ""
+
+    def is_armed(self) -> bool:
+        return self.state.phase in ARMED_PHASES
+
+    def library_activated(self, activated: Any) -> None:
+        """The link validated and activated a new library file (mavlink_library.Activated):
+        index it and build its trackers off the tick, then install it between two ticks."""
+        if self._loop is None:
+            self._install_prepared(activated.path, activated.library)
+            return
+        self._loop.create_task(self._activate(activated.path, activated.library))
+
+    async def _activate(self, path: Path, library: Library) -> None:
+        try:
+            if self.load_in_thread:
+                prepared = await asyncio.get_running_loop().run_in_executor(
+                    None, self._index_library, path, library)
+            else:
+                prepared = self._index_library(path, library)
+        except (LibraryError, ValueError) as exc:
+            self.counters.library_errors += 1
+            log.warning("activated library %s refused: %s", path, exc)
+            return
+        if self.state.phase in ARMED_PHASES:
+            self.counters.bad_commands += 1
+            log.warning("library %s not installed: armed while it was indexed", path)
+            return
+        self._install_library(path, *prepared)
+
+    def _install_prepared(self, path: Path, library: Library) -> None:
+        self._install_library(path, *self._index_library(path, library))
+
+    def params_changed(self, cfg: Any) -> None:
+        """Tunables set over the link (detector, phase timing, timeouts; validated by the config):
+        applied from the next tick. The link refuses sets while armed."""
+        self.cfg = cfg
+        self.phase_cfg = PhaseConfig.from_onboard(cfg)
+        self.release_detector = ReleaseDetector.from_config(cfg.detector, cfg.robot.gravity)
+        self.touchdown_detector = TouchdownDetector.from_config(cfg.detector, cfg.robot.gravity)
+        self._damp = damp_setpoints(self.differential, cfg.phases.idle_damping)
+        log.info("parameters applied: detector %s, phases %s, timeouts %s", cfg.detector, cfg.phases,
+                 cfg.timeouts)
 
     def prepare(self) -> str:
         """IDLE only: hold the tail at the zero pose and extend it to full length, so that the
@@ -469,11 +520,13 @@ class Daemon:
         """End prepare(): the tail is damped again and the length drive stopped."""
         self._prepare = False
 
-    def _queue(self, command: Command) -> None:
-        if not self._running and self.ready:
+    def _queue(self, command: Command) -> bool:
+        """Commands count only while the loops run (not during start-up or after stop)."""
+        if not self._running:
             self.counters.bad_commands += 1
-            return
+            return False
         self._commands.append(command)
+        return True
 
     def load_library(self, path: str | Path) -> Library:
         """Load and index a plan library now (blocking: start-up, tests). Raises LibraryError."""
@@ -509,7 +562,9 @@ class Daemon:
         return ""
 
     def _prepare_library(self, path: Path) -> tuple[Library, PlanIndex, dict[int, PlanTracker]]:
-        library = load_library(path, robot=self.cfg.robot)
+        return self._index_library(path, load_library(path, robot=self.cfg.robot))
+
+    def _index_library(self, path: Path, library: Library) -> tuple[Library, PlanIndex, dict[int, PlanTracker]]:
         index = PlanIndex.from_library(library)
         # Trackers are built at heading 0 once here: the release applies the heading to the
         # estimate instead (identical error, see _Flight), so release costs no precomputation.
@@ -988,8 +1043,11 @@ class Daemon:
     def _telemetry_cycle(self, now: float) -> None:
         if self.link is None:
             return
+        # The HEARTBEAT comes from link.tick: only while the control loop is ticking.
+        if now - self._last_tick_start > 3 * self.period + self._slack:
+            return
         try:
-            self.link.tick(now, self.status(now))
+            self.link.tick(now, self.link_status(now))
         except Exception as exc:  # noqa: BLE001 - a link bug must not reach the tail
             self.counters.link_errors += 1
             if self.counters.link_errors <= 10:
@@ -1064,6 +1122,21 @@ class Daemon:
             self._put(logrec.LOOP_STATS, rec)
 
     # ================================================================ status ==============
+    def link_status(self, now: float) -> LinkStatus:
+        """The MAVLink link's view of this tick (onboard.mavlink_link.LinkStatus)."""
+        est = self.estimator.estimate
+        st = self.state
+        failing = failing_checks(self._health_facts(now, est), now, self.phase_cfg) \
+            if st.phase == Phase.IDLE else ()
+        ages = self._reply_times()
+        return LinkStatus(
+            phase=st.phase.name, phase_number=int(st.phase), armed=st.phase in ARMED_PHASES,
+            fault=st.phase == Phase.FAULT, fault_detail=f"{st.fault.name}: {st.fault_detail}"
+            if st.phase == Phase.FAULT else "", prearm_failures=failing, quat=est.quat, omega=est.omega,
+            tail=(est.pitch, est.yaw, est.length), imu_ok=self.control_healthy,
+            motors_ok=all(now - a <= self.phase_cfg.motor_reply_s for a in ages),
+            logger_ok=self._logger_ok)
+
     def status(self, now: float | None = None) -> DaemonStatus:
         now = self.clock() if now is None else now
         est = self.estimator.estimate
