@@ -1,17 +1,20 @@
 """`python -m onboard` as its own OS process, as systemd runs it, against the harness's devices.
 
-The LPMS-BE1 emulator sits on a pseudo-terminal, the two AK60-6 and the VESC emulators sit
-behind an emulated SLCAN USB-CAN adapter on another pseudo-terminal (python-can's `slcan`
-interface in the daemon), and a datagram socket plays systemd's notify socket. The test
-checks READY=1, a regular WATCHDOG=1, then SIGTERM: STOPPING=1, exit code 0, both motors told
-EXIT_MOTOR_MODE (the tail goes limp) and the VESC left at zero current.
+The harness's emulator set is served on pseudo-terminals (sim_harness.emulators.realtime_ports):
+the LPMS-BE1 on one, the two AK60-6 and the VESC behind an emulated SLCAN USB-CAN adapter on
+another (python-can's `slcan` interface in the daemon), driven in real time over a plant that
+rests on the bench; a datagram socket plays systemd's notify socket. The test checks READY=1,
+a regular WATCHDOG=1, then SIGTERM: STOPPING=1, exit code 0, both motors told EXIT_MOTOR_MODE
+(the tail goes limp) and the VESC left at zero current.
 """
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 import shutil
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -19,12 +22,10 @@ from pathlib import Path
 import pytest
 import yaml
 
+from host_tools.benchmarks.daemon_tick import DropScript, ScriptedPlant
 from onboard.config import load_onboard
-from sim_harness.emulators.ak60_emu import Ak60Emulator
-from sim_harness.emulators.lpms_emu import LpmsEmulator, resting_reading
-from sim_harness.emulators.vesc_emu import VescEmulator
-from sim_harness.lpms_pty import LpmsPty
-from sim_harness.slcan_pty import SlcanPty
+from sim_harness.emulators import EmulatorSet, realtime_ports
+from sim_harness.virtual_loop import run_realtime
 from tests.daemon_rig import NotifySocket
 
 pytestmark = pytest.mark.timeout(60)
@@ -51,42 +52,20 @@ def write_config(tmp: Path, imu_port: str, can_port: str) -> Path:
     return onboard
 
 
-class RestingPlant:
-    """The robot standing still on the bench: what the LPMS emulator samples."""
-
-    def imu_reading(self):
-        return resting_reading(time.monotonic())
-
-
-async def _serve_sensors(lpms: LpmsEmulator, vesc: VescEmulator, stop: asyncio.Event) -> None:
-    plant = RestingPlant()
-    period = 0.002
-    t_next = time.monotonic()
-    while not stop.is_set():
-        now = time.monotonic()
-        lpms.sense(now, plant)
-        vesc.sense(now, None)
-        t_next += period
-        await asyncio.sleep(max(0.0, t_next - time.monotonic()))
-
-
 def test_sigterm_stops_cleanly_tail_limp_vesc_released(tmp_path):
     async def main() -> None:
-        clock = time.monotonic
-        lpms = LpmsEmulator()
-        imu_pty = LpmsPty(lpms)
-        adapter = SlcanPty()
-        config = write_config(tmp_path, imu_pty.slave_path, adapter.slave_path)
+        emus = EmulatorSet.from_config(load_onboard(), clock=time.monotonic)
+        emus.legs = None
+        ports = realtime_ports(emus)
+        config = write_config(tmp_path, ports.lpms.slave_path, ports.can.slave_path)
         cfg = load_onboard(config)
-        motors = [Ak60Emulator(m, cfg.tail_motors, clock=clock) for m in cfg.tail_motors.motors]
-        vesc = VescEmulator(cfg.vesc, clock=clock)
-        for node in (*motors, vesc):
-            adapter.attach(node)
-        imu_pty.start()
-        adapter.start()
-        notify = NotifySocket(tmp_path / "notify")
+        motors, vesc = emus.tail.motors, emus.vesc
+        ports.start()
+        plant = ScriptedPlant(DropScript(drop_at=math.inf), cfg.robot.tail.length_range)
         stop = asyncio.Event()
-        sensors = asyncio.get_running_loop().create_task(_serve_sensors(lpms, vesc, stop))
+        sensors = asyncio.get_running_loop().create_task(
+            run_realtime(plant, emus.devices, 50.0, stop=stop.is_set))
+        notify = NotifySocket(tmp_path / "notify")
         env = dict(os.environ, NOTIFY_SOCKET=str(notify.path), PYTHONPATH=str(REPO),
                    TAILRIGHT_CONFIG_DIR=str(config.parent))
         proc = await asyncio.create_subprocess_exec(
@@ -128,8 +107,7 @@ def test_sigterm_stops_cleanly_tail_limp_vesc_released(tmp_path):
         assert vesc.counters.can_commands > vesc_commands
         assert vesc.mode == "release" and vesc.setpoint == 0.0
         assert "stopped: tail limp, VESC released" in stderr
-        imu_pty.close()
-        adapter.close()
+        ports.close()
         notify.close()
 
     asyncio.run(asyncio.wait_for(main(), 50))
@@ -140,7 +118,6 @@ def test_bad_config_exits_78_with_the_key(tmp_path):
     text = (REPO / "firmware_cfg" / "onboard.yaml").read_text().replace("control_hz: 500", "control_hz: -1")
     bad.write_text(text.replace("robot: robots/", f"robot: {REPO}/firmware_cfg/robots/")
                    .replace("devices/", f"{REPO}/firmware_cfg/devices/"))
-    import subprocess
     out = subprocess.run([sys.executable, "-m", "onboard", "--config", str(bad)], capture_output=True,
                          text=True, timeout=30, cwd=REPO)
     assert out.returncode == 78

@@ -153,10 +153,7 @@ def _library(cfg: Any, path: Path, tail: str, q_wxyz: tuple[float, ...]) -> None
 async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
                 library_path: Path | None) -> ScenarioResult:
     from onboard.daemon import Daemon, Transports
-    from sim_harness.emulators.ak60_emu import TailMotorsEmulator
-    from sim_harness.emulators.lpms_emu import LpmsEmulator
-    from sim_harness.emulators.vesc_emu import VescEmulator
-    from sim_harness.sim_transports import SimByteLink, SimCanBus, sim_can_transport
+    from sim_harness.emulators import EmulatorSet
     from sim_harness.virtual_loop import run_lockstep
 
     loop = asyncio.get_running_loop()
@@ -167,20 +164,14 @@ async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
     if library_path is None:
         _library(cfg, Path(cfg.paths.library), tail, script.tilt_quat_wxyz)
     plant = ScriptedPlant(script, cfg.robot.tail.length_range)
-    lpms = LpmsEmulator()
-    link = SimByteLink(cfg.imu.port, cfg.imu.baud, record=True)
-    link.attach(lpms)
-    bus = SimCanBus(record=True)
-    can_transport = sim_can_transport(bus, clock=clock)
-    motors = TailMotorsEmulator.from_config(cfg.tail_motors, cfg.differential, clock=clock)
-    motors.attach(bus)
-    vesc = VescEmulator(cfg.vesc, clock=clock)
-    bus.attach(vesc)
+    emus = EmulatorSet.from_config(cfg, clock=clock)
+    emus.legs = None          # the scripted plant has no legs (the daemon runs without a LegPort)
+    wiring = emus.lockstep_transports(clock, imu_port=cfg.imu.port, imu_baud=cfg.imu.baud)
     sink = _LockstepLogSink()
-    daemon = Daemon(cfg, clock=clock, transports=Transports(imu=link, can=can_transport),
+    daemon = Daemon(cfg, clock=clock, transports=Transports(wiring.imu, wiring.can, wiring.vesc_uart),
                     log_sink=sink, load_in_thread=False)
     result = ScenarioResult()
-    _time_ticks(daemon, result, [*motors.motors, vesc])
+    _time_ticks(daemon, result, [*emus.tail.motors, emus.vesc])
 
     t_start = clock()
     run_task = loop.create_task(daemon.run())
@@ -198,7 +189,7 @@ async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
             script_state["stage"] = "armed"
 
     try:
-        await run_lockstep(plant, [lpms, motors, vesc], duration_s, on_step=on_step)
+        await run_lockstep(plant, emus.devices, duration_s, on_step=on_step)
         daemon.stop()
         await run_task
         sink.drain()
@@ -207,7 +198,7 @@ async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
     result.events = list(daemon.events)
     result.counters = {k: v for k, v in vars(daemon.counters).items() if isinstance(v, int)}
     result.final_phase = daemon.state.phase
-    result.traffic_digest = link.traffic.digest() + bus.traffic.digest()
+    result.traffic_digest = wiring.digest()
     result.log_records = sink.records
     return result
 
