@@ -61,6 +61,8 @@ class ScriptedPlant:
         self.tau = (0.0, 0.0)
         self.length = length_range[0]
         self.dlength = 0.0
+        self.drive_force = 0.0       # N the drive exerts on the slide, + = extending (holding a
+        #                              centrifugal load takes a negative, inward force)
 
     def step(self) -> None:
         for i in range(2):
@@ -95,7 +97,7 @@ class ScriptedPlant:
         return self.length, self.dlength
 
     def length_force(self) -> float:
-        return 0.0
+        return self.drive_force
 
     def set_length_drive(self, position: float, velocity: float) -> None:
         self.length, self.dlength = position, velocity

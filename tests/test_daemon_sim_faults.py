@@ -1,0 +1,130 @@
+"""Safety reactions against the harness's device emulators in lockstep (virtual time, 500 Hz):
+every failure the emulators can produce -> FAULT with its reason and the safe action."""
+from __future__ import annotations
+
+import can
+import pytest
+
+from onboard.phases import FaultReason, Phase, TailMode
+from tests.daemon_sim_rig import sim_run
+
+pytestmark = pytest.mark.timeout(60)
+
+
+async def _fault(rig, reason: FaultReason, seconds: float = 1.0) -> str:
+    d = rig.daemon
+    await rig.wait(lambda: d.state.phase == Phase.FAULT, seconds, lambda: d.state)
+    assert d.state.fault == reason, d.state
+    assert d.actions.tail == TailMode.DAMP
+    t = rig.loop.time()
+    await rig.wait(lambda: rig.loop.time() > t + 0.05, 1.0)
+    for m in rig.emus.tail.motors:
+        if m.answering and not m.silent:
+            c = m.command
+            assert c.kp == 0.0 and c.kd > 0.0 and abs(c.t_ff) < 0.01     # damping only
+    assert rig.emus.vesc.mode == "release"                                 # VESC stopped
+    return d.state.fault_detail
+
+
+def test_startup_ready_and_watchdog_on_virtual_time(tmp_path):
+    async def body(rig):
+        assert rig.times("READY=1")
+        t0 = rig.loop.time()
+        await rig.wait(lambda: rig.loop.time() > t0 + 1.0, 2.0)
+        beats = [t for t in rig.times("WATCHDOG=1") if t > t0]
+        assert 8 <= len(beats) <= 12                       # every 0.1 s from the control loop
+        assert rig.daemon.counters.deadline_ticks == 0
+    sim_run(tmp_path, body)
+
+
+def test_release_by_command_then_imu_silence_in_flight(tmp_path):
+    async def body(rig):
+        d = rig.daemon
+        await rig.armed()
+        assert d.release() == ""
+        await rig.wait(lambda: d.state.phase in (Phase.FLIGHT, Phase.RETRACT), 0.1)
+        assert "command" in [e for e in d.events][-1].detail
+        t_silent = rig.loop.time()
+        rig.emus.lpms.imp.silent = True
+        detail = await _fault(rig, FaultReason.IMU_SILENCE, 0.1)
+        assert "no IMU sample" in detail
+        # 20 ms of silence at 500 Hz: the deadline guard ran the tick about ten times first
+        assert d.counters.deadline_ticks >= 8
+        await rig.wait(lambda: rig.loop.time() > t_silent + 0.5, 1.0)
+        assert [t for t in rig.times("WATCHDOG=1") if t > t_silent + 0.01] == []
+        assert d.state.fault_phase in (Phase.FLIGHT, Phase.RETRACT)
+    sim_run(tmp_path, body)
+
+
+def test_motor_stops_answering(tmp_path):
+    async def body(rig):
+        await rig.armed()
+        rig.emus.tail.motors[0].answering = False
+        assert "motor 0" in await _fault(rig, FaultReason.MOTOR_TIMEOUT, 0.1)
+    sim_run(tmp_path, body)
+
+
+def test_vesc_powered_off(tmp_path):
+    async def body(rig):
+        await rig.armed()
+        rig.emus.vesc.params.silent = True
+        assert "VESC silent" in await _fault(rig, FaultReason.VESC_TIMEOUT, 0.5)
+    sim_run(tmp_path, body)
+
+
+def test_motor_over_temperature(tmp_path):
+    async def body(rig):
+        await rig.armed()
+        rig.emus.tail.motors[1].temperature_c = 95.0
+        assert "motor 1" in await _fault(rig, FaultReason.OVER_TEMPERATURE, 0.1)
+    sim_run(tmp_path, body)
+
+
+def test_bus_off(tmp_path):
+    async def body(rig):
+        await rig.armed()
+        rig.wiring.bus.inject(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))
+        await _fault(rig, FaultReason.BUS_OFF, 0.1)
+    sim_run(tmp_path, body)
+
+
+def test_retraction_stalls_under_centrifugal_load(tmp_path):
+    async def body(rig):
+        d = rig.daemon
+        await rig.armed()
+        # the slide is flung out: holding it takes more inward force than the drive has
+        rig.plant.drive_force = -2 * rig.emus.vesc.params.force_limit_n
+        assert d.release() == ""
+        await rig.wait(lambda: d.state.phase == Phase.RETRACT, 1.0, lambda: d.state)
+        await _fault(rig, FaultReason.RETRACT_STALL, 0.5)
+    sim_run(tmp_path, body)
+
+
+def test_corrupt_imu_bytes_are_counted_not_acted_on(tmp_path):
+    async def body(rig):
+        d = rig.daemon
+        rig.emus.lpms.imp.corrupt_prob = 0.2
+        t0 = rig.loop.time()
+        await rig.wait(lambda: rig.loop.time() > t0 + 1.0, 2.0)
+        h = d.imu.health()
+        assert h.checksum_errors + h.rejected_samples + h.resyncs > 50
+        assert d.state.phase == Phase.IDLE and d.counters.tick_errors == 0
+        assert d.counters.deadline_ticks < 0.3 * d.counters.ticks
+    sim_run(tmp_path, body)
+
+
+def test_silent_imu_at_start_up_fails_with_a_diagnosis(tmp_path):
+    from onboard.daemon import DaemonError
+    from tests.daemon_sim_rig import SimRig
+    from sim_harness import virtual_loop as vl
+
+    async def main():
+        rig = SimRig(tmp_path)
+        rig.silent_imu = True
+        try:
+            await rig.start()
+        finally:
+            await rig.stop()
+
+    with pytest.raises(DaemonError, match="IMU start-up failed.*nothing received"):
+        vl.run(main())
