@@ -239,9 +239,9 @@ class Daemon:
         # control pacing
         self.period = 1.0 / cfg.loops.control_hz
         self._slack = cfg.loops.deadline_slack * self.period
-        # An IMU faster than control_hz is decimated; at equal rates this tolerates 3/4 of a
-        # period of jitter before two samples would share one cycle.
-        self._min_spacing = self.period - 0.75 / cfg.imu.stream_rate_hz
+        # An IMU streaming n times faster than control_hz ticks on every n-th sample.
+        self._decimation = max(1, round(cfg.imu.stream_rate_hz / cfg.loops.control_hz))
+        self._samples_since_tick = 0
         self._anchor = -math.inf           # deadline of the last tick (sample arrival or guard)
         self._last_tick_start = -math.inf
         self._guard: asyncio.TimerHandle | None = None
@@ -600,6 +600,7 @@ class Daemon:
             self.counters.coalesced_samples += 1
         self._sample = sample
         self._new_sample = True
+        self._samples_since_tick += 1
         if self._running and not self._tick_scheduled and self._loop is not None:
             self._tick_scheduled = True
             self._loop.call_soon(self._sample_tick)
@@ -608,8 +609,13 @@ class Daemon:
         self._tick_scheduled = False
         if not self._new_sample or not self._running:
             return
-        if self._sample.t - self._last_tick_start < self._min_spacing:
-            self.counters.early_samples += 1     # too soon after the last tick: the next one takes it
+        if self._samples_since_tick < self._decimation:
+            self.counters.early_samples += 1      # IMU faster than control_hz: every n-th sample
+            return
+        if self._sample.t - self._last_tick_start < self.period - self._slack:
+            # Closer to the last tick than the slack allows (a late sample right after the
+            # deadline tick that stood in for it, or a bunch): the next cycle takes it.
+            self.counters.early_samples += 1
             return
         now = self.clock()
         deadline = self._sample.t
@@ -622,19 +628,17 @@ class Daemon:
         self._guard = None
         if not self._running:
             return
-        if self._new_sample:        # a sample is queued behind this timer: it is the tick
-            self._sample_tick()
-            if self._guard is None:
-                self._arm_guard()
-            return
         now = self.clock()
         deadline = self._anchor + self.period + self._slack
         self._count_skipped(now)
-        self.counters.deadline_ticks += 1
         self._anchor += self.period     # the grid goes on where the sample should have been
         if now - self._anchor > self.period:   # the loop was blocked: restart the grid at now
             self._anchor = now - self._slack
-        self.run_tick(now, deadline, from_sample=False)
+        # A sample held back (or queued behind this timer) makes this a sample tick, late.
+        held = self._new_sample
+        if not held:
+            self.counters.deadline_ticks += 1
+        self.run_tick(now, deadline, from_sample=held)
         self._arm_guard()
 
     def _count_skipped(self, now: float) -> None:
@@ -658,6 +662,7 @@ class Daemon:
         c = self.counters
         c.ticks += 1
         self._last_tick_start = now
+        self._samples_since_tick = 0
         ok = False
         try:
             self._tick(now, from_sample)

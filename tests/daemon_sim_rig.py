@@ -23,8 +23,9 @@ from tests.daemon_rig import NotifySocket, write_test_library
 
 
 class SimRig:
-    def __init__(self, tmp: Path, *, tail: str = "2dof", **cfg_extra: Any) -> None:
+    def __init__(self, tmp: Path, *, tail: str = "2dof", imu_clock_ppm: float = 0.0, **cfg_extra: Any) -> None:
         self.tmp = tmp
+        self.imu_clock_ppm = imu_clock_ppm
         values = {"paths.library": str(tmp / "active.tlib"), "paths.library_dir": str(tmp),
                   "paths.log_dir": str(tmp / "logs"), "paths.param_file": str(tmp / "params.yaml")}
         values.update(cfg_extra)
@@ -47,6 +48,7 @@ class SimRig:
                                             ak_params=(AkMotorParams(seed=1), AkMotorParams(seed=2)))
         self.emus.legs = None
         self.emus.lpms.imp.silent = self.silent_imu
+        self.emus.lpms.imp.clock_ppm = self.imu_clock_ppm
         self.wiring = self.emus.lockstep_transports(clock, imu_port=self.cfg.imu.port,
                                                     imu_baud=self.cfg.imu.baud)
         self.sink = _LockstepLogSink()

@@ -128,3 +128,24 @@ def test_silent_imu_at_start_up_fails_with_a_diagnosis(tmp_path):
 
     with pytest.raises(DaemonError, match="IMU start-up failed.*nothing received"):
         vl.run(main())
+
+
+@pytest.mark.parametrize("ppm", [250_000, -375_000])
+def test_an_imu_off_rate_is_paced_without_bursts_or_storms(tmp_path, ppm):
+    """A sample clock 25 % slow (400 Hz against a 500 Hz loop: deadline ticks fill the gaps, a
+    late sample right after one waits for the next cycle) or 37.5 % fast (800 Hz: samples too
+    close to the last tick wait): either way one tick per period, never two in a burst."""
+    async def body(rig):
+        d = rig.daemon
+        t0, c0 = rig.loop.time(), dict(vars(d.counters))
+        await rig.wait(lambda: rig.loop.time() > t0 + 1.0, 2.0)
+        ticks = d.counters.ticks - c0["ticks"]
+        assert 490 <= ticks <= 510
+        if ppm > 0:
+            assert d.counters.deadline_ticks - c0["deadline_ticks"] > 50
+        else:
+            assert d.counters.early_samples - c0["early_samples"] > 200
+        assert d.counters.tick_errors == 0
+        s = d.stats["control"].summary()
+        assert s.period_p50 == pytest.approx(0.002, abs=2e-4) and s.skipped == 0
+    sim_run(tmp_path, body, imu_clock_ppm=ppm)
