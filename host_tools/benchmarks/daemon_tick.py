@@ -9,9 +9,11 @@ touch-down a 3 g spike. So the daemon goes through its whole life, through its o
 and detectors: start-up handshake, prepare (hold and extend), arm, free-fall release, plan
 tracking (FLIGHT, RETRACT), touch-down, stance, back to IDLE.
 
-Every control tick's wall time is taken around `Daemon.run_tick` (perf_counter_ns); the
-virtual clock makes the run deterministic but says nothing about CPU time. The anchor is the
-100 us budget of a tick on this machine (a Pi 3B+ is ~8-10x slower: ~1 ms of the 2 ms period).
+Every control tick's wall time is taken around `Daemon.run_tick` (perf_counter_ns), minus the
+time spent in the lockstep bus's send (which runs the emulators' replies synchronously; on the
+robot a send is one socketcan write); the virtual clock makes the run deterministic but says
+nothing about CPU time. The anchor is the 100 us budget of a tick on this machine (a Pi 3B+ is
+~8-10x slower: ~1 ms of the 2 ms period).
 Start-up to READY is measured on the virtual clock: the time the daemon needs with ideal,
 instantly answering devices (dominated by the LPMS rate measurement window).
 """
@@ -106,6 +108,7 @@ class ScriptedPlant:
 @dataclass
 class ScenarioResult:
     tick_us: dict[str, list[float]] = field(default_factory=dict)   # phase name -> wall us per tick
+    send_us: list[float] = field(default_factory=list)              # per CAN frame, lockstep bus
     events: list[Any] = field(default_factory=list)
     ready_after_s: float = math.nan          # virtual seconds from start() to READY
     counters: dict[str, int] = field(default_factory=dict)
@@ -173,7 +176,7 @@ async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
     daemon = Daemon(cfg, clock=clock, transports=Transports(wiring.imu, wiring.can, wiring.vesc_uart),
                     log_sink=sink, load_in_thread=False)
     result = ScenarioResult()
-    _time_ticks(daemon, result, [*emus.tail.motors, emus.vesc])
+    _time_ticks(daemon, result, wiring.bus)
 
     t_start = clock()
     run_task = loop.create_task(daemon.run())
@@ -235,25 +238,25 @@ class _LockstepLogSink:
         self.ring.close()
 
 
-def _time_ticks(daemon: Any, result: ScenarioResult, nodes: list[Any]) -> None:
+def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
     """Wrap the daemon's tick with a wall-clock timer, filed under the phase it ran in.
 
-    SimCanBus hands every frame the daemon sends to the emulators synchronously, so their work
-    would count as the tick's: it is timed separately and subtracted (on the robot a send is
-    a socketcan write).
+    The lockstep bus's send hands each frame to the emulators synchronously and schedules its
+    delivery: its time is taken separately (result.send_us, per frame) and subtracted, so the
+    figure is the daemon's own code; on the robot a send is one socketcan write instead.
     """
     clock = time.perf_counter_ns
     inside = [0]
+    send = bus.send
 
-    def excluded(on_frame: Any) -> Any:
-        def timed_frame(msg: Any) -> None:
-            t0 = clock()
-            on_frame(msg)
-            inside[0] += clock() - t0
-        return timed_frame
+    def timed_send(msg: Any, timeout: float | None = None) -> None:
+        t0 = clock()
+        send(msg, timeout)
+        dt = clock() - t0
+        inside[0] += dt
+        result.send_us.append(dt * 1e-3)
 
-    for node in nodes:
-        node.on_frame = excluded(node.on_frame)
+    bus.send = timed_send
     tick = daemon.run_tick
 
     def timed(now: float, deadline: float, from_sample: bool) -> None:
@@ -277,11 +280,15 @@ def run() -> list[Any]:
                          ("IDLE (damping)", np.asarray(res.tick_us.get("IDLE", [])))):
         if values.size == 0:
             continue
-        note = f"{values.size} ticks"
+        note = f"{values.size} ticks, daemon code only (CAN sends excluded)"
         figures.append(Figure(f"daemon tick median, {name}", float(np.median(values)), "us",
                               "tick budget", TICK_BUDGET_US, note))
         figures.append(Figure(f"daemon tick p99, {name}", float(np.percentile(values, 99)), "us",
                               "tick budget", TICK_BUDGET_US, note))
+    frames_per_tick = len(res.send_us) / max(1, all_ticks.size)
+    figures.append(Figure("lockstep bus send per CAN frame (excluded above)", float(np.median(res.send_us)),
+                          "us", "tick budget", TICK_BUDGET_US,
+                          f"{frames_per_tick:.1f} frames/tick; incl. the emulators' replies"))
     figures.append(Figure("daemon start-up to READY (virtual, ideal devices)", res.ready_after_s, "s",
                           "TimeoutStartSec", START_BUDGET_S,
                           "LPMS handshake + 1 s rate window; +2 s with an slcan adapter"))
