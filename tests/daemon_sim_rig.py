@@ -23,8 +23,10 @@ from tests.daemon_rig import NotifySocket, write_test_library
 
 
 class SimRig:
-    def __init__(self, tmp: Path, *, tail: str = "2dof", imu_clock_ppm: float = 0.0, **cfg_extra: Any) -> None:
+    def __init__(self, tmp: Path, *, tail: str = "2dof", imu_clock_ppm: float = 0.0, legs: bool = False,
+                 **cfg_extra: Any) -> None:
         self.tmp = tmp
+        self.with_legs = legs
         self.imu_clock_ppm = imu_clock_ppm
         values = {"paths.library": str(tmp / "active.tlib"), "paths.library_dir": str(tmp),
                   "paths.log_dir": str(tmp / "logs"), "paths.param_file": str(tmp / "params.yaml")}
@@ -46,6 +48,8 @@ class SimRig:
         self.emus = EmulatorSet.from_config(self.cfg, clock=clock, imperfections=LpmsImperfections(),
                                             vesc_params=VescParams(),
                                             ak_params=(AkMotorParams(seed=1), AkMotorParams(seed=2)))
+        # The scripted plant has no legs: the servos are the daemon's LegPort, not a SimDevice.
+        legs = self.emus.legs if self.with_legs else None
         self.emus.legs = None
         self.emus.lpms.imp.silent = self.silent_imu
         self.emus.lpms.imp.clock_ppm = self.imu_clock_ppm
@@ -55,7 +59,8 @@ class SimRig:
         self.daemon = Daemon(self.cfg, clock=clock,
                              transports=Transports(self.wiring.imu, self.wiring.can, self.wiring.vesc_uart),
                              notifier=SdNotifier(str(self.notify.path)), log_sink=self.sink,
-                             load_in_thread=False)
+                             legs=legs, load_in_thread=False)
+        self.legs = legs
         self.driver = loop.create_task(vl.run_lockstep(self.plant, self.emus.devices, 120.0,
                                                        on_step=self._on_step))
         self.runner = loop.create_task(self.daemon.run())

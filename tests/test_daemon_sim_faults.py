@@ -149,3 +149,23 @@ def test_an_imu_off_rate_is_paced_without_bursts_or_storms(tmp_path, ppm):
         s = d.stats["control"].summary()
         assert s.period_p50 == pytest.approx(0.002, abs=2e-4) and s.skipped == 0
     sim_run(tmp_path, body, imu_clock_ppm=ppm)
+
+
+def test_leg_postures_follow_the_phases(tmp_path):
+    from onboard.legs import LegPostures
+
+    async def body(rig):
+        d = rig.daemon
+        postures = LegPostures.from_config(rig.cfg.robot.legs)
+        assert rig.legs.target is None                      # IDLE: passive, nothing commanded
+        await rig.armed()
+        await rig.wait(lambda: rig.legs.target is not None, 0.1)
+        assert list(rig.legs.target) == list(postures.flight.posture)
+        assert (rig.legs.kp, rig.legs.kd) == (postures.flight.kp, postures.flight.kd)
+        assert d.release() == ""
+        await rig.wait(lambda: d.state.phase == Phase.RETRACT, 1.0)
+        assert (rig.legs.kp, rig.legs.kd) == (postures.landing.kp, postures.landing.kd)   # compliant
+        rig.emus.lpms.imp.silent = True                     # a fault in the air keeps them compliant
+        await rig.wait(lambda: d.state.phase == Phase.FAULT, 0.2)
+        assert (rig.legs.kp, rig.legs.kd) == (postures.landing.kp, postures.landing.kd)
+    sim_run(tmp_path, body, legs=True)
