@@ -60,6 +60,7 @@ log = logging.getLogger("tailrightd")
 
 LOOP_NAMES = ("control", "telemetry", "health")
 SUMMARY_PERIOD_S = 1.0       # loop percentiles cost ~0.1 ms each: refreshed once a second
+JOURNAL_PERIOD_S = 60.0      # and written to the journal once a minute
 MOTOR_ENABLE_TIMEOUT_S = 0.1
 VESC_FIRST_STATUS_S = 1.0
 REENABLE_PERIOD_S = 1.0      # a silent motor (power cycled: rest mode) is re-enabled in IDLE this often
@@ -291,6 +292,7 @@ class Daemon:
         self._last_tick_ok = False
         self._status_text = ""
         self._next_summary = -math.inf
+        self._next_journal = -math.inf
         self._session_no = 0
         self._session_open = False
 
@@ -328,6 +330,7 @@ class Daemon:
         self._arm_guard()
         self._tasks = [self._loop.create_task(self._periodic("telemetry", self._telemetry_cycle)),
                        self._loop.create_task(self._periodic("health", self._health_cycle))]
+        self._next_journal = self.clock() + 10.0     # the first journal summary after 10 s
         self._health_cycle(self.clock())
         self.ready = True
         self.ready_at = self.clock()
@@ -801,6 +804,7 @@ class Daemon:
                 self.last_arm_refusal = ev.detail
             elif kind == EventKind.DISARMED:
                 self._flight = None
+                self._drop_height = None
                 self._selection = None
                 self._prepare = False
                 self.release_detector.reset()
@@ -1119,6 +1123,9 @@ class Daemon:
 
     def _refresh_summaries(self, now: float) -> None:
         self.summaries = {name: s.summary() for name, s in self.stats.items()}
+        if now >= self._next_journal:
+            self._next_journal = now + JOURNAL_PERIOD_S
+            log.info("loops: %s", "; ".join(_summary_text(n, s) for n, s in self.summaries.items()))
         if self.log_sink is None:
             return
         rec = self._rec[logrec.LOOP_STATS.id]
@@ -1159,3 +1166,11 @@ class Daemon:
 
 
 _EXTEND = "extend"   # prepare(): the IDLE length target is the full length
+
+
+def _summary_text(name: str, s: LoopSummary) -> str:
+    ms = 1e3
+    return (f"{name} {s.cycles} cycles, period p50 {s.period_p50 * ms:.2f} p99 {s.period_p99 * ms:.2f} "
+            f"max {s.period_max * ms:.2f} ms, late p50 {s.lateness_p50 * ms:.2f} p99 {s.lateness_p99 * ms:.2f} "
+            f"max {s.lateness_max * ms:.2f} ms, work p99 {s.work_p99 * ms:.3f} ms, "
+            f"{s.overruns} overruns, {s.skipped} skipped")
