@@ -167,12 +167,18 @@ def solve_plan(robot: Any, ypr_deg: tuple[float, float, float], height: float = 
                tail: str = "2dof", reference: bool = False, *, models: Models | None = None,
                options: ddp.SolverOptions | None = None, warm: ddp.WarmStart | None = None,
                name: str | None = None, N: int | None = None, gains: str | None = None,
-               robustness: bool = False) -> PlanOutcome:
-    """Solve one plan. gains: "ddp" (the solver's) or "tracking" (default for flight plans)."""
+               robustness: bool = False, init: str = "screen") -> PlanOutcome:
+    """Solve one plan. gains: "ddp" (the solver's) or "tracking" (default for flight plans);
+    init (without `warm`): "screen" (problem.screened_initial_guess, timed with the solve) or
+    "zero" (zero torques, x0 repeated)."""
     models = models or Models(robot)
     model = models.get(tail)
     prob, sched = build_problem(robot, model, ypr_deg, height, reference, N)
     t0 = time.perf_counter()
+    if warm is None and init == "screen":
+        warm = ddp.WarmStart(*P.screened_initial_guess(prob))
+    elif init not in ("screen", "zero"):
+        raise ValueError(f"init must be 'screen' or 'zero', got {init!r}")
     res = ddp.solve(prob.to_ddp(), options, warm)
     solve_time = time.perf_counter() - t0
     gains = gains or ("ddp" if reference else "tracking")

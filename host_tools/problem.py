@@ -36,7 +36,7 @@ Flight plans (what the robot flies), see `flight_problem`. The robot must land L
     tail retracted radially disturbs the body least). The model keeps the full length (the plan's
     `length` records the schedule: full, then retract_speed down to the landing length);
   * 3-DoF: the length is an input (|dl/dt| <= retract_speed) with weight 0.01 on dl/dt, and its
-    upper bound at node k is min(l_max, l_land + retract_speed (T - t_k)): whatever the plan does,
+    upper bound at node k is min(l_max, l_land + 0.9 retract_speed (T - t_k)): whatever the plan does,
     it can still reach the landing length by touch-down, and at node N it is there. The solver
     chooses when to retract and compensates the retraction's disturbance with the joints.
 """
@@ -60,6 +60,12 @@ REFERENCE_Q = (0.0, 0.0, 0.0, 0.01, 0.01, 0.01, 0.001, 0.001)
 REFERENCE_R = 0.001
 
 #: The four cases of the reference problem, [yaw, pitch, roll] in degrees.
+#: The 3-DoF length bound descends at this fraction of retract_speed: on the bound the rate
+#: command then stays strictly inside its box (at 1.0 an active bound pins the input to its
+#: limit too, a degenerate corner on which the AL stalled for 500 iterations, 4 mm short).
+RETRACT_BOUND_FRACTION = 0.9
+LENGTH_SCALE = 0.1  # m of tail length that weighs like 1 rad of joint angle in the constraints
+
 REFERENCE_CASES: dict[str, tuple[float, float, float]] = {
     "sim-a": (15.0, 25.0, 35.0),
     "sim-b": (40.0, 40.0, 30.0),
@@ -220,6 +226,15 @@ class TailProblem:
         G[:, -1, :] = -self.model.cone_jacobian(xs)
         return self.constraints(xs), G
 
+    def constraint_scale(self) -> np.ndarray:
+        """Row scales of g in the solver: 1 per rad for the angles and the cone, 1 per LENGTH_SCALE
+        for the length. Unscaled, a length violation of mm weighs nothing against the attitude
+        cost in the augmented Lagrangian and it took ~5x more iterations to close."""
+        scale = np.ones(self.n_constraints)
+        if self.nt == 3:
+            scale[4:6] = 1.0 / LENGTH_SCALE
+        return scale
+
     def _bounds(self, m: int) -> tuple[np.ndarray, np.ndarray]:
         if m == self.N:
             return self.joint_lower, self.joint_upper
@@ -244,9 +259,16 @@ class TailProblem:
         def step(xs: np.ndarray, us: np.ndarray) -> np.ndarray:
             return stepper(xs, us) if xs.shape[0] == 1 else m.step(xs, us, dt)
 
-        cons = ddp.StateConstraints(
-            nc=self.n_constraints, g=self.constraints, derivs=self.constraint_derivs, names=self.constraint_names()
-        )
+        scale = self.constraint_scale()
+
+        def g(xs: np.ndarray) -> np.ndarray:
+            return self.constraints(xs) * scale
+
+        def derivs(xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            gv, G = self.constraint_derivs(xs)
+            return gv * scale, G * scale[None, :, None]
+
+        cons = ddp.StateConstraints(nc=self.n_constraints, g=g, derivs=derivs, names=self.constraint_names())
         return ddp.Problem(
             N=self.N, nx=m.nx, ndx=m.ndx, nu=m.nu, x0=self.x0,
             step=step,
@@ -361,6 +383,54 @@ class SingleStep:
         self._u[:] = us[0]
         self._run()
         return self._out.copy()[None, :]
+
+
+# ---------------------------------------------------------------------------- initial guess
+SCREEN_FRACTIONS = (0.05, 0.1, 0.2)
+
+
+def swing_candidates(problem: TailProblem) -> np.ndarray:
+    """Open-loop input families (C, N, nu): zero, and for each sign of the two joint torques and
+    each swing length f N (SCREEN_FRACTIONS), full torque for f N steps then reversed for f N.
+
+    The reference problem has several local minima (roll-50: 69.1 from zero torques, 61.8 from
+    a swing with the other pitch sign); which one DDP reaches is decided by the direction of
+    the first swing. Rolling out these 13 candidates and starting from the cheapest is a
+    coarse global search over that choice for ~20 ms; it reached the best known optimum
+    (IPOPT's, or lower) on all four reference cases."""
+    N, nu = problem.N, problem.model.nu
+    base = np.zeros((N, nu))
+    if nu == 3:  # the length rides its (time-varying) upper bound down: feasible from the start
+        length = np.minimum(problem.x0[9], np.concatenate([[problem.x0[9]], problem.joint_upper[:, 2]]))
+        base[:, 2] = np.clip(np.diff(length) / problem.dt, problem.u_lower[2], problem.u_upper[2])
+    out = [base]
+    for frac in SCREEN_FRACTIONS:
+        n = max(1, int(frac * N))
+        for s1 in (1.0, -1.0):
+            for s2 in (1.0, -1.0):
+                us = base.copy()
+                us[:n, :2] = [s1 * problem.u_upper[0], s2 * problem.u_upper[1]]
+                us[n : 2 * n, :2] = -us[:n, :2]
+                out.append(us)
+    return np.array(out)
+
+
+def screened_initial_guess(problem: TailProblem) -> tuple[np.ndarray, np.ndarray]:
+    """(xs, us) of the cheapest feasible swing candidate (rolled out together, batched)."""
+    m, dt = problem.model, problem.dt
+    U = swing_candidates(problem)
+    C = U.shape[0]
+    X = np.empty((C, problem.N + 1, m.nx))
+    X[:, 0] = problem.x0
+    for k in range(problem.N):
+        X[:, k + 1] = m.step(X[:, k], U[:, k], dt)
+    best, best_merit = 0, math.inf
+    for i in range(C):
+        viol = float(np.max(problem.constraints(X[i, 1:]), initial=0.0))
+        merit = problem.total_cost(X[i], U[i]) + 1e3 * viol  # prefer swings inside the joint box
+        if math.isfinite(merit) and merit < best_merit:
+            best, best_merit = i, merit
+    return X[best], U[best]
 
 
 # ---------------------------------------------------------------------------- builders
@@ -481,7 +551,8 @@ def flight_problem(model: TailModel, robot: Any, ypr_deg: tuple[float, float, fl
         vel[:, 8] = 0.0  # dl is the commanded rate, already weighted as an input
         t_nodes = dt * np.arange(1, n + 1)
         l_land = landing_length(robot)
-        upper[:, 2] = np.minimum(ranges[2][1], l_land + model.params.retract_speed * (n * dt - t_nodes))
+        speed = RETRACT_BOUND_FRACTION * model.params.retract_speed
+        upper[:, 2] = np.minimum(ranges[2][1], l_land + speed * (n * dt - t_nodes))
     vf = np.zeros(nv)
     vf[3:6] = weights.terminal_omega
     vf[6 : 6 + 2] = weights.terminal_dq_t

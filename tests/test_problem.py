@@ -238,3 +238,25 @@ def test_flight_problem_horizon_and_retraction_bound(robot, model2, model3):
     assert p3.joint_upper[-1, 2] == pytest.approx(P.landing_length(robot))
     assert np.all(np.diff(p3.joint_upper[:, 2]) <= 1e-12)
     np.testing.assert_allclose(so3.heading(p3.target), np.radians(40.0), atol=1e-9)
+
+
+def test_solver_sees_length_rows_scaled_and_3dof_guess_is_length_feasible(robot, model3):
+    prob, _ = P.flight_problem(model3, robot, (0.0, 20.0, 30.0), 1.0)
+    dp = prob.to_ddp()
+    xs = np.tile(prob.x0, (prob.N, 1))
+    scale = prob.constraint_scale()
+    assert scale[4] == scale[5] == 1.0 / P.LENGTH_SCALE and scale[0] == scale[-1] == 1.0
+    np.testing.assert_allclose(dp.constraints.g(xs), prob.constraints(xs) * scale)
+    xs0, us0 = P.screened_initial_guess(prob)
+    assert np.max(prob.constraints(xs0[1:])[:, 4:6]) <= 1e-9  # the guess rides the length bound down
+    assert xs0[-1, 9] == pytest.approx(P.landing_length(robot), abs=1e-9)
+    assert np.all(np.abs(us0[:, 2]) <= robot.tail.retract_speed)
+
+
+def test_screening_finds_the_better_roll_minimum(model2):
+    """roll-50 has two local minima (69.1 from zero torques, 61.8); the screened start reaches 61.8."""
+    prob = P.reference_problem(model2, P.REFERENCE_CASES["roll-50"])
+    res = ddp.solve(prob.to_ddp(), warm=ddp.WarmStart(*P.screened_initial_guess(prob)))
+    assert res.converged and res.max_violation <= 1e-4
+    assert res.cost < 62.5
+    assert P.swing_candidates(prob).shape == (13, 200, 2)

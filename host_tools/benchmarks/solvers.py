@@ -1,6 +1,9 @@
 """The reference problem's four cases: our DDP vs CasADi+IPOPT vs Crocoddyl BoxFDDP, one run.
 
-For every case each solver starts from zero torques; the figures are the final attitude error,
+IPOPT and Crocoddyl start from zero torques; ours starts from the cheapest of 13 open-loop
+swings (problem.screened_initial_guess, ~20 ms, inside its timed wall time): the problem has
+several local minima, and from zero torques our DDP lands in a worse one on roll-50 (69.1 vs
+61.8; shown as "from zero torques"). The figures are the final attitude error,
 cost (recomputed with the same TailProblem for all three), largest violation (state
 constraints, input box, dynamics gaps), iterations and the median wall time of REPEATS solves
 (TAILRIGHT_BENCH_REPEATS overrides 5). Targets (issue "Host planning"): our cost <= 1.01 x
@@ -43,12 +46,15 @@ def _median_solve(solve, repeats: int) -> SolveReport:
     return replace(reports[-1], solve_time_s=t)
 
 
-def _ours(prob: P.TailProblem) -> SolveReport:
+def _ours(prob: P.TailProblem, init: str = "screen") -> SolveReport:
+    """Our solve as `tailright plan --reference` runs it: the swing screening is timed with it."""
     dprob = prob.to_ddp()
     t0 = time.perf_counter()
-    res = ddp.solve(dprob)
+    warm = ddp.WarmStart(*P.screened_initial_guess(prob)) if init == "screen" else None
+    res = ddp.solve(dprob, warm=warm)
     seconds = time.perf_counter() - t0
-    return report("ours", prob, res.xs, res.us, res.iterations, seconds, res.status)
+    return report("ours" if init == "screen" else "ours-zero", prob, res.xs, res.us, res.iterations, seconds,
+                  res.status)
 
 
 def _case_figures(case: str, ours: SolveReport, ipopt: SolveReport, croc: SolveReport) -> list[Figure]:
@@ -70,14 +76,14 @@ def _case_figures(case: str, ours: SolveReport, ipopt: SolveReport, croc: SolveR
     return f
 
 
-def _table(rows: list[tuple[str, SolveReport, SolveReport, SolveReport]]) -> str:
+def _table(rows: list[tuple[str, SolveReport, SolveReport, SolveReport, SolveReport]]) -> str:
     head = f"{'case':<8} {'solver':<10} {'err deg':>8} {'cost':>12} {'violation':>10} {'iter':>5} {'time s':>8}"
     lines = [head]
     for case, *reps in rows:
-        for r in reps:
+        for r in reps:  # ours, ipopt, crocoddyl, ours-zero
             lines.append(f"{case:<8} {r.solver:<10} {r.final_error_deg:8.3f} {r.cost:12.6f} {r.max_violation:10.2e} "
                          f"{r.iterations:5d} {r.solve_time_s:8.3f}")
-        o, i, c = reps
+        o, i, c = reps[:3]
         lines.append(f"{'':<8} {'ratios':<10} time ours/ipopt {o.solve_time_s / i.solve_time_s:.3f}, "
                      f"ours/croc {o.solve_time_s / c.solve_time_s:.3f}; cost ours/ipopt {o.cost / i.cost:.6f}, "
                      f"ours/croc {o.cost / c.cost:.6f}")
@@ -96,10 +102,13 @@ def reference_figures(repeats: int | None = None) -> list[Figure]:
     figures, rows = [], []
     for case, prob in probs.items():
         o = _median_solve(lambda: _ours(prob), repeats)
+        z = _ours(prob, "zero")
         i = _median_solve(lambda: ipopt.solve(prob), repeats)
         c = _median_solve(lambda: croc.solve(prob), repeats)
-        rows.append((case, o, i, c))
+        rows.append((case, o, i, c, z))
         figures += _case_figures(case, o, i, c)
+        figures.append(Figure(f"{case}: our cost from zero torques", z.cost, "", "IPOPT cost", i.cost,
+                              f"no screening: {z.iterations} iterations, {z.solve_time_s:.3f} s (one run)"))
     print(_table(rows), file=sys.stderr)
     return figures
 
