@@ -49,8 +49,8 @@ legs:
   landing_posture: [0.0, 0.9, -1.8]
   flight_kp: 60.0                  # N m/rad, stiff enough to hold the posture in the air
   flight_kd: 2.0
-  stance_kp: 40.0                  # compliant stance PD
-  stance_kd: 1.5
+  stance_kp: 60.0                  # compliant stance PD: softer tips over (the loaded legs sag), stiffer
+  stance_kd: 5.0                   # bounces the 1.85 m landings over backwards (sim_harness drop scenarios)
 imu:
   mount_position: [0.0, 0.0, -0.05]  # m, body frame; the real mount is unknown (placeholder, on the trunk bottom)
   mount_rpy_deg: [0.0, 0.0, 0.0]
