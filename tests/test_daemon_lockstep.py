@@ -44,3 +44,14 @@ def test_lockstep_is_deterministic(drop):
     again = scripted_drop()
     assert again.traffic_digest == drop.traffic_digest
     assert [(e.t, e.kind, e.detail) for e in again.events] == [(e.t, e.kind, e.detail) for e in drop.events]
+
+
+def test_a_3dof_plan_drives_the_length_in_flight():
+    drop = scripted_drop(tail="3dof")
+    kinds = [e.kind for e in drop.events]
+    assert kinds == [EventKind.ARMED, EventKind.RELEASE, EventKind.RETRACT, EventKind.TOUCHDOWN,
+                     EventKind.DISARMED], drop.events
+    c = drop.counters
+    assert c["tick_errors"] == 0 and c["command_failures"] == 0
+    # FLIGHT with a 3-DoF plan sends a length-rate (RPM) command every tick
+    assert drop.vesc_rpm_commands >= len(drop.tick_us["FLIGHT"])

@@ -114,6 +114,7 @@ class ScenarioResult:
     counters: dict[str, int] = field(default_factory=dict)
     final_phase: Phase = Phase.IDLE
     traffic_digest: str = ""                 # every byte and frame with its virtual time
+    vesc_rpm_commands: int = 0               # SET_RPM frames the VESC received
     log_records: int = 0
 
 
@@ -177,6 +178,7 @@ async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
                     log_sink=sink, load_in_thread=False)
     result = ScenarioResult()
     _time_ticks(daemon, result, wiring.bus)
+    rpm_frames = _count_rpm_frames(emus.vesc)
 
     t_start = clock()
     run_task = loop.create_task(daemon.run())
@@ -204,6 +206,7 @@ async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
     result.counters = {k: v for k, v in vars(daemon.counters).items() if isinstance(v, int)}
     result.final_phase = daemon.state.phase
     result.traffic_digest = wiring.digest()
+    result.vesc_rpm_commands = rpm_frames[0]
     result.log_records = sink.records
     return result
 
@@ -236,6 +239,20 @@ class _LockstepLogSink:
 
     def close(self) -> None:
         self.ring.close()
+
+
+def _count_rpm_frames(vesc: Any) -> list[int]:
+    from onboard import vesc as V
+    count = [0]
+    on_frame = vesc.on_frame
+
+    def counting(msg: Any) -> None:
+        if msg.is_extended_id and V.split_can_id(msg.arbitration_id)[0] == V.CanPacket.SET_RPM:
+            count[0] += 1
+        on_frame(msg)
+
+    vesc.on_frame = counting
+    return count
 
 
 def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
