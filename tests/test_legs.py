@@ -23,9 +23,12 @@ class RecordingPort(LegPort):
 
 def test_postures_from_config() -> None:
     p = LegPostures.from_config(LEGS)
-    assert p.flight.posture == (0.0, 0.9, -1.8) * 4
-    assert (p.flight.kp, p.flight.kd) == (60.0, 2.0)
-    assert (p.landing.kp, p.landing.kd) == (40.0, 1.5)
+    hip, thigh, calf = LEGS.flight_posture
+    assert p.flight.posture[1::3] == (thigh,) * 4 and p.flight.posture[2::3] == (calf,) * 4
+    assert [abs(h) for h in p.flight.posture[0::3]] == [abs(hip)] * 4
+    assert p.landing.posture[1::3] == (LEGS.landing_posture[1],) * 4
+    assert (p.flight.kp, p.flight.kd) == (LEGS.flight_kp, LEGS.flight_kd)
+    assert (p.landing.kp, p.landing.kd) == (LEGS.stance_kp, LEGS.stance_kd)
     assert p.for_mode(LegMode.FLIGHT) is p.flight
     assert p.for_mode(LegMode.LANDING) is p.landing
     assert p.for_mode(LegMode.PASSIVE) is None
