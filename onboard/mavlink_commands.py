@@ -20,6 +20,11 @@ Commands (COMMAND_LONG params are float32):
       param2 + 65536 * param3 (low and high 16-bit halves, exact in float32), so the uploader
       knows the validated bytes are the ones it sent. Refused while armed. The ACK comes after
       validation (ACCEPTED, or DENIED with a STATUSTEXT giving the reason; the old library stays).
+  MAV_CMD_USER_3 (31012) "prepare"
+      param1 = 1: IDLE only, hold the tail at its zero pose and extend it to full length, so the
+      pre-arm checks tail_at_zero_pose and tail_at_full_length can pass (after power-up the tail is
+      retracted and the worm cannot be moved by hand). param1 = 0: relax (tail damped again).
+      Refused outside IDLE with the reason.
   MAV_CMD_REQUEST_MESSAGE (512) for AUTOPILOT_VERSION (148): ACCEPTED, the link sends it.
 
 While a library activation runs, every command but disarm is TEMPORARILY_REJECTED. Everything
@@ -38,6 +43,7 @@ from onboard.mavlink_library import MAX_SLOT, ActivationError, Activated, Librar
 ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 RELEASE = mavlink.MAV_CMD_USER_1
 SELECT_LIBRARY = mavlink.MAV_CMD_USER_2
+PREPARE = mavlink.MAV_CMD_USER_3
 REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE
 AUTOPILOT_VERSION_ID = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 
@@ -56,6 +62,12 @@ class CommandTarget(Protocol):
 
     def release(self) -> str:
         """Trigger a manual release; "" if accepted, else why not."""
+
+    def prepare(self) -> str:
+        """Hold the zero pose and extend the tail (IDLE only); "" if accepted, else why not."""
+
+    def relax(self) -> None:
+        """End prepare: the tail is damped again."""
 
     def library_activated(self, activated: Activated) -> None:
         """A new library is now the active file: load it (it has been validated)."""
@@ -103,7 +115,7 @@ class CommandHandler:
         if command == ARM_DISARM and p[0] == 0:
             self.target.disarm()
             return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "disarmed")
-        if self.busy and command in (ARM_DISARM, RELEASE, SELECT_LIBRARY):
+        if self.busy and command in (ARM_DISARM, RELEASE, SELECT_LIBRARY, PREPARE):
             return CommandOutcome(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "busy: library activation running", WARNING)
         if command == ARM_DISARM:
             return self._arm(p[0])
@@ -114,6 +126,8 @@ class CommandHandler:
             return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "release")
         if command == SELECT_LIBRARY:
             return self._select(p)
+        if command == PREPARE:
+            return self._prepare(p[0])
         if command == REQUEST_MESSAGE and p[0] == AUTOPILOT_VERSION_ID:
             return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, send_message=AUTOPILOT_VERSION_ID)
         return CommandOutcome(mavlink.MAV_RESULT_UNSUPPORTED)
@@ -128,6 +142,18 @@ class CommandHandler:
         if failing:
             return CommandOutcome(mavlink.MAV_RESULT_DENIED, "arm refused: " + ", ".join(failing), WARNING)
         return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "armed")
+
+    def _prepare(self, value: float) -> CommandOutcome:
+        if value == 0:
+            self.target.relax()
+            return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "tail relaxed")
+        if value != 1:
+            return CommandOutcome(mavlink.MAV_RESULT_DENIED,
+                                  f"prepare: param1 = {value:g} (allowed: 1 prepare, 0 relax)", WARNING)
+        reason = self.target.prepare()
+        if reason:
+            return CommandOutcome(mavlink.MAV_RESULT_DENIED, reason, WARNING)
+        return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "preparing: tail to zero pose and full length")
 
     def _select(self, p: tuple[float, ...]) -> CommandOutcome:
         slot = p[0]

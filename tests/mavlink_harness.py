@@ -33,6 +33,7 @@ class Daemon:
         self.configs: list[OnboardConfig] = []
         self.releases = 0
         self.phase = "IDLE"
+        self.prepared = False
 
     def is_armed(self) -> bool:
         return self.armed
@@ -51,6 +52,15 @@ class Daemon:
         self.releases += 1
         self.phase = "FLIGHT"
         return ""
+
+    def prepare(self) -> str:
+        if self.phase != "IDLE":
+            return f"prepare refused in {self.phase} (allowed in IDLE only)"
+        self.prepared = True
+        return ""
+
+    def relax(self) -> None:
+        self.prepared = False
 
     def library_activated(self, activated: Any) -> None:
         self.activated.append(activated)

@@ -62,9 +62,9 @@ class EmulatorSet:
 
     @classmethod
     def from_config(cls, cfg: Any, *, lpms_factory: LpmsFactory | None = None,
-                    imperfections: LpmsImperfections = LpmsImperfections(),
+                    imperfections: LpmsImperfections | None = None,
                     ak_params: tuple[AkMotorParams, AkMotorParams] | None = None,
-                    vesc_params: VescParams = VescParams(), with_length: bool = True,
+                    vesc_params: VescParams | None = None, with_length: bool = True,
                     clock: Callable[[], float] | None = None) -> "EmulatorSet":
         """From an OnboardConfig. The LPMS powers up with factory settings (so the daemon's
         start-up really configures it) unless `lpms_factory` says otherwise; its sensor id and
@@ -72,10 +72,10 @@ class EmulatorSet:
         factory = lpms_factory or LpmsFactory(sensor_id=cfg.imu.sensor_id, baud=cfg.imu.baud)
         legs = cfg.robot.legs
         return cls(
-            lpms=LpmsEmulator(factory, imperfections),
+            lpms=LpmsEmulator(factory, imperfections or LpmsImperfections()),
             tail=TailMotorsEmulator.from_config(cfg.tail_motors, cfg.differential, ak_params,
                                                 clock=clock),
-            vesc=VescEmulator(cfg.vesc, vesc_params, clock=clock) if with_length else None,
+            vesc=VescEmulator(cfg.vesc, vesc_params or VescParams(), clock=clock) if with_length else None,
             legs=LegServos.from_config(legs) if legs is not None else None,
             vesc_uart=cfg.vesc.transport == "uart",
         )

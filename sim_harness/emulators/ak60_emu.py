@@ -110,13 +110,13 @@ def encode_reply(codec: MitCodec, motor_id: int, position: float, velocity: floa
 class Ak60Emulator:
     """One AK60-6 on the bus. Positions here are raw (output shaft, the motor's sign and zero)."""
 
-    def __init__(self, motor: Any, ak: Any, params: AkMotorParams = AkMotorParams(), *,
+    def __init__(self, motor: Any, ak: Any, params: AkMotorParams | None = None, *,
                  clock: Callable[[], float] | None = None) -> None:
         self.name: str = motor.name
         self.can_id: int = motor.can_id
         self.codec = MitCodec.from_config(ak)
         self.temperature_offset_c: float = ak.temperature_offset_c
-        self.params = params
+        self.params = params = params or AkMotorParams()  # a fresh one: tests mutate faults on it
         self.clock = clock
         self.rng = random.Random(params.seed)
         self.emit: Callable[[can.Message], None] | None = None

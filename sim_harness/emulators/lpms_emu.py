@@ -143,17 +143,18 @@ class LpmsEmulator:
     bytes. `plant` must offer `imu_reading() -> ImuReading`.
     """
 
-    def __init__(self, factory: LpmsFactory = LpmsFactory(),
-                 imperfections: LpmsImperfections = LpmsImperfections()) -> None:
+    def __init__(self, factory: LpmsFactory | None = None,
+                 imperfections: LpmsImperfections | None = None) -> None:
+        factory = factory or LpmsFactory()
         L.fields_from_mask(factory.mask)
         self.factory = factory
-        self.imp = imperfections
+        self.imp = imperfections or LpmsImperfections()  # a fresh one: tests mutate faults on it
         self.flash = _settings_from(factory)
         self.settings = replace(self.flash)
         self.streaming = True
         self.send: Callable[[bytes], None] | None = None
         self.counters = LpmsEmuCounters()
-        self.rng = np.random.default_rng(imperfections.seed)
+        self.rng = np.random.default_rng(self.imp.seed)
         self.parser = L.FrameParser()
         self._layout: L.PacketLayout | None = None
         self._ts_offset = 0

@@ -101,10 +101,10 @@ class VescEmulator:
     `set_length_drive(position, velocity)`; `dt`.
     """
 
-    def __init__(self, cfg: Any, params: VescParams = VescParams(), *,
+    def __init__(self, cfg: Any, params: VescParams | None = None, *,
                  clock: Callable[[], float] | None = None) -> None:
         self.cfg = cfg
-        self.params = params
+        self.params = params = params or VescParams()  # a fresh one: tests mutate faults on it
         self.vesc_id: int = cfg.can_id if params.controller_id is None else params.controller_id
         self.gearing = LengthGearing.from_config(cfg)
         self.clock = clock
