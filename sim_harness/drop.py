@@ -34,6 +34,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
 import shutil
 import tempfile
 from dataclasses import dataclass, field
@@ -270,6 +271,7 @@ class DropResult:
     traffic_digest: str = ""
     daemon_events: list[Any] = field(default_factory=list)
     log_counters: dict[str, int] = field(default_factory=dict)
+    device_counters: dict[str, dict[str, Any]] = field(default_factory=dict)   # the daemon's drivers
 
 
 # ================================================================== planning ===============
@@ -307,9 +309,10 @@ def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -
     write_library(out, lib, robot=robot)
     if cached is not None:
         cached.parent.mkdir(parents=True, exist_ok=True)
-        tmp = cached.with_suffix(".tmp")
+        fd, tmp = tempfile.mkstemp(prefix=f".{cached.name}.", dir=cached.parent)   # parallel runs
+        os.close(fd)
         shutil.copyfile(out, tmp)
-        tmp.replace(cached)
+        os.replace(tmp, cached)
     return out
 
 
@@ -668,7 +671,14 @@ async def _lockstep_stage(cfg: Any, scenario: Scenario, out_dir: Path, summary: 
         (out_dir / "sim_ground_truth.json").write_text(json.dumps(
             {k: v for k, v in monitor.ground_truth().items()}, indent=1) + "\n")
     return DropResult(summary, out_dir, log_path, world.wiring.digest(), list(daemon.events),
-                      dict(vars(logger.core.counters)))
+                      dict(vars(logger.core.counters)), _device_counters(daemon))
+
+
+def _device_counters(daemon: Any) -> dict[str, dict[str, Any]]:
+    out = {f"motor {m.name}": dict(vars(m.counters)) for m in daemon.motors}
+    out["imu parser"] = dict(vars(daemon.imu.parser.counters))
+    out["can"] = dict(vars(daemon.transports.can.counters))
+    return out
 
 
 def _loop_dict(s: Any) -> dict[str, float]:

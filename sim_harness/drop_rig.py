@@ -70,12 +70,14 @@ class HoldRig:
             return
         g = self.gains
         truth = plant.truth()
-        force = (-self.mass * self.gravity + g.k_pos * (self.hold_position - truth.body_position)
-                 - g.c_pos * truth.body_velocity)
+        weight = -self.mass * self.gravity
+        force = weight + g.k_pos * (self.hold_position - truth.body_position) - g.c_pos * truth.body_velocity
         rot = so3.quat_to_rot(truth.body_quat)
         err = so3.quat_log(so3.quat_mul(self.hold_quat, so3.quat_conj(truth.body_quat)))  # world frame
         torque = g.k_rot * err - g.c_rot * (rot @ truth.body_omega)
-        # The force acts at the trunk's CoM (xfrc_applied's point); move it to the body point held.
+        # The weight is carried where it acts (the whole robot's CoM moves as the tail extends and
+        # the legs swing), the springs at the held point; xfrc_applied acts at the trunk's CoM.
+        torque += np.cross(d.subtree_com[self.body] - truth.body_position, weight)
         arm = truth.body_position - d.xipos[self.body]
         d.xfrc_applied[self.body, :3] = force
         d.xfrc_applied[self.body, 3:] = torque + np.cross(arm, force)

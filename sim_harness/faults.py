@@ -1,0 +1,128 @@
+"""Faults injected into a simulated drop (Scenario.faults), each at the device or wire where it
+happens on the robot, so the daemon meets it through its own drivers:
+
+  ImuDropout        the LPMS stops streaming for a while (a loose connector, a brown-out)
+  CanFrameLoss      every frame on the bus, both directions, is lost with a probability
+  MotorSilent       one AK60-6 stops answering (its driver hangs; it still hears the bus)
+  RetractStall      the worm drive's force limit drops below the tail's centrifugal load
+  SerialCorruption  bytes of LPMS packets are flipped on the UART
+(A bad library file is not a device fault: see tests/test_faults.py, which writes one.)
+
+A fault has three hooks the drop calls: `install(world, cfg)` before the daemon starts,
+`on_release(monitor, t)` when the rig opens, `on_step(monitor, t)` after every physics step.
+Times are seconds after the release unless named. Random choices use the fault's own seed.
+"""
+from __future__ import annotations
+
+import dataclasses
+import random
+from dataclasses import dataclass, field
+from typing import Any
+
+
+class Fault:
+    """No-op hooks; subclasses override what they need."""
+
+    def install(self, world: Any, cfg: Any) -> None:
+        pass
+
+    def on_release(self, monitor: Any, t: float) -> None:
+        pass
+
+    def on_step(self, monitor: Any, t: float) -> None:
+        pass
+
+
+@dataclass
+class ImuDropout(Fault):
+    after_s: float = 0.15
+    duration_s: float = 0.1
+    _start: float | None = field(default=None, init=False)
+
+    def on_release(self, monitor: Any, t: float) -> None:
+        self._start = t + self.after_s
+
+    def on_step(self, monitor: Any, t: float) -> None:
+        if self._start is None:
+            return
+        lpms = monitor.world.emulators.lpms
+        silent = self._start <= t < self._start + self.duration_s
+        if lpms.imp.silent != silent:
+            lpms.imp = dataclasses.replace(lpms.imp, silent=silent)
+
+
+@dataclass
+class CanFrameLoss(Fault):
+    """Frames lost on the wire: to the host (receive path) and to the devices (send path)."""
+
+    probability: float = 0.05
+    seed: int = 0
+    lost_to_host: int = 0
+    lost_to_devices: int = 0
+    frames: int = 0
+
+    def install(self, world: Any, cfg: Any) -> None:
+        rng = random.Random(self.seed)
+        wiring = world.wiring
+        deliver = wiring.can.dispatch
+
+        def to_host(frame: Any) -> None:
+            self.frames += 1
+            if rng.random() < self.probability:
+                self.lost_to_host += 1
+                return
+            deliver(frame)
+
+        wiring.bus.connect(to_host)
+        emus = world.emulators
+        for node in [*emus.tail.motors, *([emus.vesc] if emus.vesc is not None else [])]:
+            node.on_frame = self._lossy(node.on_frame, rng)
+
+    def _lossy(self, on_frame: Any, rng: random.Random) -> Any:
+        def receive(msg: Any) -> None:
+            self.frames += 1
+            if rng.random() < self.probability:
+                self.lost_to_devices += 1
+                return
+            on_frame(msg)
+        return receive
+
+
+@dataclass
+class MotorSilent(Fault):
+    motor: int = 0
+    after_s: float = 0.1
+    _at: float | None = field(default=None, init=False)
+
+    def on_release(self, monitor: Any, t: float) -> None:
+        self._at = t + self.after_s
+
+    def on_step(self, monitor: Any, t: float) -> None:
+        if self._at is not None and t >= self._at:
+            monitor.world.emulators.tail.motors[self.motor].answering = False
+
+
+@dataclass
+class RetractStall(Fault):
+    """From the release on, the drive can push only `force_limit_n`: the first retraction
+    against the swinging tail's outward load stalls (the paper saw this happen)."""
+
+    force_limit_n: float = 3.0
+
+    def on_release(self, monitor: Any, t: float) -> None:
+        vesc = monitor.world.emulators.vesc
+        vesc.params = dataclasses.replace(vesc.params, force_limit_n=self.force_limit_n)
+
+
+@dataclass
+class SerialCorruption(Fault):
+    """A fraction of LPMS packets get one byte flipped on the UART, from start-up on."""
+
+    packet_probability: float = 0.05
+
+    def install(self, world: Any, cfg: Any) -> None:
+        lpms = world.emulators.lpms
+        lpms.imp = dataclasses.replace(lpms.imp, corrupt_prob=self.packet_probability)
+
+
+__all__ = ["Fault", "ImuDropout", "CanFrameLoss", "MotorSilent", "RetractStall", "SerialCorruption"]
