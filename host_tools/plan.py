@@ -6,16 +6,33 @@
 `--reference` solves the reference problem exactly (reorientation_problem.md); otherwise the
 flight problem (host_tools.problem: level and still at the predicted touch-down).
 
+Initial guess: without a warm start, the cheapest of 13 open-loop swings
+(problem.screened_initial_guess; the problem has several local minima). `init="zero"` is the
+paper's start from zero torques.
+
+3-DoF vs 2-DoF (`--compare-retraction`, `compare_retraction`): the 2-DoF plan swings at full
+length and holds still while the daemon retracts; simulated open loop on the 3-DoF model, the
+retraction of the offset tail still turns the body (sim-a, 1.85 m: 8.9 deg at touch-down, the
+paper's A1 drop kept ~10 deg). The 3-DoF plan retracts as part of the plan: 0.64 deg.
+
 Gains. The DDP's own gains are the LQR of the PLANNING cost, whose input weight (1e-3) is
 tiny against the terminal weights: near touch-down they become dead-beat (up to 3e4 N m/rad
 for the short 3-DoF tail, beyond tlib's GAIN_BOUND) and, with a 1.4x heavier tail in the
 model, left the 3-DoF body turning at 1 rad/s at touch-down. Flight plans therefore carry the
 gains of a time-varying LQR on the plan's own linearisation with TRACKING weights (`TrackingWeights`:
 attitude 100, body rate 1, joints 10, joint rates 0.1, torque 0.01, length rate 1 per node,
-and the planning terminal cost at the end). Measured on sim-a at 1.85 m with 1.4x tail mass
-(closed loop on the model, p/dp errors not measured, saturation as onboard): final error
-2-DoF 21 deg open loop, 2.0 deg with DDP gains, 1.6 deg with these; 3-DoF 8.2 / 1.5 (still
-turning) / 1.06 deg, with |K| <= ~110. The reference plan keeps the DDP gains (the benchmark's).
+and the planning terminal cost at the end). Measured with a 1.4x heavier tail in the model
+(closed loop of the onboard law: p/dp errors not measured, saturation as onboard), final
+attitude error at touch-down in deg (max |K|):
+
+    plan                    planned   open loop   DDP gains       tracking gains
+    2-DoF sim-a 1.85 m        0.59      21.2        2.03 (350)      1.62 (110)
+    2-DoF sim-b 1.85 m        0.69      20.5        2.65 (555)      1.89 (118)
+    3-DoF sim-a 1.85 m        0.64       8.3        1.60 (6593)     1.06 (109)
+    3-DoF sim-b 1.85 m        2.06       8.5       12.8 (18287)     2.47 (105)
+    3-DoF a1-exp 1.0 m        1.36       7.1        3.01 (5947)     1.80 (94)
+
+The reference plan keeps the DDP gains (the benchmark reports the solver's).
 """
 from __future__ import annotations
 
