@@ -315,8 +315,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     models = Models(robot)
     options = ddp.SolverOptions(max_iter=args.max_iter) if args.max_iter else None
-    out = solve_plan(robot, args.init_ypr, args.height, args.tail, args.reference, models=models,
-                     options=options, gains=args.gains, robustness=args.robustness)
+    try:
+        out = solve_plan(robot, args.init_ypr, args.height, args.tail, args.reference, models=models,
+                         options=options, gains=args.gains, robustness=args.robustness)
+    except ValueError as exc:  # e.g. a drop height below the landing clearance
+        print(f"tailright plan: {exc}", file=sys.stderr)
+        return 2
     report: dict[str, Any] = {k: out.figures[k] for k in out.figures}
     report.update(converged=out.converged, status=out.result.status, plan=out.plan.name, tail=args.tail,
                   reference=bool(args.reference), horizon_s=float(out.plan.t[-1]),
