@@ -11,6 +11,9 @@ import sys
 
 # Modules that provide subcommands, in the order `tailright --help` lists them.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
+    "host_tools.plan",
+    "host_tools.library_build",
+    "host_tools.drop_cmd",
     "host_tools.model_check",
     "host_tools.review",
     "host_tools.upload",
