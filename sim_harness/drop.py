@@ -92,6 +92,7 @@ class Scenario:
     hold_s: float = 0.4                  # in ARMED (legs to the flight posture) before the rig opens
     faults: tuple[Any, ...] = ()         # sim_harness.faults.Fault instances
     arm_timeout_s: float = 6.0           # virtual s from start-up to give up arming
+    config_overrides: tuple[tuple[str, Any], ...] = ()   # onboard config keys for this drop's daemon
 
     @property
     def plant_kind(self) -> str:
@@ -282,10 +283,28 @@ def plan_cache_key(robot: Any, scenario: Scenario) -> str:
     import host_tools.plan
     import host_tools.problem
     h = hashlib.sha256()
-    h.update(f"{PLAN_CACHE_VERSION}|{robot.hash()}|{scenario.tail}|{scenario.init_ypr_deg}|{scenario.height!r}".encode())
+    h.update(f"{PLAN_CACHE_VERSION}|{robot.hash()}|{scenario.tail}|{scenario.init_ypr_deg}|{scenario.height!r}|"
+             f"{drop_tracking_weights()!r}".encode())
     for mod in (host_tools.plan, host_tools.problem, host_tools.ddp, host_tools.model):
         h.update(Path(mod.__file__).read_bytes())
     return h.hexdigest()[:20]
+
+
+def drop_tracking_weights() -> Any:
+    """The tracking-LQR weights the drop's plans carry (host_tools.plan.TrackingWeights).
+
+    Measured on the four paper scenarios in MuJoCo with a 1.4x tail (tilt at touch-down, deg,
+    plan.py's defaults -> these): sim-a 3.13 -> 1.55, sim-b 4.96 -> 2.81, a1-exp 2.20 -> 2.08,
+    roll-50 5.84 -> 1.74. Why: with joint weight 10 the LQR prefers leaving a body attitude error
+    to moving a retracted (short, light) tail the large angle needed to remove it, so the heavier
+    tail's disturbance accumulates into a nose-down error at touch-down."""
+    from host_tools.plan import TrackingWeights
+    return TrackingWeights(joints=1.0, joint_rates=0.01, omega=5.0)
+
+
+def drop_gains(outcome: Any) -> np.ndarray:
+    from host_tools.plan import tracking_gains
+    return tracking_gains(outcome.problem, outcome.result.xs, outcome.result.us, drop_tracking_weights())
 
 
 def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -> Path:
@@ -305,7 +324,8 @@ def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -
     if not outcome.converged:
         raise RuntimeError(f"plan for {scenario.name} {scenario.init_ypr_deg} at {scenario.height} m did not "
                            f"converge: {outcome.result.status}")
-    lib = one_plan_library(robot, [outcome.plan], {"command": "drop", "scenario": scenario.name})
+    plan = dataclasses.replace(outcome.plan, K=drop_gains(outcome))
+    lib = one_plan_library(robot, [plan], {"command": "drop", "scenario": scenario.name})
     write_library(out, lib, robot=robot)
     if cached is not None:
         cached.parent.mkdir(parents=True, exist_ok=True)
@@ -331,6 +351,7 @@ def drop_config(scenario: Scenario, state_dir: Path, extra: dict[str, Any] | Non
     cfg = load_onboard()
     robot = scenario.robot_config()
     values.update(RIG_SETTINGS.get(robot.name, {}))
+    values.update(dict(scenario.config_overrides))
     values.update(extra or {})
     if robot.hash() != cfg.robot.hash():
         cfg = with_overrides(cfg, {"robot": robot})

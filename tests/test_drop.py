@@ -16,20 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.drop_fixtures import plan_cache  # noqa: F401 - the shared fixture
 from sim_harness.drop import (PAPER_SCENARIOS, DropSummary, Scenario, count_false_events, run_drop,
                               target_misses)
 
 pytestmark = pytest.mark.timeout(180)
-
-
-@pytest.fixture(scope="session")
-def plan_cache(tmp_path_factory) -> Path:
-    """One cache for every test file of this run (xdist workers share the run's root)."""
-    root = tmp_path_factory.getbasetemp()
-    root = root.parent if root.name.startswith("popen-gw") else root
-    path = root / "tailright-plan-cache"
-    path.mkdir(exist_ok=True)
-    return path
 
 
 def _cli(argv: list[str]) -> argparse.Namespace:

@@ -1,0 +1,222 @@
+"""`tailright sweep`: many simulated drops over initial attitudes, with random model errors,
+sensor noise and latency, flown from ONE library (built once with `tailright library`).
+
+Each grid point (height, pitch, roll) is dropped `seeds` times; every drop draws its own
+errors from a generator seeded by (base seed, point, k), so a sweep is reproducible (the worst
+drops are printed with their draws):
+  * heading: uniform in [-180, 180) deg (plans are heading-free; the daemon rotates them),
+  * tail mass 0.7 .. 1.4 x the configured one, body inertia 0.8 .. 1.2 x,
+  * IMU noise 0.5 .. 2 x the SensorModel defaults, latency 0 or 1 samples, jitter 0 .. 0.3 ms.
+A drop succeeds when it landed safely: released, touch-down tilt <= 5 deg and |yaw error| <=
+5 deg, standing 1 s later (A1), no false release/touch-down, no fault. Touch-down detection
+within 5 ms is reported separately (with a sample of latency it cannot always be met).
+
+Drops run in worker processes (ProcessPoolExecutor; MuJoCo and the daemon are single-threaded),
+with a one-line progress bar; logs go to OUT/<point>/flight.mcap.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from sim_harness.drop import Scenario, SensorModel, run_drop, target_misses
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    robot: str = "a1_tail"
+    rolls: tuple[float, ...] = (-60.0, -30.0, 0.0, 30.0, 60.0)
+    pitches: tuple[float, ...] = (-45.0, 0.0, 45.0)
+    heights: tuple[float, ...] = (1.0, 1.85)
+    seeds: int = 1
+    seed: int = 0
+    tail: str = "3dof"
+    tail_mass_range: tuple[float, float] = (0.7, 1.4)
+    inertia_range: tuple[float, float] = (0.8, 1.2)
+    noise_range: tuple[float, float] = (0.5, 2.0)
+
+    def __post_init__(self) -> None:
+        if self.seeds < 1:
+            raise ValueError(f"sweep seeds must be >= 1, got {self.seeds}")
+        if not (self.rolls and self.pitches and self.heights):
+            raise ValueError("sweep needs at least one roll, pitch and height")
+
+    def scenarios(self) -> list[Scenario]:
+        out = []
+        for h in self.heights:
+            for p in self.pitches:
+                for r in self.rolls:
+                    for k in range(self.seeds):
+                        out.append(self._draw(h, p, r, k))
+        return out
+
+    def _draw(self, h: float, p: float, r: float, k: int) -> Scenario:
+        key = [self.seed, k, int(round(h * 1000)), int(round(p * 100)) % 2**31, int(round(r * 100)) % 2**31]
+        rng = np.random.default_rng(key)
+        yaw = float(rng.uniform(-180.0, 180.0))
+        noise = float(rng.uniform(*self.noise_range))
+        base = SensorModel()
+        sensor = SensorModel(acc_noise=base.acc_noise * noise, gyro_noise=base.gyro_noise * noise,
+                             quat_noise=base.quat_noise * noise, latency_samples=int(rng.integers(0, 2)),
+                             jitter_s=float(rng.uniform(0.0, 3e-4)))
+        name = f"h{h:g}_p{p:+g}_r{r:+g}_k{k}"
+        return Scenario(name=name, robot=self.robot, init_ypr_deg=(round(yaw, 2), p, r), height=h, tail=self.tail,
+                        tail_mass_scale=round(float(rng.uniform(*self.tail_mass_range)), 3),
+                        inertia_scale=round(float(rng.uniform(*self.inertia_range)), 3),
+                        seed=int(rng.integers(0, 2**31)), sensor=sensor)
+
+
+@dataclass
+class SweepRow:
+    scenario: Scenario
+    summary: dict[str, Any]
+    misses: list[str]
+    error: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return not self.error and not self.misses
+
+    @property
+    def tilt(self) -> float:
+        v = self.summary.get("touchdown", {}).get("tilt_deg") if self.summary else None
+        return math.inf if v is None else float(v)
+
+
+@dataclass
+class SweepReport:
+    spec: SweepSpec
+    rows: list[SweepRow] = field(default_factory=list)
+    wall_s: float = 0.0
+
+    @property
+    def success_rate(self) -> float:
+        return sum(r.ok for r in self.rows) / len(self.rows) if self.rows else 0.0
+
+    def detection_rate(self) -> float:
+        lat = [r.summary.get("touchdown", {}).get("detection_latency_ms") for r in self.rows if r.summary]
+        good = [x for x in lat if x is not None and 0.0 <= x <= 5.0]
+        return len(good) / len(self.rows) if self.rows else 0.0
+
+    def table(self) -> dict[str, dict[str, float]]:
+        """Success rate per (height, pitch) row and roll column."""
+        out: dict[str, dict[str, float]] = {}
+        for h in self.spec.heights:
+            for p in self.spec.pitches:
+                line = {}
+                for r in self.spec.rolls:
+                    rows = [x for x in self.rows if x.scenario.height == h and x.scenario.init_ypr_deg[1] == p
+                            and x.scenario.init_ypr_deg[2] == r]
+                    line[f"{r:+g}"] = sum(x.ok for x in rows) / len(rows) if rows else math.nan
+                out[f"h {h:g} m, pitch {p:+g}"] = line
+        return out
+
+    def worst(self, n: int = 5) -> list[SweepRow]:
+        return sorted(self.rows, key=lambda r: (r.ok, -r.tilt))[:n]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"success_rate": round(self.success_rate, 4), "detection_within_5ms_rate": round(self.detection_rate(), 4),
+                "drops": len(self.rows), "wall_s": round(self.wall_s, 1), "table": self.table(),
+                "worst": [_row_dict(r) for r in self.worst()],
+                "rows": [_row_dict(r) for r in self.rows]}
+
+
+def _row_dict(r: SweepRow) -> dict[str, Any]:
+    sc = r.scenario
+    td = r.summary.get("touchdown", {}) if r.summary else {}
+    return {"name": sc.name, "ok": r.ok, "init_ypr_deg": list(sc.init_ypr_deg), "height_m": sc.height,
+            "tail_mass_scale": sc.tail_mass_scale, "inertia_scale": sc.inertia_scale, "seed": sc.seed,
+            "latency_samples": sc.sensor.latency_samples, "tilt_deg": td.get("tilt_deg"),
+            "error_ypr_deg": td.get("error_ypr_deg"), "detection_latency_ms": td.get("detection_latency_ms"),
+            "stands_after_1s": r.summary.get("stands_after_1s") if r.summary else None,
+            "misses": r.misses, "error": r.error, "log": r.summary.get("log") if r.summary else None}
+
+
+def _one(scenario: Scenario, library: str, out_dir: str) -> tuple[dict[str, Any], list[str], str]:
+    """One drop in a worker: (summary dict, misses, error text)."""
+    import logging
+    logging.getLogger("tailrightd").setLevel(logging.ERROR)   # workers share the terminal
+    try:
+        s = run_drop(scenario, Path(out_dir) / scenario.name, library=library, upload="copy").summary
+    except Exception as exc:  # noqa: BLE001 - one broken drop is a failed row, not a failed sweep
+        return {}, [], f"{type(exc).__name__}: {exc}"
+    misses = [m for m in target_misses(s) if "detection latency" not in m]
+    return s.as_dict(), misses, ""
+
+
+class _Progress:
+    def __init__(self, total: int, stream: TextIO, width: int = 30) -> None:
+        self.total, self.stream, self.width = total, stream, width
+        self.start = time.perf_counter()
+        self.done = self.failed = 0
+
+    def update(self, ok: bool) -> None:
+        self.done += 1
+        self.failed += not ok
+        elapsed = time.perf_counter() - self.start
+        eta = elapsed / self.done * (self.total - self.done)
+        fill = int(self.width * self.done / self.total)
+        self.stream.write(f"\r[{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} drops, "
+                          f"{self.failed} failed, {elapsed:.0f} s elapsed, ETA {eta:.0f} s ")
+        self.stream.flush()
+
+    def close(self) -> None:
+        self.stream.write("\n")
+        self.stream.flush()
+
+
+def run_sweep(spec: SweepSpec, library: Path, out_dir: Path, *, jobs: int | None = None,
+              progress: TextIO | None = sys.stderr) -> SweepReport:
+    """Run every drop of the spec (in `jobs` processes) from `library`; the report keeps grid order."""
+    scenarios = spec.scenarios()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    report = SweepReport(spec)
+    bar = _Progress(len(scenarios), progress) if progress is not None else None
+    jobs = max(1, jobs or os.cpu_count() or 1)
+    t0 = time.perf_counter()
+    rows: dict[int, SweepRow] = {}
+    with ProcessPoolExecutor(max_workers=min(jobs, len(scenarios))) as pool:
+        futures = {pool.submit(_one, sc, str(library), str(out_dir)): i for i, sc in enumerate(scenarios)}
+        for fut in as_completed(futures):
+            i = futures[fut]
+            summary, misses, error = fut.result()
+            rows[i] = SweepRow(scenarios[i], summary, misses, error)
+            if bar:
+                bar.update(rows[i].ok)
+    if bar:
+        bar.close()
+    report.rows = [rows[i] for i in range(len(scenarios))]
+    report.wall_s = time.perf_counter() - t0
+    return report
+
+
+def format_report(rep: SweepReport) -> str:
+    lines = [f"sweep: {len(rep.rows)} drops in {rep.wall_s:.0f} s; success {100 * rep.success_rate:.1f} % "
+             f"(landed level, standing, no false events or faults); touch-down detected within 5 ms in "
+             f"{100 * rep.detection_rate():.1f} %"]
+    rolls = [f"{r:+g}" for r in rep.spec.rolls]
+    lines.append(f"  success rate by roll (deg) {'':>6}" + "".join(f"{r:>8}" for r in rolls))
+    for label, line in rep.table().items():
+        lines.append(f"  {label:<33}" + "".join(f"{100 * line[r]:7.0f}%" if not math.isnan(line[r]) else f"{'-':>8}"
+                                                 for r in rolls))
+    lines.append("  worst drops:")
+    for r in rep.worst():
+        sc = r.scenario
+        d = _row_dict(r)
+        why = r.error or "; ".join(r.misses) or "ok"
+        lines.append(f"    {sc.name}: ypr {list(sc.init_ypr_deg)}, tail x{sc.tail_mass_scale}, inertia x{sc.inertia_scale}, "
+                     f"seed {sc.seed}, latency {sc.sensor.latency_samples}: tilt {d['tilt_deg']} deg, "
+                     f"detected {d['detection_latency_ms']} ms -> {why}")
+    return "\n".join(lines)
+
+
+__all__ = ["SweepSpec", "SweepReport", "SweepRow", "run_sweep", "format_report"]
