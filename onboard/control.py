@@ -4,8 +4,9 @@ Per plan (once, at release, when the plan and the release heading are known) `Pl
 precomputes everything a tick needs: cubic Hermite coefficients of the configuration part of the
 reference (position, rotation on SO(3) as a tangent vector at each knot, tail joints) with the
 velocity parts as derivatives, and the knot-to-knot slopes of everything interpolated linearly
-(velocities, feed-forward inputs, gains). A tick then costs one small polynomial evaluation,
-one interpolation, a handful of scalar quaternion products and one (nu x ndx) mat-vec.
+(velocities, feed-forward inputs, gains), as plain floats per segment. A tick then costs a
+few cubics and lerps, a handful of scalar quaternion products and one (nu x ndx) mat-vec, all
+in Python floats: on a Pi one numpy call on a small array costs more than that arithmetic.
 
 Conventions (the plan's, `onboard/tlib.py`):
   x  = (p, quat xyzw, q_t, dp world, omega body, dq_t)
@@ -34,6 +35,7 @@ Where the joint PD runs (decided): on the Pi, with the motors in pure torque mod
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Sequence
 
@@ -199,6 +201,24 @@ def _hermite(p0: np.ndarray, p1: np.ndarray, d0: np.ndarray, d1: np.ndarray) -> 
     return np.stack([p0, d0, 3.0 * (p1 - p0) - 2.0 * d0 - d1, 2.0 * (p0 - p1) + d0 + d1], axis=-2)
 
 
+class _Segment(NamedTuple):
+    """One knot interval of the reference, in plain floats (tau in [0, 1] across it)."""
+
+    conf: tuple[tuple[float, float, float, float], ...]   # cubic per column [p(3), r(3), q_t]
+    lin0: tuple[float, ...]         # [dp(3), omega(3), dq_t, u] at the start
+    dlin: tuple[float, ...]         # their change over the interval
+    k0: tuple[tuple[float, ...], ...]   # gain rows (nu x ndx) at the start
+    dk: tuple[tuple[float, ...], ...]   # their change over the interval
+
+
+def _cubics(coefs: Sequence[tuple[float, float, float, float]], tau: float) -> list[float]:
+    return [c0 + tau * (c1 + tau * (c2 + tau * c3)) for c0, c1, c2, c3 in coefs]
+
+
+def _lerps(a: Sequence[float], b: Sequence[float], tau: float) -> list[float]:
+    return [x + tau * y for x, y in zip(a, b)]
+
+
 class PlanTracker:
     """A plan made ready to track at one release heading: reference(s) and update(s, estimate).
 
@@ -248,29 +268,37 @@ class PlanTracker:
         w1 = np.einsum("kij,kj->ki", right_jacobian_inv(phi), omega[1:])
         c_pos = _hermite(pos[:-1], pos[1:], hcol * dpos[:-1], hcol * dpos[1:])
         c_rot = _hermite(np.zeros_like(phi), phi, hcol * omega[:-1], hcol * w1)
-        # One coefficient block per segment: columns p(3), r(3), q_t(nq).
-        self._pcoef = np.ascontiguousarray(np.concatenate([c_pos[..., :3], c_rot, c_pos[..., 3:]], axis=-1))
+        c_conf = np.concatenate([c_pos[..., :3], c_rot, c_pos[..., 3:]], axis=-1)  # (n, 4, 6 + nq)
 
         # Linear parts: velocities (dp, omega, dq_t), inputs, gains; u and K are held at the end.
         vel = xs[:, v:]
         u_ext = np.concatenate([us, us[-1:]], axis=0)
-        k_ext = np.concatenate([K, K[-1:]], axis=0).reshape(n + 1, nu * ndx)
-        lin = np.concatenate([vel, u_ext, k_ext], axis=1)
-        self._lin0 = np.ascontiguousarray(lin[:-1])
-        self._dlin = np.ascontiguousarray(lin[1:] - lin[:-1])
-        final = lin[-1].copy()
-        final[vel.shape[1]:vel.shape[1] + nu] = 0.0  # no feed-forward once the plan is over
-        self._lin_final = final
-        self._pos_final = np.concatenate([xs[-1, 0:3], np.zeros(3), xs[-1, 7:7 + nq]])
+        lin = np.concatenate([vel, u_ext], axis=1)
+        k_ext = np.concatenate([K, K[-1:]], axis=0)
+        # The held final state is one more segment (index n, tau = 0): the last configuration,
+        # no feed-forward once the plan is over, the last gains.
+        final_conf = np.zeros((1, 4, c_conf.shape[2]))
+        final_conf[0, 0] = np.concatenate([xs[-1, 0:3], np.zeros(3), xs[-1, 7:7 + nq]])
+        final_lin = lin[-1:].copy()
+        final_lin[0, vel.shape[1]:] = 0.0
+        c_conf = np.concatenate([c_conf, final_conf])
+        lin0 = np.concatenate([lin[:-1], final_lin])
+        dlin = np.concatenate([lin[1:] - lin[:-1], np.zeros_like(final_lin)])
+        dk = np.concatenate([k_ext[1:] - k_ext[:-1], np.zeros_like(K[-1:])])
+        # Plain Python floats per segment: a tick evaluates ~10 cubics and lerps and two dot
+        # products per torque; each numpy call would cost more than that arithmetic on a Pi.
+        self._segs = [_Segment(tuple(map(tuple, c.T.tolist())), tuple(a), tuple(b),
+                               tuple(map(tuple, ka)), tuple(map(tuple, kb)))
+                      for c, a, b, ka, kb in zip(c_conf, lin0.tolist(), dlin.tolist(),
+                                                 k_ext.tolist(), dk.tolist())]
         self._nv = vel.shape[1]
 
         self._t_list = t.tolist()
         self._h_list = self.h.tolist()
-        self._err = [0.0] * ndx
-        self._powers = np.ones(4)
-        self.dx = np.zeros(ndx)          # last tangent error, for the log
-        self.u_ref = np.zeros(nu)        # last feed-forward
-        self.u = np.zeros(nu)            # last law output before saturation
+        # The last tick's internals, for the log (`internals`; copies as arrays: dx, u_ref, u).
+        self._dx: list[float] = [0.0] * ndx
+        self._u_ref: list[float] = [0.0] * nu
+        self._u: list[float] = [0.0] * nu
         self.q_ref: Quat = self._knot_quat[0]
 
     @classmethod
@@ -280,28 +308,29 @@ class PlanTracker:
 
     # -- reference --------------------------------------------------------------------------
     def _segment(self, s: float) -> tuple[int, float]:
+        """Segment index and tau in [0, 1); index n (the held final state) from t_end on."""
         if s <= 0.0:
             return 0, 0.0
+        if s >= self.t_end:
+            return self.n, 0.0
         if self._uniform:
             k = min(int(s / self._dt), self.n - 1)
         else:
             k = min(int(np.searchsorted(self.t, s, side="right")) - 1, self.n - 1)
         return k, (s - self._t_list[k]) / self._h_list[k]
 
+    def _q_ref(self, k: int, seg: "_Segment", tau: float) -> Quat:
+        rx, ry, rz = _cubics(seg.conf[3:6], tau)
+        return _qmul(self._knot_quat[k], _qexp(rx, ry, rz))
+
     def reference(self, s: float) -> tuple[Quat, np.ndarray, np.ndarray]:
         """(q_ref world, configuration [p, r, q_t], linear part [dp, omega, dq_t, u, K flat]) at s."""
-        if s >= self.t_end:
-            return self._final_quat, self._pos_final, self._lin_final
         k, tau = self._segment(s)
-        pw = self._powers
-        pw[1] = tau
-        pw[2] = tau * tau
-        pw[3] = tau * tau * tau
-        pos = pw @ self._pcoef[k]
-        lin = self._lin0[k] + tau * self._dlin[k]
-        r = pos[3:6].tolist()
-        q_ref = _qmul(self._knot_quat[k], _qexp(r[0], r[1], r[2]))
-        return q_ref, pos, lin
+        seg = self._segs[k]
+        lin = _lerps(seg.lin0, seg.dlin, tau)
+        for a, b in zip(seg.k0, seg.dk):
+            lin += _lerps(a, b, tau)
+        return self._q_ref(k, seg, tau), np.array(_cubics(seg.conf, tau)), np.array(lin)
 
     def reference_state(self, s: float) -> np.ndarray:
         """The full reference state x_ref(s) in the plan's coordinates (world heading applied)."""
@@ -322,29 +351,48 @@ class PlanTracker:
 
     def update(self, s: float, quat: Sequence[float], omega: Sequence[float],
                q_t: Sequence[float], dq_t: Sequence[float]) -> ControlOutput:
-        """One control tick: estimate (body quat xyzw, body rate, tail joints and rates) -> commands."""
-        q_ref, pos, lin = self.reference(s)
-        nq, nu, ndx, nv = self.nq, self.nu, self.ndx, self._nv
-        ref_q = pos[6:].tolist()
-        ref_v = lin[3:nv].tolist()  # omega(3), dq_t(nq)
+        """One control tick: estimate (body quat xyzw, body rate, tail joints and rates) -> commands.
+
+        Only the reference entries the law reads are evaluated, and the gain interpolation is
+        folded into the mat-vec: (K0 + tau dK) dx = K0 dx + tau (dK dx), as plain-float sums.
+        """
+        k, tau = self._segment(s)
+        seg = self._segs[k]
+        nq, nu, o_w = self.nq, self.nu, 3    # omega, then dq_t, in the linear part
+        q_ref = self._q_ref(k, seg, tau)
+        ref_q = _cubics(seg.conf[6:], tau)
+        ref_v = _lerps(seg.lin0[o_w:self._nv], seg.dlin[o_w:self._nv], tau)
         dth = _qlog(_qmul(_conj(q_ref), quat))
-        e = self._err
         # dp and ddp stay zero: position and linear velocity are not measured in flight.
-        e[3], e[4], e[5] = dth
-        o = 9 + nq  # start of domega
-        for i in range(3):
-            e[o + i] = omega[i] - ref_v[i]
-        for i in range(nq):
-            e[6 + i] = q_t[i] - ref_q[i]
-            e[o + 3 + i] = dq_t[i] - ref_v[3 + i]
-        dx = self.dx
-        dx[:] = e
-        u_ref = lin[nv:nv + nu]
-        u = u_ref + lin[nv + nu:].reshape(nu, ndx) @ dx
-        self.u_ref[:] = u_ref
-        self.u[:] = u
-        self.q_ref = q_ref
+        e = [0.0, 0.0, 0.0, dth[0], dth[1], dth[2]]
+        e += [q_t[i] - ref_q[i] for i in range(nq)]
+        e += (0.0, 0.0, 0.0, omega[0] - ref_v[0], omega[1] - ref_v[1], omega[2] - ref_v[2])
+        e += [dq_t[i] - ref_v[3 + i] for i in range(nq)]
+        u_ref = _lerps(seg.lin0[self._nv:], seg.dlin[self._nv:], tau)
+        mul = operator.mul
+        u = [u_ref[i] + sum(map(mul, seg.k0[i], e)) + tau * sum(map(mul, seg.dk[i], e)) for i in range(nu)]
+        self._dx, self._u_ref, self._u, self.q_ref = e, u_ref, u, q_ref
         return self._saturate_and_mix(u, q_t, math.sqrt(dth[0] ** 2 + dth[1] ** 2 + dth[2] ** 2))
+
+    @property
+    def dx(self) -> np.ndarray:
+        """Last tangent error (a copy)."""
+        return np.array(self._dx)
+
+    @property
+    def u_ref(self) -> np.ndarray:
+        """Last feed-forward (a copy)."""
+        return np.array(self._u_ref)
+
+    @property
+    def u(self) -> np.ndarray:
+        """Last law output before saturation (a copy)."""
+        return np.array(self._u)
+
+    def internals(self) -> tuple[list[float], list[float], list[float]]:
+        """The last tick's (dx, u_ref, u) as the lists update() made: the daemon logs them every
+        tick, where three array copies would cost more than the law's arithmetic."""
+        return self._dx, self._u_ref, self._u
 
     def log_into(self, rec: np.ndarray, t_ns: int, s: float, out: ControlOutput,
                  target_error: float = math.nan) -> None:
@@ -353,16 +401,16 @@ class PlanTracker:
         r["t_ns"] = t_ns
         r["plan_time_s"] = s
         r["q_ref_xyzw"] = self.q_ref
-        r["tangent_error"][:self.ndx] = self.dx
+        r["tangent_error"][:self.ndx] = self._dx
         r["n_tangent"] = self.ndx
-        r["tau_ref"][:self.nu] = self.u_ref
-        r["tau_law"][:self.nu] = self.u
+        r["tau_ref"][:self.nu] = self._u_ref
+        r["tau_law"][:self.nu] = self._u
         r["tau_out"] = (out.tau_pitch, out.tau_yaw, out.length_rate)
         r["attitude_error_rad"] = out.attitude_error
         r["target_error_rad"] = target_error
         r["saturated"] = out.saturated
 
-    def _saturate_and_mix(self, u: np.ndarray, q_t: Sequence[float], att_err: float) -> ControlOutput:
+    def _saturate_and_mix(self, u: Sequence[float], q_t: Sequence[float], att_err: float) -> ControlOutput:
         lim = self.limits
         tp, ty = float(u[0]), float(u[1])
         sat = False

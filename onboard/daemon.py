@@ -988,9 +988,10 @@ class Daemon:
         out = self._control_out
         n, nu = tr.ndx, tr.nu
         pad_x, pad_u = _ZEROS[:logrec.MAX_NDX - n], _ZEROS[:logrec.MAX_NU - nu]
+        dx, u_ref, u = tr.internals()
         self._put(logrec.CONTROL, self._packers[logrec.CONTROL.id].pack(
-            t_ns, now - f.t_release, *qmul(f.rz, tr.q_ref), *tr.dx.tolist(), *pad_x, n,
-            *tr.u_ref.tolist(), *pad_u, *tr.u.tolist(), *pad_u,
+            t_ns, now - f.t_release, *qmul(f.rz, tr.q_ref), *dx, *pad_x, n,
+            *u_ref, *pad_u, *u, *pad_u,
             self._tau_out[0], self._tau_out[1], out.length_rate,
             out.attitude_error, self._target_error, int(out.saturated)))
 
