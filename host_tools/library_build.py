@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -222,6 +223,9 @@ def build_library(robot_ref: str, heights: tuple[float, ...], pitches: tuple[flo
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register `tailright library`."""
     p = subparsers.add_parser("library", help="solve a grid of flight plans into a plan library (.tlib)")
+    # `--roll -60:60:10`: argparse takes "-60:60:10" for an option unless it looks like a negative
+    # number; widen this parser's notion of one to ranges and lists (no option here starts -<digit>).
+    p._negative_number_matcher = re.compile(r"^-\d[\d.:,eE+-]*$")
     p.add_argument("--robot", default="a1_tail", help="robot name or YAML path (default a1_tail)")
     p.add_argument("--roll", type=lambda s: parse_axis(s, "roll"), required=True, help="deg: start:stop:step or list")
     p.add_argument("--pitch", type=lambda s: parse_axis(s, "pitch"), required=True, help="deg: start:stop:step or list")
