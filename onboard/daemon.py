@@ -729,19 +729,18 @@ class Daemon:
 
     def _health_facts(self, now: float, est: Estimate, bus_off: bool | None = None) -> Health:
         tele = self.vesc.telemetry
-        vesc_t = max((x for x in (tele.t_motion, tele.t_tacho, tele.t_temps) if x is not None),
-                     default=-math.inf)
+        sa, sb = self.motors[0].state, self.motors[1].state
         return Health(
-            imu_last_t=est.t,
-            imu_rate_hz=self._imu_rate,
-            motor_last_reply_t=self._reply_times(),
-            motor_temp_c=(self._motor_temp(self.motors[0]), self._motor_temp(self.motors[1])),
-            vesc_last_reply_t=vesc_t,
-            bus_off=self.transports.can.bus_off if bus_off is None else bus_off,
-            retract_stalled=self.vesc.stalled,
-            library_valid=self._index is not None,
-            logger_running=self._logger_ok,
-            tail_pitch=est.pitch, tail_yaw=est.yaw, tail_length=est.length,
+            est.t,
+            self._imu_rate,
+            self._reply_times(),
+            (_motor_temp(sa), _motor_temp(sb)),
+            _latest(tele.t_motion, tele.t_tacho, tele.t_temps),
+            self.transports.can.bus_off if bus_off is None else bus_off,
+            self.vesc.stalled,
+            self._index is not None,
+            self._logger_ok,
+            est.pitch, est.yaw, est.length,
         )
 
     def _reply_times(self) -> tuple[float, float]:
@@ -757,15 +756,6 @@ class Daemon:
             self._bus_off_events = events
             return True
         return can_transport.bus_off
-
-    @staticmethod
-    def _motor_temp(m: Ak60Device) -> float:
-        s = m.state
-        if s is None:
-            return math.nan
-        if s.error == ERROR_OVER_TEMPERATURE:
-            return math.inf   # the motor's own over-temperature flag: above any limit
-        return math.nan if s.temperature_c is None else s.temperature_c
 
     def _check_motor_errors(self) -> None:
         for m in self.motors:
@@ -1117,7 +1107,7 @@ class Daemon:
         can_c = self.transports.can.counters
         rec[0] = (int(now * 1e9), self._imu_rate, now - self.estimator.estimate.t,
                   tuple(m.age() for m in self.motors), now - max(last) if last else math.inf,
-                  int(self.transports.can.bus_off), tuple(self._motor_temp(m) for m in self.motors),
+                  int(self.transports.can.bus_off), tuple(_motor_temp(m.state) for m in self.motors),
                   imu.bad_checksum + imu.resyncs, can_c.error_frames + can_c.rx_errors + can_c.tx_failures,
                   self.counters.log_drops)
         self._put(logrec.HEALTH, rec)
@@ -1167,6 +1157,25 @@ class Daemon:
 
 
 _EXTEND = "extend"   # prepare(): the IDLE length target is the full length
+
+
+def _motor_temp(s: Any) -> float:
+    """Health's temperature of one motor state (ak60_device.MotorState or None)."""
+    if s is None:
+        return math.nan
+    if s.error == ERROR_OVER_TEMPERATURE:
+        return math.inf   # the motor's own over-temperature flag: above any limit
+    return math.nan if s.temperature_c is None else s.temperature_c
+
+
+def _latest(*times: float | None) -> float:
+    """The newest of the reply times that exist (-inf: none yet); max() with a generator and
+    a default costs three times as much, once a tick."""
+    out = -math.inf
+    for x in times:
+        if x is not None and x > out:
+            out = x
+    return out
 
 
 def _summary_text(name: str, s: LoopSummary) -> str:

@@ -39,7 +39,7 @@ def healthy(t: float, **changes) -> Health:
     h = Health(imu_last_t=t, imu_rate_hz=500.0, motor_last_reply_t=(t, t), motor_temp_c=(35.0, 36.0),
                vesc_last_reply_t=t, library_valid=True, logger_running=True,
                tail_pitch=0.0, tail_yaw=0.0, tail_length=CFG.full_length)
-    return replace(h, **changes)
+    return h._replace(**changes)
 
 
 def tick(state: State, t: float, health: Health | None = None, **kw):
