@@ -273,6 +273,7 @@ class DropResult:
     daemon_events: list[Any] = field(default_factory=list)
     log_counters: dict[str, int] = field(default_factory=dict)
     device_counters: dict[str, dict[str, Any]] = field(default_factory=dict)   # the daemon's drivers
+    daemon_stats: dict[str, Any] = field(default_factory=dict)   # real time: the daemon process's record
 
 
 # ================================================================== planning ===============
@@ -376,8 +377,9 @@ class World:
         return [self.rig, *self.emulators.devices]
 
 
-def build_world(cfg: Any, scenario: Scenario, clock: Callable[[], float]) -> World:
-    """The simulated robot hanging in the rig with the tail retracted (power-up state)."""
+def build_world(cfg: Any, scenario: Scenario, clock: Callable[[], float], lockstep: bool = True) -> World:
+    """The simulated robot hanging in the rig with the tail retracted (power-up state); with
+    lockstep=False the emulators are left for realtime_ports (no lockstep transports)."""
     from sim_harness.drop_rig import HoldRig
     from sim_harness.emulators import AkMotorParams, EmulatorSet
     from sim_harness.plant import ModelErrors, Plant
@@ -386,7 +388,7 @@ def build_world(cfg: Any, scenario: Scenario, clock: Callable[[], float]) -> Wor
     emus = EmulatorSet.from_config(
         cfg, imperfections=scenario.sensor.imperfections(seed),
         ak_params=(AkMotorParams(seed=2 * seed + 1), AkMotorParams(seed=2 * seed + 2)), clock=clock)
-    wiring = emus.lockstep_transports(clock, imu_port=cfg.imu.port, imu_baud=cfg.imu.baud)
+    wiring = emus.lockstep_transports(clock, imu_port=cfg.imu.port, imu_baud=cfg.imu.baud) if lockstep else None
     errors = ModelErrors(tail_mass_scale=scenario.tail_mass_scale, inertia_scale=scenario.inertia_scale)
     plant = Plant(cfg.robot, scenario.plant_kind, "3dof", errors=errors)
     plant.reset(height=scenario.height + landing_surface_z(plant), quat=scenario.release_quat(),
@@ -471,7 +473,7 @@ class DropMonitor:
     """The operator's script before the release and the harness's eyes after it (on_step)."""
 
     def __init__(self, scenario: Scenario, world: World, daemon: Any, logger: Any, summary: DropSummary,
-                 cfg: Any) -> None:
+                 cfg: Any, linger_s: float = 0.05) -> None:
         from sim_harness import mjcf, mjsim
         self.scenario, self.world, self.daemon, self.logger, self.s, self.cfg = \
             scenario, world, daemon, logger, summary, cfg
@@ -491,10 +493,15 @@ class DropMonitor:
         self._next_check = 0.0
         self._events_seen = 0
         self.finished = False
+        self.linger_s = linger_s         # run on this long after the stand check
+        self.t_offset = 0.0              # daemon clock - plant time (0 in lockstep)
 
     # -- per step ---------------------------------------------------------------------------
     def on_step(self, k: int, t: float) -> None:
-        self.logger.step()
+        if k == 0:
+            self.t_offset = t - self.world.plant.time
+        if self.logger is not None:
+            self.logger.step()
         for fault in self.scenario.faults:
             fault.on_step(self, t)
         if self.stage != "falling":
@@ -550,7 +557,7 @@ class DropMonitor:
         if s.first_contact_t is None and plant.first_contact_time is not None:
             self._touchdown(plant)
         if s.trunk_contact_t is None and plant.trunk_contact_time is not None:
-            s.trunk_contact_t = plant.trunk_contact_time
+            s.trunk_contact_t = plant.trunk_contact_time + self.t_offset
         if s.first_contact_t is not None and not self._truth_written and s.touchdown_detected_t is not None:
             self._write_truth()
         if s.first_contact_t is not None and s.stand_tilt_deg is None and t >= s.first_contact_t + STAND_AFTER_S:
@@ -559,7 +566,7 @@ class DropMonitor:
             s.stand_tilt_deg = math.degrees(trunk_tilt(q))
             s.stands_after_1s = (s.stand_tilt_deg <= STAND_TILT_DEG and s.trunk_contact_t is None
                                  and self._body_height() > 0.1)
-            self._end_at = t + 0.05
+            self._end_at = t + self.linger_s
         if self._end_at is None and rel > self._give_up_after():
             self._end_at = t
         if self._end_at is not None and t >= self._end_at and self._session_over():
@@ -576,7 +583,7 @@ class DropMonitor:
 
     def _session_over(self) -> bool:
         from onboard.phases import Phase
-        return self.daemon.state.phase in (Phase.IDLE, Phase.FAULT)
+        return self.daemon is None or self.daemon.state.phase in (Phase.IDLE, Phase.FAULT)
 
     def _root_quat(self) -> np.ndarray:
         from sim_harness import mjsim
@@ -589,7 +596,7 @@ class DropMonitor:
     def _touchdown(self, plant: Any) -> None:
         """The contact happened in the state of the previous step (plant.py timing note)."""
         s = self.s
-        s.first_contact_t = plant.first_contact_time
+        s.first_contact_t = plant.first_contact_time + self.t_offset
         s.first_contact = plant.first_contact
         q = self._prev_quat
         target = so3.quat_from_heading(float(so3.heading(self.scenario.release_quat())))
@@ -616,14 +623,20 @@ class DropMonitor:
 
     def _write_truth(self) -> None:
         self._truth_written = True
-        self.logger.add_metadata("sim", self.ground_truth())
+        if self.logger is not None:
+            self.logger.add_metadata("sim", self.ground_truth())
 
     def _collect_events(self) -> None:
-        evs = self.daemon.events
+        if self.daemon is None:
+            return
+        self.record_events(list(self.daemon.events))
+
+    def record_events(self, evs: list[Any]) -> None:
+        """Daemon events (onboard.phases.Event) not seen yet into the summary."""
         if len(evs) == self._events_seen:
             return
         from onboard.phases import EventKind
-        for ev in list(evs)[self._events_seen:]:
+        for ev in evs[self._events_seen:]:
             self.s.events.append((ev.t, ev.kind.name, ev.detail))
             if ev.kind == EventKind.RELEASE and self.s.release_detected_t is None:
                 self.s.release_detected_t = ev.t

@@ -1,0 +1,291 @@
+"""The simulated drop in REAL TIME, with the daemon as its own OS process (hardware-in-the-loop
+without the hardware).
+
+    run_drop_realtime(Scenario(...), "runs/rt", linger_s=10.0)
+
+The daemon runs the production configuration (firmware_cfg copied into OUT/robot/cfg) except
+the device addresses and the robot's storage: the LPMS on a pseudo-terminal, the CAN bus
+through python-can's `slcan` interface on another (the harness's SLCAN adapter emulator, with
+both AK60-6 and the VESC behind it), the MAVLink link on a UDP port of localhost, its own MCAP
+logger process. It is started as `python -m sim_harness.daemon_process -- --config ...`, which
+is `python -m onboard` plus a SIGUSR1 hook for prepare() (no MAVLink command for it exists yet)
+and a record of every control cycle's timing for the benchmark.
+
+The harness side is the same world as in lockstep (MuJoCo plant in the rig, the emulators)
+driven by virtual_loop.run_realtime at 1 kHz on the wall clock; the operator is a ground station
+on MAVLink: `tailright upload`'s upload_library, then prepare (SIGUSR1), then ARM commands
+until the pre-arm checks pass, then the rig opens. `--without-legs` is passed (the robot build
+has no A1 leg driver); the harness plays the A1's own controller: flight posture in the air,
+landing posture and stance gains from the first foot contact (its foot sensors).
+
+Times: the daemon and the harness both read CLOCK_MONOTONIC, so the daemon's event times and
+the harness's ground truth are on one clock.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import shutil
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from sim_harness.drop import (RIG_SETTINGS, DropMonitor, DropResult, DropSummary, Scenario, build_world,
+                              count_false_events, drop_config, plan_library)
+
+REPO = Path(__file__).resolve().parents[1]
+START_TIMEOUT_S = 30.0
+ARM_TIMEOUT_S = 20.0
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def write_config(scenario: Scenario, state: Path, imu_port: str, can_port: str, link_port: int) -> Path:
+    """firmware_cfg copied to state/cfg with this run's addresses, storage and rig settings."""
+    cfg_dir = state / "cfg"
+    if cfg_dir.exists():
+        shutil.rmtree(cfg_dir)
+    shutil.copytree(REPO / "firmware_cfg", cfg_dir)
+    onboard = cfg_dir / "onboard.yaml"
+    doc = yaml.safe_load(onboard.read_text())
+    robot = scenario.robot_config()
+    robot_file = Path(scenario.robot)
+    doc["robot"] = str(robot_file.resolve()) if robot_file.suffix in (".yaml", ".yml") else f"robots/{robot.name}.yaml"
+    doc["can"].update(interface="slcan", channel=can_port)
+    doc["paths"] = {"library": str(state / "library" / "active.tlib"), "library_dir": str(state / "library"),
+                    "log_dir": str(state / "logs"), "param_file": str(state / "params.yaml")}
+    doc["link"]["url"] = f"udpin:127.0.0.1:{link_port}"
+    for dotted, value in {**RIG_SETTINGS.get(robot.name, {}), **dict(scenario.config_overrides)}.items():
+        section, _, key = dotted.partition(".")
+        if section not in doc or not isinstance(doc[section], dict):
+            raise ValueError(f"config override {dotted!r}: the real-time run sets onboard.yaml sections only")
+        doc[section][key] = value
+    onboard.write_text(yaml.safe_dump(doc))
+    imu = cfg_dir / "devices" / "lpms_be1.yaml"
+    idoc = yaml.safe_load(imu.read_text())
+    idoc["port"] = imu_port
+    imu.write_text(yaml.safe_dump(idoc))
+    for d in ("library", "logs"):
+        (state / d).mkdir(parents=True, exist_ok=True)
+    return onboard
+
+
+class _GroundStation:
+    """The operator's side over MAVLink, in a thread (pymavlink blocks): upload, prepare, arm."""
+
+    def __init__(self, library: Path, port: int, pid: int) -> None:
+        self.library, self.port, self.pid = library, port, pid
+        self.upload_text = ""
+        self.armed_at: float | None = None
+        self.error = ""
+        self.refusals: list[str] = []
+        self.thread = threading.Thread(target=self._run, name="ground-station", daemon=True)
+
+    def _run(self) -> None:
+        try:
+            from host_tools.upload import upload_library
+            r = upload_library(self.library, f"udpout:127.0.0.1:{self.port}", timeout=60.0)
+            self.upload_text = (f"{self.library.name} uploaded over MAVLink FTP to {r.remote_name}: {r.size} bytes, "
+                                f"{r.seconds:.1f} s; robot: {r.robot_message}")
+            os.kill(self.pid, signal.SIGUSR1)            # prepare: hold at zero, extend
+            self._arm()
+        except Exception as exc:  # noqa: BLE001 - reported in the summary
+            self.error = f"{type(exc).__name__}: {exc}"
+
+    def _arm(self) -> None:
+        from pymavlink import mavutil
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.port}", source_system=255, source_component=190)
+        try:
+            end = time.monotonic() + ARM_TIMEOUT_S
+            target = None
+            while time.monotonic() < end:
+                conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                if target is None:
+                    hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+                    if hb is not None and hb.type != mavutil.mavlink.MAV_TYPE_GCS:
+                        target = (hb.get_srcSystem(), hb.get_srcComponent())
+                    continue
+                conn.mav.command_long_send(target[0], target[1], mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                                           0, 1, 0, 0, 0, 0, 0, 0)
+                ack = conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.5)
+                while ack is not None and ack.get_type() == "STATUSTEXT":
+                    self.refusals.append(str(ack.text))
+                    ack = conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.2)
+                if ack is not None and ack.command == mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM \
+                        and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED:
+                    self.armed_at = time.monotonic()
+                    return
+                time.sleep(0.2)
+            self.error = "not armed within %.0f s: %s" % (ARM_TIMEOUT_S, (self.refusals or ["no answer"])[-1])
+        finally:
+            conn.close()
+
+
+class _RealtimeMonitor(DropMonitor):
+    """DropMonitor with a remote operator and the A1's own leg controller."""
+
+    def __init__(self, *a: Any, station: _GroundStation, proc: Any, **kw: Any) -> None:
+        super().__init__(*a, **kw)
+        self.station, self.proc = station, proc
+        legs = self.cfg.robot.legs
+        self._postures = None
+        if legs is not None and self.world.emulators.legs is not None:
+            from onboard.legs import LegPostures
+            self._postures = LegPostures.from_config(legs)
+            self.world.emulators.legs.apply(self._postures.flight)
+        self._landed_legs = False
+
+    def on_step(self, k: int, t: float) -> None:
+        super().on_step(k, t)
+        if self._postures is not None and not self._landed_legs and self.world.plant.first_contact_time is not None:
+            self._landed_legs = True
+            self.world.emulators.legs.apply(self._postures.landing)
+        if self.proc.returncode is not None and not self.finished:
+            self.s.arm_refused = self.s.arm_refused or f"daemon exited with {self.proc.returncode}"
+            self.finished = True
+
+    def _operator(self, t: float) -> None:
+        st = self.station
+        if st.error:
+            self.s.arm_refused = st.error
+            self.finished = True
+        elif st.armed_at is not None and self.stage != "armed":
+            self.stage, self.t_armed = "armed", t
+        elif self.stage == "armed" and t - self.t_armed >= self.scenario.hold_s:
+            self.world.rig.release(t)
+            self.s.release_t, self.s.released = t, True
+            self.stage = "falling"
+
+
+async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSummary, linger_s: float,
+               until_s: float) -> tuple[DropResult, dict[str, Any]]:
+    from onboard.config import load_onboard
+    from sim_harness.emulators import realtime_ports
+    from sim_harness.virtual_loop import run_realtime
+
+    loop = asyncio.get_running_loop()
+    state = out_dir / "robot"
+    if state.exists():
+        shutil.rmtree(state)
+    state.mkdir(parents=True)
+    world = build_world(drop_config(scenario, state), scenario, time.monotonic, lockstep=False)
+    ports = realtime_ports(world.emulators)
+    port = free_udp_port()
+    config = write_config(scenario, state, ports.lpms.slave_path, ports.can.slave_path, port)
+    cfg = load_onboard(config)
+    shutil.copyfile(library, state / "upload.tlib")
+    ports.start()
+    stats_path = state / "daemon_stats.json"
+    env = dict(os.environ, PYTHONPATH=str(REPO), TAILRIGHT_CONFIG_DIR=str(config.parent))
+    env.pop("NOTIFY_SOCKET", None)
+    err = open(state / "daemon.stderr", "wb")
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "sim_harness.daemon_process", "--stats-out", str(stats_path), "--",
+        "--config", str(config), "--without-legs", "--rt-priority", "0", "--no-mlock", "--log-level", "INFO",
+        env=env, stderr=err)
+    station = _GroundStation(state / "upload.tlib", port, proc.pid)
+    monitor = _RealtimeMonitor(scenario, world, None, None, summary, cfg, linger_s=linger_s,
+                               station=station, proc=proc)
+    station.thread.start()
+    try:
+        await run_realtime(world.plant, world.devices, until_s, on_step=monitor.on_step,
+                           stop=lambda: monitor.finished)
+    finally:
+        if proc.returncode is None:
+            proc.send_signal(signal.SIGTERM)
+        try:
+            await asyncio.wait_for(proc.wait(), 15.0)
+        except asyncio.TimeoutError:
+            proc.kill()
+            await proc.wait()
+        err.close()
+        ports.close()
+    stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {"exit_code": proc.returncode}
+    summary.upload = station.upload_text or station.error
+    events = [_Ev(t, kind, detail) for t, kind, detail in stats.get("events", [])]
+    monitor.record_events(events)   # type: ignore[arg-type]
+    summary.false_events = count_false_events(summary)
+    summary.counters = stats.get("counters", {})
+    summary.loops = {name: _loop_ms(s) for name, s in stats.get("summaries", {}).items()}
+    summary.torque_limit_nm = tuple(float(x) for x in cfg.robot.tail.torque_limit)
+    logs = sorted((state / "logs").glob("*.mcap"))
+    log_path = None
+    if logs:
+        log_path = out_dir / "flight.mcap"
+        log_path.unlink(missing_ok=True)
+        shutil.move(str(logs[0]), log_path)
+        summary.log = str(log_path)
+    if summary.release_t is not None:
+        (out_dir / "sim_ground_truth.json").write_text(json.dumps(monitor.ground_truth(), indent=1) + "\n")
+    return DropResult(summary, out_dir, log_path, daemon_stats=stats), stats
+
+
+class _Ev:
+    """A daemon event read back from the process's stats file (onboard.phases.Event fields)."""
+
+    def __init__(self, t: float, kind: str, detail: str) -> None:
+        from onboard.phases import EventKind
+        self.t, self.kind, self.detail = float(t), EventKind[kind], detail
+
+
+def _loop_ms(s: dict[str, Any]) -> dict[str, float]:
+    out = {k: float(v) for k, v in s.items() if k in ("cycles", "overruns", "skipped")}
+    for key, v in s.items():
+        if key not in out:
+            out[f"{key}_ms"] = round(float(v) * 1e3, 4)
+    return out
+
+
+def control_timing(stats: dict[str, Any], t_from: float = -np.inf, t_to: float = np.inf) -> dict[str, float]:
+    """Lateness percentiles (s) and overruns of the daemon's control cycles in [t_from, t_to]."""
+    c = stats["control"]
+    deadline, start, end = (np.asarray(c[k]) for k in ("deadline", "start", "end"))
+    keep = (start >= t_from) & (start <= t_to)
+    late = (start - deadline)[keep]
+    over = (end > deadline + c["period_s"])[keep]
+    if late.size == 0:
+        return {"cycles": 0}
+    return {"cycles": int(late.size), "lateness_p50": float(np.percentile(late, 50)),
+            "lateness_p99": float(np.percentile(late, 99)), "lateness_max": float(late.max()),
+            "overruns": int(over.sum()), "period": float(c["period_s"]),
+            "work_p99": float(np.percentile((end - start)[keep], 99))}
+
+
+def run_drop_realtime(scenario: Scenario, out_dir: str | Path, *, library: str | Path | None = None,
+                      plan_cache: str | Path | None = None, linger_s: float = 10.0,
+                      until_s: float = 120.0) -> DropResult:
+    """One real-time drop (module docstring); `linger_s` of real time after the stand check."""
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    robot = scenario.robot_config()
+    summary = DropSummary(scenario.name, robot.name, tuple(scenario.init_ypr_deg), scenario.height, scenario.tail,
+                          scenario.seed, scenario.tail_mass_scale, scenario.inertia_scale)
+    lib = Path(library) if library is not None else plan_library(
+        scenario, out_dir / "plan.tlib", Path(plan_cache) if plan_cache is not None else None)
+    result, stats = asyncio.run(_run(scenario, out_dir, lib, summary, linger_s, until_s))
+    t_from = (summary.release_t - 1.0) if summary.release_t is not None else -np.inf
+    if "control" in stats:
+        timing = control_timing(stats, t_from)
+        summary.loops["control (drop + after)"] = {k: (round(v * 1e3, 4) if k.startswith(("lateness", "work", "period"))
+                                                       else v) for k, v in timing.items()}
+    result.daemon_stats = stats
+    summary.wall_s = time.perf_counter() - t0
+    summary.virtual_s = summary.wall_s
+    (out_dir / "summary.json").write_text(json.dumps(summary.as_dict(), indent=1, allow_nan=False) + "\n")
+    return result
+
+
+__all__ = ["run_drop_realtime", "control_timing", "write_config"]

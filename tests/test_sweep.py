@@ -1,0 +1,70 @@
+"""`tailright sweep` on a small grid: a library built once, drops in worker processes with random
+model errors, sensor noise and latency; a success table and the worst drops."""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+
+from sim_harness.sweep import SweepSpec, format_report, run_sweep
+
+pytestmark = pytest.mark.timeout(300)
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory) -> Path:
+    from host_tools.library_build import build_library
+    from host_tools.plan import one_plan_library
+    from onboard.config import load_robot
+    from onboard.tlib import write_library
+
+    robot = load_robot("a1_tail")
+    results, _ = build_library("a1_tail", (1.0,), (0.0,), (-30.0, 30.0), tail="3dof", jobs=2)
+    plans = [r.plan for r in results if r.ok]
+    assert len(plans) == 2
+    path = tmp_path_factory.mktemp("lib") / "a1.tlib"
+    write_library(path, one_plan_library(robot, plans, {"command": "test"}), robot=robot)
+    return path
+
+
+def test_draws_are_reproducible_and_inside_their_ranges():
+    spec = SweepSpec(rolls=(-60.0, 60.0), pitches=(-45.0, 45.0), heights=(1.0, 1.85), seeds=3, seed=7)
+    a, b = spec.scenarios(), spec.scenarios()
+    assert a == b and len(a) == 2 * 2 * 2 * 3
+    assert len({s.seed for s in a}) == len(a)
+    for s in a:
+        assert 0.7 <= s.tail_mass_scale <= 1.4 and 0.8 <= s.inertia_scale <= 1.2
+        assert -180.0 <= s.init_ypr_deg[0] < 180.0 and s.sensor.latency_samples in (0, 1)
+    assert SweepSpec(seed=8, seeds=3).scenarios() != SweepSpec(seed=7, seeds=3).scenarios()
+    with pytest.raises(ValueError, match="seeds"):
+        SweepSpec(seeds=0)
+
+
+def test_small_sweep_runs_in_parallel_and_reports(tmp_path, library, capsys):
+    from host_tools import drop_cmd
+
+    parser = argparse.ArgumentParser(prog="tailright")
+    drop_cmd.add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["sweep", "--library", str(library), "--roll=-30,30", "--pitch", "0", "--height", "1.0",
+                              "--seed", "2", "--jobs", "2", "--json", "-o", str(tmp_path / "sweep")])
+    rc = args.func(args)
+    report = json.loads(capsys.readouterr().out)
+    assert report["drops"] == 2 and len(report["rows"]) == 2
+    assert rc == (0 if report["success_rate"] >= 0.95 else 1)
+    for row in report["rows"]:
+        assert row["error"] == "", row
+        assert row["tilt_deg"] is not None and row["stands_after_1s"] is not None
+        assert Path(row["log"]).is_file()
+        assert row["ok"] == (row["misses"] == [])
+    assert set(report["table"]) == {"h 1 m, pitch +0"}
+    assert set(report["table"]["h 1 m, pitch +0"]) == {"-30", "+30"}
+    assert report["success_rate"] == sum(r["ok"] for r in report["rows"]) / 2
+
+
+def test_report_text_has_the_table_and_the_worst_drops(tmp_path, library):
+    spec = SweepSpec(rolls=(30.0,), pitches=(0.0,), heights=(1.0,), seeds=1, seed=3)
+    rep = run_sweep(spec, library, tmp_path, jobs=1, progress=None)
+    text = format_report(rep)
+    assert "success" in text and "worst drops" in text and spec.scenarios()[0].name in text
