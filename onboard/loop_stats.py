@@ -8,6 +8,7 @@ lifetime maxima and counters), so a daemon that runs for days never grows.
 """
 from __future__ import annotations
 
+import array
 import math
 from dataclasses import dataclass
 
@@ -15,12 +16,18 @@ import numpy as np
 
 
 class RingBuffer:
-    """The last `capacity` float samples, overwriting the oldest; percentiles over what it holds."""
+    """The last `capacity` float samples, overwriting the oldest; percentiles over what it holds.
+
+    The samples live in an array.array: the control loop pushes three per tick, and storing a
+    float into it is a C-level item assignment (numpy's scalar assignment costs ~10x more);
+    numpy reads the same memory without a copy for the percentiles.
+    """
 
     def __init__(self, capacity: int) -> None:
         if capacity < 1:
             raise ValueError(f"ring buffer capacity must be >= 1, got {capacity}")
-        self._data = np.zeros(capacity)
+        self._data = array.array("d", bytes(8 * capacity))
+        self._capacity = capacity
         self._next = 0
         self._count = 0
 
@@ -29,21 +36,25 @@ class RingBuffer:
 
     def push(self, value: float) -> None:
         self._data[self._next] = value
-        self._next = (self._next + 1) % self._data.shape[0]
-        if self._count < self._data.shape[0]:
+        self._next = (self._next + 1) % self._capacity
+        if self._count < self._capacity:
             self._count += 1
+
+    def _view(self) -> np.ndarray:
+        return np.frombuffer(self._data, dtype=np.float64)
 
     def values(self) -> np.ndarray:
         """A copy of the held samples, oldest first."""
-        if self._count < self._data.shape[0]:
-            return self._data[: self._count].copy()
-        return np.concatenate([self._data[self._next:], self._data[: self._next]])
+        data = self._view()
+        if self._count < self._capacity:
+            return data[: self._count].copy()
+        return np.concatenate([data[self._next:], data[: self._next]])
 
     def percentile(self, pct: float) -> float:
         """Percentile of the held samples; NaN when empty (a summary must not invent a number)."""
         if self._count == 0:
             return math.nan
-        return float(np.percentile(self._data[: self._count], pct))
+        return float(np.percentile(self._view()[: self._count], pct))
 
     def clear(self) -> None:
         self._next = 0
@@ -132,12 +143,15 @@ class LoopStats:
         work = finished - started
         self._lateness.push(lateness)
         self._work.push(work)
-        self.lateness_max = max(self.lateness_max, lateness)
-        self.work_max = max(self.work_max, work)
+        if lateness > self.lateness_max:      # comparisons: max() is a call, once per tick
+            self.lateness_max = lateness
+        if work > self.work_max:
+            self.work_max = work
         if self._last_start is not None:
             period = started - self._last_start
             self._periods.push(period)
-            self.period_max = max(self.period_max, period)
+            if period > self.period_max:
+                self.period_max = period
         self._last_start = started
         if finished > deadline + self.period:
             self.overruns += 1
