@@ -168,6 +168,14 @@ _ZEROS = (0.0,) * 32
 # without an ARM command): building them costs more than the rest of an idle tick's decisions.
 _IDLE_HEALTH = Health()
 _STRUCT_CODES = {"i8": "q", "u8": "Q", "i4": "i", "u4": "I", "u1": "B", "f8": "d"}
+# Enum members the tick compares against, read once: through the class (Phase.ARMED) each read
+# costs ~0.25 us on CPython 3.11 (EnumType.__getattr__ puts class attribute lookups behind a
+# Python-level hook), and a tick makes a dozen of them.
+_IDLE, _ARMED = Phase.IDLE, Phase.ARMED
+_NO_COMMAND, _ARM, _RELEASE = Command.NONE, Command.ARM, Command.RELEASE
+_NO_FAULT = (FaultReason.NONE, "")
+_TRACK, _HOLD_ZERO = TailMode.TRACK, TailMode.HOLD_ZERO
+_STOP, _RETRACT, _FOLLOW_PLAN = LengthMode.STOP, LengthMode.RETRACT, LengthMode.FOLLOW_PLAN
 
 
 class _Packer:
@@ -693,31 +701,31 @@ class Daemon:
         self.estimator.update_tail(ma, mb, self.vesc.length, self.vesc.length_speed)
         state = self.state
         phase = state.phase
-        command = self._commands.popleft() if self._commands else Command.NONE
+        command = self._commands.popleft() if self._commands else _NO_COMMAND
         bus_off = self._bus_off()
         # Outside the armed phases the phase machine reads the health facts only for ARM.
-        if phase in ARMED_PHASES or command == Command.ARM:
+        if phase in ARMED_PHASES or command == _ARM:
             health = self._health_facts(now, est, bus_off)
         else:
             health = _IDLE_HEALTH
         self._check_motor_errors()
         free_fall, release_t, touchdown = False, None, False
         if fresh:
-            if phase == Phase.ARMED:
+            if phase == _ARMED:
                 ev = self.release_detector.update(est.t, est.acc)
                 if ev is not None:
                     free_fall, release_t = True, ev.t_release
             elif phase in AIRBORNE_PHASES:
                 touchdown = self.touchdown_detector.update(est.t, est.quat, est.acc) is not None
         plan = None
-        if phase == Phase.ARMED and (free_fall or command == Command.RELEASE):
+        if phase == _ARMED and (free_fall or command == _RELEASE):
             plan = self._select_plan(est)
         attitude_error = math.inf
         flight = self._flight
         if flight is not None and phase in AIRBORNE_PHASES:
             attitude_error = flight.tracker.target_error(qmul(flight.rz_inv, est.quat))
         self._target_error = attitude_error
-        fault, detail = self._pending_fault or (FaultReason.NONE, "")
+        fault, detail = self._pending_fault or _NO_FAULT
         self._pending_fault = None
         inputs = Inputs(now, health, command, free_fall, release_t, touchdown, attitude_error, plan,
                         fault, detail)
@@ -821,13 +829,13 @@ class Daemon:
     def _apply(self, now: float, est: Estimate) -> None:
         actions = self.actions
         tail_mode, length_mode = actions.tail, actions.length
-        if self._prepare and self.state.phase == Phase.IDLE:
-            tail_mode, length_mode = TailMode.HOLD_ZERO, _EXTEND
+        if self._prepare and self.state.phase == _IDLE:
+            tail_mode, length_mode = _HOLD_ZERO, _EXTEND
         out = None
-        if tail_mode == TailMode.TRACK and self._flight is not None:
+        if tail_mode == _TRACK and self._flight is not None:
             out = self._track(now, est)
             pa, pb = self._track_setpoints(est, out.tau_pitch, out.tau_yaw)
-        elif tail_mode == TailMode.HOLD_ZERO:
+        elif tail_mode == _HOLD_ZERO:
             pa, pb = self._mit_limited(self._hold)
         else:
             pa, pb = self._mit_limited(self._damp)
@@ -854,7 +862,8 @@ class Daemon:
         tp, ty, f1 = self.safety.joint_torques(est.pitch, est.yaw, tau_p, tau_y)
         ma, mb, f2 = self.safety.motor_torques(tp, ty)
         self._tau_out = (tp, ty)
-        self._count_limits(f1 | f2)
+        if f1 or f2:        # IntFlag | costs ~1.5 us: only when something was limited
+            self._count_limits(f1 | f2)
         return torque_setpoints((ma, mb))
 
     def _mit_limited(self, sps: tuple[MitSetpoint, MitSetpoint]) -> tuple[MitSetpoint, MitSetpoint]:
@@ -883,13 +892,13 @@ class Daemon:
         vesc = self.vesc
         if mode != self._length_applied:
             self._length_applied = mode
-            if mode == LengthMode.STOP:
+            if mode == _STOP:
                 vesc.release()
-            elif mode == LengthMode.RETRACT:
+            elif mode == _RETRACT:
                 vesc.retract(self.cfg.robot.tail.retract_speed)
             elif mode == _EXTEND:
                 vesc.set_length_target(self.full_length)
-        if mode == LengthMode.FOLLOW_PLAN:
+        if mode == _FOLLOW_PLAN:
             rate = out.length_rate if out is not None else 0.0
             if math.isfinite(rate) and vesc.length is not None:
                 self._length_rate_cmd = rate
@@ -898,7 +907,7 @@ class Daemon:
             else:
                 self._length_rate_cmd = 0.0
                 vesc.release()
-        elif mode == LengthMode.STOP:
+        elif mode == _STOP:
             self._length_rate_cmd = 0.0
         else:
             self._length_rate_cmd = vesc.length_speed
@@ -970,7 +979,7 @@ class Daemon:
             t_ns, int(self.actions.tail), int(self.actions.length), pa.p, pb.p, pa.v, pb.v,
             pa.kp, pb.kp, pa.kd, pb.kd, pa.t_ff, pb.t_ff, self._length_rate_cmd))
         f = self._flight
-        if f is not None and self.actions.tail == TailMode.TRACK:
+        if f is not None and self.actions.tail == _TRACK:
             self._log_control(t_ns, now, f, est)
 
     def _log_control(self, t_ns: int, now: float, f: _Flight, est: Estimate) -> None:

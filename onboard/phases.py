@@ -73,6 +73,16 @@ class EventKind(IntEnum):
     FAULT = 6
 
 
+# Aliases for the per-tick comparisons of `step`. On CPython 3.11 (Raspberry Pi OS bookworm)
+# reading a member through its class (Phase.FLIGHT) costs ~0.25 us: EnumType defines
+# __getattr__, which routes every class attribute lookup through a Python-level hook, and a
+# tick makes dozens of them. Transitions (rare) keep the spelled-out names.
+_IDLE, _ARMED, _FLIGHT, _FAULT = Phase.IDLE, Phase.ARMED, Phase.FLIGHT, Phase.FAULT
+_ARM, _DISARM, _RELEASE = Command.ARM, Command.DISARM, Command.RELEASE
+_NONE = FaultReason.NONE
+_NO_FAULT = (FaultReason.NONE, "")
+
+
 class TailMode(IntEnum):
     DAMP = 0       # zero torque plus joint damping: safe, lets the tail hang
     HOLD_ZERO = 1  # hold the zero pose, so a release starts from the plan's initial state
@@ -294,13 +304,13 @@ def health_fault(h: Health, t: float, cfg: PhaseConfig) -> tuple[FaultReason, st
                     f"motor {i} at {temp:.1f} C (limit {cfg.temperature_limit_c} C)")
     if h.retract_stalled:
         return FaultReason.RETRACT_STALL, f"length drive stalled at {h.tail_length:.3f} m"
-    return FaultReason.NONE, ""
+    return _NO_FAULT
 
 
 def actions_for(state: State) -> Actions:
-    if state.phase == Phase.FLIGHT and state.plan_tail == "3dof":
+    if state.phase == _FLIGHT and state.plan_tail == "3dof":
         return _FLIGHT_3DOF
-    if state.phase == Phase.FAULT and state.fault_phase in AIRBORNE_PHASES:
+    if state.phase == _FAULT and state.fault_phase in AIRBORNE_PHASES:
         return _FAULT_AIRBORNE
     return _ACTIONS[state.phase]
 
@@ -329,19 +339,19 @@ def _fault(state: State, t: float, reason: FaultReason, detail: str) -> tuple[St
 
 def _transition(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tuple[Event, ...]]:
     t, phase = inp.t, state.phase
-    if inp.command == Command.DISARM and phase != Phase.IDLE:
+    if inp.command == _DISARM and phase != _IDLE:
         return _go(state, Phase.IDLE, t, EventKind.DISARMED, "operator disarm", fresh=True)
-    if phase == Phase.FAULT:
+    if phase == _FAULT:
         return state, _NO_EVENTS
-    if inp.fault != FaultReason.NONE:
+    if inp.fault != _NONE:
         return _fault(state, t, inp.fault, inp.fault_detail)
     if phase in ARMED_PHASES:
         reason, detail = health_fault(inp.health, t, cfg)
-        if reason != FaultReason.NONE:
+        if reason != _NONE:
             return _fault(state, t, reason, detail)
-    if phase == Phase.IDLE:
+    if phase == _IDLE:
         return _idle(state, inp, cfg)
-    if phase == Phase.ARMED:
+    if phase == _ARMED:
         return _armed(state, inp, cfg)
     if phase in AIRBORNE_PHASES:
         return _airborne(state, inp, cfg)
@@ -349,7 +359,7 @@ def _transition(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tup
 
 
 def _idle(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tuple[Event, ...]]:
-    if inp.command != Command.ARM:
+    if inp.command != _ARM:
         return state, _NO_EVENTS
     failing = failing_checks(inp.health, inp.t, cfg)
     if failing:
@@ -358,7 +368,7 @@ def _idle(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tuple[Eve
 
 
 def _armed(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tuple[Event, ...]]:
-    if not (inp.free_fall or inp.command == Command.RELEASE):
+    if not (inp.free_fall or inp.command == _RELEASE):
         return state, _NO_EVENTS
     plan = inp.plan
     if plan is None:
@@ -386,7 +396,7 @@ def _airborne(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tuple
     if elapsed > state.touchdown_time + cfg.touchdown_timeout_s:
         return _fault(state, inp.t, FaultReason.NO_TOUCHDOWN,
                       f"no touch-down {elapsed:.3f} s after release (predicted {state.touchdown_time:.3f} s)")
-    if state.phase == Phase.FLIGHT:
+    if state.phase == _FLIGHT:
         if inp.attitude_error <= cfg.retract_tolerance:
             return _go(state, Phase.RETRACT, inp.t, EventKind.RETRACT,
                        f"attitude error {math.degrees(inp.attitude_error):.2f} deg")

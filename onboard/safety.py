@@ -61,7 +61,7 @@ class TailSafety:
             return 0.0, 0.0, Limited.NONFINITE
         if not (math.isfinite(pitch) and math.isfinite(yaw)):
             return 0.0, 0.0, Limited.UNKNOWN_STATE
-        flags = Limited.NONE
+        flags = _NONE
         lp, ly = self.torque_limit
         if tau_p > lp or tau_p < -lp or tau_y > ly or tau_y < -ly:
             flags |= Limited.TORQUE
@@ -96,7 +96,7 @@ class TailSafety:
         if peak > self.motor_torque_limit:
             scale = self.motor_torque_limit / peak
             return ma * scale, mb * scale, Limited.MOTOR
-        return ma, mb, Limited.NONE
+        return ma, mb, _NONE
 
     def mit(self, sp: MitSetpoint, position: float, velocity: float) -> tuple[MitSetpoint, Limited]:
         """A motor PD set point whose predicted torque at (position, velocity) is within the limit."""
@@ -128,6 +128,7 @@ class TailSafety:
         return sp._replace(kp=0.0, kd=kd), Limited.MOTOR
 
 
+# Read once: Limited.NONE through the class costs ~0.25 us per read on CPython 3.11.
 _NONE = Limited.NONE
 _MIN_GAIN = 1e-6   # N m/rad: below this a stiffness is noise (and 1/kp would overflow)
 
