@@ -71,8 +71,9 @@ class TailSafety:
         tau_y, hit_y = _keep_inside(yaw, self.yaw_range, tau_y)
         if hit_p or hit_y:
             flags |= Limited.POSITION
-        cp, sp, cy, sy = math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
+        cp, cy = math.cos(pitch), math.cos(yaw)
         if cp * cy <= self.cone_min_cos:
+            sp, sy = math.sin(pitch), math.sin(yaw)
             gp, gy = -sp * cy, -cp * sy  # gradient of cos(pitch) cos(yaw): out of the cone
             along = tau_p * gp + tau_y * gy
             if along < 0.0:
