@@ -113,10 +113,9 @@ def seeds(points: list[GridPoint]) -> list[GridPoint]:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(robot_ref: str, tail: str, max_iter: int | None) -> None:
-    from onboard.config import load_robot
-
-    robot = load_robot(robot_ref)
+def _init_worker(robot: Any, tail: str, max_iter: int | None) -> None:
+    # The parent's RobotConfig itself (pickled), not its name: every plan is made for exactly
+    # the parameters whose hash the library records, even if the YAML changes meanwhile.
     _WORKER.update(robot=robot, models=PL.Models(robot), tail=tail,
                    options=ddp.SolverOptions(max_iter=max_iter) if max_iter else None)
 
@@ -203,7 +202,7 @@ def run_wavefront(points: list[GridPoint], submit: Callable[[GridPoint, ddp.Warm
     return [results[p.index] for p in points]
 
 
-def build_library(robot_ref: str, heights: tuple[float, ...], pitches: tuple[float, ...], rolls: tuple[float, ...],
+def build_library(robot: Any, heights: tuple[float, ...], pitches: tuple[float, ...], rolls: tuple[float, ...],
                   tail: str = "2dof", jobs: int = 1, max_iter: int | None = None,
                   progress: TextIO | None = None) -> tuple[list[PointResult], float]:
     """Solve the grid; returns every point's result (grid order) and the wall time."""
@@ -211,7 +210,7 @@ def build_library(robot_ref: str, heights: tuple[float, ...], pitches: tuple[flo
     bar = Progress(len(points), progress) if progress is not None else None
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(1, jobs), initializer=_init_worker,
-                             initargs=(robot_ref, tail, max_iter)) as pool:
+                             initargs=(robot, tail, max_iter)) as pool:
         results = run_wavefront(points, lambda p, w: pool.submit(solve_point, p, w),
                                 (lambda r: bar.update(r.ok)) if bar else (lambda r: None))
     if bar:
@@ -249,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         print(f"tailright library: --jobs {args.jobs} must be >= 1", file=sys.stderr)
         return 2
-    results, wall = build_library(str(args.robot), args.height, args.pitch, args.roll, args.tail, args.jobs,
+    results, wall = build_library(robot, args.height, args.pitch, args.roll, args.tail, args.jobs,
                                   args.max_iter, progress=sys.stderr)
     good = [r for r in results if r.ok]
     bad = [r for r in results if not r.ok]

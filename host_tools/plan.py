@@ -10,10 +10,23 @@ Initial guess: without a warm start, the cheapest of 13 open-loop swings
 (problem.screened_initial_guess; the problem has several local minima). `init="zero"` is the
 paper's start from zero torques.
 
-3-DoF vs 2-DoF (`--compare-retraction`, `compare_retraction`): the 2-DoF plan swings at full
-length and holds still while the daemon retracts; simulated open loop on the 3-DoF model, the
-retraction of the offset tail still turns the body (sim-a, 1.85 m: 8.9 deg at touch-down, the
-paper's A1 drop kept ~10 deg). The 3-DoF plan retracts as part of the plan: 0.64 deg.
+2-DoF flight plans (`--retraction planned`, the default) are solved on the 3-DoF model with
+the length rate held to the retraction schedule (full length, then retract_speed down to the
+landing length from retract_start = touch-down - retraction time - 0.05 s, what the daemon
+does): the plan knows what the retraction does to the body and compensates with the joints.
+The record is a 2-DoF plan (length dropped from the state and the gains, kept in `length`).
+`--retraction separate` is the paper's way: plan at full length (holding still over the
+retraction window), retract separately.
+
+3-DoF vs 2-DoF (`--compare-retraction`, `compare_retraction`), attitude error at touch-down on
+the 3-DoF model, open loop, deg:
+
+    case              3-DoF plan   2-DoF + separate retraction   2-DoF planned retraction
+    sim-a 1.85 m         0.64            8.94 (plan alone 0.59)          0.69
+    a1-exp 1.0 m         1.36           30.1  (plan alone 28.2)          1.93
+
+The separate retraction of the offset tail turns the body (the paper's A1 drop kept ~10 deg);
+at 1 m the 2-DoF plan also loses the retraction window's time for swinging.
 
 Gains. The DDP's own gains are the LQR of the PLANNING cost, whose input weight (1e-3) is
 tiny against the terminal weights: near touch-down they become dead-beat (up to 3e4 N m/rad
@@ -82,6 +95,7 @@ class PlanOutcome:
     result: ddp.Result
     solve_time_s: float
     figures: dict[str, float] = field(default_factory=dict)
+    model_K: np.ndarray | None = None  # the gains on the problem's own tangent (before make_plan)
 
     @property
     def converged(self) -> bool:
@@ -102,7 +116,8 @@ class Models:
 
 
 def build_problem(robot: Any, model: TailModel, ypr_deg: tuple[float, float, float], height: float,
-                  reference: bool = False, N: int | None = None) -> tuple[P.TailProblem, P.FlightSchedule]:
+                  reference: bool = False, N: int | None = None,
+                  plan_tail: str | None = None) -> tuple[P.TailProblem, P.FlightSchedule]:
     """The problem of one plan and its schedule (the reference problem gets a flat one)."""
     if reference:
         prob = P.reference_problem(model, ypr_deg, height, N=N or P.REFERENCE_N)
@@ -110,15 +125,20 @@ def build_problem(robot: Any, model: TailModel, ypr_deg: tuple[float, float, flo
         sched = P.FlightSchedule(N=prob.N, dt=prob.dt, touchdown_time=max(P.touchdown_time(robot, height), prob.N * prob.dt),
                                  retract_start=prob.N * prob.dt, length=np.full(prob.N + 1, full))
         return prob, sched
-    return P.flight_problem(model, robot, ypr_deg, height, N=N)
+    return P.flight_problem(model, robot, ypr_deg, height, N=N, plan_tail=plan_tail)
 
 
 def tracking_gains(prob: P.TailProblem, xs: np.ndarray, us: np.ndarray,
-                   w: TrackingWeights = TrackingWeights()) -> np.ndarray:
-    """K (N, nu, ndx) of the time-varying LQR around (xs, us) with tracking weights."""
+                   w: TrackingWeights = TrackingWeights(), n_feedback: int | None = None) -> np.ndarray:
+    """K (N, n_feedback, ndx) of the time-varying LQR around (xs, us) with tracking weights.
+
+    Only the first n_feedback inputs (default all) take feedback; the others are played as
+    planned (a 2-DoF plan's scheduled length rate)."""
     m, N = prob.model, prob.N
-    ndx, nu, nv, nt = m.ndx, m.nu, m.nv, m.layout.nt
+    ndx, nv, nt = m.ndx, m.nv, m.layout.nt
+    nu = m.nu if n_feedback is None else n_feedback
     _, A, B = m.step_derivs(xs[:-1], us, prob.dt)
+    B = np.ascontiguousarray(B[:, :, :nu])
     diag = np.zeros(ndx)
     diag[3:6] = w.attitude
     diag[6 : 6 + nt] = w.joints
@@ -126,7 +146,7 @@ def tracking_gains(prob: P.TailProblem, xs: np.ndarray, us: np.ndarray,
     diag[ndx - nv + 6 :] = w.joint_rates
     Lxx = np.broadcast_to(np.diag(diag), (N + 1, ndx, ndx)).copy()
     Lxx[N] += prob.terminal_derivs(xs[-1]).lfxx
-    r = [w.torque, w.torque] + ([w.length_rate] if nu == 3 else [])
+    r = ([w.torque, w.torque] + [w.length_rate])[:nu]
     luu = np.broadcast_to(np.diag(r), (N, nu, nu)).copy()
     data = sweep_data(np.zeros((N + 1, ndx)), Lxx, np.zeros((N, nu)), luu, np.zeros((N, nu, ndx)), A, B,
                       np.zeros((N, ndx)))
@@ -145,11 +165,14 @@ def simulate_tracking(prob: P.TailProblem, xs: np.ndarray, us: np.ndarray, K: np
     x = prob.x0.copy()
     out = np.empty_like(xs)
     out[0] = x
+    nk = K.shape[1]  # inputs with feedback; the rest are played as planned
     for k in range(prob.N):
         dx = ref.diff(xs[k], x)
         dx[0:3] = 0.0
         dx[ndx - nv : ndx - nv + 3] = 0.0
-        u = np.clip(us[k] + K[k] @ dx, prob.u_lower, prob.u_upper)
+        u = us[k].copy()
+        u[:nk] += K[k] @ dx
+        u = np.clip(u, prob.u_lower, prob.u_upper)
         if ref.nu == 3 and ((x[9] <= lo_l and u[2] < 0) or (x[9] >= hi_l and u[2] > 0)):
             u[2] = 0.0
         x = model.step(x, u, prob.dt)
@@ -162,12 +185,19 @@ def _plan_name(tail: str, ypr: tuple[float, float, float], height: float, refere
     return f"{'ref' if reference else tail}_y{y}_p{p}_r{r}_h{height:g}"
 
 
+#: Columns of the 3-DoF state / tangent that a 2-DoF plan drops (length and its rate).
+_LENGTH_STATE = (9, 18)
+_LENGTH_TANGENT = (8, 17)
+
+
 def make_plan(name: str, prob: P.TailProblem, sched: P.FlightSchedule, height: float, xs: np.ndarray,
-              us: np.ndarray, K: np.ndarray, figures: dict[str, float]) -> Plan:
-    tail = prob.model.tail
+              us: np.ndarray, K: np.ndarray, figures: dict[str, float], tail: str | None = None) -> Plan:
+    """The Plan record of a solution. tail "2dof" on a 3-DoF problem (the scheduled
+    retraction): the length leaves the state (recorded in `length`), K keeps the torque rows."""
+    tail = tail or prob.model.tail
     xs = xs.copy()
     xs[:, 3:7] /= np.linalg.norm(xs[:, 3:7], axis=1, keepdims=True)
-    if tail == "3dof":
+    if prob.model.tail == "3dof":
         length = xs[:, 9].copy()
         # retraction starts where the plan first commands a real retraction rate (the barrier
         # keeps the length a few mm inside its maximum before that)
@@ -175,33 +205,49 @@ def make_plan(name: str, prob: P.TailProblem, sched: P.FlightSchedule, height: f
         retract_start = float(prob.times[int(fast[0])]) if fast.size else float(sched.touchdown_time)
     else:
         length, retract_start = sched.length.copy(), float(sched.retract_start)
+    if tail == "2dof" and prob.model.tail == "3dof":
+        xs = np.delete(xs, _LENGTH_STATE, axis=1)
+        us = us[:, :2]
+        K = np.delete(K[:, :2, :], _LENGTH_TANGENT, axis=2)
     return Plan(name=name, tail=tail, init_quat=xs[0, 3:7].copy(), height=float(height), t=prob.times,
-                xs=xs, us=us.copy(), K=K.copy(), length=length, retract_start=retract_start,
+                xs=xs, us=np.array(us), K=np.array(K), length=length, retract_start=retract_start,
                 touchdown_time=float(sched.touchdown_time), figures=dict(figures))
+
+
+RETRACTIONS = ("planned", "separate")
 
 
 def solve_plan(robot: Any, ypr_deg: tuple[float, float, float], height: float = P.REFERENCE_HEIGHT,
                tail: str = "2dof", reference: bool = False, *, models: Models | None = None,
                options: ddp.SolverOptions | None = None, warm: ddp.WarmStart | None = None,
                name: str | None = None, N: int | None = None, gains: str | None = None,
-               robustness: bool = False, init: str = "screen") -> PlanOutcome:
-    """Solve one plan. gains: "ddp" (the solver's) or "tracking" (default for flight plans);
-    init (without `warm`): "screen" (problem.screened_initial_guess, timed with the solve) or
-    "zero" (zero torques, x0 repeated)."""
+               robustness: bool = False, init: str = "screen", retraction: str = "planned") -> PlanOutcome:
+    """Solve one plan.
+
+    gains: "ddp" (the solver's) or "tracking" (default for flight plans). init (without
+    `warm`): "screen" (problem.screened_initial_guess, timed with the solve) or "zero" (zero
+    torques, x0 repeated). retraction (2-DoF flight plans): "planned" solves on the 3-DoF model
+    with the length on its schedule, "separate" on the full-length 2-DoF model, holding still
+    while a retraction the plan does not know about happens (the paper's way).
+    """
+    if init not in ("screen", "zero"):
+        raise ValueError(f"init must be 'screen' or 'zero', got {init!r}")
+    if retraction not in RETRACTIONS:
+        raise ValueError(f"retraction must be one of {RETRACTIONS}, got {retraction!r}")
     models = models or Models(robot)
-    model = models.get(tail)
-    prob, sched = build_problem(robot, model, ypr_deg, height, reference, N)
+    on_3dof = tail == "3dof" or (not reference and retraction == "planned")
+    model = models.get("3dof" if on_3dof else "2dof")
+    prob, sched = build_problem(robot, model, ypr_deg, height, reference, N, plan_tail=tail)
     t0 = time.perf_counter()
     if warm is None and init == "screen":
         warm = ddp.WarmStart(*P.screened_initial_guess(prob))
-    elif init not in ("screen", "zero"):
-        raise ValueError(f"init must be 'screen' or 'zero', got {init!r}")
     res = ddp.solve(prob.to_ddp(), options, warm)
     solve_time = time.perf_counter() - t0
     gains = gains or ("ddp" if reference else "tracking")
     if gains not in ("ddp", "tracking"):
         raise ValueError(f"gains must be 'ddp' or 'tracking', got {gains!r}")
-    K = res.K if gains == "ddp" else tracking_gains(prob, res.xs, res.us)
+    n_feedback = 2 if tail == "2dof" else None
+    K = res.K[:, :n_feedback] if gains == "ddp" else tracking_gains(prob, res.xs, res.us, n_feedback=n_feedback)
     figures = {
         "final_attitude_error_deg": prob.final_error_deg(res.xs),
         "cost": float(res.cost),
@@ -212,22 +258,24 @@ def solve_plan(robot: Any, ypr_deg: tuple[float, float, float], height: float = 
         "final_body_rate": float(np.linalg.norm(res.xs[-1, model.nq + 3 : model.nq + 6])),
     }
     if robustness:
-        heavy = TailModel(model.params.with_(tail_mass=1.4 * model.params.tail_mass), tail)
+        heavy = TailModel(model.params.with_(tail_mass=1.4 * model.params.tail_mass), model.tail)
         xs_h = simulate_tracking(prob, res.xs, res.us, K, heavy)
         figures["tracking_error_1p4_tail_deg"] = prob.final_error_deg(xs_h)
     name = name or _plan_name(tail, ypr_deg, height, reference)
-    plan = make_plan(name, prob, sched, height, res.xs, res.us, K, figures)
-    return PlanOutcome(plan=plan, problem=prob, result=res, solve_time_s=solve_time, figures=figures)
+    plan = make_plan(name, prob, sched, height, res.xs, res.us, K, figures, tail=tail)
+    return PlanOutcome(plan=plan, problem=prob, result=res, solve_time_s=solve_time, figures=figures,
+                       model_K=K)
 
 
 # ---------------------------------------------------------------------------- 2-DoF vs 3-DoF
 @dataclass(frozen=True)
 class RetractionComparison:
-    """Attitude error at the predicted touch-down, both on the 3-DoF model."""
+    """Attitude error at the predicted touch-down, all on the 3-DoF model (open loop)."""
 
-    error_3dof_deg: float
-    error_2dof_retract_deg: float
-    error_2dof_plan_deg: float  # the 2-DoF plan on its own (full-length) model
+    error_3dof_deg: float  # the 3-DoF plan
+    error_2dof_retract_deg: float  # 2-DoF plan at full length, then a separate retraction
+    error_2dof_plan_deg: float  # that 2-DoF plan on its own full-length model
+    error_2dof_scheduled_deg: float  # the 2-DoF plan that knows its retraction schedule
     touchdown_time: float
 
 
@@ -249,16 +297,18 @@ def retract_open_loop(model3: TailModel, plan2: Plan, dt: float) -> np.ndarray:
 
 def compare_retraction(robot: Any, ypr_deg: tuple[float, float, float], height: float,
                        models: Models | None = None, N: int | None = None) -> RetractionComparison:
-    """3-DoF plan vs 2-DoF plan + separate open-loop retraction, at the same touch-down time."""
+    """3-DoF plan vs 2-DoF plan + separate open-loop retraction, at the same touch-down time
+    (and the scheduled 2-DoF plan for reference)."""
     models = models or Models(robot)
     o3 = solve_plan(robot, ypr_deg, height, "3dof", models=models, N=N)
-    o2 = solve_plan(robot, ypr_deg, height, "2dof", models=models, N=N)
+    o2 = solve_plan(robot, ypr_deg, height, "2dof", models=models, N=N, retraction="separate")
+    os_ = solve_plan(robot, ypr_deg, height, "2dof", models=models, N=N, retraction="planned")
     xs = retract_open_loop(models.get("3dof"), o2.plan, o2.problem.dt)
-    target = o2.problem.target
-    err = float(np.degrees(so3.geodesic_angle(target, xs[-1, 3:7])))
+    err = float(np.degrees(so3.geodesic_angle(o2.problem.target, xs[-1, 3:7])))
     return RetractionComparison(
         error_3dof_deg=o3.figures["final_attitude_error_deg"], error_2dof_retract_deg=err,
-        error_2dof_plan_deg=o2.figures["final_attitude_error_deg"], touchdown_time=o3.plan.touchdown_time,
+        error_2dof_plan_deg=o2.figures["final_attitude_error_deg"],
+        error_2dof_scheduled_deg=os_.figures["final_attitude_error_deg"], touchdown_time=o3.plan.touchdown_time,
     )  # fmt: skip
 
 
@@ -293,6 +343,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--gains", choices=("ddp", "tracking"), default=None,
                    help="feedback gains written (default: tracking for flight plans, ddp for --reference)")
     p.add_argument("--max-iter", type=int, default=None, help="solver iteration cap")
+    p.add_argument("--retraction", choices=RETRACTIONS, default="planned",
+                   help="2dof flight plans: plan with the retraction schedule on the 3-DoF model (planned, "
+                        "default) or at full length holding still for a separate retraction (separate)")
     p.add_argument("--robustness", action="store_true", help="also track the plan with a 1.4x tail mass")
     p.add_argument("--compare-retraction", action="store_true",
                    help="3-DoF plan vs 2-DoF plan + open-loop retraction at touch-down (on the 3-DoF model)")
@@ -317,19 +370,22 @@ def run(args: argparse.Namespace) -> int:
     options = ddp.SolverOptions(max_iter=args.max_iter) if args.max_iter else None
     try:
         out = solve_plan(robot, args.init_ypr, args.height, args.tail, args.reference, models=models,
-                         options=options, gains=args.gains, robustness=args.robustness)
+                         options=options, gains=args.gains, robustness=args.robustness,
+                         retraction=args.retraction)
     except ValueError as exc:  # e.g. a drop height below the landing clearance
         print(f"tailright plan: {exc}", file=sys.stderr)
         return 2
     report: dict[str, Any] = {k: out.figures[k] for k in out.figures}
     report.update(converged=out.converged, status=out.result.status, plan=out.plan.name, tail=args.tail,
+                  retraction=None if args.reference or args.tail == "3dof" else args.retraction,
                   reference=bool(args.reference), horizon_s=float(out.plan.t[-1]),
                   touchdown_time_s=out.plan.touchdown_time, retract_start_s=out.plan.retract_start)
     if args.compare_retraction:
         cmp = compare_retraction(robot, args.init_ypr, args.height, models)
         report.update(touchdown_error_3dof_deg=cmp.error_3dof_deg,
                       touchdown_error_2dof_retract_deg=cmp.error_2dof_retract_deg,
-                      touchdown_error_2dof_plan_deg=cmp.error_2dof_plan_deg)
+                      touchdown_error_2dof_plan_deg=cmp.error_2dof_plan_deg,
+                      touchdown_error_2dof_scheduled_deg=cmp.error_2dof_scheduled_deg)
     if args.output:
         write_library(args.output, one_plan_library(robot, [out.plan], {"command": "plan"}), robot=robot)
         report["output"] = str(args.output)
@@ -353,8 +409,9 @@ def _print_report(r: dict[str, Any]) -> None:
         print(f"  tracked with 1.4x tail mass: {r['tracking_error_1p4_tail_deg']:.3f} deg at the end")
     if "touchdown_error_3dof_deg" in r:
         print("  attitude error at touch-down (3-DoF model):")
-        print(f"    3-DoF plan                         {r['touchdown_error_3dof_deg']:8.3f} deg")
-        print(f"    2-DoF plan + open-loop retraction  {r['touchdown_error_2dof_retract_deg']:8.3f} deg")
-        print(f"    (2-DoF plan on its full-length model {r['touchdown_error_2dof_plan_deg']:.3f} deg)")
+        print(f"    3-DoF plan                             {r['touchdown_error_3dof_deg']:8.3f} deg")
+        print(f"    2-DoF plan + open-loop retraction      {r['touchdown_error_2dof_retract_deg']:8.3f} deg")
+        print(f"    (that 2-DoF plan on its full-length model {r['touchdown_error_2dof_plan_deg']:.3f} deg)")
+        print(f"    2-DoF plan knowing its retraction      {r['touchdown_error_2dof_scheduled_deg']:8.3f} deg")
     if "output" in r:
         print(f"  wrote {r['output']}")

@@ -31,10 +31,13 @@ Flight plans (what the robot flies), see `flight_problem`. The robot must land L
     and a small attitude weight 0.05 that makes the body head for the target early (reserve time
     for disturbances) without the reference's effect of trading terminal error for speed;
   * 2-DoF: the tail swings at full length until `retract_start` = touch-down - retraction time -
-    lead; the window after it (the daemon retracts there) gets attitude weight 20 and velocity
-    weights 20/0.2 per node, so the plan is level and still while the tail retracts (a still
-    tail retracted radially disturbs the body least). The model keeps the full length (the plan's
-    `length` records the schedule: full, then retract_speed down to the landing length);
+    lead (the daemon's retract_lead_s), then the daemon retracts at retract_speed to the landing
+    length. Default ("planned", plan_tail "2dof" on the 3-DoF model): the length rate follows
+    that schedule (input reference, weight SCHEDULE_RATE_WEIGHT) so the solver sees the
+    retraction's effect on the body and compensates with the two joints. "separate" (the
+    2-DoF model, full length): the window after retract_start gets attitude weight 20 and
+    velocity weights 20/0.2 per node, so the plan is level and still while the tail retracts
+    (a still tail retracted radially disturbs the body least, but still ~9 deg for sim-a);
   * 3-DoF: the length is an input (|dl/dt| <= retract_speed) with weight 0.01 on dl/dt, and its
     upper bound at node k is min(l_max, l_land + 0.9 retract_speed (T - t_k)): whatever the plan does,
     it can still reach the landing length by touch-down, and at node N it is there. The solver
@@ -64,6 +67,9 @@ REFERENCE_R = 0.001
 #: command then stays strictly inside its box (at 1.0 an active bound pins the input to its
 #: limit too, a degenerate corner on which the AL stalled for 500 iterations, 4 mm short).
 RETRACT_BOUND_FRACTION = 0.9
+#: Weight on (dl/dt - scheduled rate)^2 of a 2-DoF plan solved on the 3-DoF model: the length
+#: follows its schedule to ~1e-6 m/s, so the plan knows what the retraction does to the body.
+SCHEDULE_RATE_WEIGHT = 1e4
 LENGTH_SCALE = 0.1  # m of tail length that weighs like 1 rad of joint angle in the constraints
 
 REFERENCE_CASES: dict[str, tuple[float, float, float]] = {
@@ -114,6 +120,7 @@ class TailProblem:
     u_lower: np.ndarray
     u_upper: np.ndarray
     cone_min_cos: float
+    input_reference: np.ndarray | None = None  # (N, nu): the input cost is on u - u_ref (None: 0)
 
     @property
     def N(self) -> int:
@@ -136,6 +143,8 @@ class TailProblem:
             "joint_lower": (self.joint_lower, (n, self.nt)), "joint_upper": (self.joint_upper, (n, self.nt)),
             "u_lower": (self.u_lower, (m.nu,)), "u_upper": (self.u_upper, (m.nu,)),
         }  # fmt: skip
+        if self.input_reference is not None:
+            shapes["input_reference"] = (self.input_reference, (n, m.nu))
         for name, (arr, shape) in shapes.items():
             if np.shape(arr) != shape:
                 raise ValueError(f"TailProblem.{name} must have shape {shape}, got {np.shape(arr)}")
@@ -152,9 +161,13 @@ class TailProblem:
         self._check_nodes(xs)
         e = attitude_error(self.target, xs[:, 3:7])
         v = xs[:, self.model.nq :]
+        du = self._du(us)
         return self.attitude_weight * e + 0.5 * np.sum(self.velocity_weight * v * v, axis=1) + 0.5 * np.sum(
-            self.input_weight * us * us, axis=1
+            self.input_weight * du * du, axis=1
         )
+
+    def _du(self, us: np.ndarray) -> np.ndarray:
+        return us if self.input_reference is None else us - self.input_reference
 
     def terminal_cost(self, x: np.ndarray) -> float:
         e = attitude_error(self.target, x[None, 3:7])[0]
@@ -178,8 +191,9 @@ class TailProblem:
         luu = np.zeros((n, m.nu, m.nu))
         iu = np.arange(m.nu)
         luu[:, iu, iu] = r
-        cost = a * e + 0.5 * np.sum(qv * v * v, axis=1) + 0.5 * np.sum(r * us * us, axis=1)
-        return ddp.RunningDerivs(cost, lx, r * us, lxx, luu, np.zeros((n, m.nu, ndx)))
+        du = self._du(us)
+        cost = a * e + 0.5 * np.sum(qv * v * v, axis=1) + 0.5 * np.sum(r * du * du, axis=1)
+        return ddp.RunningDerivs(cost, lx, r * du, lxx, luu, np.zeros((n, m.nu, ndx)))
 
     def terminal_derivs(self, x: np.ndarray) -> ddp.TerminalDerivs:
         m = self.model
@@ -400,7 +414,9 @@ def swing_candidates(problem: TailProblem) -> np.ndarray:
     (IPOPT's, or lower) on all four reference cases."""
     N, nu = problem.N, problem.model.nu
     base = np.zeros((N, nu))
-    if nu == 3:  # the length rides its (time-varying) upper bound down: feasible from the start
+    if problem.input_reference is not None:  # a scheduled length rate: follow it
+        base = problem.input_reference.copy()
+    elif nu == 3:  # the length rides its (time-varying) upper bound down: feasible from the start
         length = np.minimum(problem.x0[9], np.concatenate([[problem.x0[9]], problem.joint_upper[:, 2]]))
         base[:, 2] = np.clip(np.diff(length) / problem.dt, problem.u_lower[2], problem.u_upper[2])
     out = [base]
@@ -519,11 +535,18 @@ def flight_schedule(robot: Any, height: float, tail: str, dt: float = REFERENCE_
 
 def flight_problem(model: TailModel, robot: Any, ypr_deg: tuple[float, float, float], height: float,
                    weights: FlightWeights = FlightWeights(), dt: float = REFERENCE_DT,
-                   N: int | None = None) -> tuple[TailProblem, FlightSchedule]:
+                   N: int | None = None, plan_tail: str | None = None) -> tuple[TailProblem, FlightSchedule]:
     """The problem a flight plan solves (module docstring): level at the release heading, still.
 
-    `N` overrides the horizon (tests); the schedule's times are scaled with it."""
-    sched = flight_schedule(robot, height, model.tail, dt, weights)
+    plan_tail "2dof" with the 3-DoF `model`: the 2-DoF plan with its retraction schedule on the
+    model (the length rate follows the schedule: input reference with weight
+    SCHEDULE_RATE_WEIGHT); with the 2-DoF model: the full-length plan that holds still while
+    a separate retraction happens. `N` overrides the horizon (tests); times scale with it."""
+    plan_tail = plan_tail or model.tail
+    if plan_tail == "3dof" and model.tail != "3dof":
+        raise ValueError("a 3dof plan needs the 3dof model")
+    scheduled = plan_tail == "2dof" and model.tail == "3dof"
+    sched = flight_schedule(robot, height, plan_tail, dt, weights)
     if N is not None and N != sched.N:
         scale = N / sched.N
         sched = replace(sched, N=N, touchdown_time=N * dt, retract_start=sched.retract_start * scale,
@@ -541,12 +564,19 @@ def flight_problem(model: TailModel, robot: Any, ypr_deg: tuple[float, float, fl
     lo_u, hi_u, ranges = _limits(model)
     lower = np.tile([r[0] for r in ranges], (n, 1))
     upper = np.tile([r[1] for r in ranges], (n, 1))
-    if nt == 2:
+    u_ref = None
+    if scheduled:
+        inp[:, 2] = SCHEDULE_RATE_WEIGHT
+        vel[:, 8] = 0.0
+        u_ref = np.zeros((n, model.nu))
+        u_ref[:, 2] = np.diff(sched.length) / dt
+        x0[9] = sched.length[0]
+    elif nt == 2:
         hold = t >= sched.retract_start - 1e-12
         att[hold] = weights.hold_attitude
         vel[hold, 3:6] = weights.hold_omega
         vel[hold, 6 : 6 + nt] = weights.hold_dq_t
-    else:
+    else:  # 3-DoF plan
         inp[:, 2] = weights.length_rate
         vel[:, 8] = 0.0  # dl is the commanded rate, already weighted as an input
         t_nodes = dt * np.arange(1, n + 1)
@@ -560,6 +590,6 @@ def flight_problem(model: TailModel, robot: Any, ypr_deg: tuple[float, float, fl
         model=model, x0=x0, dt=dt, target=target, attitude_weight=att, velocity_weight=vel,
         input_weight=inp, terminal_attitude_weight=weights.terminal_attitude, terminal_velocity_weight=vf,
         joint_lower=lower, joint_upper=upper, u_lower=lo_u, u_upper=hi_u,
-        cone_min_cos=model.params.cone_min_cos,
+        cone_min_cos=model.params.cone_min_cos, input_reference=u_ref,
     )  # fmt: skip
     return problem, sched

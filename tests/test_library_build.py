@@ -113,23 +113,24 @@ def test_library_command_writes_a_valid_library(tmp_path, capsys):
 
 
 def test_failing_points_are_reported_and_left_out(tmp_path, capsys):
-    out = tmp_path / "capped.tlib"
-    # five iterations: enough for the level seed, too few for the tilted points
-    rc = _cli(["library", "--roll", "0,30", "--pitch", "0,20", "--height", "0.6", "--jobs", "2",
-               "--max-iter", "5", "-o", str(out)])
+    out = tmp_path / "mixed.tlib"
+    # 0.2 m is below the landing clearance (~0.27 m): those two points cannot be planned
+    rc = _cli(["library", "--roll", "0,10", "--pitch", "0", "--height", "0.6,0.2", "--jobs", "2", "-o", str(out)])
     cap = capsys.readouterr()
     assert rc == 1
     left = [line for line in cap.err.splitlines() if line.startswith("left out")]
-    assert len(left) == 3 and all("max_iter=5" in line for line in left)
+    assert len(left) == 2 and all("h0.2_" in line and "landing clearance" in line for line in left)
+    assert "2/4 plans converged" in cap.out
     lib = load_library(out, load_robot("a1_tail"))
-    assert [p.name for p in lib.plans] == ["h0.6_p+0_r+0"]
-    assert len(lib.meta["left_out"]) == 3
+    assert sorted(p.name for p in lib.plans) == ["h0.6_p+0_r+0", "h0.6_p+0_r+10"]
+    assert len(lib.meta["left_out"]) == 2
     json.dumps(lib.meta)  # plain JSON
 
 
-def test_nothing_converged_writes_nothing(tmp_path, capsys):
+def test_an_impossible_iteration_cap_leaves_everything_out(tmp_path, capsys):
     out = tmp_path / "none.tlib"
-    rc = _cli(["library", "--roll", "30", "--pitch", "20", "--height", "0.6", "--jobs", "1", "--max-iter", "1",
+    rc = _cli(["library", "--roll", "0,30", "--pitch", "20", "--height", "0.6", "--jobs", "2", "--max-iter", "1",
                "-o", str(out)])
+    err = capsys.readouterr().err
     assert rc == 2 and not out.exists()
-    assert "nothing written" in capsys.readouterr().err
+    assert err.count("max_iter=1") == 2 and "nothing written" in err

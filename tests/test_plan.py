@@ -80,23 +80,29 @@ def test_plan_round_trips_exactly(tmp_path, robot, models):
     assert load_library(path, robot).plans[0] == out.plan
 
 
-def test_flight_plan_2dof_is_level_and_still_with_a_retraction_schedule(robot, models):
+def test_flight_plan_2dof_is_level_and_still_at_touchdown_with_its_retraction_schedule(robot, models):
     out = PL.solve_plan(robot, SIM_A, 1.85, "2dof", models=models, robustness=True)
     plan, prob = out.plan, out.problem
     assert out.converged and out.figures["max_violation"] <= 1e-4
+    assert plan.tail == "2dof" and plan.xs.shape == (plan.n_steps + 1, 17) and plan.K.shape == (plan.n_steps, 2, 16)
     assert out.figures["final_attitude_error_deg"] < 1.5
     assert out.figures["final_body_rate"] < 0.02
+    assert np.linalg.norm(plan.xs[-1, 12:15]) < 0.02  # omega of the 2-DoF record, still
     assert plan.touchdown_time == pytest.approx(P.touchdown_time(robot, 1.85), abs=1e-3)
-    hold = prob.times >= plan.retract_start
-    rates = np.linalg.norm(plan.xs[hold, 13:16], axis=1)
-    assert rates.max() < 0.1  # still while the tail retracts
-    assert plan.length[0] == robot.tail.length_range[1]
-    assert plan.length[-1] == pytest.approx(P.landing_length(robot))
-    heading = so3.heading(plan.init_quat)
-    assert abs(float(so3.heading(plan.xs[-1, 3:7])) - float(heading)) < np.radians(2.0)
+    # full length until retract_start, then down at the retract speed to the landing length
+    retract_time = (robot.tail.length_range[1] - P.landing_length(robot)) / robot.tail.retract_speed
+    assert plan.retract_start == pytest.approx(plan.touchdown_time - retract_time - 0.05, abs=0.003)
+    before = plan.t <= plan.retract_start
+    np.testing.assert_allclose(plan.length[before], robot.tail.length_range[1], atol=1e-5)
+    assert plan.length[-1] == pytest.approx(P.landing_length(robot), abs=1e-4)
+    rate = np.diff(plan.length) / np.diff(plan.t)
+    assert rate.min() >= -robot.tail.retract_speed * (1 + 1e-3) and rate.max() <= 1e-3
+    # the plan's states are those of the 3-DoF model with that length: the record drops it
+    np.testing.assert_allclose(plan.xs[:, :9], out.result.xs[:, :9], atol=1e-12)
+    np.testing.assert_allclose(plan.xs[:, 9:], out.result.xs[:, 10:18], atol=1e-12)
     # the tracking gains hold the plan against a 1.4x heavier tail far better than no feedback
-    open_loop = PL.simulate_tracking(prob, plan.xs, plan.us, 0 * plan.K, PL.TailModel(
-        models.get("2dof").params.with_(tail_mass=1.4 * robot.tail.mass), "2dof"))
+    heavy = PL.TailModel(models.get("3dof").params.with_(tail_mass=1.4 * robot.tail.mass), "3dof")
+    open_loop = PL.simulate_tracking(prob, out.result.xs, out.result.us, 0 * out.model_K, heavy)
     assert out.figures["tracking_error_1p4_tail_deg"] < 0.25 * prob.final_error_deg(open_loop)
     assert out.figures["tracking_error_1p4_tail_deg"] < 3.0
 
@@ -108,6 +114,7 @@ def test_3dof_plan_beats_2dof_plan_with_separate_retraction(robot, models):
     assert cmp.error_3dof_deg < 1.5
     assert cmp.error_2dof_retract_deg > cmp.error_3dof_deg + 3.0
     assert cmp.error_2dof_plan_deg < 1.5  # the 2-DoF plan itself was fine on its own model
+    assert cmp.error_2dof_scheduled_deg < 1.5  # knowing the schedule, 2-DoF compensates too
 
 
 def test_3dof_plan_ends_at_landing_length_and_loads(tmp_path, robot, models):

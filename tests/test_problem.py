@@ -260,3 +260,19 @@ def test_screening_finds_the_better_roll_minimum(model2):
     assert res.converged and res.max_violation <= 1e-4
     assert res.cost < 62.5
     assert P.swing_candidates(prob).shape == (13, 200, 2)
+
+
+def test_reference_solvers_solve_the_same_problem(model2):
+    """IPOPT (hard constraints) and Crocoddyl BoxFDDP (penalties) on a short horizon reach our
+    optimum: the benchmark compares like with like."""
+    from host_tools.reference_solvers import CrocoddylSolver, IpoptSolver
+
+    prob = P.reference_problem(model2, P.REFERENCE_CASES["a1-exp"], N=40)
+    ours = ddp.solve(prob.to_ddp())
+    ipopt = IpoptSolver(prob, expand=False).solve(prob)
+    croc = CrocoddylSolver().solve(prob)
+    for rep in (ipopt, croc):
+        assert rep.max_violation <= 1e-4, rep.solver
+        assert rep.cost == pytest.approx(ours.cost, rel=1e-4), rep.solver
+        assert rep.final_error_deg == pytest.approx(prob.final_error_deg(ours.xs), abs=0.05), rep.solver
+    assert ipopt.status == "Solve_Succeeded" and croc.status == "converged"

@@ -120,7 +120,7 @@ def library_figures() -> list[Figure]:
     models = PL.Models(robot)
     cold = PL.solve_plan(robot, (0.0, 15.0, 20.0), 1.85, "2dof", models=models)
     pitches, rolls = (0.0, 15.0, 30.0), (0.0, 20.0, 40.0)
-    results, wall = build_library(ROBOT, (1.85,), pitches, rolls, "2dof", jobs=2)
+    results, wall = build_library(robot, (1.85,), pitches, rolls, "2dof", jobs=2)
     good = [r.plan for r in results if r.ok]
     per_plan = wall / len(results)
     with tempfile.TemporaryDirectory() as tmp:
@@ -138,6 +138,8 @@ def library_figures() -> list[Figure]:
                f"{size / 1e6:.1f} MB, N=284 flight plans"),
         Figure("sim-a 1.85 m: 3-DoF plan error at touch-down", cmp.error_3dof_deg, "deg",
                "2-DoF plan + open-loop retraction", cmp.error_2dof_retract_deg, "both on the 3-DoF model"),
+        Figure("sim-a 1.85 m: 2-DoF plan with planned retraction", cmp.error_2dof_scheduled_deg, "deg",
+               "2-DoF plan + open-loop retraction", cmp.error_2dof_retract_deg, "touch-down error, 3-DoF model"),
     ]
 
 
