@@ -319,18 +319,19 @@ class PlanTracker:
             k = min(int(np.searchsorted(self.t, s, side="right")) - 1, self.n - 1)
         return k, (s - self._t_list[k]) / self._h_list[k]
 
-    def _q_ref(self, k: int, seg: "_Segment", tau: float) -> Quat:
-        rx, ry, rz = _cubics(seg.conf[3:6], tau)
-        return _qmul(self._knot_quat[k], _qexp(rx, ry, rz))
+    def _attitude(self, k: int, r: Sequence[float]) -> Quat:
+        """The reference attitude: knot k's quaternion turned by the interpolated tangent r."""
+        return _qmul(self._knot_quat[k], _qexp(r[0], r[1], r[2]))
 
     def reference(self, s: float) -> tuple[Quat, np.ndarray, np.ndarray]:
         """(q_ref world, configuration [p, r, q_t], linear part [dp, omega, dq_t, u, K flat]) at s."""
         k, tau = self._segment(s)
         seg = self._segs[k]
+        pos = _cubics(seg.conf, tau)
         lin = _lerps(seg.lin0, seg.dlin, tau)
         for a, b in zip(seg.k0, seg.dk):
             lin += _lerps(a, b, tau)
-        return self._q_ref(k, seg, tau), np.array(_cubics(seg.conf, tau)), np.array(lin)
+        return self._attitude(k, pos[3:6]), np.array(pos), np.array(lin)
 
     def reference_state(self, s: float) -> np.ndarray:
         """The full reference state x_ref(s) in the plan's coordinates (world heading applied)."""
@@ -358,18 +359,19 @@ class PlanTracker:
         """
         k, tau = self._segment(s)
         seg = self._segs[k]
-        nq, nu, o_w = self.nq, self.nu, 3    # omega, then dq_t, in the linear part
-        q_ref = self._q_ref(k, seg, tau)
-        ref_q = _cubics(seg.conf[6:], tau)
-        ref_v = _lerps(seg.lin0[o_w:self._nv], seg.dlin[o_w:self._nv], tau)
+        nq, nu = self.nq, self.nu
+        rq = _cubics(seg.conf[3:], tau)                 # r(3), q_t(nq)
+        wv = _lerps(seg.lin0[3:], seg.dlin[3:], tau)    # omega(3), dq_t(nq), u(nu)
+        q_ref = self._attitude(k, rq)
         dth = _qlog(_qmul(_conj(q_ref), quat))
+        sub, mul = operator.sub, operator.mul
         # dp and ddp stay zero: position and linear velocity are not measured in flight.
         e = [0.0, 0.0, 0.0, dth[0], dth[1], dth[2]]
-        e += [q_t[i] - ref_q[i] for i in range(nq)]
-        e += (0.0, 0.0, 0.0, omega[0] - ref_v[0], omega[1] - ref_v[1], omega[2] - ref_v[2])
-        e += [dq_t[i] - ref_v[3 + i] for i in range(nq)]
-        u_ref = _lerps(seg.lin0[self._nv:], seg.dlin[self._nv:], tau)
-        mul = operator.mul
+        e.extend(map(sub, q_t, rq[3:]))
+        e += (0.0, 0.0, 0.0)
+        e.extend(map(sub, omega, wv[:3]))
+        e.extend(map(sub, dq_t, wv[3:3 + nq]))
+        u_ref = wv[3 + nq:]
         u = [u_ref[i] + sum(map(mul, seg.k0[i], e)) + tau * sum(map(mul, seg.dk[i], e)) for i in range(nu)]
         self._dx, self._u_ref, self._u, self.q_ref = e, u_ref, u, q_ref
         return self._saturate_and_mix(u, q_t, math.sqrt(dth[0] ** 2 + dth[1] ** 2 + dth[2] ** 2))
