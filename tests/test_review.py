@@ -217,6 +217,12 @@ class _Drop:
         self.ring.close()
 
 
+def _detection_delay_ms() -> float:
+    """The generated spike starts at contact: the detector confirms it touchdown_samples - 1 samples later."""
+    cfg = load_onboard()
+    return 1000.0 * (cfg.detector.touchdown_samples - 1) / cfg.imu.stream_rate_hz
+
+
 def generate_drop(log_dir: Path, spec: DropSpec = DropSpec()) -> Path:
     """Write a generated drop's MCAP log with the real logger; returns its path."""
     drop = _Drop(spec, log_dir)
@@ -304,7 +310,7 @@ def test_summary_of_a_generated_drop(drop_log: Path) -> None:
     assert s["faults"] == []
 
     text = review.format_summary(s)
-    assert "INCOMPLETE" not in text and "plan p0" in text and "latency 2.0 ms" in text
+    assert "INCOMPLETE" not in text and "plan p0" in text and f"latency {_detection_delay_ms():.1f} ms" in text
 
 
 def _cli(*argv: str, capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
@@ -408,7 +414,7 @@ def test_ground_truth_from_a_file_beside_the_log(tmp_path: Path) -> None:
                                                                  "release_t_ns": 500_000_000, "seed": 7}))
     lat = review.summarise(review.load_flight(path))["touchdown_latency"]
     assert lat["available"] and lat["source"].endswith(review.GROUND_TRUTH_FILE)
-    assert lat["touchdown_latency_ms"] == pytest.approx(2.0, abs=0.01) and lat["other"] == {"seed": 7}
+    assert lat["touchdown_latency_ms"] == pytest.approx(_detection_delay_ms(), abs=0.01) and lat["other"] == {"seed": 7}
     (tmp_path / review.GROUND_TRUTH_FILE).write_text(json.dumps({"first_contact_t_ns": "soon"}))
     lat = review.summarise(review.load_flight(path))["touchdown_latency"]
     assert "is not an integer ns time" in lat["error"]
