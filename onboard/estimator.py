@@ -51,10 +51,8 @@ def rot_from_quat(q: Sequence[float]) -> tuple[float, ...]:
 
 
 def _finite(v: Sequence[float]) -> bool:
-    # math.fsum would be slower; a NaN or inf makes the sum non-finite.
-    s = 0.0
-    for c in v:
-        s += c
+    # A NaN or inf makes the sum non-finite; the builtin sum loops in C (math.fsum is slower).
+    s = sum(v, 0.0)
     return s - s == 0.0
 
 
