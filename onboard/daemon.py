@@ -51,6 +51,7 @@ from onboard.mavlink_link import LinkStatus
 from onboard.phases import (AIRBORNE_PHASES, ARMED_PHASES, Actions, Command, Event, EventKind,
                             FaultReason, Health, Inputs, LegMode, LengthMode, Phase, PhaseConfig,
                             State, TailMode, actions_for, failing_checks, step)
+from onboard.rt import FlightGc
 from onboard.safety import Limited, TailSafety
 from onboard.tail_mechanism import Differential
 from onboard.tlib import Library, LibraryError, load_library
@@ -269,6 +270,7 @@ class Daemon:
         self._drop_height: float | None = None
         self._prepare = False
         self._flight: _Flight | None = None
+        self._gc = FlightGc()
         self._selection: Selection | None = None
         self.events: deque[Event] = deque(maxlen=256)
         self.last_arm_refusal = ""
@@ -419,6 +421,7 @@ class Daemon:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
         self._tasks = []
+        self._gc.grounded()
         self._end_session(self.clock())
         await self._shutdown_devices()
         log.info("stopped: tail limp, VESC released")
@@ -794,13 +797,16 @@ class Daemon:
                 self._begin_session(now)     # the ARMED event is the first record of the session
             self._log_event(ev)
             if kind == EventKind.RELEASE:
+                self._gc.airborne()
                 self._begin_flight()
             elif kind == EventKind.ARMED:
+                self._gc.armed()
                 self._prepare = False
                 self.release_detector.reset()
             elif kind == EventKind.ARM_REFUSED:
                 self.last_arm_refusal = ev.detail
             elif kind == EventKind.DISARMED:
+                self._gc.grounded()
                 self._flight = None
                 self._drop_height = None
                 self._selection = None
@@ -809,6 +815,7 @@ class Daemon:
                 self.touchdown_detector.reset()
                 self._end_session(now)
             elif kind == EventKind.FAULT:
+                self._gc.grounded()
                 self._prepare = False
                 self.touchdown_detector.reset()
             level = logging.WARNING if kind in (EventKind.FAULT, EventKind.ARM_REFUSED) else logging.INFO

@@ -12,6 +12,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import errno
+import gc
 import logging
 import os
 import sys
@@ -102,3 +103,29 @@ def configure_control_thread(priority: int | None, cpus: Iterable[int] = (),
     for step in steps:
         (log.info if step.ok else log.warning)("rt %s: %s", step.name, step.detail)
     return steps
+
+
+class FlightGc:
+    """Python's cyclic garbage collector off from release until the robot is back on the ground.
+
+    A full collection walks every tracked object and can pause the process for milliseconds, longer
+    than a control period; a drop lasts a few seconds, so nothing is lost by collecting just
+    before the release (on arming) and not at all until the landing is over (disarm or fault).
+    Reference counting still frees everything that is not in a cycle.
+    """
+
+    def __init__(self) -> None:
+        self.paused = False
+
+    def armed(self) -> None:
+        gc.collect()
+
+    def airborne(self) -> None:
+        if gc.isenabled():
+            gc.disable()
+            self.paused = True
+
+    def grounded(self) -> None:
+        if self.paused:
+            gc.enable()
+            self.paused = False

@@ -9,7 +9,8 @@ touch-down a 3 g spike. So the daemon goes through its whole life, through its o
 and detectors: start-up handshake, prepare (hold and extend), arm, free-fall release, plan
 tracking (FLIGHT, RETRACT), touch-down, stance, back to IDLE.
 
-Every control tick's wall time is taken around `Daemon.run_tick` (perf_counter_ns), minus the
+Every control tick's CPU time is taken around `Daemon.run_tick` (thread_time_ns: the CPU cost,
+not the wall time, so a busy machine's scheduler pauses do not count as tick cost), minus the
 time spent in the lockstep bus's send (which runs the emulators' replies synchronously; on the
 robot a send is one socketcan write); the virtual clock makes the run deterministic but says
 nothing about CPU time. The anchor is the 100 us budget of a tick on this machine (a Pi 3B+ is
@@ -256,13 +257,13 @@ def _count_rpm_frames(vesc: Any) -> list[int]:
 
 
 def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
-    """Wrap the daemon's tick with a wall-clock timer, filed under the phase it ran in.
+    """Wrap the daemon's tick with a CPU-time timer, filed under the phase it ran in.
 
     The lockstep bus's send hands each frame to the emulators synchronously and schedules its
     delivery: its time is taken separately (result.send_us, per frame) and subtracted, so the
     figure is the daemon's own code; on the robot a send is one socketcan write instead.
     """
-    clock = time.perf_counter_ns
+    clock = time.thread_time_ns
     inside = [0]
     send = bus.send
 
