@@ -304,8 +304,11 @@ def drop_tracking_weights() -> Any:
 
 
 def drop_gains(outcome: Any) -> np.ndarray:
+    """The plan's K recomputed with drop_tracking_weights(); the plan's own K when the plan is
+    not on its problem's tangent (a 2-DoF record of a plan solved on the 3-DoF model)."""
     from host_tools.plan import tracking_gains
-    return tracking_gains(outcome.problem, outcome.result.xs, outcome.result.us, drop_tracking_weights())
+    K = tracking_gains(outcome.problem, outcome.result.xs, outcome.result.us, drop_tracking_weights())
+    return K if K.shape == outcome.plan.K.shape else outcome.plan.K
 
 
 def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -> Path:

@@ -45,12 +45,13 @@ legs:
     - [0.00555739, 0.00513936, 0.00133944]
     - [0.00340344, 0.00339393, 0.0000354834]
   flight_posture: [0.0, 1.1, -2.2] # rad per leg, tucked in the air: trunk + legs then have exactly the tSRBD inertia
-                                   # (the paper's postures are not published; landing = Menagerie home)
-  landing_posture: [0.0, 0.9, -1.8]
+                                   # (the paper's postures are not published)
+  landing_posture: [0.0, 1.0, -2.0] # between the tucked flight posture and Menagerie home: a small swing at
+                                   # RETRACT (no in-flight IMU spike) and stroke enough for 1.85 m (sim_harness drops)
   flight_kp: 60.0                  # N m/rad, stiff enough to hold the posture in the air
   flight_kd: 2.0
   stance_kp: 60.0                  # compliant stance PD: softer tips over (the loaded legs sag), stiffer
-  stance_kd: 5.0                   # bounces the 1.85 m landings over backwards (sim_harness drop scenarios)
+  stance_kd: 8.0                   # bounces the 1.85 m landings over backwards (sim_harness drop scenarios)
 imu:
   mount_position: [0.0, 0.0, -0.05]  # m, body frame; the real mount is unknown (placeholder, on the trunk bottom)
   mount_rpy_deg: [0.0, 0.0, 0.0]
