@@ -38,7 +38,10 @@ TEST_OVERRIDES = {
     "loops.control_hz": RATE_HZ, "loops.telemetry_hz": 50, "loops.health_hz": 10,
     "link.telemetry_hz": 10,
     "imu.stream_rate_hz": RATE_HZ, "imu.rate_tolerance": 0.2, "imu.startup_timeout_s": 2.0,
-    "timeouts.imu_silence_s": 0.05, "timeouts.motor_reply_s": 0.05, "timeouts.vesc_reply_s": 0.2,
+    # Real time on a shared 2-core machine: the in-test responders are Python threads that a loaded
+    # scheduler can hold for tens of ms, so the silence limits leave room for that (the faults
+    # are still what they test: a device that stops answering for good).
+    "timeouts.imu_silence_s": 0.2, "timeouts.motor_reply_s": 0.15, "timeouts.vesc_reply_s": 0.4,
     "phases.stance_time_s": 0.3,
 }
 

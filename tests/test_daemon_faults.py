@@ -61,7 +61,7 @@ def test_imu_silence_faults_and_stops_the_watchdog(tmp_path, logger):
         assert "no IMU sample" in d.state.fault_detail
         await asyncio.sleep(0.5)
         assert d.counters.deadline_ticks > misses + 20        # the tick ran on its deadline
-        late = [t for t in rig.notify.times("WATCHDOG=1") if t > t_silent + 0.1]
+        late = [t for t in rig.notify.times("WATCHDOG=1") if t > t_silent + d.cfg.timeouts.imu_silence_s + 0.1]
         assert late == []
         assert any("STATUS=FAULT IMU_SILENCE" in m for _, m in rig.notify.poll())
     run(with_rig(tmp_path, body, log_sink=logger))
