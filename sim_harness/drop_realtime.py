@@ -124,13 +124,27 @@ class _GroundStation:
                     self.refusals.append(str(ack.text))
                     ack = conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.2)
                 if ack is not None and ack.command == mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM \
-                        and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED:
+                        and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED and self._armed_heartbeat(conn, target):
                     self.armed_at = time.monotonic()
                     return
                 time.sleep(0.2)
             self.error = "not armed within %.0f s: %s" % (ARM_TIMEOUT_S, (self.refusals or ["no answer"])[-1])
         finally:
             conn.close()
+
+
+    @staticmethod
+    def _armed_heartbeat(conn: Any, target: tuple[int, int], timeout: float = 2.5) -> bool:
+        """ACCEPTED means the pre-arm checks passed when the command came; the next tick decides
+        (and may refuse): wait for a HEARTBEAT that says armed."""
+        from pymavlink import mavutil
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.3)
+            if hb is None or (hb.get_srcSystem(), hb.get_srcComponent()) != target:
+                continue
+            return bool(hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        return False
 
 
 class _RealtimeMonitor(DropMonitor):

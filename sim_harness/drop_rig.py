@@ -42,20 +42,29 @@ class RigGains:
 
 
 class HoldRig:
-    """Holds the trunk at the pose the plant was reset to until `release()`."""
+    """Holds the trunk at the pose the plant was reset to until `release()`.
+
+    Runs at every physics step also in real time, so it reads MuJoCo's arrays directly in plain
+    floats (~20 us) instead of building a Plant.truth() (~500 us with its momentum)."""
 
     def __init__(self, plant: Any, gains: RigGains = RigGains()) -> None:
         m = plant.model
         self.plant = plant
         self.gains = gains
         self.body = int(m.jnt_bodyid[mjsim.joint_id(m, mjcf.ROOT_JOINT)])
+        self._site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, mjcf.BODY_COM_SITE)
+        self._qvel = int(m.jnt_dofadr[mjsim.joint_id(m, mjcf.ROOT_JOINT)])
         self.mass = float(m.body_subtreemass[self.body])
-        self.gravity = np.asarray(m.opt.gravity, dtype=float)
-        truth = plant.truth()
-        self.hold_position = truth.body_position.copy()
-        self.hold_quat = truth.body_quat.copy()
+        self.gravity = tuple(float(g) for g in m.opt.gravity)
+        self.hold_position = self._point(plant.data)
+        self.hold_quat_wxyz = tuple(float(v) for v in plant.data.xquat[self.body])
         self.held = True
         self.released_at: float | None = None
+        self._cleared = False
+
+    def _point(self, d: Any) -> tuple[float, float, float]:
+        src = d.site_xpos[self._site] if self._site >= 0 else d.xpos[self.body]
+        return (float(src[0]), float(src[1]), float(src[2]))
 
     def release(self, t: float) -> None:
         """Open the gripper: no wrench from the next physics step on."""
@@ -66,24 +75,60 @@ class HoldRig:
     def actuate(self, plant: Any) -> None:
         d = plant.data
         if not self.held:
-            d.xfrc_applied[self.body] = 0.0
+            if not self._cleared:
+                d.xfrc_applied[self.body] = 0.0
+                self._cleared = True
             return
         g = self.gains
-        truth = plant.truth()
-        weight = -self.mass * self.gravity
-        force = weight + g.k_pos * (self.hold_position - truth.body_position) - g.c_pos * truth.body_velocity
-        rot = so3.quat_to_rot(truth.body_quat)
-        err = so3.quat_log(so3.quat_mul(self.hold_quat, so3.quat_conj(truth.body_quat)))  # world frame
-        torque = g.k_rot * err - g.c_rot * (rot @ truth.body_omega)
+        p = self._point(d)
+        origin = d.xpos[self.body]
+        qv = d.qvel[self._qvel:self._qvel + 6]
+        rot = d.xmat[self.body]                      # row-major 3x3, body to world
+        wb = (float(qv[3]), float(qv[4]), float(qv[5]))   # free joint: angular velocity in the body frame
+        w = (rot[0] * wb[0] + rot[1] * wb[1] + rot[2] * wb[2],
+             rot[3] * wb[0] + rot[4] * wb[1] + rot[5] * wb[2],
+             rot[6] * wb[0] + rot[7] * wb[1] + rot[8] * wb[2])
+        r = (p[0] - origin[0], p[1] - origin[1], p[2] - origin[2])
+        wr = _cross(w, r)
+        v = (float(qv[0]) + wr[0], float(qv[1]) + wr[1], float(qv[2]) + wr[2])
+        weight = tuple(-self.mass * gi for gi in self.gravity)
+        hp = self.hold_position
+        force = tuple(weight[i] + g.k_pos * (hp[i] - p[i]) - g.c_pos * v[i] for i in range(3))
+        err = _rotvec_between(self.hold_quat_wxyz, d.xquat[self.body])   # world frame
+        com = d.subtree_com[self.body]
+        carry = _cross((com[0] - p[0], com[1] - p[1], com[2] - p[2]), weight)
         # The weight is carried where it acts (the whole robot's CoM moves as the tail extends and
         # the legs swing), the springs at the held point; xfrc_applied acts at the trunk's CoM.
-        torque += np.cross(d.subtree_com[self.body] - truth.body_position, weight)
-        arm = truth.body_position - d.xipos[self.body]
+        ci = d.xipos[self.body]
+        arm = _cross((p[0] - ci[0], p[1] - ci[1], p[2] - ci[2]), force)
         d.xfrc_applied[self.body, :3] = force
-        d.xfrc_applied[self.body, 3:] = torque + np.cross(arm, force)
+        d.xfrc_applied[self.body, 3:] = tuple(g.k_rot * err[i] - g.c_rot * w[i] + carry[i] + arm[i]
+                                              for i in range(3))
 
     def sense(self, t: float, plant: Any) -> None:
         """A rig reports nothing to the daemon."""
+
+
+def _cross(a: Any, b: Any) -> tuple[float, float, float]:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _rotvec_between(target_wxyz: Any, q_wxyz: Any) -> tuple[float, float, float]:
+    """World-frame rotation vector from q to target (target = exp(v) q), both (w, x, y, z)."""
+    tw, tx, ty, tz = target_wxyz
+    w, x, y, z = (float(c) for c in q_wxyz)
+    x, y, z = -x, -y, -z                          # conj(q)
+    ew = tw * w - tx * x - ty * y - tz * z
+    ex = tw * x + tx * w + ty * z - tz * y
+    ey = tw * y - tx * z + ty * w + tz * x
+    ez = tw * z + tx * y - ty * x + tz * w
+    if ew < 0.0:
+        ew, ex, ey, ez = -ew, -ex, -ey, -ez
+    n = math.sqrt(ex * ex + ey * ey + ez * ez)
+    if n < 1e-12:
+        return (0.0, 0.0, 0.0)
+    k = 2.0 * math.atan2(n, ew) / n
+    return (k * ex, k * ey, k * ez)
 
 
 class LockstepLogger:
