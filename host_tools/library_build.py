@@ -13,8 +13,10 @@ Order (wavefront). Per height, the point nearest level (pitch 0, roll 0) is solv
 inputs, multipliers and the barrier weight, measured 2-3x fewer iterations than a cold start
 one grid step away). Heights have different horizons (touch-down times) and so cannot share
 warm starts: each height is its own wave. A point whose every converged neighbour is gone
-(failures around it) starts cold, so one failure never cuts off the rest of the grid. The
-waves run in a ProcessPoolExecutor (CasADi and numpy release nothing to threads here).
+(failures around it) starts cold, so one failure never cuts off the rest of the grid. A warm
+start that has not converged after WARM_MAX_ITER iterations is dropped for a cold start of the
+point (a neighbour's barrier state sometimes stalls the polish where a cold start converges).
+The waves run in a ProcessPoolExecutor (CasADi and numpy release nothing to threads here).
 
 A point that does not converge, ends with a violation above 1e-4, or that the .tlib checks
 refuse is reported on stderr and left out; exit status 0 when every point made it, 1 when the
@@ -29,7 +31,7 @@ import re
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable, TextIO
 
 
@@ -38,6 +40,7 @@ from host_tools import plan as PL
 from onboard.tlib import LibraryError, Plan, check_plan, Limits, write_library
 
 VIOLATION_TOL = 1e-4
+WARM_MAX_ITER = 150  # a warm start that needs more is worse than the point's own cold start
 
 
 @dataclass(frozen=True)
@@ -117,28 +120,47 @@ def _init_worker(robot: Any, tail: str, max_iter: int | None) -> None:
     # The parent's RobotConfig itself (pickled), not its name: every plan is made for exactly
     # the parameters whose hash the library records, even if the YAML changes meanwhile.
     _WORKER.update(robot=robot, models=PL.Models(robot), tail=tail,
-                   options=ddp.SolverOptions(max_iter=max_iter) if max_iter else None)
+                   options=ddp.SolverOptions(max_iter=max_iter) if max_iter else ddp.SolverOptions())
 
 
-def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
-    """Solve one grid point in a worker (after _init_worker)."""
+def _attempt(point: GridPoint, warm: ddp.WarmStart | None, options: ddp.SolverOptions) -> tuple[Any, bool, str]:
     w = _WORKER
-    t0 = time.perf_counter()
-    try:
-        out = PL.solve_plan(w["robot"], point.ypr, point.height, w["tail"], models=w["models"],
-                            options=w["options"], warm=warm, name=point.name)
-    except (ValueError, RuntimeError, ArithmeticError) as exc:
-        return PointResult(point, None, None, f"error: {exc}", False, 0, time.perf_counter() - t0)
+    out = PL.solve_plan(w["robot"], point.ypr, point.height, w["tail"], models=w["models"], options=options,
+                        warm=warm, name=point.name)
     res = out.result
     ok = res.converged and res.max_violation <= VIOLATION_TOL
     status = res.status if res.max_violation <= VIOLATION_TOL else f"{res.status}, violation {res.max_violation:.3g}"
+    return out, ok, status
+
+
+def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
+    """Solve one grid point in a worker (after _init_worker).
+
+    A warm start gets at most WARM_MAX_ITER iterations; if it does not converge the point is
+    solved again from its own screened guess (a neighbour's barrier state can stall the polish:
+    seen on 2-DoF plans at 1 m, where the cold solve converged)."""
+    w = _WORKER
+    t0 = time.perf_counter()
+    options: ddp.SolverOptions = w["options"]
+    iterations = 0
+    try:
+        if warm is not None:
+            capped = replace(options, max_iter=min(options.max_iter, WARM_MAX_ITER))
+            out, ok, status = _attempt(point, warm, capped)
+            iterations = out.result.iterations
+        if warm is None or not ok:
+            out, ok, status = _attempt(point, None, options)
+            iterations += out.result.iterations
+            status += "" if warm is None else " (after a warm start that did not converge)"
+    except (ValueError, RuntimeError, ArithmeticError) as exc:
+        return PointResult(point, None, None, f"error: {exc}", False, iterations, time.perf_counter() - t0)
     if ok:
         try:
             check_plan(out.plan, Limits.from_robot(w["robot"]), where=point.name)
         except LibraryError as exc:
             ok, status = False, f"refused by the .tlib checks: {exc}"
-    return PointResult(point, out.plan if ok else None, res.warm_start() if ok else None, status, ok,
-                       res.iterations, out.solve_time_s)
+    return PointResult(point, out.plan if ok else None, out.result.warm_start() if ok else None, status, ok,
+                       iterations, time.perf_counter() - t0)
 
 
 # ---------------------------------------------------------------------------- scheduling

@@ -32,6 +32,7 @@ import numpy as np
 
 from host_tools import problem as P
 from host_tools.model import TailModel
+from onboard import so3
 
 PENALTY_WEIGHT = 1e5
 
@@ -82,9 +83,10 @@ class IpoptSolver:
         step = m.casadi_function("step").map(N, "serial")
         x_next = step(X[:, :-1], U, prob.dt)
         V = X[m.nq :, :]
+        dU = U if prob.input_reference is None else U - ca.DM(prob.input_reference.T)
         J = (ca.sum2(ca.DM(prob.attitude_weight).T * _attitude_error_sx(prob.target, X[3:7, :-1]))
              + 0.5 * ca.sum2(ca.sum1(ca.DM(prob.velocity_weight.T) * V[:, :-1] ** 2))
-             + 0.5 * ca.sum2(ca.sum1(ca.DM(prob.input_weight.T) * U**2))
+             + 0.5 * ca.sum2(ca.sum1(ca.DM(prob.input_weight.T) * dU**2))
              + prob.terminal_attitude_weight * _attitude_error_sx(prob.target, X[3:7, -1])
              + 0.5 * ca.sum1(ca.DM(prob.terminal_velocity_weight) * V[:, -1] ** 2))  # fmt: skip
         cone = ca.cos(X[7, 1:]) * ca.cos(X[8, 1:])
@@ -205,9 +207,11 @@ def crocoddyl_problem(prob: P.TailProblem, penalty: float = PENALTY_WEIGHT):
                 self.att = float(prob.attitude_weight[k])
                 self.qv = prob.velocity_weight[k].copy()
                 self.r = prob.input_weight[k].copy()
+                self.u_ref = np.zeros(nu) if prob.input_reference is None else prob.input_reference[k].copy()
                 self.lo, self.hi = prob.joint_lower[k - 1], prob.joint_upper[k - 1]  # bounds of node k
             else:
                 self.att, self.qv, self.r = prob.terminal_attitude_weight, prob.terminal_velocity_weight, np.zeros(nu)
+                self.u_ref = np.zeros(nu)
                 self.lo, self.hi = prob.joint_lower[-1], prob.joint_upper[-1]
             self.penalised = k > 0  # x0 is fixed: no constraint at node 0, as in ours
 
@@ -220,7 +224,8 @@ def crocoddyl_problem(prob: P.TailProblem, penalty: float = PENALTY_WEIGHT):
             v = x[m.nq :]
             c = self.att * e + 0.5 * float(self.qv @ (v * v))
             if u is not None:
-                c += 0.5 * float(self.r @ (u * u))
+                du = u - self.u_ref
+                c += 0.5 * float(self.r @ (du * du))
             if self.penalised:
                 viol = np.maximum(self._g(x), 0.0)
                 c += 0.5 * penalty * float(viol @ viol)
@@ -264,7 +269,7 @@ def crocoddyl_problem(prob: P.TailProblem, penalty: float = PENALTY_WEIGHT):
             _, A, B = derivs(x, u)
             data.Fx[:, :] = A
             data.Fu[:, :] = B
-            data.Lu[:] = self.r * u
+            data.Lu[:] = self.r * (u - self.u_ref)
             data.Luu[:, :] = np.diag(self.r)
 
         def createData(self):
@@ -287,8 +292,6 @@ def _jdiff(x0: np.ndarray, x1: np.ndarray, ndx: int) -> tuple[np.ndarray, np.nda
 
 def _jintegrate(dx: np.ndarray, ndx: int) -> tuple[np.ndarray, np.ndarray]:
     """d(x (+) dx)/dx = Exp(-dtheta) on the rotation block, d/d(dx) = J_r(dtheta)."""
-    from onboard import so3
-
     phi = dx[3:6]
     jx, jd = np.eye(ndx), np.eye(ndx)
     jx[3:6, 3:6] = so3.quat_to_rot(so3.quat_exp(-phi))
@@ -297,8 +300,6 @@ def _jintegrate(dx: np.ndarray, ndx: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
-    from onboard import so3
-
     t = float(np.linalg.norm(phi))
     s = so3.skew(phi)
     if t < 1e-6:
@@ -325,5 +326,5 @@ class CrocoddylSolver:
         xs = np.array(solver.xs)
         us = np.array(solver.us)
         status = "converged" if done else f"stopped after {solver.iter} iterations"
-        del keep
+        del keep  # the Python action models must outlive the solve (Crocoddyl holds raw pointers)
         return report("crocoddyl", prob, xs, us, solver.iter, seconds, status)
