@@ -42,39 +42,9 @@ from typing import Any, NamedTuple, Sequence
 import numpy as np
 
 from onboard import so3
+from onboard.so3 import Quat
+from onboard.so3 import qconj as _conj, qexp as _qexp, qlog as _qlog, qmul as _qmul
 from onboard.tail_mechanism import Differential
-
-Quat = tuple[float, float, float, float]
-
-
-# -- scalar quaternion helpers (a numpy call costs more than this arithmetic on a Pi) ------------
-
-def _qmul(a: Sequence[float], b: Sequence[float]) -> Quat:
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
-
-
-def _qexp(x: float, y: float, z: float) -> Quat:
-    angle = math.sqrt(x * x + y * y + z * z)
-    k = 0.5 - angle * angle / 48.0 if angle < 1e-6 else math.sin(0.5 * angle) / angle
-    return (x * k, y * k, z * k, math.cos(0.5 * angle))
-
-
-def _qlog(q: Sequence[float]) -> tuple[float, float, float]:
-    x, y, z, w = q
-    if w < 0.0:
-        x, y, z, w = -x, -y, -z, -w
-    s = math.sqrt(x * x + y * y + z * z)
-    k = 2.0 / max(w, 1e-12) if s < 1e-9 else 2.0 * math.atan2(s, w) / s
-    return (x * k, y * k, z * k)
-
-
-def _conj(q: Sequence[float]) -> Quat:
-    return (-q[0], -q[1], -q[2], q[3])
 
 
 # -- the tangent convention, shared with the planner -------------------------------------------

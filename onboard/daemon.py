@@ -42,7 +42,7 @@ from onboard.can_transport import CanTransport
 from onboard.control import (MitSetpoint, PlanTracker, TailLimits, damp_setpoints, hold_setpoints,
                              torque_setpoints)
 from onboard.detectors import ReleaseDetector, TouchdownDetector
-from onboard.estimator import Estimate, Estimator, qmul
+from onboard.estimator import Estimate, Estimator
 from onboard.legs import LegPort, LegPostures
 from onboard.library import PlanIndex, Selection
 from onboard.loop_stats import DeadlineSchedule, LoopStats, LoopSummary
@@ -53,6 +53,7 @@ from onboard.phases import (AIRBORNE_PHASES, ARMED_PHASES, Actions, Command, Eve
                             State, TailMode, actions_for, failing_checks, step)
 from onboard.rt import FlightGc
 from onboard.safety import Limited, TailSafety
+from onboard.so3 import qmul
 from onboard.tail_mechanism import Differential
 from onboard.tlib import Library, LibraryError, load_library
 from onboard.vesc_device import VescDevice

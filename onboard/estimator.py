@@ -16,22 +16,12 @@ import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
+from onboard.so3 import Quat, qmul
 from onboard.tail_mechanism import Differential
 
 Vec3 = tuple[float, float, float]
-Quat = tuple[float, float, float, float]
 
 NAN = math.nan
-
-
-def qmul(a: Sequence[float], b: Sequence[float]) -> Quat:
-    """Hamilton product of (x, y, z, w) quaternions, scalar code."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
 
 
 def quat_from_rpy_deg(rpy_deg: Sequence[float]) -> Quat:

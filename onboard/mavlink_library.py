@@ -15,11 +15,11 @@ Uploads live in the library directory under slot names `slot<N>.tlib`, N = 0..MA
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from onboard.atomic_file import write_atomic
 from onboard.mavftp_server import mavlink_crc32
 from onboard.tlib import Library, LibraryError, decode_library
 
@@ -84,19 +84,4 @@ class LibraryActivator:
         return data
 
     def _install(self, data: bytes) -> None:
-        target = self.active_path
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        dir_fd = os.open(target.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+        write_atomic(self.active_path, data)

@@ -31,8 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import tempfile
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +39,7 @@ from typing import Any, Callable, get_type_hints
 import numpy as np
 import yaml
 
+from onboard.atomic_file import write_atomic
 from onboard.config import ConfigError, OnboardConfig, Spec, with_overrides
 
 NAME_CHARS = 16
@@ -152,21 +151,7 @@ class ParamStore:
         with self._lock:
             text = yaml.safe_dump(dict(sorted(values().items())), default_flow_style=False)
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
-            try:
-                with os.fdopen(fd, "w", encoding="utf-8") as f:
-                    f.write(text)
-                    f.flush()
-                    os.fsync(f.fileno())
-                os.replace(tmp, self.path)
-            except BaseException:
-                Path(tmp).unlink(missing_ok=True)
-                raise
-            dir_fd = os.open(self.path.parent, os.O_RDONLY)
-            try:
-                os.fsync(dir_fd)
-            finally:
-                os.close(dir_fd)
+            write_atomic(self.path, text.encode("utf-8"))
 
     def apply(self, cfg: OnboardConfig, table: tuple[ParamDef, ...]) -> tuple[OnboardConfig, dict[str, int | float],
                                                                                   tuple[str, ...]]:

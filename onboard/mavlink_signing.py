@@ -25,10 +25,11 @@ import hmac
 import os
 import stat
 import struct
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
+
+from onboard.atomic_file import write_atomic
 
 KEY_BYTES = 32
 EPOCH_2015_UNIX_S = 1_420_070_400
@@ -101,16 +102,7 @@ class TimestampStore:
 
     def save(self, timestamp: int) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", dir=self.path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="ascii") as f:
-                f.write(f"{int(timestamp)}\n")
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_atomic(self.path, f"{int(timestamp)}\n".encode("ascii"))
 
 
 def start_timestamp(now_unix: float, persisted: int) -> int:

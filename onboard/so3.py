@@ -7,7 +7,12 @@ or (..., 3) arrays and broadcast; none allocates more than it returns.
 """
 from __future__ import annotations
 
+import math
+from typing import Sequence
+
 import numpy as np
+
+Quat = tuple[float, float, float, float]
 
 _EPS = 1e-12
 
@@ -172,3 +177,37 @@ def skew(v: np.ndarray) -> np.ndarray:
         ],
         axis=-2,
     )
+
+
+# -- scalar versions for the control tick (a numpy call costs more than this arithmetic on a Pi) --
+
+def qmul(a: Sequence[float], b: Sequence[float]) -> Quat:
+    """Hamilton product a (x) b of two (x, y, z, w) quaternions, scalar code."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
+def qexp(x: float, y: float, z: float) -> Quat:
+    """Quaternion of the rotation vector (x, y, z), scalar code."""
+    angle = math.sqrt(x * x + y * y + z * z)
+    k = 0.5 - angle * angle / 48.0 if angle < 1e-6 else math.sin(0.5 * angle) / angle
+    return (x * k, y * k, z * k, math.cos(0.5 * angle))
+
+
+def qlog(q: Sequence[float]) -> tuple[float, float, float]:
+    """Rotation vector of q on the shortest path, scalar code."""
+    x, y, z, w = q
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
+    k = 2.0 / max(w, 1e-12) if s < 1e-9 else 2.0 * math.atan2(s, w) / s
+    return (x * k, y * k, z * k)
+
+
+def qconj(q: Sequence[float]) -> Quat:
+    """Inverse of a unit quaternion, scalar code."""
+    return (-q[0], -q[1], -q[2], q[3])

@@ -28,13 +28,14 @@ import math
 import os
 import re
 import struct
-import tempfile
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from onboard.atomic_file import write_atomic
 
 MAGIC = b"TLIB"
 FORMAT_VERSION = 1
@@ -200,28 +201,7 @@ def _plan_header(plan: Plan, arrays: dict[str, Any]) -> dict[str, Any]:
 def write_library(path: str | os.PathLike[str], library: Library, *, robot: Any = None,
                   limits: Limits | None = None) -> None:
     """Write atomically: a reader (or a power cut) sees the old file or the new one, never half."""
-    data = encode_library(library, robot=robot, limits=limits)
-    target = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_dir(target.parent)
-
-
-def _fsync_dir(directory: Path) -> None:
-    # The rename is durable only once the directory entry is on disk.
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+    write_atomic(path, encode_library(library, robot=robot, limits=limits))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -53,3 +53,12 @@ def test_mul_composes_rotations_and_skew_is_cross():
     np.testing.assert_allclose(so3.quat_to_rot(so3.quat_mul(a, b)), so3.quat_to_rot(a) @ so3.quat_to_rot(b), atol=1e-14)
     u, v = np.array([1.0, 2.0, 3.0]), np.array([-0.5, 0.1, 2.0])
     np.testing.assert_allclose(so3.skew(u) @ v, np.cross(u, v))
+
+
+@given(st.lists(st.floats(-2, 2), min_size=3, max_size=3), st.lists(st.floats(-2, 2), min_size=3, max_size=3))
+def test_scalar_helpers_match_the_array_functions(u, v):
+    a, b = so3.quat_exp(u), so3.quat_exp(v)
+    np.testing.assert_allclose(so3.qmul(tuple(a), tuple(b)), so3.quat_mul(a, b), atol=1e-14)
+    np.testing.assert_allclose(so3.qexp(*u), a, atol=1e-14)
+    np.testing.assert_allclose(so3.qlog(tuple(a)), so3.quat_log(a), atol=1e-12)
+    np.testing.assert_allclose(so3.qconj(tuple(a)), so3.quat_conj(a), atol=0)
