@@ -140,7 +140,7 @@ class DropSummary:
     error_ypr_deg: tuple[float, float, float] | None = None   # at first contact, vs level at the release heading
     tilt_deg: float | None = None
     body_rate_dps: float | None = None         # |omega| at first contact
-    stands_after_1s: bool = False
+    stands_after_1s: bool | None = False       # None: nothing to stand on (the platform has no legs)
     stand_tilt_deg: float | None = None
     trunk_contact_t: float | None = None
     peak_joint_torque_nm: tuple[float, float] = (0.0, 0.0)    # pitch, yaw (while armed)
@@ -228,9 +228,12 @@ class DropSummary:
             lines.append("  touch-down   no ground contact")
         lines.append(f"  detection    touch-down detected {_fmt(self.detection_latency_ms, ' ms', 1)} after "
                      f"the first contact")
-        stand = "yes" if self.stands_after_1s else "NO"
-        lines.append(f"  1 s later    stands: {stand} (tilt {_fmt(self.stand_tilt_deg, ' deg', 1)}, trunk contact "
-                     f"{'none' if self.trunk_contact_t is None else _fmt(self.trunk_contact_t - (self.release_t or 0), ' s', 3)})")
+        if self.stands_after_1s is None:
+            lines.append(f"  1 s later    no legs (platform on its cushion), tilt {_fmt(self.stand_tilt_deg, ' deg', 1)}")
+        else:
+            stand = "yes" if self.stands_after_1s else "NO"
+            lines.append(f"  1 s later    stands: {stand} (tilt {_fmt(self.stand_tilt_deg, ' deg', 1)}, trunk contact "
+                         f"{'none' if self.trunk_contact_t is None else _fmt(self.trunk_contact_t - (self.release_t or 0), ' s', 3)})")
         tp, ty = self.peak_joint_torque_nm
         lp, ly = self.torque_limit_nm
         lines.append(f"  tail torque  peak pitch {tp:.2f} / {lp:g} N m, yaw {ty:.2f} / {ly:g} N m")
@@ -567,8 +570,8 @@ class DropMonitor:
             q = plant.truth().body_quat
             from sim_harness.drop_rig import trunk_tilt
             s.stand_tilt_deg = math.degrees(trunk_tilt(q))
-            s.stands_after_1s = (s.stand_tilt_deg <= STAND_TILT_DEG and s.trunk_contact_t is None
-                                 and self._body_height() > 0.1)
+            s.stands_after_1s = None if self.cfg.robot.legs is None else (
+                s.stand_tilt_deg <= STAND_TILT_DEG and s.trunk_contact_t is None and self._body_height() > 0.1)
             self._end_at = t + self.linger_s
         if self._end_at is None and rel > self._give_up_after():
             self._end_at = t
@@ -801,7 +804,7 @@ def target_misses(s: DropSummary) -> list[str]:
     lat = s.detection_latency_ms
     if lat is None or not 0.0 <= lat <= 5.0:
         misses.append(f"touch-down detection latency {lat} ms not within 5 ms")
-    if s.robot != "test_platform" and not s.stands_after_1s:
+    if s.stands_after_1s is False:
         misses.append(f"not standing 1 s later (tilt {s.stand_tilt_deg}, trunk contact {s.trunk_contact_t})")
     if s.false_events:
         misses.append(f"{s.false_events} false release/touch-down events")

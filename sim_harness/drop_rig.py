@@ -200,17 +200,3 @@ def trunk_tilt(quat: Any) -> float:
     """Angle (rad) between the body z axis and world z."""
     r = so3.quat_to_rot(np.asarray(quat, dtype=float))
     return float(math.acos(max(-1.0, min(1.0, r[2, 2]))))
-
-
-def contact_force_on_trunk(plant: Any) -> float:
-    """Total normal force (N) of trunk-ground contacts now (0 when none)."""
-    m, d = plant.model, plant.data
-    total = 0.0
-    trunk = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, mjcf.TRUNK_GEOM)
-    f = np.zeros(6)
-    for i in range(d.ncon):
-        c = d.contact[i]
-        if trunk in (c.geom1, c.geom2):
-            mujoco.mj_contactForce(m, d, i, f)
-            total += abs(float(f[0]))
-    return total

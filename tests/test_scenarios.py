@@ -32,5 +32,7 @@ def test_paper_scenario_lands_level_and_on_time(name, tmp_path, plan_cache):
     assert kinds.count("RELEASE") == 1 and kinds.count("TOUCHDOWN") == 1, s.format()
     assert s.length_at_touchdown <= 0.1225 + 0.015, s.format()    # (nearly) retracted when it lands
     if sc.plant_kind == "a1":
-        assert s.stands_after_1s, s.format()
+        assert s.stands_after_1s is True, s.format()
+    else:
+        assert s.stands_after_1s is None              # no legs: nothing to stand on
     assert target_misses(s) == []
