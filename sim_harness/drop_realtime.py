@@ -43,7 +43,7 @@ from sim_harness.drop import (RIG_SETTINGS, DropMonitor, DropResult, DropSummary
 
 REPO = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 30.0
-ARM_TIMEOUT_S = 20.0
+ARM_TIMEOUT_S = 30.0
 
 
 def free_udp_port() -> int:
@@ -124,9 +124,15 @@ class _GroundStation:
                     self.refusals.append(str(ack.text))
                     ack = conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.2)
                 if ack is not None and ack.command == mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM \
-                        and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED and self._armed_heartbeat(conn, target):
-                    self.armed_at = time.monotonic()
-                    return
+                        and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED:
+                    if self._armed_heartbeat(conn, target):
+                        self.armed_at = time.monotonic()
+                        return
+                    # accepted but not armed (refused at the tick, or a fault right after arming,
+                    # e.g. a reply timeout on a loaded host): disarm clears a FAULT, then try again
+                    self.refusals.append("accepted, then not armed: disarmed to retry")
+                    conn.mav.command_long_send(target[0], target[1], mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                                               0, 0, 0, 0, 0, 0, 0, 0)
                 time.sleep(0.2)
             self.error = "not armed within %.0f s: %s" % (ARM_TIMEOUT_S, (self.refusals or ["no answer"])[-1])
         finally:
