@@ -21,6 +21,7 @@ MODULES: tuple[str, ...] = (
     "host_tools.benchmarks.onboard_core",
     "host_tools.benchmarks.daemon_tick",
     "host_tools.benchmarks.upload",
+    "host_tools.benchmarks.realtime",
 )
 
 
