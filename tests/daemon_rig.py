@@ -41,7 +41,7 @@ TEST_OVERRIDES = {
     # Real time on a shared 2-core machine: the in-test responders are Python threads that a loaded
     # scheduler can hold for tens of ms, so the silence limits leave room for that (the faults
     # are still what they test: a device that stops answering for good).
-    "timeouts.imu_silence_s": 0.2, "timeouts.motor_reply_s": 0.15, "timeouts.vesc_reply_s": 0.4,
+    "timeouts.imu_silence_s": 0.4, "timeouts.motor_reply_s": 0.4, "timeouts.vesc_reply_s": 0.6,
     "phases.stance_time_s": 0.3,
 }
 
