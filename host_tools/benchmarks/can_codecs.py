@@ -1,6 +1,7 @@
-"""Cost of the CAN-side drivers per control tick on this machine.
+"""Cost of the drivers' codecs per control tick on this machine.
 
-One tick's codec work: two AK60-6 replies decoded, one VESC status frame decoded and three
+One tick's codec work: one LPMS-BE1 frame parsed and its data packet decoded (the configured
+fields and precision), two AK60-6 replies decoded, one VESC status frame decoded and three
 commands encoded (two MIT commands, one VESC SET_RPM). Also the same traffic through the
 device layer (transport dispatch -> device handler -> state record) and one UART
 COMM_GET_VALUES reply parsed. Anchor: the 2 ms control period at 500 Hz.
@@ -15,7 +16,7 @@ import can
 import numpy as np
 
 from host_tools.bench import Figure
-from onboard import vesc
+from onboard import lpms, vesc
 from onboard.ak60 import MitCodec
 from onboard.ak60_device import Ak60Device
 from onboard.can_transport import CanTransport
@@ -39,7 +40,20 @@ def _per_call_us(fn, calls: int = 20000) -> tuple[float, float]:
     return float(np.median(times)), float(np.percentile(times, 99))
 
 
+def _imu_frame(imu) -> tuple[bytes, lpms.PacketLayout]:
+    """One streamed frame as the configured sensor sends it (level, at rest)."""
+    layout = lpms.PacketLayout(imu.output_mask, lpms.Precision.FLOAT32 if imu.precision == "float32"
+                               else lpms.Precision.FIXED16, lpms.AngleUnit.RAD)
+    values = {"acc_calibrated": (0.0, 0.0, -1.0), "gyro_align_calibrated": (0.01, -0.02, 0.03),
+              "quaternion": (1.0, 0.0, 0.0, 0.0)}
+    data = lpms.encode_packet(layout, 1234, {n: values.get(n, (0.0,) * lpms.FIELD_BY_NAME[n].count)
+                                             for n in layout.fields})
+    return lpms.encode_frame(imu.sensor_id, lpms.Command.GET_IMU_DATA, data), layout
+
+
 def _codec_tick():
+    imu_frame, layout = _imu_frame(load_device("imu", CFG / "lpms_be1.yaml"))
+    parser = lpms.FrameParser()
     ak = load_device("tail_motors", CFG / "ak60_6.yaml")
     codec = MitCodec.from_config(ak)
     reply_a = bytes.fromhex("01 80 00 7F F8 01 32 00")
@@ -49,6 +63,8 @@ def _codec_tick():
     decode_status, set_rpm = vesc.decode_status, vesc.can_set_rpm
 
     def tick():
+        for frame in parser.feed(imu_frame):
+            layout.decode(frame.data)
         decode(reply_a)
         decode(reply_b)
         decode_status(status_id, status)
@@ -95,9 +111,9 @@ def run() -> list[Figure]:
     figures = []
     med, p99 = _per_call_us(_codec_tick())
     figures += [
-        Figure("can codecs: 2 AK decode+1 VESC decode+3 encode", med, "us", "2 ms tick",
+        Figure("codecs: 1 IMU frame+2 AK+1 VESC decoded, 3 encoded", med, "us", "2 ms tick",
                PERIOD_US, "median"),
-        Figure("can codecs: same, p99", p99, "us", "2 ms tick", PERIOD_US, "p99"),
+        Figure("codecs: same, p99", p99, "us", "2 ms tick", PERIOD_US, "p99"),
     ]
     tick, transport = _device_tick()
     med, p99 = _per_call_us(tick)
