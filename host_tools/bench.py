@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass
 MODULES: tuple[str, ...] = (
     "host_tools.benchmarks.model",
     "host_tools.benchmarks.ddp",
+    "host_tools.benchmarks.solvers",
     "host_tools.benchmarks.can_codecs",
     "host_tools.benchmarks.plan_library",
     "host_tools.benchmarks.onboard_core",
