@@ -27,7 +27,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import struct
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -76,7 +75,9 @@ class DaemonError(RuntimeError):
 
 
 class LogSink(Protocol):
-    """What the daemon needs of onboard.logger.Logger (records go in; never blocks)."""
+    """What the daemon needs of onboard.logger.Logger (records go in; never blocks). A sink may
+    also offer `put_values(spec, values) -> bool` (the record as flat field values, as
+    logrec.record_struct packs them): the tick then uses it instead of filling a record."""
 
     def put(self, spec: logrec.ChannelSpec, record: Any) -> bool: ...
     def alive(self, now_ns: int, max_age_s: float = 0.5) -> bool: ...
@@ -169,7 +170,6 @@ _ZEROS = (0.0,) * 32
 # Stands in for the health facts where the phase machine does not read them (IDLE, FAULT
 # without an ARM command): building them costs more than the rest of an idle tick's decisions.
 _IDLE_HEALTH = Health()
-_STRUCT_CODES = {"i8": "q", "u8": "Q", "i4": "i", "u4": "I", "u1": "B", "f8": "d"}
 # Enum members the tick compares against, read once: through the class (Phase.ARMED) each read
 # costs ~0.25 us on CPython 3.11 (EnumType.__getattr__ puts class attribute lookups behind a
 # Python-level hook), and a tick makes a dozen of them.
@@ -185,26 +185,15 @@ class _Packer:
     about twice as fast as assigning a nested tuple to the numpy record."""
 
     def __init__(self, spec: logrec.ChannelSpec, record: Any) -> None:
-        fmt = "<"
-        for name in spec.dtype.names:
-            dt = spec.dtype.fields[name][0]
-            if dt.subdtype is not None:
-                base, shape = dt.subdtype
-                fmt += f"{math.prod(shape)}{_STRUCT_CODES[base.str[1:]]}"
-            elif dt.kind == "S":
-                fmt += f"{dt.itemsize}s"
-            else:
-                fmt += _STRUCT_CODES[dt.str[1:]]
-        self._struct = struct.Struct(fmt)
-        if self._struct.size != spec.dtype.itemsize:
-            raise ValueError(f"log channel {spec.topic}: struct {fmt} is {self._struct.size} bytes, "
-                             f"the record {spec.dtype.itemsize}")
+        self._struct = logrec.record_struct(spec)
         self.record = record
         self._buf = record.view(np.uint8).data
 
     def pack(self, *values: Any) -> Any:
         self._struct.pack_into(self._buf, 0, *values)
         return self.record
+
+
 _NO_SETPOINT = MitSetpoint(0.0, 0.0, 0.0, 0.0, 0.0)
 
 
@@ -320,6 +309,10 @@ class Daemon:
         self._rec = {spec.id: spec.new_record() for spec in logrec.CHANNELS}
         self._packers = {spec.id: _Packer(spec, self._rec[spec.id])
                          for spec in (logrec.IMU, logrec.TAIL_STATE, logrec.COMMANDS, logrec.CONTROL)}
+        # A sink with put_values (the Logger) takes the tick's records as flat values, packed
+        # straight into its ring; any other sink gets filled records through put.
+        self._sink_values: Callable[[logrec.ChannelSpec, tuple[Any, ...]], bool] | None = getattr(
+            log_sink, "put_values", None)
         self._target_error = math.inf
 
     # ================================================================ life cycle ==========
@@ -969,23 +962,30 @@ class Daemon:
         if self.log_sink is not None and not self.log_sink.put(spec, rec):
             self.counters.log_drops += 1
 
+    def _put_values(self, spec: logrec.ChannelSpec, values: tuple[Any, ...]) -> None:
+        """One of the tick's records as its flat field values (dtype order)."""
+        put = self._sink_values
+        if put is not None:
+            ok = put(spec, values)
+        else:
+            ok = self.log_sink.put(spec, self._packers[spec.id].pack(*values))  # type: ignore[union-attr]
+        if not ok:
+            self.counters.log_drops += 1
+
     def _log_tick(self, now: float, est: Estimate, fresh: bool) -> None:
         if self.log_sink is None:
             return
         t_ns = int(now * 1e9)
-        p = self._packers
+        put = self._put_values
         if fresh:
-            q, w, a = est.quat, est.omega, est.acc
-            self._put(logrec.IMU, p[logrec.IMU.id].pack(
-                int(est.t * 1e9), est.sensor_timestamp & 0xFFFFFFFF, *q, *w, *a))
+            put(logrec.IMU, (int(est.t * 1e9), est.sensor_timestamp & 0xFFFFFFFF, *est.quat, *est.omega,
+                             *est.acc))
         mt, temp = est.motor_torque, est.motor_temp
-        self._put(logrec.TAIL_STATE, p[logrec.TAIL_STATE.id].pack(
-            t_ns, est.pitch, est.yaw, est.length, est.dpitch, est.dyaw, est.dlength,
-            mt[0], mt[1], temp[0], temp[1], self.vesc.telemetry.current))
+        put(logrec.TAIL_STATE, (t_ns, est.pitch, est.yaw, est.length, est.dpitch, est.dyaw, est.dlength,
+                                mt[0], mt[1], temp[0], temp[1], self.vesc.telemetry.current))
         pa, pb = self._setpoints
-        self._put(logrec.COMMANDS, p[logrec.COMMANDS.id].pack(
-            t_ns, int(self.actions.tail), int(self.actions.length), pa.p, pb.p, pa.v, pb.v,
-            pa.kp, pb.kp, pa.kd, pb.kd, pa.t_ff, pb.t_ff, self._length_rate_cmd))
+        put(logrec.COMMANDS, (t_ns, int(self.actions.tail), int(self.actions.length), pa.p, pb.p, pa.v,
+                              pb.v, pa.kp, pb.kp, pa.kd, pb.kd, pa.t_ff, pb.t_ff, self._length_rate_cmd))
         f = self._flight
         if f is not None and self.actions.tail == _TRACK:
             self._log_control(t_ns, now, f, est)
@@ -996,7 +996,7 @@ class Daemon:
         n, nu = tr.ndx, tr.nu
         pad_x, pad_u = _ZEROS[:logrec.MAX_NDX - n], _ZEROS[:logrec.MAX_NU - nu]
         dx, u_ref, u = tr.internals()
-        self._put(logrec.CONTROL, self._packers[logrec.CONTROL.id].pack(
+        self._put_values(logrec.CONTROL, (
             t_ns, now - f.t_release, *qmul(f.rz, tr.q_ref), *dx, *pad_x, n,
             *u_ref, *pad_u, *u, *pad_u,
             self._tau_out[0], self._tau_out[1], out.length_rate,

@@ -302,6 +302,10 @@ class Logger:
     def put(self, spec: ChannelSpec, record: np.ndarray) -> bool:
         return self.ring.put(spec.id, record)
 
+    def put_values(self, spec: ChannelSpec, values: tuple[Any, ...]) -> bool:
+        """A record as its flat field values (LogRing.put_values): the control tick's fast path."""
+        return self.ring.put_values(spec.id, values)
+
     def begin_session(self, t_ns: int, name: str, metadata: dict[str, dict[str, str]] | None = None) -> int:
         """Open a new log file (at arming); metadata: MCAP metadata records (name -> str map)."""
         self._session_no += 1

@@ -117,6 +117,27 @@ SESSION_START, SESSION_END = 0, 1
 CHANNELS: tuple[ChannelSpec, ...] = (IMU, TAIL_STATE, COMMANDS, PHASE, CONTROL, LOOP_STATS, HEALTH, SESSION)
 CHANNEL_BY_ID = {c.id: c for c in CHANNELS}
 SLOT_HEADER = 8  # u32 channel id, u32 payload size
+_STRUCT_CODES = {"i8": "q", "u8": "Q", "i4": "i", "u4": "I", "u1": "B", "f8": "d"}
+
+
+def record_struct(spec: ChannelSpec) -> struct.Struct:
+    """A struct with the record's exact byte layout (flat values in dtype order): packing the
+    values with it is about twice as fast as assigning them to the numpy record."""
+    fmt = "<"
+    for name in spec.dtype.names:
+        dt = spec.dtype.fields[name][0]
+        if dt.subdtype is not None:
+            base, shape = dt.subdtype
+            fmt += f"{math.prod(shape)}{_STRUCT_CODES[base.str[1:]]}"
+        elif dt.kind == "S":
+            fmt += f"{dt.itemsize}s"
+        else:
+            fmt += _STRUCT_CODES[dt.str[1:]]
+    st = struct.Struct(fmt)
+    if st.size != spec.dtype.itemsize:
+        raise ValueError(f"log channel {spec.topic}: struct {fmt} is {st.size} bytes, "
+                         f"the record {spec.dtype.itemsize}")
+    return st
 
 
 def _field_schema(spec: ChannelSpec, name: str, dt: np.dtype) -> dict[str, Any]:
@@ -228,6 +249,9 @@ class LogRing:
         self._slots_offset = _HEADER_WORDS * 8
         self._head = int(self._hdr[_HEAD])   # producer's own head (may be ahead of the published one)
         self._tail_seen = int(self._hdr[_TAIL])
+        # slot header + record in one struct per channel, for put_values
+        self._slot_structs = {c.id: struct.Struct("<II" + record_struct(c).format[1:]) for c in CHANNELS
+                              if SLOT_HEADER + c.dtype.itemsize <= handle.slot_size}
         self.dropped = 0
         self.deferred = 0
 
@@ -270,6 +294,26 @@ class LogRing:
         buf = self._buf
         _SLOT_HEAD.pack_into(buf, offset, channel, n)
         buf[offset + SLOT_HEADER:offset + SLOT_HEADER + n] = payload
+        self._head += 1
+        self.publish()
+        return True
+
+    def put_values(self, channel: int, values: tuple[Any, ...]) -> bool:
+        """Like `put`, for a record given as its flat field values (dtype order, as
+        `record_struct` packs them): one pack_into straight into the slot, header included,
+        with no intermediate record (~2 us less per record than filling one and `put`ting it)."""
+        st = self._slot_structs.get(channel)
+        if st is None:
+            raise ValueError(f"log channel {channel} is not one of {sorted(self._slot_structs)} "
+                             f"(or does not fit a {self.slot_size}-byte slot)")
+        if self._head - self._tail_seen >= self.capacity:
+            self.publish()
+            if self._head - self._tail_seen >= self.capacity:
+                self.dropped += 1
+                self._hdr[_DROPPED] = self.dropped
+                return False
+        st.pack_into(self._buf, self._slots_offset + (self._head % self.capacity) * self.slot_size,
+                     channel, st.size - SLOT_HEADER, *values)
         self._head += 1
         self.publish()
         return True

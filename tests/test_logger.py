@@ -26,6 +26,7 @@ from onboard.logrec import (
     SESSION_START,
     LogRing,
     json_schema,
+    record_struct,
     set_detail,
     to_message,
 )
@@ -122,6 +123,33 @@ def test_ring_round_trip_in_order(ring: LogRing) -> None:
     assert [ch for ch, _ in got] == [IMU.id] * 10
     assert [to_message(IMU, p)["sensor_timestamp"] for _, p in got] == list(range(10))
     assert list(ring.drain()) == []
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 2**63 - 1), st.lists(st.floats(allow_nan=False), min_size=34, max_size=34),
+       st.integers(0, 18), st.booleans())
+def test_put_values_writes_the_same_bytes_as_put(t_ns: int, xs: list[float], n: int, sat: bool) -> None:
+    ring = LogRing.create(4)
+    try:
+        values = (t_ns, *xs[:23], n, *xs[23:], sat)
+        rec = CONTROL.new_record()
+        record_struct(CONTROL).pack_into(rec.view(np.uint8).data, 0, *values)
+        assert ring.put_values(CONTROL.id, values) and ring.put(CONTROL.id, rec)
+        (c1, p1), (c2, p2) = ring.drain()
+        assert c1 == c2 == CONTROL.id and p1 == p2 == rec.tobytes()
+        assert to_message(CONTROL, p1)["n_tangent"] == n
+        with pytest.raises(ValueError, match="log channel 99"):
+            ring.put_values(99, values)
+    finally:
+        ring.close()
+
+
+def test_put_values_drops_when_full(ring: LogRing) -> None:
+    values = tuple(imu_record(0, 0)[0].tolist())
+    flat = (values[0], values[1], *values[2], *values[3], *values[4])
+    results = [ring.put_values(IMU.id, flat) for _ in range(70)]
+    assert results == [True] * 64 + [False] * 6 and ring.dropped == 6
+    assert {p for _, p in ring.drain()} == {imu_record(0, 0).tobytes()}
 
 
 def test_ring_full_drops_and_counts_without_blocking(ring: LogRing) -> None:

@@ -225,6 +225,9 @@ class _LockstepLogSink:
     def put(self, spec: Any, record: Any) -> bool:
         return self.ring.put(spec.id, record)
 
+    def put_values(self, spec: Any, values: tuple[Any, ...]) -> bool:
+        return self.ring.put_values(spec.id, values)
+
     def drain(self) -> None:
         for _ in self.ring.drain():
             self.records += 1
