@@ -180,7 +180,9 @@ class Ak60Device:
 
     def _send(self, data: bytes) -> bool:
         now = self.clock()
-        self._expire(now)
+        q = self._outstanding
+        if q and q[0] < now - self.reply_timeout_s:   # the common case (all answered) skips the call
+            self._expire(now)
         if not self.transport.send(self.can_id, data, extended=False):
             self.counters.send_failures += 1
             return False

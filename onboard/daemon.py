@@ -884,8 +884,9 @@ class Daemon:
 
     def _send_motors(self, pa: MitSetpoint, pb: MitSetpoint) -> None:
         self._setpoints = (pa, pb)
-        ok_a = self.motors[0].command(pa.p, pa.v, pa.kp, pa.kd, pa.t_ff)
-        ok_b = self.motors[1].command(pb.p, pb.v, pb.kp, pb.kd, pb.t_ff)
+        ma, mb = self.motors
+        ok_a = ma.command(*pa)      # MitSetpoint is (p, v, kp, kd, t_ff), the argument order
+        ok_b = mb.command(*pb)
         if not (ok_a and ok_b):
             self.counters.command_failures += 1
 
