@@ -314,6 +314,7 @@ class Daemon:
         self._sink_values: Callable[[logrec.ChannelSpec, tuple[Any, ...]], bool] | None = getattr(
             log_sink, "put_values", None)
         self._target_error = math.inf
+        self._q_plan: tuple[float, float, float, float] | None = None
 
     # ================================================================ life cycle ==========
     async def start(self) -> None:
@@ -720,7 +721,11 @@ class Daemon:
         attitude_error = math.inf
         flight = self._flight
         if flight is not None and phase in AIRBORNE_PHASES:
-            attitude_error = flight.tracker.target_error(qmul(flight.rz_inv, est.quat))
+            # the attitude in the plan's frame, also what _track hands the tracker this tick
+            self._q_plan = q_plan = qmul(flight.rz_inv, est.quat)
+            attitude_error = flight.tracker.target_error(q_plan)
+        else:
+            self._q_plan = None
         self._target_error = attitude_error
         fault, detail = self._pending_fault or _NO_FAULT
         self._pending_fault = None
@@ -848,7 +853,9 @@ class Daemon:
     def _track(self, now: float, est: Estimate) -> Any:
         f = self._flight
         assert f is not None
-        q = qmul(f.rz_inv, est.quat)
+        q = self._q_plan
+        if q is None:       # tracking outside the airborne phases (no target error this tick)
+            q = qmul(f.rz_inv, est.quat)
         if f.nq == 3:
             q_t = (est.pitch, est.yaw, est.length)
             dq_t = (est.dpitch, est.dyaw, est.dlength)
