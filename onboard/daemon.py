@@ -583,6 +583,9 @@ class Daemon:
                 trackers[id(plan)] = PlanTracker(plan, self.limits, self.differential, heading=0.0)
             except ValueError as exc:
                 raise LibraryError(f"{path}: plan {plan.name!r}: {exc}") from exc
+        # The bytecode is shared by every tracker: one per layout (2-DoF / 3-DoF) warms all.
+        for tracker in {tr.nq: tr for tr in trackers.values()}.values():
+            _warm_up(tracker)
         return library, index, trackers
 
     def _install_library(self, path: Path, library: Library, index: PlanIndex,
@@ -1182,6 +1185,20 @@ class Daemon:
 
 
 _EXTEND = "extend"   # prepare(): the IDLE length target is the full length
+
+
+_WARM_UP_CALLS = 16
+
+
+def _warm_up(tracker: PlanTracker) -> None:
+    """Run the law a few times at load: CPython 3.11 specialises a function's bytecode only
+    after its first calls, which would otherwise be the first ticks after release (the first
+    run's first tracking ticks measured ~5-15 us cheaper with this). The internals it leaves
+    are never read before a flight's first update (a later flight finds the last one's too)."""
+    q, z = tuple(tracker.q_ref), (0.0,) * tracker.nq
+    for k in range(_WARM_UP_CALLS):
+        tracker.update(k * tracker.t_end / _WARM_UP_CALLS, q, (0.0, 0.0, 0.0), z, z)
+        tracker.target_error(q)
 
 
 def _motor_temp(s: Any) -> float:
