@@ -197,7 +197,9 @@ def test_ak_enable_command_reply_disable():
         sim.position, sim.velocity, sim.torque = 1.0, -2.0, 0.5
         assert dev.command(1.0, 0.0, 20.0, 0.5, 0.3)
         assert await dev.wait_reply(1.0)
-        assert sim.received[-1] == CODEC.encode_command(1.0, 0.0, 20.0, 0.5, 0.3)
+        # the responder thread records the frame and replies concurrently: wait for both
+        await until(lambda: sim.received[-1] == CODEC.encode_command(1.0, 0.0, 20.0, 0.5, 0.3))
+        await until(lambda: abs(dev.state.position - 1.0) < 4e-4)
         s = dev.state
         assert s.position == pytest.approx(1.0, abs=4e-4)
         assert s.velocity == pytest.approx(-2.0, abs=0.03)
