@@ -306,13 +306,16 @@ def test_ak_fault_and_over_temperature_flags():
         assert await dev.enable(timeout=1.0)
         assert dev.over_temperature and not dev.fault
         sim.temp_byte, sim.error = 60, 1
+        # a reply can still be in flight from before the change: wait for the new one
         dev.poll()
         assert await dev.wait_reply(1.0)
-        assert dev.fault and dev.over_temperature and dev.fault_name == "over-temperature"
+        await until(lambda: dev.fault and dev.fault_name == "over-temperature")
+        assert dev.over_temperature
         sim.error = 5
         dev.poll()
         assert await dev.wait_reply(1.0)
-        assert dev.fault_name == "encoder fault" and not dev.over_temperature
+        await until(lambda: dev.fault_name == "encoder fault")
+        assert not dev.over_temperature
         sim.close()
         transport.close()
     run(main())
