@@ -11,7 +11,9 @@ import importlib
 import json
 import math
 import sys
+import time
 from dataclasses import asdict, dataclass
+from typing import Callable
 
 MODULES: tuple[str, ...] = (
     "host_tools.benchmarks.model",
@@ -40,6 +42,21 @@ class Figure:
         if self.anchor_value == 0 or not math.isfinite(self.anchor_value):
             return math.nan
         return self.value / self.anchor_value
+
+
+def per_call_us(fn: Callable[[], object], calls: int = 20000) -> tuple[float, float]:
+    """Median and p99 (us) of individually timed calls, after a warm-up (includes ~0.1 us of
+    timer overhead): the tail matters for a control tick, so no averaging over a batch."""
+    clock = time.perf_counter_ns
+    for _ in range(500):
+        fn()
+    times = [0] * calls
+    for i in range(calls):
+        t0 = clock()
+        fn()
+        times[i] = clock() - t0
+    times.sort()
+    return times[calls // 2] * 1e-3, times[min(calls - 1, int(0.99 * calls))] * 1e-3
 
 
 def format_row(f: Figure) -> str:

@@ -13,9 +13,8 @@ import time
 from pathlib import Path
 
 import can
-import numpy as np
 
-from host_tools.bench import Figure
+from host_tools.bench import Figure, per_call_us
 from onboard import lpms, vesc
 from onboard.ak60 import MitCodec
 from onboard.ak60_device import Ak60Device
@@ -27,17 +26,6 @@ PERIOD_US = 2000.0
 CFG = Path(__file__).resolve().parents[2] / "firmware_cfg" / "devices"
 
 
-def _per_call_us(fn, calls: int = 20000) -> tuple[float, float]:
-    clock = time.perf_counter_ns
-    for _ in range(500):
-        fn()
-    times = np.empty(calls)
-    for i in range(calls):
-        t0 = clock()
-        fn()
-        times[i] = clock() - t0
-    times *= 1e-3
-    return float(np.median(times)), float(np.percentile(times, 99))
 
 
 def _imu_frame(imu) -> tuple[bytes, lpms.PacketLayout]:
@@ -109,21 +97,21 @@ def _uart_values():
 
 def run() -> list[Figure]:
     figures = []
-    med, p99 = _per_call_us(_codec_tick())
+    med, p99 = per_call_us(_codec_tick())
     figures += [
         Figure("codecs: 1 IMU frame+2 AK+1 VESC decoded, 3 encoded", med, "us", "2 ms tick",
                PERIOD_US, "median"),
         Figure("codecs: same, p99", p99, "us", "2 ms tick", PERIOD_US, "p99"),
     ]
     tick, transport = _device_tick()
-    med, p99 = _per_call_us(tick)
+    med, p99 = per_call_us(tick)
     transport.close()
     figures += [
         Figure("can devices: dispatch 2 AK replies + 1 status", med, "us", "2 ms tick",
                PERIOD_US, "median"),
         Figure("can devices: same, p99", p99, "us", "2 ms tick", PERIOD_US, "p99"),
     ]
-    med, p99 = _per_call_us(_uart_values(), calls=5000)
+    med, p99 = per_call_us(_uart_values(), calls=5000)
     figures += [
         Figure("vesc uart: frame+parse GET_VALUES reply", med, "us", "2 ms tick", PERIOD_US,
                "median"),

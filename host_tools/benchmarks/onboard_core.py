@@ -7,11 +7,10 @@ A Pi 3B+ runs this kind of Python about 8-10x slower than a current x86 core.
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 
-from host_tools.bench import Figure
+from host_tools.bench import Figure, per_call_us
 from onboard import so3
 from onboard.control import PlanTracker, TailLimits
 from onboard.phases import Health, Inputs, PhaseConfig, Phase, State, step
@@ -37,18 +36,6 @@ def _plan(tail: str, n: int = 200) -> Plan:
                 length=np.full(n + 1, 0.4), retract_start=0.3, touchdown_time=0.61)
 
 
-def _per_call_us(fn, calls: int = 20000) -> tuple[float, float]:
-    """Median and p99 of individually timed calls (includes ~0.1 us of timer overhead)."""
-    clock = time.perf_counter_ns
-    for _ in range(500):  # warm caches and the allocator
-        fn()
-    times = np.empty(calls)
-    for i in range(calls):
-        t0 = clock()
-        fn()
-        times[i] = clock() - t0
-    times *= 1e-3
-    return float(np.median(times)), float(np.percentile(times, 99))
 
 
 def tracker_tick_us(tail: str) -> tuple[float, float]:
@@ -63,7 +50,7 @@ def tracker_tick_us(tail: str) -> tuple[float, float]:
     def tick() -> None:
         s[0] = (s[0] + 0.002) % 0.4
         tr.update(s[0], q, om, qt, dqt)
-    return _per_call_us(tick)
+    return per_call_us(tick)
 
 
 def phase_step_us() -> tuple[float, float]:
@@ -73,7 +60,7 @@ def phase_step_us() -> tuple[float, float]:
                vesc_last_reply_t=0.1, library_valid=True, logger_running=True, tail_pitch=0.0, tail_yaw=0.0,
                tail_length=0.49)
     inputs = Inputs(t=0.1, health=h, attitude_error=math.radians(20.0))
-    return _per_call_us(lambda: step(state, inputs, cfg))
+    return per_call_us(lambda: step(state, inputs, cfg))
 
 
 def run() -> list[Figure]:
