@@ -52,9 +52,12 @@ def test_tailright_drop_cli_uploads_over_the_link_lands_and_writes_a_reviewable_
     truth = json.loads((out / "sim_ground_truth.json").read_text())
     assert int(truth["first_contact_t_ns"]) > int(truth["release_t_ns"]) > 0
 
+    from host_tools import review_figures
     from host_tools.review import review
-    rev = review([log])
+    rev = review([log], tmp_path / "review")
     assert rev["errors"] == []
+    for name in review_figures.FIGURES:
+        assert (tmp_path / "review" / name).stat().st_size > 0
     s = rev["logs"][0]
     assert s["complete"] is True
     lat = s["touchdown_latency"]

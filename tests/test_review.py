@@ -562,24 +562,3 @@ def test_malformed_messages_cost_only_their_own_values() -> None:
     np.testing.assert_array_equal(arr[1], [3.0, np.nan])
     assert np.isnan(arr[2]).all() and np.isnan(arr[3, 1]) and arr[3, 0] == 4.0
     np.testing.assert_array_equal(arr[4], [5.0, 6.0])
-
-
-# -- logs from the harness (`tailright drop` writes runs/NAME/flight.mcap) -----------------------
-
-HARNESS_LOGS = sorted((Path(__file__).resolve().parents[1] / "runs").glob("*/flight.mcap"))
-
-
-@pytest.mark.skipif(not HARNESS_LOGS, reason="no harness log: `tailright drop NAME` writes runs/NAME/flight.mcap")
-@pytest.mark.parametrize("path", HARNESS_LOGS, ids=[p.parent.name for p in HARNESS_LOGS])
-def test_harness_drop_log_reviews(path: Path, tmp_path: Path) -> None:
-    s = review.review([path], tmp_path)["logs"][0]
-    json.dumps(s, allow_nan=False)
-    assert s["message_counts"].get("/imu", 0) > 0
-    if s["complete"] and s["timeline"]["release_s"] is not None and not s["faults"]:
-        assert s["timeline"]["touchdown_s"] is not None
-        assert s["tracking"]["samples"] > 0 and s["orientation"]["touchdown"] is not None
-        lat = s["touchdown_latency"]
-        assert lat["available"], "the harness must write its ground truth (metadata 'sim')"
-        assert 0.0 <= lat["touchdown_latency_ms"] < 100.0
-    for name in review_figures.FIGURES:
-        assert (tmp_path / name).stat().st_size > 0
