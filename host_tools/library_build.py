@@ -167,8 +167,8 @@ def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
 class Progress:
     """One line on stderr: bar, counts, elapsed and ETA (from the mean time per finished plan)."""
 
-    def __init__(self, total: int, stream: TextIO, width: int = 30) -> None:
-        self.total, self.stream, self.width = total, stream, width
+    def __init__(self, total: int, stream: TextIO, width: int = 30, unit: str = "plans") -> None:
+        self.total, self.stream, self.width, self.unit = total, stream, width, unit
         self.start = time.perf_counter()
         self.done = self.failed = 0
 
@@ -178,7 +178,7 @@ class Progress:
         elapsed = time.perf_counter() - self.start
         eta = elapsed / self.done * (self.total - self.done)
         fill = int(self.width * self.done / self.total)
-        self.stream.write(f"\r[{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} plans, "
+        self.stream.write(f"\r[{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} {self.unit}, "
                           f"{self.failed} failed, {_clock(elapsed)} elapsed, ETA {_clock(eta)} ")
         self.stream.flush()
 

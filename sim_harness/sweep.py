@@ -27,6 +27,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from host_tools.library_build import Progress
 from sim_harness.drop import Scenario, SensorModel, run_drop, target_misses
 
 
@@ -152,27 +153,6 @@ def _one(scenario: Scenario, library: str, out_dir: str) -> tuple[dict[str, Any]
     return s.as_dict(), misses, ""
 
 
-class _Progress:
-    def __init__(self, total: int, stream: TextIO, width: int = 30) -> None:
-        self.total, self.stream, self.width = total, stream, width
-        self.start = time.perf_counter()
-        self.done = self.failed = 0
-
-    def update(self, ok: bool) -> None:
-        self.done += 1
-        self.failed += not ok
-        elapsed = time.perf_counter() - self.start
-        eta = elapsed / self.done * (self.total - self.done)
-        fill = int(self.width * self.done / self.total)
-        self.stream.write(f"\r[{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} drops, "
-                          f"{self.failed} failed, {elapsed:.0f} s elapsed, ETA {eta:.0f} s ")
-        self.stream.flush()
-
-    def close(self) -> None:
-        self.stream.write("\n")
-        self.stream.flush()
-
-
 def run_sweep(spec: SweepSpec, library: Path, out_dir: Path, *, jobs: int | None = None,
               progress: TextIO | None = sys.stderr) -> SweepReport:
     """Run every drop of the spec (in `jobs` processes) from `library`; the report keeps grid order."""
@@ -180,7 +160,7 @@ def run_sweep(spec: SweepSpec, library: Path, out_dir: Path, *, jobs: int | None
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     report = SweepReport(spec)
-    bar = _Progress(len(scenarios), progress) if progress is not None else None
+    bar = Progress(len(scenarios), progress, unit="drops") if progress is not None else None
     jobs = max(1, jobs or os.cpu_count() or 1)
     t0 = time.perf_counter()
     rows: dict[int, SweepRow] = {}
