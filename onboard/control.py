@@ -189,6 +189,106 @@ def _lerps(a: Sequence[float], b: Sequence[float], tau: float) -> list[float]:
     return [x + tau * y for x, y in zip(a, b)]
 
 
+def _measured(nq: int) -> list[int]:
+    """Tangent entries the law reads: dtheta, dq_t, domega, ddq_t. Position and linear velocity
+    are not measured in flight (their error is zero), so their gain columns never matter."""
+    return [3, 4, 5, *range(6, 6 + nq), *range(9 + nq, 12 + 2 * nq)]
+
+
+def _laws(knot_quat: Sequence[Quat], c_conf: np.ndarray, lin0: np.ndarray, dlin: np.ndarray,
+          k0: np.ndarray, dk: np.ndarray, nq: int) -> list[tuple[Any, ...]]:
+    """Per segment, what `_law_2dof` / `_law_3dof` read, as flat float tuples: (knot quat,
+    rotation-tangent cubics (3 x 4 coefficients), joint cubics (nq x 4), (start, slope) pairs of
+    omega(3), dq_t(nq), u(nu), one gain row per input: the measured columns at the start, then
+    their slopes (the law multiplies them with (e, tau e)))."""
+    cols = _measured(nq)
+    out = []
+    for kq, c, a, b, ka, kb in zip(knot_quat, c_conf, lin0, dlin, k0, dk):
+        rot = tuple(c[:, 3:6].T.ravel().tolist())
+        joint = tuple(c[:, 6:6 + nq].T.ravel().tolist())
+        lin = tuple(np.stack([a[3:], b[3:]], axis=1).ravel().tolist())
+        rows = tuple(tuple(ka[i, cols].tolist() + kb[i, cols].tolist()) for i in range(ka.shape[0]))
+        out.append((tuple(kq), rot, joint, lin, rows))
+    return out
+
+
+def _attitude_error(kq: Quat, rx: float, ry: float, rz: float,
+                    quat: Sequence[float]) -> tuple[Quat, float, float, float]:
+    """q_ref = kq (x) Exp(r) and dtheta = log(q_ref^-1 (x) quat): so3.qexp, qmul, qconj, qmul
+    and qlog in one function (the calls cost about a third of this arithmetic)."""
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    k = 0.5 - angle * angle / 48.0 if angle < 1e-6 else math.sin(0.5 * angle) / angle
+    bx, by, bz, bw = rx * k, ry * k, rz * k, math.cos(0.5 * angle)
+    ax, ay, az, aw = kq
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    w = aw * bw - ax * bx - ay * by - az * bz
+    qx, qy, qz, qw = quat
+    ex = w * qx - x * qw - y * qz + z * qy
+    ey = w * qy + x * qz - y * qw - z * qx
+    ez = w * qz - x * qy + y * qx - z * qw
+    ew = w * qw + x * qx + y * qy + z * qz
+    if ew < 0.0:
+        ex, ey, ez, ew = -ex, -ey, -ez, -ew
+    s = math.sqrt(ex * ex + ey * ey + ez * ez)
+    k = 2.0 / max(ew, 1e-12) if s < 1e-9 else 2.0 * math.atan2(s, ew) / s
+    return (x, y, z, w), ex * k, ey * k, ez * k
+
+
+# The law of one tick, per tail layout: e = measured tangent error, u = u_ref + (K0 + tau dK) e
+# = u_ref + [K0, dK] . [e, tau e]. Returns (q_ref, dx (full tangent, zeros for p and dp), u_ref,
+# u, |dtheta|). Written out per layout: slices, zips and comprehensions over these few floats
+# cost more than the arithmetic (the old general form took ~16 us, this ~8 us on x86).
+
+def _law_2dof(law: tuple[Any, ...], tau: float, quat: Sequence[float], omega: Sequence[float],
+              q_t: Sequence[float], dq_t: Sequence[float]) -> tuple[Any, ...]:
+    kq, rot, joint, lin, (ka, kb) = law
+    a0, a1, a2, a3, b0, b1, b2, b3, c0, c1, c2, c3 = rot
+    q_ref, d0, d1, d2 = _attitude_error(kq, a0 + tau * (a1 + tau * (a2 + tau * a3)),
+                                        b0 + tau * (b1 + tau * (b2 + tau * b3)),
+                                        c0 + tau * (c1 + tau * (c2 + tau * c3)), quat)
+    p0, p1, p2, p3, y0, y1, y2, y3 = joint
+    wx, dwx, wy, dwy, wz, dwz, vp, dvp, vy, dvy, ua, dua, ub, dub = lin
+    ep = q_t[0] - (p0 + tau * (p1 + tau * (p2 + tau * p3)))
+    ey = q_t[1] - (y0 + tau * (y1 + tau * (y2 + tau * y3)))
+    ox, oy, oz = omega
+    ewx, ewy, ewz = ox - (wx + tau * dwx), oy - (wy + tau * dwy), oz - (wz + tau * dwz)
+    evp, evy = dq_t[0] - (vp + tau * dvp), dq_t[1] - (vy + tau * dvy)
+    e = (d0, d1, d2, ep, ey, ewx, ewy, ewz, evp, evy,
+         tau * d0, tau * d1, tau * d2, tau * ep, tau * ey, tau * ewx, tau * ewy, tau * ewz, tau * evp, tau * evy)
+    ra, rb = ua + tau * dua, ub + tau * dub
+    mul = operator.mul
+    return (q_ref, (0.0, 0.0, 0.0, d0, d1, d2, ep, ey, 0.0, 0.0, 0.0, ewx, ewy, ewz, evp, evy), (ra, rb),
+            (ra + sum(map(mul, ka, e)), rb + sum(map(mul, kb, e))), math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+
+
+def _law_3dof(law: tuple[Any, ...], tau: float, quat: Sequence[float], omega: Sequence[float],
+              q_t: Sequence[float], dq_t: Sequence[float]) -> tuple[Any, ...]:
+    kq, rot, joint, lin, (ka, kb, kc) = law
+    a0, a1, a2, a3, b0, b1, b2, b3, c0, c1, c2, c3 = rot
+    q_ref, d0, d1, d2 = _attitude_error(kq, a0 + tau * (a1 + tau * (a2 + tau * a3)),
+                                        b0 + tau * (b1 + tau * (b2 + tau * b3)),
+                                        c0 + tau * (c1 + tau * (c2 + tau * c3)), quat)
+    p0, p1, p2, p3, y0, y1, y2, y3, l0, l1, l2, l3 = joint
+    (wx, dwx, wy, dwy, wz, dwz, vp, dvp, vy, dvy, vl, dvl,
+     ua, dua, ub, dub, uc, duc) = lin
+    ep = q_t[0] - (p0 + tau * (p1 + tau * (p2 + tau * p3)))
+    ey = q_t[1] - (y0 + tau * (y1 + tau * (y2 + tau * y3)))
+    el = q_t[2] - (l0 + tau * (l1 + tau * (l2 + tau * l3)))
+    ox, oy, oz = omega
+    ewx, ewy, ewz = ox - (wx + tau * dwx), oy - (wy + tau * dwy), oz - (wz + tau * dwz)
+    evp, evy, evl = dq_t[0] - (vp + tau * dvp), dq_t[1] - (vy + tau * dvy), dq_t[2] - (vl + tau * dvl)
+    e = (d0, d1, d2, ep, ey, el, ewx, ewy, ewz, evp, evy, evl,
+         tau * d0, tau * d1, tau * d2, tau * ep, tau * ey, tau * el, tau * ewx, tau * ewy, tau * ewz,
+         tau * evp, tau * evy, tau * evl)
+    ra, rb, rc = ua + tau * dua, ub + tau * dub, uc + tau * duc
+    mul = operator.mul
+    return (q_ref, (0.0, 0.0, 0.0, d0, d1, d2, ep, ey, el, 0.0, 0.0, 0.0, ewx, ewy, ewz, evp, evy, evl),
+            (ra, rb, rc), (ra + sum(map(mul, ka, e)), rb + sum(map(mul, kb, e)), rc + sum(map(mul, kc, e))),
+            math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+
+
 class PlanTracker:
     """A plan made ready to track at one release heading: reference(s) and update(s, estimate).
 
@@ -262,13 +362,15 @@ class PlanTracker:
                       for c, a, b, ka, kb in zip(c_conf, lin0.tolist(), dlin.tolist(),
                                                  k_ext.tolist(), dk.tolist())]
         self._nv = vel.shape[1]
+        self._laws = _laws(self._knot_quat, c_conf, lin0, dlin, k_ext, dk, nq)
+        self._law = _law_2dof if nq == 2 else _law_3dof
 
         self._t_list = t.tolist()
         self._h_list = self.h.tolist()
         # The last tick's internals, for the log (`internals`; copies as arrays: dx, u_ref, u).
-        self._dx: list[float] = [0.0] * ndx
-        self._u_ref: list[float] = [0.0] * nu
-        self._u: list[float] = [0.0] * nu
+        self._dx: tuple[float, ...] = (0.0,) * ndx
+        self._u_ref: tuple[float, ...] = (0.0,) * nu
+        self._u: tuple[float, ...] = (0.0,) * nu
         self.q_ref: Quat = self._knot_quat[0]
 
     @classmethod
@@ -324,27 +426,13 @@ class PlanTracker:
                q_t: Sequence[float], dq_t: Sequence[float]) -> ControlOutput:
         """One control tick: estimate (body quat xyzw, body rate, tail joints and rates) -> commands.
 
-        Only the reference entries the law reads are evaluated, and the gain interpolation is
-        folded into the mat-vec: (K0 + tau dK) dx = K0 dx + tau (dK dx), as plain-float sums.
+        Only what the law reads is evaluated (`_laws`: the measured error entries' gains, the
+        reference's rotation, joint, rate and input parts), in straight-line float arithmetic.
         """
         k, tau = self._segment(s)
-        seg = self._segs[k]
-        nq, nu = self.nq, self.nu
-        rq = _cubics(seg.conf[3:], tau)                 # r(3), q_t(nq)
-        wv = _lerps(seg.lin0[3:], seg.dlin[3:], tau)    # omega(3), dq_t(nq), u(nu)
-        q_ref = self._attitude(k, rq)
-        dth = _qlog(_qmul(_conj(q_ref), quat))
-        sub, mul = operator.sub, operator.mul
-        # dp and ddp stay zero: position and linear velocity are not measured in flight.
-        e = [0.0, 0.0, 0.0, dth[0], dth[1], dth[2]]
-        e.extend(map(sub, q_t, rq[3:]))
-        e += (0.0, 0.0, 0.0)
-        e.extend(map(sub, omega, wv[:3]))
-        e.extend(map(sub, dq_t, wv[3:3 + nq]))
-        u_ref = wv[3 + nq:]
-        u = [u_ref[i] + sum(map(mul, seg.k0[i], e)) + tau * sum(map(mul, seg.dk[i], e)) for i in range(nu)]
-        self._dx, self._u_ref, self._u, self.q_ref = e, u_ref, u, q_ref
-        return self._saturate_and_mix(u, q_t, math.sqrt(dth[0] ** 2 + dth[1] ** 2 + dth[2] ** 2))
+        q_ref, self._dx, u_ref, u, att_err = self._law(self._laws[k], tau, quat, omega, q_t, dq_t)
+        self._u_ref, self._u, self.q_ref = u_ref, u, q_ref
+        return self._saturate_and_mix(u, q_t, att_err)
 
     @property
     def dx(self) -> np.ndarray:
@@ -361,8 +449,8 @@ class PlanTracker:
         """Last law output before saturation (a copy)."""
         return np.array(self._u)
 
-    def internals(self) -> tuple[list[float], list[float], list[float]]:
-        """The last tick's (dx, u_ref, u) as the lists update() made: the daemon logs them every
+    def internals(self) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+        """The last tick's (dx, u_ref, u) as the tuples update() made: the daemon logs them every
         tick, where three array copies would cost more than the law's arithmetic."""
         return self._dx, self._u_ref, self._u
 

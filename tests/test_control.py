@@ -355,3 +355,58 @@ def test_log_into_control_record() -> None:
     assert msg["tangent_error"] == pytest.approx(tr.dx.tolist())
     assert msg["tau_out"] == pytest.approx([out.tau_pitch, out.tau_yaw, out.length_rate])
     assert msg["tau_ref"] == pytest.approx(tr.u_ref.tolist())
+
+
+def reference_law(tr: PlanTracker, s: float, quat, omega, q_t, dq_t):
+    """The law written plainly in numpy: x_ref(s) from the interpolated reference, the measured
+    state with p and dp taken from the reference, dx = x (-) x_ref, u = u_ref(s) + K(s) dx."""
+    x_ref = tr.reference_state(s)
+    _, _, lin = tr.reference(s)
+    nq, nu, ndx = tr.nq, tr.nu, tr.ndx
+    v = 7 + nq
+    x = x_ref.copy()
+    x[3:7] = quat
+    x[7:7 + nq] = q_t
+    x[v + 3:v + 6] = omega
+    x[v + 6:] = dq_t
+    dx = state_difference(x_ref, x)
+    u_ref = lin[tr._nv:tr._nv + nu]
+    K = lin[tr._nv + nu:].reshape(nu, ndx)
+    return x_ref[3:7], dx, u_ref, u_ref + K @ dx
+
+
+def nonuniform(plan: Plan) -> Plan:
+    t = plan.t[-1] * np.linspace(0.0, 1.0, plan.t.size) ** 1.3     # the searchsorted path
+    return Plan(name="nonuniform", tail=plan.tail, init_quat=plan.init_quat, height=plan.height, t=t,
+                xs=plan.xs, us=plan.us, K=plan.K, length=plan.length, retract_start=plan.retract_start,
+                touchdown_time=plan.touchdown_time)
+
+
+@pytest.mark.parametrize("tail", ["2dof", "3dof"])
+@pytest.mark.parametrize("grid", ["uniform", "nonuniform"])
+def test_law_matches_the_plain_numpy_law(tail: str, grid: str) -> None:
+    """The tick's straight-line law (measured columns only, (K0, dK) folded) is the textbook
+    u = u_ref + K(s) (x (-) x_ref) to rounding, everywhere: before, on and between knots, after."""
+    plan = make_plan(tail=tail)
+    plan = nonuniform(plan) if grid == "nonuniform" else plan
+    rng = np.random.default_rng(7)
+    tr = PlanTracker(plan, LIMITS, DIFF, heading=0.7)
+    nq = tr.nq
+    times = [-0.1, 0.0, float(plan.t[1]), float(plan.t[57]), float(plan.t[-1]), 0.5,
+             *rng.uniform(0.0, float(plan.t[-1]), 40)]
+    for s in times:
+        x = tr.reference_state(s)
+        q = so3.quat_mul(x[3:7], so3.quat_exp(rng.normal(0.0, 0.4, 3)))
+        q = -q if rng.random() < 0.3 else q          # either sign of the same attitude
+        om = x[10 + nq:13 + nq] + rng.normal(0.0, 1.0, 3)
+        qt = x[7:7 + nq] + rng.normal(0.0, 0.2, nq)
+        dqt = x[13 + nq:] + rng.normal(0.0, 1.0, nq)
+        args = (tuple(q.tolist()), tuple(om.tolist()), tuple(qt.tolist()), tuple(dqt.tolist()))
+        out = tr.update(s, *args)
+        q_ref, dx, u_ref, u = reference_law(tr, s, *args)
+        assert angle_between(tr.q_ref, q_ref) < 1e-12
+        np.testing.assert_allclose(tr.dx, dx, rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(tr.u_ref, u_ref, rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(tr.u, u, rtol=0.0, atol=1e-11)
+        assert out.attitude_error == pytest.approx(float(np.linalg.norm(dx[3:6])), abs=1e-12)
+        assert len(tr.internals()[0]) == tr.ndx
