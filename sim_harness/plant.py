@@ -107,6 +107,7 @@ class Plant:
         if self.has_length:
             self._len_act = (mjsim.actuator_id(m, mjcf.TAIL_JOINTS[2]),
                              mjsim.actuator_id(m, mjcf.LENGTH_RATE_ACTUATOR))
+            self._slide_mass = float(m.body_subtreemass[m.jnt_bodyid[mjsim.joint_id(m, names[2])]])
         legs = mjsim.leg_joint_names(m)
         self.has_legs = bool(legs)
         jids = [mjsim.joint_id(m, n) for n in legs]
@@ -254,6 +255,11 @@ class Plant:
     def length_force(self) -> float:
         """Force (N) the drive put on the slide in the last step, + = extending."""
         return self._length_force
+
+    def length_mass(self) -> float:
+        """Mass (kg) the slide moves: what the drive's force has to accelerate."""
+        self._need_length()
+        return self._slide_mass
 
     def set_length_drive(self, position: float, velocity: float) -> None:
         """Where the worm nut is and how fast it moves (the slide is tied to it)."""

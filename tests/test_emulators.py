@@ -469,6 +469,45 @@ def test_vesc_device_over_can_status_comm_and_length_loop():
     assert vl.run(main())[1] == digest
 
 
+class MassiveSlide(KinematicTail):
+    """The slide carries the tail's 1.25 kg end mass; the speeds the drive set are recorded."""
+
+    def __init__(self):
+        super().__init__()
+        self.speeds = []
+
+    def length_mass(self):
+        return 1.25
+
+    def set_length_drive(self, position, velocity):
+        super().set_length_drive(position, velocity)
+        self.speeds.append(velocity)
+
+
+def test_vesc_drive_accelerates_the_slide_no_faster_than_its_force_allows():
+    async def main():
+        loop = asyncio.get_running_loop()
+        bus, emu, plant = vesc_rig(plant=MassiveSlide())
+        transport = sim_can_transport(bus, clock=loop.time)
+        await transport.start()
+        dev = VescDevice(VESC, clock=loop.time, can_transport=transport)
+        driver = asyncio.ensure_future(vl.run_lockstep(plant, [emu], 1.0))
+        await asyncio.sleep(0.05)                   # status frames: the tachometer is known
+        dev.set_length_reference(0.49)
+        dev.retract(2.0)
+        for _ in range(60):
+            dev.tick()
+            await asyncio.sleep(0.002)
+        driver.cancel()
+        transport.close()
+        return np.array(plant.speeds), emu.params.force_limit_n
+
+    speeds, force = vl.run(main())
+    accel = np.abs(np.diff(speeds)) / 0.001
+    assert accel.max() <= force / 1.25 * (1 + 1e-9)        # 80 m/s^2: a 100 N drive on 1.25 kg
+    assert np.abs(speeds).max() > 1.5                      # and it still gets up to speed
+
+
 def test_vesc_stall_under_load_and_timeout_release():
     async def main():
         loop = asyncio.get_running_loop()

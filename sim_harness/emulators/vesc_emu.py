@@ -179,7 +179,7 @@ class VescEmulator:
         if self.stalled or self.mode in ("release", "brake"):
             speed = 0.0      # self-locking: without drive (or against too much load) it stops
         else:
-            speed = self.speed + (target - self.speed) * min(1.0, dt / p.speed_tau_s)
+            speed = self._inertia_limited(plant, self.speed + (target - self.speed) * min(1.0, dt / p.speed_tau_s))
         lo, hi = plant.length_range
         new = min(max(self.drive_position + speed * dt, lo), hi)
         if new != self.drive_position + speed * dt:      # end stop: the worm nut cannot go on
@@ -189,6 +189,17 @@ class VescEmulator:
         self.drive_position = new
         self._update_tacho()
         plant.set_length_drive(new, speed)
+
+    def _inertia_limited(self, plant: Any, speed: float) -> float:
+        """The drive cannot change the slide's speed faster than its force limit accelerates the
+        moving mass: without this the speed loop's 10 ms response would jerk the 1.25 kg tail end
+        at ~200 m/s^2 (a 2-3 g reaction on the body, above the touch-down threshold), a force the
+        drive cannot produce. Plants without a moving mass (scripted rigs) are not limited."""
+        mass_of = getattr(plant, "length_mass", None)
+        if mass_of is None:
+            return speed
+        dv = self.params.force_limit_n / mass_of() * plant.dt
+        return min(max(speed, self.speed - dv), self.speed + dv)
 
     def _speed_mode(self, want: float, f_prev: float) -> tuple[float, float]:
         p, cfg = self.params, self.cfg
