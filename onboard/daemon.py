@@ -195,6 +195,16 @@ class _Packer:
 
 
 _NO_SETPOINT = MitSetpoint(0.0, 0.0, 0.0, 0.0, 0.0)
+_EV_ARMED, _EV_RELEASE, _EV_ARM_REFUSED = EventKind.ARMED, EventKind.RELEASE, EventKind.ARM_REFUSED
+_EV_DISARMED, _EV_FAULT = EventKind.DISARMED, EventKind.FAULT
+_WARNING_EVENTS = frozenset({EventKind.FAULT, EventKind.ARM_REFUSED})
+
+
+def _journal_event(ev: Event) -> None:
+    """The journal's line for a phase event (formatting and the handler's write: ~15 us and
+    more with a journal handler, so never inside the tick)."""
+    level = logging.WARNING if ev.kind in _WARNING_EVENTS else logging.INFO
+    log.log(level, "%s: %s -> %s %s", ev.kind.name, ev.phase_from.name, ev.phase_to.name, ev.detail)
 
 
 class Daemon:
@@ -311,8 +321,11 @@ class Daemon:
                          for spec in (logrec.IMU, logrec.TAIL_STATE, logrec.COMMANDS, logrec.CONTROL)}
         # A sink with put_values (the Logger) takes the tick's records as flat values, packed
         # straight into its ring; any other sink gets filled records through put.
-        self._sink_values: Callable[[logrec.ChannelSpec, tuple[Any, ...]], bool] | None = getattr(
-            log_sink, "put_values", None)
+        self._sink_values: Callable[..., bool] | None = getattr(log_sink, "put_values", None)
+        # A sink that also has publish() takes put_values(spec, values, False): the tick's
+        # records are written as they come and published once, at the end of the tick.
+        self._sink_publish: Callable[[], bool] | None = (
+            getattr(log_sink, "publish", None) if self._sink_values is not None else None)
         self._target_error = math.inf
         self._q_plan: tuple[float, float, float, float] | None = None
 
@@ -792,23 +805,25 @@ class Daemon:
 
     # ---------------------------------------------------------------- events -------------
     def _on_events(self, events: Sequence[Event], now: float) -> None:
+        """What an event changes now (flight, detectors, session, its log record, in order);
+        the journal line and the garbage-collector work wait until the tick is over."""
         for ev in events:
             self.events.append(ev)
             kind = ev.kind
-            if kind == EventKind.ARMED:
+            if kind == _EV_ARMED:
                 self._begin_session(now)     # the ARMED event is the first record of the session
             self._log_event(ev)
-            if kind == EventKind.RELEASE:
+            if kind == _EV_RELEASE:
                 self._gc.airborne()
                 self._begin_flight()
-            elif kind == EventKind.ARMED:
-                self._gc.armed()
+            elif kind == _EV_ARMED:
+                self._after_tick(self._gc.armed)     # a full collection: milliseconds
                 self._prepare = False
                 self.release_detector.reset()
-            elif kind == EventKind.ARM_REFUSED:
+            elif kind == _EV_ARM_REFUSED:
                 self.last_arm_refusal = ev.detail
-            elif kind == EventKind.DISARMED:
-                self._gc.grounded()
+            elif kind == _EV_DISARMED:
+                self._after_tick(self._gc.grounded)  # the first allocations after it collect
                 self._flight = None
                 self._drop_height = None
                 self._selection = None
@@ -816,12 +831,18 @@ class Daemon:
                 self.release_detector.reset()
                 self.touchdown_detector.reset()
                 self._end_session(now)
-            elif kind == EventKind.FAULT:
-                self._gc.grounded()
+            elif kind == _EV_FAULT:
+                self._after_tick(self._gc.grounded)
                 self._prepare = False
                 self.touchdown_detector.reset()
-            level = logging.WARNING if kind in (EventKind.FAULT, EventKind.ARM_REFUSED) else logging.INFO
-            log.log(level, "%s: %s -> %s %s", kind.name, ev.phase_from.name, ev.phase_to.name, ev.detail)
+            self._after_tick(_journal_event, ev)
+
+    def _after_tick(self, fn: Callable[..., None], *args: Any) -> None:
+        """Run fn(*args) right after the tick (its outputs are out by then), in call order."""
+        if self._loop is not None:
+            self._loop.call_soon(fn, *args)
+        else:
+            fn(*args)
 
     def _begin_flight(self) -> None:
         sel = self._selection
@@ -974,12 +995,15 @@ class Daemon:
             self.counters.log_drops += 1
 
     def _put_values(self, spec: logrec.ChannelSpec, values: tuple[Any, ...]) -> None:
-        """One of the tick's records as its flat field values (dtype order)."""
+        """One of the tick's records as its flat field values (dtype order); with a publishing
+        sink it becomes visible at the tick's end (`_log_tick`)."""
         put = self._sink_values
-        if put is not None:
+        if put is None:
+            ok = self.log_sink.put(spec, self._packers[spec.id].pack(*values))  # type: ignore[union-attr]
+        elif self._sink_publish is None:
             ok = put(spec, values)
         else:
-            ok = self.log_sink.put(spec, self._packers[spec.id].pack(*values))  # type: ignore[union-attr]
+            ok = put(spec, values, False)
         if not ok:
             self.counters.log_drops += 1
 
@@ -995,11 +1019,14 @@ class Daemon:
         put(logrec.TAIL_STATE, (t_ns, est.pitch, est.yaw, est.length, est.dpitch, est.dyaw, est.dlength,
                                 mt[0], mt[1], temp[0], temp[1], self.vesc.telemetry.current))
         pa, pb = self._setpoints
-        put(logrec.COMMANDS, (t_ns, int(self.actions.tail), int(self.actions.length), pa.p, pb.p, pa.v,
+        actions = self.actions
+        put(logrec.COMMANDS, (t_ns, int(actions.tail), int(actions.length), pa.p, pb.p, pa.v,
                               pb.v, pa.kp, pb.kp, pa.kd, pb.kd, pa.t_ff, pb.t_ff, self._length_rate_cmd))
         f = self._flight
-        if f is not None and self.actions.tail == _TRACK:
+        if f is not None and actions.tail == _TRACK:
             self._log_control(t_ns, now, f, est)
+        if self._sink_publish is not None:
+            self._sink_publish()      # deferred (lock busy): the next publish takes them along
 
     def _log_control(self, t_ns: int, now: float, f: _Flight, est: Estimate) -> None:
         tr = f.tracker
@@ -1016,12 +1043,18 @@ class Daemon:
     def _log_event(self, ev: Event) -> None:
         if self.log_sink is None:
             return
+        fault = int(self.state.fault) if ev.kind == _EV_FAULT else 0
+        if self._sink_values is not None:
+            # the ring's fast path (the PHASE record's flat values), like the tick's records
+            self._put_values(logrec.PHASE, (int(ev.t * 1e9), int(ev.phase_to), int(ev.kind),
+                                            int(ev.phase_from), fault, logrec.detail_bytes(ev.detail)))
+            return
         rec = self._rec[logrec.PHASE.id]
         rec["t_ns"] = int(ev.t * 1e9)
         rec["phase"] = int(ev.phase_to)
         rec["event"] = int(ev.kind)
         rec["phase_from"] = int(ev.phase_from)
-        rec["fault"] = int(self.state.fault) if ev.kind == EventKind.FAULT else 0
+        rec["fault"] = fault
         logrec.set_detail(rec, ev.detail)
         self._put(logrec.PHASE, rec)
 

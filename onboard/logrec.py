@@ -203,10 +203,17 @@ def fill_loop_stats(record: np.ndarray, t_ns: int, loop: str, summary: Any) -> N
         r[name] = getattr(summary, name.removesuffix("_s"))
 
 
+def detail_bytes(text: str) -> bytes:
+    """Event text as the detail field holds it: UTF-8, truncated on a character boundary."""
+    raw = text.encode("utf-8")
+    if len(raw) <= DETAIL_BYTES:
+        return raw
+    return raw[:DETAIL_BYTES].decode("utf-8", "ignore").encode("utf-8")
+
+
 def set_detail(record: np.ndarray, text: str) -> None:
     """Store event text, truncated to the field on a UTF-8 character boundary."""
-    raw = text.encode("utf-8")[:DETAIL_BYTES]
-    record["detail"] = raw.decode("utf-8", "ignore").encode("utf-8")
+    record["detail"] = detail_bytes(text)
 
 
 # -- the ring -------------------------------------------------------------------------------
@@ -298,10 +305,13 @@ class LogRing:
         self.publish()
         return True
 
-    def put_values(self, channel: int, values: tuple[Any, ...]) -> bool:
+    def put_values(self, channel: int, values: tuple[Any, ...], publish: bool = True) -> bool:
         """Like `put`, for a record given as its flat field values (dtype order, as
         `record_struct` packs them): one pack_into straight into the slot, header included,
-        with no intermediate record (~2 us less per record than filling one and `put`ting it)."""
+        with no intermediate record (~2 us less per record than filling one and `put`ting it).
+
+        publish=False writes the record without publishing it (the consumer sees it at the next
+        `publish`, or a put that publishes): a tick's records, published once at its end."""
         st = self._slot_structs.get(channel)
         if st is None:
             raise ValueError(f"log channel {channel} is not one of {sorted(self._slot_structs)} "
@@ -315,7 +325,8 @@ class LogRing:
         st.pack_into(self._buf, self._slots_offset + (self._head % self.capacity) * self.slot_size,
                      channel, st.size - SLOT_HEADER, *values)
         self._head += 1
-        self.publish()
+        if publish:
+            self.publish()
         return True
 
     def publish(self) -> bool:

@@ -25,6 +25,7 @@ from onboard.logrec import (
     SESSION_END,
     SESSION_START,
     LogRing,
+    detail_bytes,
     json_schema,
     record_struct,
     set_detail,
@@ -150,6 +151,43 @@ def test_put_values_drops_when_full(ring: LogRing) -> None:
     results = [ring.put_values(IMU.id, flat) for _ in range(70)]
     assert results == [True] * 64 + [False] * 6 and ring.dropped == 6
     assert {p for _, p in ring.drain()} == {imu_record(0, 0).tobytes()}
+
+
+def test_unpublished_records_appear_at_the_next_publish_in_order(ring: LogRing) -> None:
+    """A tick writes its records with publish=False and publishes once: the consumer sees none
+    of them before, all of them after, in write order; a full ring still drops and counts."""
+    flat = lambda k: (k, k, *(0.5 * k,) * 10)  # noqa: E731 - IMU values: t_ns, timestamp, 10 floats
+    assert all(ring.put_values(IMU.id, flat(k), False) for k in range(3))
+    assert list(ring.drain()) == []
+    assert ring.publish()
+    got = [np.frombuffer(p, IMU.dtype)[0]["t_ns"] for _, p in ring.drain()]
+    assert got == [0, 1, 2]
+    ring.put_values(IMU.id, flat(3), False)
+    ring.put_values(IMU.id, flat(4))               # a publishing put takes the earlier one along
+    assert [np.frombuffer(p, IMU.dtype)[0]["t_ns"] for _, p in ring.drain()] == [3, 4]
+    results = [ring.put_values(IMU.id, flat(k), False) for k in range(70)]
+    assert results == [True] * 64 + [False] * 6 and ring.dropped == 6
+    assert ring.publish() and len(list(ring.drain())) == 64
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 2**63 - 1), st.sampled_from(list(EventKind)), st.sampled_from(list(Phase)),
+       st.text(max_size=140))
+def test_phase_record_from_values_matches_the_filled_record(t_ns: int, kind: EventKind, phase: Phase,
+                                                             detail: str) -> None:
+    """The daemon's fast path for event records (put_values with detail_bytes) writes the bytes
+    the numpy record with set_detail holds."""
+    ring = LogRing.create(4)
+    try:
+        rec = PHASE.new_record()
+        rec["t_ns"], rec["phase"], rec["event"], rec["phase_from"], rec["fault"] = t_ns, phase, kind, 0, 3
+        set_detail(rec, detail)
+        assert ring.put(PHASE.id, rec)
+        assert ring.put_values(PHASE.id, (t_ns, int(phase), int(kind), 0, 3, detail_bytes(detail)))
+        (_, p1), (_, p2) = ring.drain()
+        assert p1 == p2 == rec.tobytes()
+    finally:
+        ring.close()
 
 
 def test_ring_full_drops_and_counts_without_blocking(ring: LogRing) -> None:
