@@ -34,6 +34,7 @@ from onboard.config import load_onboard, with_overrides
 from onboard.phases import Phase
 
 TICK_BUDGET_US = 100.0
+BENCH_DROPS = 4
 START_BUDGET_S = 20.0       # TimeoutStartSec of systemd/tailright.service
 G = 9.81
 
@@ -46,6 +47,13 @@ class DropScript:
     fall_s: float = 0.6
     spike_s: float = 0.02
     tilt_quat_wxyz: tuple[float, float, float, float] = (0.9363, 0.2896, 0.1987, 0.0)
+    drops: int = 1              # the same drop again every `every_s` (back on the rig, re-armed)
+    every_s: float = 3.0
+
+    @property
+    def duration_s(self) -> float:
+        """Long enough for the last drop's stance to end and the daemon to be back in IDLE."""
+        return self.drop_at + (self.drops - 1) * self.every_s + 3.5
 
 
 class ScriptedPlant:
@@ -76,6 +84,8 @@ class ScriptedPlant:
     def _specific_force(self) -> tuple[float, float, float]:
         s = self.script
         t = self.time - s.drop_at
+        if t >= s.every_s:
+            t -= min(int(t / s.every_s), s.drops - 1) * s.every_s
         if 0.0 <= t < s.fall_s:
             return (0.0, 0.0, 0.0)
         if s.fall_s <= t < s.fall_s + s.spike_s:
@@ -108,7 +118,7 @@ class ScriptedPlant:
 
 @dataclass
 class ScenarioResult:
-    tick_us: dict[str, list[float]] = field(default_factory=dict)   # phase name -> wall us per tick
+    tick_us: dict[str, list[float]] = field(default_factory=dict)   # phase name -> CPU us per tick
     send_us: list[float] = field(default_factory=list)              # per CAN frame, lockstep bus
     events: list[Any] = field(default_factory=list)
     ready_after_s: float = math.nan          # virtual seconds from start() to READY
@@ -119,10 +129,12 @@ class ScenarioResult:
     log_records: int = 0
 
 
-def scripted_drop(duration_s: float = 6.5, script: DropScript = DropScript(), tail: str = "2dof",
+def scripted_drop(duration_s: float | None = None, script: DropScript = DropScript(), tail: str = "2dof",
                   library_path: Path | None = None) -> ScenarioResult:
-    """Run the daemon through one scripted drop in lockstep; wall time per tick by phase."""
+    """Run the daemon through the scripted drop(s) in lockstep; CPU time per tick by phase.
+    duration_s defaults to the script's (its last drop back in IDLE)."""
     from sim_harness.virtual_loop import run
+    duration_s = script.duration_s if duration_s is None else duration_s
     with tempfile.TemporaryDirectory() as tmp:
         return run(_drop(Path(tmp), duration_s, script, tail, library_path))
 
@@ -183,11 +195,12 @@ async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
 
     t_start = clock()
     run_task = loop.create_task(daemon.run())
-    script_state = {"stage": "start"}
+    script_state: dict[str, Any] = {"stage": "start", "flown": 0}
 
     def on_step(k: int, t: float) -> None:
         sink.drain()
         stage = script_state["stage"]
+        phase = daemon.state.phase
         if stage == "start" and daemon.ready:
             result.ready_after_s = daemon.ready_at - t_start
             daemon.prepare()
@@ -195,6 +208,12 @@ async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
         elif stage == "prepare" and not daemon.status(t).failing_checks:
             daemon.arm(height=1.5)
             script_state["stage"] = "armed"
+        elif stage == "armed" and phase in (Phase.FLIGHT, Phase.RETRACT):
+            script_state["stage"] = "flown"
+            script_state["flown"] += 1
+        elif stage == "flown" and phase == Phase.IDLE and script_state["flown"] < script.drops:
+            daemon.prepare()          # landed and disarmed: on the rig again for the next drop
+            script_state["stage"] = "prepare"
 
     try:
         await run_lockstep(plant, emus.devices, duration_s, on_step=on_step)
@@ -225,8 +244,11 @@ class _LockstepLogSink:
     def put(self, spec: Any, record: Any) -> bool:
         return self.ring.put(spec.id, record)
 
-    def put_values(self, spec: Any, values: tuple[Any, ...]) -> bool:
-        return self.ring.put_values(spec.id, values)
+    def put_values(self, spec: Any, values: tuple[Any, ...], publish: bool = True) -> bool:
+        return self.ring.put_values(spec.id, values, publish)
+
+    def publish(self) -> bool:
+        return self.ring.publish()
 
     def drain(self) -> None:
         for _ in self.ring.drain():
@@ -292,7 +314,8 @@ def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
 
 def run() -> list[Any]:
     from host_tools.bench import Figure
-    res = scripted_drop()
+    # Four drops: ~1160 tracking ticks, so p99 is a stable figure (the 12th worst, not the 3rd).
+    res = scripted_drop(script=DropScript(drops=BENCH_DROPS))
     figures = []
     all_ticks = np.concatenate([np.asarray(v) for v in res.tick_us.values()])
     for name, values in (("all phases", all_ticks),
