@@ -35,7 +35,6 @@ Where the joint PD runs (decided): on the Pi, with the motors in pure torque mod
 from __future__ import annotations
 
 import math
-import operator
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Sequence
 
@@ -200,7 +199,7 @@ def _laws(knot_quat: Sequence[Quat], c_conf: np.ndarray, lin0: np.ndarray, dlin:
     """Per segment, what `_law_2dof` / `_law_3dof` read, as flat float tuples: (knot quat,
     rotation-tangent cubics (3 x 4 coefficients), joint cubics (nq x 4), (start, slope) pairs of
     omega(3), dq_t(nq), u(nu), one gain row per input: the measured columns at the start, then
-    their slopes (the law multiplies them with (e, tau e)))."""
+    their slopes)."""
     cols = _measured(nq)
     out = []
     for kq, c, a, b, ka, kb in zip(knot_quat, c_conf, lin0, dlin, k0, dk):
@@ -236,10 +235,10 @@ def _attitude_error(kq: Quat, rx: float, ry: float, rz: float,
     return (x, y, z, w), ex * k, ey * k, ez * k
 
 
-# The law of one tick, per tail layout: e = measured tangent error, u = u_ref + (K0 + tau dK) e
-# = u_ref + [K0, dK] . [e, tau e]. Returns (q_ref, dx (full tangent, zeros for p and dp), u_ref,
-# u, |dtheta|). Written out per layout: slices, zips and comprehensions over these few floats
-# cost more than the arithmetic (the old general form took ~16 us, this ~8 us on x86).
+# The law of one tick, per tail layout: e = the measured tangent error, u = u_ref + (K0 + tau dK) e.
+# Returns (q_ref, dx (the full tangent, zeros for p and dp), u_ref, u, |dtheta|). Written out
+# per layout: slices, zips, comprehensions and sum(map(...)) over these few floats cost more
+# than the arithmetic (the general form took ~16 us on x86, this ~7).
 
 def _law_2dof(law: tuple[Any, ...], tau: float, quat: Sequence[float], omega: Sequence[float],
               q_t: Sequence[float], dq_t: Sequence[float]) -> tuple[Any, ...]:
@@ -255,12 +254,17 @@ def _law_2dof(law: tuple[Any, ...], tau: float, quat: Sequence[float], omega: Se
     ox, oy, oz = omega
     ewx, ewy, ewz = ox - (wx + tau * dwx), oy - (wy + tau * dwy), oz - (wz + tau * dwz)
     evp, evy = dq_t[0] - (vp + tau * dvp), dq_t[1] - (vy + tau * dvy)
-    e = (d0, d1, d2, ep, ey, ewx, ewy, ewz, evp, evy,
-         tau * d0, tau * d1, tau * d2, tau * ep, tau * ey, tau * ewx, tau * ewy, tau * ewz, tau * evp, tau * evy)
     ra, rb = ua + tau * dua, ub + tau * dub
-    mul = operator.mul
+    k0, k1, k2, k3, k4, k5, k6, k7, k8, k9, s0, s1, s2, s3, s4, s5, s6, s7, s8, s9 = ka
+    la = ra + ((k0 + tau * s0) * d0 + (k1 + tau * s1) * d1 + (k2 + tau * s2) * d2 + (k3 + tau * s3) * ep
+               + (k4 + tau * s4) * ey + (k5 + tau * s5) * ewx + (k6 + tau * s6) * ewy
+               + (k7 + tau * s7) * ewz + (k8 + tau * s8) * evp + (k9 + tau * s9) * evy)
+    k0, k1, k2, k3, k4, k5, k6, k7, k8, k9, s0, s1, s2, s3, s4, s5, s6, s7, s8, s9 = kb
+    lb = rb + ((k0 + tau * s0) * d0 + (k1 + tau * s1) * d1 + (k2 + tau * s2) * d2 + (k3 + tau * s3) * ep
+               + (k4 + tau * s4) * ey + (k5 + tau * s5) * ewx + (k6 + tau * s6) * ewy
+               + (k7 + tau * s7) * ewz + (k8 + tau * s8) * evp + (k9 + tau * s9) * evy)
     return (q_ref, (0.0, 0.0, 0.0, d0, d1, d2, ep, ey, 0.0, 0.0, 0.0, ewx, ewy, ewz, evp, evy), (ra, rb),
-            (ra + sum(map(mul, ka, e)), rb + sum(map(mul, kb, e))), math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+            (la, lb), math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
 
 
 def _law_3dof(law: tuple[Any, ...], tau: float, quat: Sequence[float], omega: Sequence[float],
@@ -279,14 +283,24 @@ def _law_3dof(law: tuple[Any, ...], tau: float, quat: Sequence[float], omega: Se
     ox, oy, oz = omega
     ewx, ewy, ewz = ox - (wx + tau * dwx), oy - (wy + tau * dwy), oz - (wz + tau * dwz)
     evp, evy, evl = dq_t[0] - (vp + tau * dvp), dq_t[1] - (vy + tau * dvy), dq_t[2] - (vl + tau * dvl)
-    e = (d0, d1, d2, ep, ey, el, ewx, ewy, ewz, evp, evy, evl,
-         tau * d0, tau * d1, tau * d2, tau * ep, tau * ey, tau * el, tau * ewx, tau * ewy, tau * ewz,
-         tau * evp, tau * evy, tau * evl)
     ra, rb, rc = ua + tau * dua, ub + tau * dub, uc + tau * duc
-    mul = operator.mul
+    k0, k1, k2, k3, k4, k5, k6, k7, k8, k9, k10, k11, s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11 = ka
+    la = ra + ((k0 + tau * s0) * d0 + (k1 + tau * s1) * d1 + (k2 + tau * s2) * d2 + (k3 + tau * s3) * ep
+               + (k4 + tau * s4) * ey + (k5 + tau * s5) * el + (k6 + tau * s6) * ewx
+               + (k7 + tau * s7) * ewy + (k8 + tau * s8) * ewz + (k9 + tau * s9) * evp
+               + (k10 + tau * s10) * evy + (k11 + tau * s11) * evl)
+    k0, k1, k2, k3, k4, k5, k6, k7, k8, k9, k10, k11, s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11 = kb
+    lb = rb + ((k0 + tau * s0) * d0 + (k1 + tau * s1) * d1 + (k2 + tau * s2) * d2 + (k3 + tau * s3) * ep
+               + (k4 + tau * s4) * ey + (k5 + tau * s5) * el + (k6 + tau * s6) * ewx
+               + (k7 + tau * s7) * ewy + (k8 + tau * s8) * ewz + (k9 + tau * s9) * evp
+               + (k10 + tau * s10) * evy + (k11 + tau * s11) * evl)
+    k0, k1, k2, k3, k4, k5, k6, k7, k8, k9, k10, k11, s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11 = kc
+    lc = rc + ((k0 + tau * s0) * d0 + (k1 + tau * s1) * d1 + (k2 + tau * s2) * d2 + (k3 + tau * s3) * ep
+               + (k4 + tau * s4) * ey + (k5 + tau * s5) * el + (k6 + tau * s6) * ewx
+               + (k7 + tau * s7) * ewy + (k8 + tau * s8) * ewz + (k9 + tau * s9) * evp
+               + (k10 + tau * s10) * evy + (k11 + tau * s11) * evl)
     return (q_ref, (0.0, 0.0, 0.0, d0, d1, d2, ep, ey, el, 0.0, 0.0, 0.0, ewx, ewy, ewz, evp, evy, evl),
-            (ra, rb, rc), (ra + sum(map(mul, ka, e)), rb + sum(map(mul, kb, e)), rc + sum(map(mul, kc, e))),
-            math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+            (ra, rb, rc), (la, lb, lc), math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
 
 
 class PlanTracker:
@@ -364,6 +378,9 @@ class PlanTracker:
         self._nv = vel.shape[1]
         self._laws = _laws(self._knot_quat, c_conf, lin0, dlin, k_ext, dk, nq)
         self._law = _law_2dof if nq == 2 else _law_3dof
+        g, d = differential.matrix.ravel().tolist(), differential.directions
+        self._out_limits = (*limits.torque_limit, limits.retract_speed, *limits.length_range,
+                            limits.motor_torque_limit, d[0], g[0], g[2], d[1], g[1], g[3])
 
         self._t_list = t.tolist()
         self._h_list = self.h.tolist()
@@ -471,25 +488,28 @@ class PlanTracker:
         r["saturated"] = out.saturated
 
     def _saturate_and_mix(self, u: Sequence[float], q_t: Sequence[float], att_err: float) -> ControlOutput:
-        lim = self.limits
-        tp, ty = float(u[0]), float(u[1])
+        lp, ly, speed, short, long, motor_limit, da, ga, gb, db, gc, gd = self._out_limits
+        tp, ty = u[0], u[1]
         sat = False
-        if abs(tp) > lim.torque_limit[0]:
-            tp, sat = math.copysign(lim.torque_limit[0], tp), True
-        if abs(ty) > lim.torque_limit[1]:
-            ty, sat = math.copysign(lim.torque_limit[1], ty), True
+        if tp > lp or tp < -lp:
+            tp, sat = math.copysign(lp, tp), True
+        if ty > ly or ty < -ly:
+            ty, sat = math.copysign(ly, ty), True
         rate = 0.0
         if self.nu == 3:
-            rate = float(u[2])
-            if abs(rate) > lim.retract_speed:
-                rate, sat = math.copysign(lim.retract_speed, rate), True
+            rate = u[2]
+            if rate > speed or rate < -speed:
+                rate, sat = math.copysign(speed, rate), True
             length = q_t[2]
-            if (length <= lim.length_range[0] and rate < 0.0) or (length >= lim.length_range[1] and rate > 0.0):
+            if (length <= short and rate < 0.0) or (length >= long and rate > 0.0):
                 rate, sat = 0.0, True
-        ma, mb = self.differential.raw_torques(tp, ty)
-        peak = max(abs(ma), abs(mb))
-        if peak > lim.motor_torque_limit:
+        # Differential.raw_torques, inline: tau_motor = G^T tau_joint with the motor directions
+        ma, mb = da * (ga * tp + gb * ty), db * (gc * tp + gd * ty)
+        peak = ma if ma > -ma else -ma
+        if mb > peak or -mb > peak:
+            peak = mb if mb > -mb else -mb
+        if peak > motor_limit:
             # Scale both motors together: the joint torque keeps its direction, loses magnitude.
-            scale = lim.motor_torque_limit / peak
+            scale = motor_limit / peak
             ma, mb, tp, ty, sat = ma * scale, mb * scale, tp * scale, ty * scale, True
         return ControlOutput(tp, ty, rate, ma, mb, sat, att_err)

@@ -390,7 +390,8 @@ def test_law_matches_the_plain_numpy_law(tail: str, grid: str) -> None:
     plan = make_plan(tail=tail)
     plan = nonuniform(plan) if grid == "nonuniform" else plan
     rng = np.random.default_rng(7)
-    tr = PlanTracker(plan, LIMITS, DIFF, heading=0.7)
+    diff = Differential([[0.5, 0.5], [0.5, -0.5]], directions=(-1, 1))
+    tr = PlanTracker(plan, LIMITS, diff, heading=0.7)
     nq = tr.nq
     times = [-0.1, 0.0, float(plan.t[1]), float(plan.t[57]), float(plan.t[-1]), 0.5,
              *rng.uniform(0.0, float(plan.t[-1]), 40)]
@@ -409,4 +410,6 @@ def test_law_matches_the_plain_numpy_law(tail: str, grid: str) -> None:
         np.testing.assert_allclose(tr.u_ref, u_ref, rtol=0.0, atol=1e-12)
         np.testing.assert_allclose(tr.u, u, rtol=0.0, atol=1e-11)
         assert out.attitude_error == pytest.approx(float(np.linalg.norm(dx[3:6])), abs=1e-12)
+        assert (out.motor_a, out.motor_b) == pytest.approx(diff.raw_torques(out.tau_pitch, out.tau_yaw),
+                                                           abs=1e-12)
         assert len(tr.internals()[0]) == tr.ndx
