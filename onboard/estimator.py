@@ -40,12 +40,6 @@ def rot_from_quat(q: Sequence[float]) -> tuple[float, ...]:
             2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))
 
 
-def _finite(v: Sequence[float]) -> bool:
-    # A NaN or inf makes the sum non-finite; the builtin sum loops in C (math.fsum is slower).
-    s = sum(v, 0.0)
-    return s - s == 0.0
-
-
 @dataclass
 class EstimatorCounters:
     samples: int = 0
@@ -85,6 +79,8 @@ class Estimator:
 
     def __init__(self, mount_rpy_deg: Sequence[float], differential: Differential) -> None:
         self.differential = differential
+        g = differential.matrix.ravel().tolist()
+        self._joints = (*differential.directions, *differential.zero_offsets, *g)
         q_bs = quat_from_rpy_deg(mount_rpy_deg)
         self._identity = all(abs(float(v)) == 0.0 for v in mount_rpy_deg)
         self._q_sb: Quat = (-q_bs[0], -q_bs[1], -q_bs[2], q_bs[3])
@@ -104,9 +100,15 @@ class Estimator:
         gyro = sample.gyro
         if gyro is None:
             gyro = sample.angular_velocity or sample.gyro_bias_calibrated or sample.gyro_raw
-        acc = sample.acc if sample.acc is not None else sample.acc_raw
-        if quat is None or gyro is None or acc is None or not (
-                _finite(quat) and _finite(gyro) and _finite(acc)):
+        acc = sample.acc
+        if acc is None:
+            acc = sample.acc_raw
+        if quat is None or gyro is None or acc is None:
+            self.counters.rejected += 1
+            return False
+        # A NaN or inf makes a sum non-finite (builtin sum loops in C; the checks inline).
+        sq, sg, sa = sum(quat, 0.0), sum(gyro, 0.0), sum(acc, 0.0)
+        if sq - sq != 0.0 or sg - sg != 0.0 or sa - sa != 0.0:
             self.counters.rejected += 1
             return False
         e = self.estimate
@@ -124,13 +126,18 @@ class Estimator:
     def update_tail(self, motor_a: Any, motor_b: Any, length: float | None, length_rate: float) -> None:
         """Motor states (ak60_device.MotorState or None) and the VESC length (None: unknown)."""
         e = self.estimate
-        diff = self.differential
         if motor_a is not None and motor_b is not None:
-            e.pitch, e.yaw = diff.joint_angles(motor_a.position, motor_b.position)
-            e.dpitch, e.dyaw = diff.joint_velocities(motor_a.velocity, motor_b.velocity)
+            # Differential.joint_angles and joint_velocities, inline (the same arithmetic)
+            da, db, oa, ob, g0, g1, g2, g3 = self._joints
+            a, b = da * (motor_a.position - oa), db * (motor_b.position - ob)
+            e.pitch, e.yaw = g0 * a + g1 * b, g2 * a + g3 * b
+            a, b = da * motor_a.velocity, db * motor_b.velocity
+            e.dpitch, e.dyaw = g0 * a + g1 * b, g2 * a + g3 * b
             e.motor_torque = (motor_a.torque, motor_b.torque)
-            e.motor_temp = (_temp(motor_a), _temp(motor_b))
-            e.tail_t = motor_a.t if motor_a.t < motor_b.t else motor_b.t
+            ca, cb = motor_a.temperature_c, motor_b.temperature_c
+            e.motor_temp = (NAN if ca is None else float(ca), NAN if cb is None else float(cb))
+            ta, tb = motor_a.t, motor_b.t
+            e.tail_t = ta if ta < tb else tb
         else:
             e.pitch = e.yaw = e.dpitch = e.dyaw = NAN
             e.motor_torque = (NAN, NAN)
@@ -140,7 +147,3 @@ class Estimator:
         else:
             e.length, e.dlength = length, length_rate
         self.counters.tail_updates += 1
-
-
-def _temp(state: Any) -> float:
-    return NAN if state.temperature_c is None else float(state.temperature_c)

@@ -132,6 +132,23 @@ def test_estimator_tail_through_the_differential():
     assert math.isnan(e.pitch) and math.isnan(e.length)
 
 
+@settings(max_examples=100, deadline=None)
+@given(st.sampled_from([(1, 1), (-1, 1), (1, -1), (-1, -1)]),
+       st.lists(st.floats(-3.0, 3.0), min_size=2, max_size=2),
+       st.lists(st.floats(-30.0, 30.0), min_size=4, max_size=4))
+def test_estimator_tail_is_exactly_the_differentials(directions, offsets, raw):
+    """The estimator's inline joint arithmetic is Differential.joint_angles / joint_velocities."""
+    from onboard.ak60_device import MotorState
+    diff = Differential([[0.5, 0.5], [0.5, -0.5]], directions=directions, zero_offsets=offsets)
+    est = Estimator((0, 0, 0), diff)
+    est.update_tail(MotorState(1.0, raw[0], raw[2], 0.0, 20, 0), MotorState(1.0, raw[1], raw[3], 0.0, 21, 0),
+                    0.3, 0.0)
+    e = est.estimate
+    assert (e.pitch, e.yaw) == diff.joint_angles(raw[0], raw[1])
+    assert (e.dpitch, e.dyaw) == diff.joint_velocities(raw[2], raw[3])
+    assert e.motor_temp == (20.0, 21.0)
+
+
 # ---- safety ---------------------------------------------------------------------------------
 angles = st.floats(-4.0, 4.0)
 torques = st.floats(-50.0, 50.0)
