@@ -11,6 +11,13 @@ A drop succeeds when it landed safely: released, touch-down tilt <= 5 deg and |y
 5 deg, standing 1 s later (A1), no false release/touch-down, no fault. Touch-down detection
 within 5 ms is reported separately (with a sample of latency it cannot always be met).
 
+Reach: the plan the daemon flew says how close to level the tail can bring the body on the
+nominal model (its `final_attitude_error_deg`). From the zero pose (a pre-arm check) the pitch
+joint swings at most 90 deg one way (to -90) and 120 deg the other (the workspace cone), so
+large nose-up or nose-down starts end 10-25 deg short on the planner's own optimum: no
+tracking can land those level. Such drops are counted as "beyond reach" and the success rate
+is given over all drops and over the reachable ones.
+
 Drops run in worker processes (ProcessPoolExecutor; MuJoCo and the daemon are single-threaded),
 with a one-line progress bar; logs go to OUT/<point>/flight.mcap.
 """
@@ -29,6 +36,9 @@ import numpy as np
 
 from host_tools.library_build import Progress
 from sim_harness.drop import Scenario, SensorModel, run_drop, target_misses
+
+
+REACH_DEG = 5.0     # the tilt target: a plan ending farther than this cannot land level
 
 
 @dataclass(frozen=True)
@@ -81,10 +91,16 @@ class SweepRow:
     summary: dict[str, Any]
     misses: list[str]
     error: str = ""
+    plan_error_deg: float = math.nan     # the flown plan's own final tilt (nominal model)
 
     @property
     def ok(self) -> bool:
         return not self.error and not self.misses
+
+    @property
+    def reachable(self) -> bool:
+        """The plan itself lands within the tilt target (NaN: unknown, counted reachable)."""
+        return not self.plan_error_deg > REACH_DEG
 
     @property
     def tilt(self) -> float:
@@ -101,6 +117,15 @@ class SweepReport:
     @property
     def success_rate(self) -> float:
         return sum(r.ok for r in self.rows) / len(self.rows) if self.rows else 0.0
+
+    @property
+    def reachable_rows(self) -> list[SweepRow]:
+        return [r for r in self.rows if r.reachable]
+
+    @property
+    def reachable_success_rate(self) -> float:
+        rows = self.reachable_rows
+        return sum(r.ok for r in rows) / len(rows) if rows else 0.0
 
     def detection_rate(self) -> float:
         lat = [r.summary.get("touchdown", {}).get("detection_latency_ms") for r in self.rows if r.summary]
@@ -120,11 +145,24 @@ class SweepReport:
                 out[f"h {h:g} m, pitch {p:+g}"] = line
         return out
 
+    def plan_reach(self) -> dict[str, float]:
+        """Per (height, pitch) row of the table: the worst final tilt of the plans flown there."""
+        out = {}
+        for h in self.spec.heights:
+            for p in self.spec.pitches:
+                errs = [x.plan_error_deg for x in self.rows if x.scenario.height == h
+                        and x.scenario.init_ypr_deg[1] == p and not math.isnan(x.plan_error_deg)]
+                out[f"h {h:g} m, pitch {p:+g}"] = max(errs) if errs else math.nan
+        return out
+
     def worst(self, n: int = 5) -> list[SweepRow]:
         return sorted(self.rows, key=lambda r: (r.ok, -r.tilt))[:n]
 
     def as_dict(self) -> dict[str, Any]:
-        return {"success_rate": round(self.success_rate, 4), "detection_within_5ms_rate": round(self.detection_rate(), 4),
+        return {"success_rate": round(self.success_rate, 4),
+                "reachable_success_rate": round(self.reachable_success_rate, 4),
+                "reachable_drops": len(self.reachable_rows),
+                "detection_within_5ms_rate": round(self.detection_rate(), 4),
                 "drops": len(self.rows), "wall_s": round(self.wall_s, 1), "table": self.table(),
                 "worst": [_row_dict(r) for r in self.worst()],
                 "rows": [_row_dict(r) for r in self.rows]}
@@ -138,7 +176,8 @@ def _row_dict(r: SweepRow) -> dict[str, Any]:
             "latency_samples": sc.sensor.latency_samples, "tilt_deg": td.get("tilt_deg"),
             "error_ypr_deg": td.get("error_ypr_deg"), "detection_latency_ms": td.get("detection_latency_ms"),
             "stands_after_1s": r.summary.get("stands_after_1s") if r.summary else None,
-            "misses": r.misses, "error": r.error, "log": r.summary.get("log") if r.summary else None}
+            "plan_error_deg": None if math.isnan(r.plan_error_deg) else round(r.plan_error_deg, 2),
+            "reachable": r.reachable, "misses": r.misses, "error": r.error, "log": r.summary.get("log") if r.summary else None}
 
 
 def _one(scenario: Scenario, library: str, out_dir: str) -> tuple[dict[str, Any], list[str], str]:
@@ -174,20 +213,35 @@ def run_sweep(spec: SweepSpec, library: Path, out_dir: Path, *, jobs: int | None
                 bar.update(rows[i].ok)
     if bar:
         bar.close()
+    reach = _plan_errors(library)
+    for row in rows.values():
+        row.plan_error_deg = reach.get(row.summary.get("plan", ""), math.nan) if row.summary else math.nan
     report.rows = [rows[i] for i in range(len(scenarios))]
     report.wall_s = time.perf_counter() - t0
     return report
 
 
+def _plan_errors(library: Path) -> dict[str, float]:
+    """Plan name -> its own final attitude error (deg) on the nominal model."""
+    from onboard.tlib import load_library
+    return {p.name: float(p.figures.get("final_attitude_error_deg", math.nan))
+            for p in load_library(library).plans}
+
+
 def format_report(rep: SweepReport) -> str:
+    n_reach = len(rep.reachable_rows)
     lines = [f"sweep: {len(rep.rows)} drops in {rep.wall_s:.0f} s; success {100 * rep.success_rate:.1f} % "
              f"(landed level, standing, no false events or faults); touch-down detected within 5 ms in "
-             f"{100 * rep.detection_rate():.1f} %"]
+             f"{100 * rep.detection_rate():.1f} %",
+             f"  within the tail's reach (the flown plan itself ends <= {REACH_DEG:g} deg from level): "
+             f"{n_reach} drops, success {100 * rep.reachable_success_rate:.1f} %; beyond reach: "
+             f"{len(rep.rows) - n_reach} drops"]
     rolls = [f"{r:+g}" for r in rep.spec.rolls]
     lines.append(f"  success rate by roll (deg) {'':>6}" + "".join(f"{r:>8}" for r in rolls))
+    reach = rep.plan_reach()
     for label, line in rep.table().items():
         lines.append(f"  {label:<33}" + "".join(f"{100 * line[r]:7.0f}%" if not math.isnan(line[r]) else f"{'-':>8}"
-                                                 for r in rolls))
+                                                 for r in rolls) + f"   plans end <= {reach[label]:.1f} deg")
     lines.append("  worst drops:")
     for r in rep.worst():
         sc = r.scenario

@@ -61,6 +61,9 @@ def test_small_sweep_runs_in_parallel_and_reports(tmp_path, library, capsys):
     assert set(report["table"]) == {"h 1 m, pitch +0"}
     assert set(report["table"]["h 1 m, pitch +0"]) == {"-30", "+30"}
     assert report["success_rate"] == sum(r["ok"] for r in report["rows"]) / 2
+    for row in report["rows"]:       # the library's plans carry their own final error
+        assert row["plan_error_deg"] is not None and row["reachable"] == (row["plan_error_deg"] <= 5.0)
+    assert report["reachable_drops"] == sum(r["reachable"] for r in report["rows"])
 
 
 def test_report_text_has_the_table_and_the_worst_drops(tmp_path, library):
@@ -68,3 +71,18 @@ def test_report_text_has_the_table_and_the_worst_drops(tmp_path, library):
     rep = run_sweep(spec, library, tmp_path, jobs=1, progress=None)
     text = format_report(rep)
     assert "success" in text and "worst drops" in text and spec.scenarios()[0].name in text
+
+
+def test_drops_beyond_the_plans_reach_are_reported_apart():
+    from sim_harness.sweep import SweepReport, SweepRow
+
+    spec = SweepSpec(rolls=(0.0,), pitches=(0.0, -45.0), heights=(1.0,))
+    a, b = spec.scenarios()
+    summary = {"touchdown": {"tilt_deg": 1.0}}
+    rows = [SweepRow(a, summary, [], plan_error_deg=0.4),
+            SweepRow(b, {"touchdown": {"tilt_deg": 22.0}}, ["tilt 22.00 > 5 deg"], plan_error_deg=21.6)]
+    rep = SweepReport(spec, rows)
+    assert rep.success_rate == 0.5 and rep.reachable_success_rate == 1.0 and len(rep.reachable_rows) == 1
+    assert rep.plan_reach() == {"h 1 m, pitch +0": 0.4, "h 1 m, pitch -45": 21.6}
+    text = format_report(rep)
+    assert "1 drops, success 100.0 %; beyond reach: 1 drops" in text and "plans end <= 21.6 deg" in text
