@@ -342,6 +342,7 @@ class PlanTracker:
                 quats_w[k] = -quats_w[k]
         self._knot_quat = [tuple(float(c) for c in q) for q in quats_w]
         self._final_quat = self._knot_quat[-1]
+        self._final_conj = _conj(self._final_quat)
 
         v = 7 + nq  # index of dp
         pos = np.concatenate([xs[:, 0:3], xs[:, 7:7 + nq]], axis=1)
@@ -438,6 +439,19 @@ class PlanTracker:
         """Angle (rad) from the body attitude to the plan's final attitude (the retract test)."""
         lx, ly, lz = _qlog(_qmul(_conj(self._final_quat), quat))
         return math.sqrt(lx * lx + ly * ly + lz * lz)
+
+    def plan_frame_error(self, rz_inv: Sequence[float], quat: Sequence[float]) -> tuple[Quat, float]:
+        """(q_plan = rz_inv (x) quat, target_error(q_plan)): the body attitude in the plan's frame
+        (rz_inv undoes the release heading) and its angle to the final attitude, in one call
+        (the daemon's tick needs both)."""
+        ax, ay, az, aw = rz_inv
+        bx, by, bz, bw = quat
+        x = aw * bx + ax * bw + ay * bz - az * by
+        y = aw * by - ax * bz + ay * bw + az * bx
+        z = aw * bz + ax * by - ay * bx + az * bw
+        w = aw * bw - ax * bx - ay * by - az * bz
+        lx, ly, lz = _qlog(_qmul(self._final_conj, (x, y, z, w)))
+        return (x, y, z, w), math.sqrt(lx * lx + ly * ly + lz * lz)
 
     def update(self, s: float, quat: Sequence[float], omega: Sequence[float],
                q_t: Sequence[float], dq_t: Sequence[float]) -> ControlOutput:

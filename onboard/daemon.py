@@ -38,8 +38,7 @@ from onboard import logrec
 from onboard.ak60 import ERROR_NONE, ERROR_OVER_TEMPERATURE
 from onboard.ak60_device import Ak60Device
 from onboard.can_transport import CanTransport
-from onboard.control import (MitSetpoint, PlanTracker, TailLimits, damp_setpoints, hold_setpoints,
-                             torque_setpoints)
+from onboard.control import MitSetpoint, PlanTracker, TailLimits, damp_setpoints, hold_setpoints
 from onboard.detectors import ReleaseDetector, TouchdownDetector
 from onboard.estimator import Estimate, Estimator
 from onboard.legs import LegPort, LegPostures
@@ -738,8 +737,7 @@ class Daemon:
         flight = self._flight
         if flight is not None and phase in AIRBORNE_PHASES:
             # the attitude in the plan's frame, also what _track hands the tracker this tick
-            self._q_plan = q_plan = qmul(flight.rz_inv, est.quat)
-            attitude_error = flight.tracker.target_error(q_plan)
+            self._q_plan, attitude_error = flight.tracker.plan_frame_error(flight.rz_inv, est.quat)
         else:
             self._q_plan = None
         self._target_error = attitude_error
@@ -756,12 +754,16 @@ class Daemon:
     def _health_facts(self, now: float, est: Estimate, bus_off: bool | None = None) -> Health:
         tele = self.vesc.telemetry
         sa, sb = self.motors[0].state, self.motors[1].state
+        vesc_t = -math.inf            # the newest VESC reply (_latest, inline: once a tick)
+        for x in (tele.t_motion, tele.t_tacho, tele.t_temps):
+            if x is not None and x > vesc_t:
+                vesc_t = x
         return Health(
             est.t,
             self._imu_rate,
-            self._reply_times(),
+            (-math.inf if sa is None else sa.t, -math.inf if sb is None else sb.t),
             (_motor_temp(sa), _motor_temp(sb)),
-            _latest(tele.t_motion, tele.t_tacho, tele.t_temps),
+            vesc_t,
             self.transports.can.bus_off if bus_off is None else bus_off,
             self.vesc.stalled,
             self._index is not None,
@@ -896,7 +898,8 @@ class Daemon:
         self._tau_out = (tp, ty)
         if f1 or f2:        # IntFlag | costs ~1.5 us: only when something was limited
             self._count_limits(f1 | f2)
-        return torque_setpoints((ma, mb))
+        # control.torque_setpoints, without the pair it takes: pure torque mode
+        return MitSetpoint(0.0, 0.0, 0.0, 0.0, ma), MitSetpoint(0.0, 0.0, 0.0, 0.0, mb)
 
     def _mit_limited(self, sps: tuple[MitSetpoint, MitSetpoint]) -> tuple[MitSetpoint, MitSetpoint]:
         sa, sb = self.motors[0].state, self.motors[1].state
@@ -1241,16 +1244,6 @@ def _motor_temp(s: Any) -> float:
     if s.error == ERROR_OVER_TEMPERATURE:
         return math.inf   # the motor's own over-temperature flag: above any limit
     return math.nan if s.temperature_c is None else s.temperature_c
-
-
-def _latest(*times: float | None) -> float:
-    """The newest of the reply times that exist (-inf: none yet); max() with a generator and
-    a default costs three times as much, once a tick."""
-    out = -math.inf
-    for x in times:
-        if x is not None and x > out:
-            out = x
-    return out
 
 
 def _summary_text(name: str, s: LoopSummary) -> str:

@@ -256,9 +256,9 @@ class LogRing:
         self._slots_offset = _HEADER_WORDS * 8
         self._head = int(self._hdr[_HEAD])   # producer's own head (may be ahead of the published one)
         self._tail_seen = int(self._hdr[_TAIL])
-        # slot header + record in one struct per channel, for put_values
-        self._slot_structs = {c.id: struct.Struct("<II" + record_struct(c).format[1:]) for c in CHANNELS
-                              if SLOT_HEADER + c.dtype.itemsize <= handle.slot_size}
+        # (slot header + record in one struct, payload size) per channel, for put_values
+        self._slot_structs = {c.id: (struct.Struct("<II" + record_struct(c).format[1:]), c.dtype.itemsize)
+                              for c in CHANNELS if SLOT_HEADER + c.dtype.itemsize <= handle.slot_size}
         self.dropped = 0
         self.deferred = 0
 
@@ -312,19 +312,20 @@ class LogRing:
 
         publish=False writes the record without publishing it (the consumer sees it at the next
         `publish`, or a put that publishes): a tick's records, published once at its end."""
-        st = self._slot_structs.get(channel)
-        if st is None:
+        try:
+            st, n = self._slot_structs[channel]
+        except KeyError:
             raise ValueError(f"log channel {channel} is not one of {sorted(self._slot_structs)} "
-                             f"(or does not fit a {self.slot_size}-byte slot)")
-        if self._head - self._tail_seen >= self.capacity:
+                             f"(or does not fit a {self.slot_size}-byte slot)") from None
+        head, capacity = self._head, self.capacity
+        if head - self._tail_seen >= capacity:
             self.publish()
-            if self._head - self._tail_seen >= self.capacity:
+            if head - self._tail_seen >= capacity:
                 self.dropped += 1
                 self._hdr[_DROPPED] = self.dropped
                 return False
-        st.pack_into(self._buf, self._slots_offset + (self._head % self.capacity) * self.slot_size,
-                     channel, st.size - SLOT_HEADER, *values)
-        self._head += 1
+        st.pack_into(self._buf, self._slots_offset + (head % capacity) * self.slot_size, channel, n, *values)
+        self._head = head + 1
         if publish:
             self.publish()
         return True

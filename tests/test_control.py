@@ -413,3 +413,14 @@ def test_law_matches_the_plain_numpy_law(tail: str, grid: str) -> None:
         assert (out.motor_a, out.motor_b) == pytest.approx(diff.raw_torques(out.tau_pitch, out.tau_yaw),
                                                            abs=1e-12)
         assert len(tr.internals()[0]) == tr.ndx
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(-math.pi, math.pi), st.lists(st.floats(-2.0, 2.0), min_size=3, max_size=3))
+def test_plan_frame_error_is_the_rotated_target_error(heading: float, rot: list[float]) -> None:
+    tr = PlanTracker(quiet_plan(), LIMITS, DIFF)
+    rz_inv = tuple(so3.quat_conj(so3.quat_from_heading(heading)).tolist())
+    quat = tuple(so3.quat_exp(np.array(rot)).tolist())
+    q_plan, err = tr.plan_frame_error(rz_inv, quat)
+    np.testing.assert_allclose(q_plan, so3.quat_mul(np.array(rz_inv), np.array(quat)), atol=1e-15)
+    assert err == pytest.approx(tr.target_error(q_plan), abs=1e-12)
