@@ -76,7 +76,9 @@ class DaemonError(RuntimeError):
 class LogSink(Protocol):
     """What the daemon needs of onboard.logger.Logger (records go in; never blocks). A sink may
     also offer `put_values(spec, values) -> bool` (the record as flat field values, as
-    logrec.record_struct packs them): the tick then uses it instead of filling a record."""
+    logrec.record_struct packs them): the tick then uses it instead of filling a record. A sink
+    whose `ring` is a logrec.LogRing (the Logger's) gets the tick's records written straight
+    into that ring (LogRing.put_values, published once at the end of the tick)."""
 
     def put(self, spec: logrec.ChannelSpec, record: Any) -> bool: ...
     def alive(self, now_ns: int, max_age_s: float = 0.5) -> bool: ...
@@ -194,9 +196,16 @@ class _Packer:
 
 
 _NO_SETPOINT = MitSetpoint(0.0, 0.0, 0.0, 0.0, 0.0)
+_IMU_ID, _TAIL_STATE_ID, _COMMANDS_ID = logrec.IMU.id, logrec.TAIL_STATE.id, logrec.COMMANDS.id
+_CONTROL_ID, _PHASE_ID = logrec.CONTROL.id, logrec.PHASE.id
 _EV_ARMED, _EV_RELEASE, _EV_ARM_REFUSED = EventKind.ARMED, EventKind.RELEASE, EventKind.ARM_REFUSED
 _EV_DISARMED, _EV_FAULT = EventKind.DISARMED, EventKind.FAULT
 _WARNING_EVENTS = frozenset({EventKind.FAULT, EventKind.ARM_REFUSED})
+
+
+def _published() -> bool:
+    """`_publish` for a sink without a ring: its records are visible as they are put."""
+    return True
 
 
 def _journal_event(ev: Event) -> None:
@@ -316,15 +325,18 @@ class Daemon:
         self.ready_at = math.nan
 
         self._rec = {spec.id: spec.new_record() for spec in logrec.CHANNELS}
-        self._packers = {spec.id: _Packer(spec, self._rec[spec.id])
-                         for spec in (logrec.IMU, logrec.TAIL_STATE, logrec.COMMANDS, logrec.CONTROL)}
-        # A sink with put_values (the Logger) takes the tick's records as flat values, packed
-        # straight into its ring; any other sink gets filled records through put.
+        self._packers = {spec.id: _Packer(spec, self._rec[spec.id]) for spec in (
+            logrec.IMU, logrec.TAIL_STATE, logrec.COMMANDS, logrec.CONTROL, logrec.PHASE)}
+        # The tick's records go in as flat field values (dtype order): a sink with a LogRing
+        # (the Logger's `ring`) gets them packed straight into it, unpublished, and one publish
+        # at the tick's end; any other sink through put_values(spec, values), or as filled
+        # records through put.
         self._sink_values: Callable[..., bool] | None = getattr(log_sink, "put_values", None)
-        # A sink that also has publish() takes put_values(spec, values, False): the tick's
-        # records are written as they come and published once, at the end of the tick.
-        self._sink_publish: Callable[[], bool] | None = (
-            getattr(log_sink, "publish", None) if self._sink_values is not None else None)
+        ring = getattr(log_sink, "ring", None)
+        self._write: Callable[[int, tuple[Any, ...], bool], bool] = (
+            ring.put_values if isinstance(ring, logrec.LogRing) else self._sink_write)
+        self._publish: Callable[[], object] = (
+            ring.publish if isinstance(ring, logrec.LogRing) else _published)
         self._target_error = math.inf
         self._q_plan: tuple[float, float, float, float] | None = None
 
@@ -997,69 +1009,57 @@ class Daemon:
         if self.log_sink is not None and not self.log_sink.put(spec, rec):
             self.counters.log_drops += 1
 
-    def _put_values(self, spec: logrec.ChannelSpec, values: tuple[Any, ...]) -> None:
-        """One of the tick's records as its flat field values (dtype order); with a publishing
-        sink it becomes visible at the tick's end (`_log_tick`)."""
-        put = self._sink_values
-        if put is None:
-            ok = self.log_sink.put(spec, self._packers[spec.id].pack(*values))  # type: ignore[union-attr]
-        elif self._sink_publish is None:
-            ok = put(spec, values)
-        else:
-            ok = put(spec, values, False)
-        if not ok:
-            self.counters.log_drops += 1
+    def _sink_write(self, channel: int, values: tuple[Any, ...], publish: bool = True) -> bool:
+        """`_write` for a sink without a ring (a record is visible as soon as it is put)."""
+        spec = logrec.CHANNEL_BY_ID[channel]
+        if self._sink_values is not None:
+            return self._sink_values(spec, values)
+        return self.log_sink.put(spec, self._packers[channel].pack(*values))  # type: ignore[union-attr]
 
     def _log_tick(self, now: float, est: Estimate, fresh: bool) -> None:
         if self.log_sink is None:
             return
+        write = self._write
         t_ns = int(now * 1e9)
-        put = self._put_values
-        if fresh:
-            put(logrec.IMU, (int(est.t * 1e9), est.sensor_timestamp & 0xFFFFFFFF, *est.quat, *est.omega,
-                             *est.acc))
+        failed = 0
+        if fresh and not write(_IMU_ID, (int(est.t * 1e9), est.sensor_timestamp & 0xFFFFFFFF, *est.quat,
+                                         *est.omega, *est.acc), False):
+            failed += 1
         mt, temp = est.motor_torque, est.motor_temp
-        put(logrec.TAIL_STATE, (t_ns, est.pitch, est.yaw, est.length, est.dpitch, est.dyaw, est.dlength,
-                                mt[0], mt[1], temp[0], temp[1], self.vesc.telemetry.current))
+        if not write(_TAIL_STATE_ID, (t_ns, est.pitch, est.yaw, est.length, est.dpitch, est.dyaw, est.dlength,
+                                      mt[0], mt[1], temp[0], temp[1], self.vesc.telemetry.current), False):
+            failed += 1
         pa, pb = self._setpoints
         actions = self.actions
-        put(logrec.COMMANDS, (t_ns, int(actions.tail), int(actions.length), pa.p, pb.p, pa.v,
-                              pb.v, pa.kp, pb.kp, pa.kd, pb.kd, pa.t_ff, pb.t_ff, self._length_rate_cmd))
+        if not write(_COMMANDS_ID, (t_ns, int(actions.tail), int(actions.length), pa.p, pb.p, pa.v, pb.v,
+                                    pa.kp, pb.kp, pa.kd, pb.kd, pa.t_ff, pb.t_ff, self._length_rate_cmd), False):
+            failed += 1
         f = self._flight
-        if f is not None and actions.tail == _TRACK:
-            self._log_control(t_ns, now, f, est)
-        if self._sink_publish is not None:
-            self._sink_publish()      # deferred (lock busy): the next publish takes them along
+        if f is not None and actions.tail == _TRACK and not self._log_control(t_ns, now, f):
+            failed += 1
+        self._publish()     # lock busy (the logger draining): the next put or publish takes them
+        if failed:
+            self.counters.log_drops += failed
 
-    def _log_control(self, t_ns: int, now: float, f: _Flight, est: Estimate) -> None:
+    def _log_control(self, t_ns: int, now: float, f: _Flight) -> bool:
         tr = f.tracker
         out = self._control_out
         n, nu = tr.ndx, tr.nu
         pad_x, pad_u = _ZEROS[:logrec.MAX_NDX - n], _ZEROS[:logrec.MAX_NU - nu]
         dx, u_ref, u = tr.internals()
-        self._put_values(logrec.CONTROL, (
+        return self._write(_CONTROL_ID, (
             t_ns, now - f.t_release, *qmul(f.rz, tr.q_ref), *dx, *pad_x, n,
             *u_ref, *pad_u, *u, *pad_u,
             self._tau_out[0], self._tau_out[1], out.length_rate,
-            out.attitude_error, self._target_error, int(out.saturated)))
+            out.attitude_error, self._target_error, int(out.saturated)), False)
 
     def _log_event(self, ev: Event) -> None:
         if self.log_sink is None:
             return
         fault = int(self.state.fault) if ev.kind == _EV_FAULT else 0
-        if self._sink_values is not None:
-            # the ring's fast path (the PHASE record's flat values), like the tick's records
-            self._put_values(logrec.PHASE, (int(ev.t * 1e9), int(ev.phase_to), int(ev.kind),
-                                            int(ev.phase_from), fault, logrec.detail_bytes(ev.detail)))
-            return
-        rec = self._rec[logrec.PHASE.id]
-        rec["t_ns"] = int(ev.t * 1e9)
-        rec["phase"] = int(ev.phase_to)
-        rec["event"] = int(ev.kind)
-        rec["phase_from"] = int(ev.phase_from)
-        rec["fault"] = fault
-        logrec.set_detail(rec, ev.detail)
-        self._put(logrec.PHASE, rec)
+        if not self._write(_PHASE_ID, (int(ev.t * 1e9), int(ev.phase_to), int(ev.kind), int(ev.phase_from),
+                                       fault, logrec.detail_bytes(ev.detail)), True):
+            self.counters.log_drops += 1
 
     def _begin_session(self, now: float) -> None:
         if self.log_sink is None:

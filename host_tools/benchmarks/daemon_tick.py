@@ -21,12 +21,13 @@ instantly answering devices (dominated by the LPMS rate measurement window).
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import math
 import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -127,16 +128,18 @@ class ScenarioResult:
     traffic_digest: str = ""                 # every byte and frame with its virtual time
     vesc_rpm_commands: int = 0               # SET_RPM frames the VESC received
     log_records: int = 0
+    log_digest: str = ""                     # every log record the daemon wrote, in order
 
 
 def scripted_drop(duration_s: float | None = None, script: DropScript = DropScript(), tail: str = "2dof",
-                  library_path: Path | None = None) -> ScenarioResult:
+                  library_path: Path | None = None, log_sink: Callable[[], Any] | None = None) -> ScenarioResult:
     """Run the daemon through the scripted drop(s) in lockstep; CPU time per tick by phase.
-    duration_s defaults to the script's (its last drop back in IDLE)."""
+    duration_s defaults to the script's (its last drop back in IDLE); log_sink makes the sink
+    (default the lockstep ring sink; anything with its drain / records / digest / close)."""
     from sim_harness.virtual_loop import run
     duration_s = script.duration_s if duration_s is None else duration_s
     with tempfile.TemporaryDirectory() as tmp:
-        return run(_drop(Path(tmp), duration_s, script, tail, library_path))
+        return run(_drop(Path(tmp), duration_s, script, tail, library_path, log_sink or _LockstepLogSink))
 
 
 def _library(cfg: Any, path: Path, tail: str, q_wxyz: tuple[float, ...]) -> None:
@@ -170,7 +173,7 @@ def _library(cfg: Any, path: Path, tail: str, q_wxyz: tuple[float, ...]) -> None
 
 
 async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
-                library_path: Path | None) -> ScenarioResult:
+                library_path: Path | None, log_sink: Callable[[], Any]) -> ScenarioResult:
     from onboard.daemon import Daemon, Transports
     from sim_harness.emulators import EmulatorSet
     from sim_harness.virtual_loop import run_lockstep
@@ -186,7 +189,7 @@ async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
     emus = EmulatorSet.from_config(cfg, clock=clock)
     emus.legs = None          # the scripted plant has no legs (the daemon runs without a LegPort)
     wiring = emus.lockstep_transports(clock, imu_port=cfg.imu.port, imu_baud=cfg.imu.baud)
-    sink = _LockstepLogSink()
+    sink = log_sink()
     daemon = Daemon(cfg, clock=clock, transports=Transports(wiring.imu, wiring.can, wiring.vesc_uart),
                     log_sink=sink, load_in_thread=False)
     result = ScenarioResult()
@@ -228,6 +231,7 @@ async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
     result.traffic_digest = wiring.digest()
     result.vesc_rpm_commands = rpm_frames[0]
     result.log_records = sink.records
+    result.log_digest = sink.digest.hexdigest()
     return result
 
 
@@ -240,19 +244,18 @@ class _LockstepLogSink:
         from onboard.logrec import LogRing
         self.ring = LogRing.create(8192)
         self.records = 0
+        self.digest = hashlib.sha256()       # of every drained (channel, payload), in order
 
     def put(self, spec: Any, record: Any) -> bool:
         return self.ring.put(spec.id, record)
 
-    def put_values(self, spec: Any, values: tuple[Any, ...], publish: bool = True) -> bool:
-        return self.ring.put_values(spec.id, values, publish)
-
-    def publish(self) -> bool:
-        return self.ring.publish()
+    def put_values(self, spec: Any, values: tuple[Any, ...]) -> bool:
+        return self.ring.put_values(spec.id, values)
 
     def drain(self) -> None:
-        for _ in self.ring.drain():
+        for channel, payload in self.ring.drain():
             self.records += 1
+            self.digest.update(channel.to_bytes(4, "little") + payload)
 
     def alive(self, now_ns: int, max_age_s: float = 0.5) -> bool:
         return True
