@@ -315,15 +315,22 @@ def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
     daemon.run_tick = timed
 
 
+def _tracking(res: ScenarioResult) -> np.ndarray:
+    return np.asarray(res.tick_us.get("FLIGHT", []) + res.tick_us.get("RETRACT", []))
+
+
 def run() -> list[Any]:
     from host_tools.bench import Figure
     # Four drops: ~1160 tracking ticks, so p99 is a stable figure (the 12th worst, not the 3rd).
+    # The 2-DoF plan is the reference figure; a 3-DoF plan also drives the length (a VESC RPM
+    # command every tick) and has the larger law.
     res = scripted_drop(script=DropScript(drops=BENCH_DROPS))
+    res3 = scripted_drop(script=DropScript(drops=BENCH_DROPS), tail="3dof")
     figures = []
     all_ticks = np.concatenate([np.asarray(v) for v in res.tick_us.values()])
     for name, values in (("all phases", all_ticks),
-                         ("FLIGHT+RETRACT (tracking)", np.asarray(res.tick_us.get("FLIGHT", []) +
-                                                                  res.tick_us.get("RETRACT", []))),
+                         ("FLIGHT+RETRACT (tracking)", _tracking(res)),
+                         ("FLIGHT+RETRACT (tracking, 3-DoF plan)", _tracking(res3)),
                          ("IDLE (damping)", np.asarray(res.tick_us.get("IDLE", [])))):
         if values.size == 0:
             continue
