@@ -1057,8 +1057,9 @@ class Daemon:
         if self.log_sink is None:
             return
         fault = int(self.state.fault) if ev.kind == _EV_FAULT else 0
+        # unpublished: events come from the tick, whose end (_log_tick) publishes
         if not self._write(_PHASE_ID, (int(ev.t * 1e9), int(ev.phase_to), int(ev.kind), int(ev.phase_from),
-                                       fault, logrec.detail_bytes(ev.detail)), True):
+                                       fault, logrec.detail_bytes(ev.detail)), False):
             self.counters.log_drops += 1
 
     def _begin_session(self, now: float) -> None:
