@@ -7,7 +7,9 @@ the robot rests tilted on a rig, the tail joints integrate the motor torques on 
 inertia, the slide follows the worm nut; at `drop_at` the accelerometer reads free fall, at
 touch-down a 3 g spike. So the daemon goes through its whole life, through its own code paths
 and detectors: start-up handshake, prepare (hold and extend), arm, free-fall release, plan
-tracking (FLIGHT, RETRACT), touch-down, stance, back to IDLE.
+tracking (FLIGHT, RETRACT), touch-down, stance, back to IDLE. The benchmark repeats the drop
+(`DropScript.drops`: back on the rig, prepared and armed again) so that its p99 over the
+tracking ticks is a stable figure, not the 3rd-worst tick of one drop.
 
 Every control tick's CPU time is taken around `Daemon.run_tick` (thread_time_ns: the CPU cost,
 not the wall time, so a busy machine's scheduler pauses do not count as tick cost), minus the
