@@ -615,8 +615,13 @@ class VescConfig(_Section):
     stall_current_fraction: float = spec(gt=0, le=1)
     stall_time_s: float = spec(gt=0)
     stall_min_speed: float = spec(ge=0)
+    homing_speed: float = spec(gt=0)
+    homing_timeout_s: float = spec(gt=0)
 
     def _invariants(self) -> Iterator[tuple[str, Any, str]]:
+        if self.homing_speed <= self.stall_min_speed:
+            yield ("homing_speed", self.homing_speed,
+                   f"not above stall_min_speed = {self.stall_min_speed:g} m/s (homing would count as a stall while moving)")
         if self.host_can_id == self.can_id:
             yield "host_can_id", self.host_can_id, "equals can_id (allowed: any other id 0..254)"
         if self.motor_poles % 2:

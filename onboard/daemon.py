@@ -320,6 +320,7 @@ class Daemon:
         self._stopped: asyncio.Event | None = None
         self._stop_requested = False
         self._tasks: list[asyncio.Task[None]] = []
+        self._homing: asyncio.Task[None] | None = None
         self.ready = False
         self.started_at = math.nan
         self.ready_at = math.nan
@@ -399,21 +400,51 @@ class Daemon:
         while self.vesc.telemetry.t_tacho is None and loop.time() < end:
             self.vesc.tick(self.clock())
             await asyncio.sleep(0.01)
-        if self._reference_length():
-            log.info("VESC answering; length referenced at %.3f m (tail assumed retracted)", self.vesc.length)
-        else:
+        if self.vesc.telemetry.t_tacho is None:
             log.warning("VESC (%s, id %d) sent no tachometer within %.1f s: enable its CAN status 1, 4 "
                         "and 5 messages (or check the UART); arming stays refused until it answers",
                         self.cfg.vesc.transport, self.cfg.vesc.can_id, VESC_FIRST_STATUS_S)
+        elif await self._home_length():
+            log.info("VESC answering; tail homed on its retracted stop, length referenced at %.3f m",
+                     self.vesc.length)
+        else:
+            log.warning("tail length not homed: no stall on the retracted stop within %.1f s at %.2f m/s "
+                        "(check the drive and vesc.stall_*); arming stays refused (length unknown)",
+                        self.cfg.vesc.homing_timeout_s, self.cfg.vesc.homing_speed)
 
-    def _reference_length(self) -> bool:
-        """The tachometer is relative: at power-up the worm holds the tail fully retracted."""
-        if self.vesc.drive.referenced:
-            return True
-        if self.vesc.telemetry.t_tacho is None:
-            return False
-        self.vesc.set_length_reference(self.cfg.robot.tail.length_range[0])
-        return True
+    def _home_late(self) -> None:
+        """A VESC that answered only after start-up gets its homing run (IDLE, not preparing)."""
+        if (self.vesc.drive.referenced or self.vesc.telemetry.t_tacho is None or self._homing is not None
+                or self.state.phase != _IDLE or self._prepare):
+            return
+
+        async def run() -> None:
+            try:
+                if await self._home_length():
+                    log.info("tail homed on its retracted stop (VESC answered late)")
+            finally:
+                self._homing = None
+
+        self._homing = asyncio.get_running_loop().create_task(run())
+
+    async def _home_length(self) -> bool:
+        """Retract onto the end stop and reference the length there: the tachometer is relative
+        and the self-locking worm keeps whatever length the tail had when power went off (a
+        restart mid-drop, a hand-pulled tail), so 'retracted at power-up' cannot be assumed."""
+        vesc, cfg = self.vesc, self.cfg.vesc
+        vesc.home()
+        loop = asyncio.get_running_loop()
+        end = loop.time() + cfg.homing_timeout_s
+        while loop.time() < end:
+            vesc.tick(self.clock())
+            if vesc.stalled:
+                vesc.release()
+                vesc.set_length_reference(self.cfg.robot.tail.length_range[0])
+                vesc.stall.reset()
+                return True
+            await asyncio.sleep(0.005)
+        vesc.release()
+        return False
 
     async def run(self) -> None:
         """Run until stop(); then the tail goes limp and the VESC is released."""
@@ -436,6 +467,8 @@ class Daemon:
         if self._guard is not None:
             self._guard.cancel()
             self._guard = None
+        if self._homing is not None:
+            self._homing.cancel()
         for task in self._tasks:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
@@ -1123,7 +1156,7 @@ class Daemon:
         self._imu_rate = self.imu.health().rate_hz
         sink = self.log_sink
         self._logger_ok = sink is not None and bool(sink.alive(int(now * 1e9)))
-        self._reference_length()
+        self._home_late()
         self._reenable_motors(now)
         text = self._status_line()
         if text != self._status_text:

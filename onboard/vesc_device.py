@@ -231,7 +231,7 @@ class VescDevice:
         self._last_poll = -float("inf")
         self._poll_outstanding = False
         self._last_rx = -float("inf")
-        self._mode: str = "direct"         # direct | length | retract | rate
+        self._mode: str = "direct"         # direct | length | retract | rate | home
         self._target = 0.0
         self._rate = 0.0
         self._max_speed: float | None = None
@@ -322,6 +322,16 @@ class VescDevice:
         self._mode, self._rate = "rate", speed
         self._run_length_loop()
 
+    def home(self) -> None:
+        """Retract at homing_speed whatever the length is believed to be, onto the end stop: the
+        tachometer is relative and the worm holds any length through a power cycle, so the one
+        length the Pi can know for sure is the stop. Done when `stalled` (current at the limit,
+        no motion); then `set_length_reference(length_min)` and release."""
+        erpm = _clamp(self.drive.gearing.erpm(-self.cfg.homing_speed), self.cfg.erpm_limit)
+        self._mode = "home"
+        self.stall.reset()
+        self._command("rpm", erpm)
+
     @property
     def at_target(self) -> bool:
         length = self.length
@@ -334,6 +344,8 @@ class VescDevice:
         return self.stall.stalled
 
     def _run_length_loop(self) -> None:
+        if self._mode == "home":
+            return          # a fixed speed until the stall; the keep-alive repeats it
         length = self.length
         if self._mode == "rate":
             erpm = 0.0 if length is None else self.drive.erpm_for_rate(self._rate, length)

@@ -348,7 +348,9 @@ def test_ak_any_frames_never_raise_and_are_all_accounted(frames):
 class VescSim:
     """Minimal VESC on the virtual bus: records setpoints, integrates the tachometer from the
     commanded ERPM (an ideal speed loop), sends STATUS 1/4/5 on step(), and answers
-    COMM_GET_VALUES / COMM_FW_VERSION through the multi-frame buffer."""
+    COMM_GET_VALUES / COMM_FW_VERSION through the multi-frame buffer. The retracted end stop is
+    at `stop_tacho` (retracting counts up, extend_positive false): pushed against it the speed
+    loop winds up, current at `current_limit` and no motion (what homing detects)."""
 
     def __init__(self, ch: str, vesc_id: int = 10) -> None:
         self.bus = can.Bus(interface="virtual", channel=ch)
@@ -357,6 +359,8 @@ class VescSim:
         self.erpm = 0.0
         self.current = 0.0
         self.tacho = 0
+        self.stop_tacho = 0
+        self.current_limit = 30.0
         self.stuck = False
         self.asm = vc.CanBufferAssembler()
         self.notifier = can.Notifier(self.bus, [self.on_msg], timeout=0.05)
@@ -391,9 +395,12 @@ class VescSim:
             self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=True))
 
     def step(self, dt: float) -> None:
-        self.tacho += round(self.erpm * 6 / 60 * dt)
-        self.send(vc.CanPacket.STATUS, struct.pack(">ihh", round(self.erpm),
-                                                      round(self.current * 10), 100))
+        erpm, current = self.erpm, self.current
+        tacho = self.tacho + round(erpm * 6 / 60 * dt)
+        if tacho > self.stop_tacho:
+            tacho, erpm, current = self.stop_tacho, 0.0, self.current_limit
+        self.tacho = tacho
+        self.send(vc.CanPacket.STATUS, struct.pack(">ihh", round(erpm), round(current * 10), 100))
         self.send(vc.CanPacket.STATUS_5, struct.pack(">ihh", self.tacho, 240, 0))
 
     def send(self, cmd: int, data: bytes) -> None:

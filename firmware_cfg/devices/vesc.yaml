@@ -19,3 +19,5 @@ length_tolerance: 0.005            # m
 stall_current_fraction: 0.95
 stall_time_s: 0.03
 stall_min_speed: 0.05              # m/s
+homing_speed: 0.1                  # m/s: at start-up the tail retracts onto its end stop (the length reference)
+homing_timeout_s: 6.0              # full stroke 0.37 m at 0.1 m/s is 3.7 s

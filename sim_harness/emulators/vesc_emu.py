@@ -184,6 +184,10 @@ class VescEmulator:
         new = min(max(self.drive_position + speed * dt, lo), hi)
         if new != self.drive_position + speed * dt:      # end stop: the worm nut cannot go on
             speed = (new - self.drive_position) / dt
+            if want is not None and want != 0.0:
+                # the speed loop winds up against the stop: current at the limit, no motion
+                # (what a homing run detects as a stall)
+                current = self._current_sign(1.0 if want > 0 else -1.0) * self.cfg.current_limit
         self.speed = speed
         self.current = current
         self.drive_position = new
