@@ -18,7 +18,7 @@ import multiprocessing
 import struct
 from dataclasses import dataclass, field
 from multiprocessing import shared_memory
-from typing import Any, Iterator
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 
@@ -259,6 +259,8 @@ class LogRing:
         # (slot header + record in one struct, payload size) per channel, for put_values
         self._slot_structs = {c.id: (struct.Struct("<II" + record_struct(c).format[1:]), c.dtype.itemsize)
                               for c in CHANNELS if SLOT_HEADER + c.dtype.itemsize <= handle.slot_size}
+        # channel tuple -> (one struct over that many consecutive slots, slot headers), for put_many
+        self._groups: dict[tuple[int, ...], tuple[struct.Struct, tuple[tuple[bytes], ...]]] = {}
         self.dropped = 0
         self.deferred = 0
 
@@ -329,6 +331,50 @@ class LogRing:
         if publish:
             self.publish()
         return True
+
+    def put_many(self, channels: tuple[int, ...], records: Sequence[tuple[Any, ...]],
+                 publish: bool = True) -> int:
+        """Several records (channels[i]'s flat values records[i]) into consecutive slots, as
+        put_values would write them one by one, with one struct.pack_into (a control tick's
+        records: half the cost of four put_values). Returns how many were dropped (ring full).
+        Across the ring's end, or with fewer free slots than records, they go one at a time."""
+        group = self._groups.get(channels)
+        if group is None:
+            group = self._groups[channels] = self._group(channels)
+        st, headers = group
+        k = len(channels)
+        head, capacity = self._head, self.capacity
+        first = head % capacity
+        if first + k > capacity or head + k - self._tail_seen > capacity:
+            failed = 0
+            for channel, values in zip(channels, records):
+                if not self.put_values(channel, values, False):
+                    failed += 1
+        else:
+            # header, *values, header, *values, ...: the slot headers are packed as 8 bytes each
+            args: list[Any] = []
+            for header, values in zip(headers, records):
+                args += header
+                args += values
+            st.pack_into(self._buf, self._slots_offset + first * self.slot_size, *args)
+            self._head = head + k
+            failed = 0
+        if publish:
+            self.publish()
+        return failed
+
+    def _group(self, channels: tuple[int, ...]) -> tuple[struct.Struct, tuple[tuple[bytes], ...]]:
+        fmt, headers = "<", []
+        for i, channel in enumerate(channels):
+            if channel not in self._slot_structs:
+                raise ValueError(f"log channel {channel} is not one of {sorted(self._slot_structs)} "
+                                 f"(or does not fit a {self.slot_size}-byte slot)")
+            spec = CHANNEL_BY_ID[channel]
+            fmt += "8s" + record_struct(spec).format[1:]
+            if i < len(channels) - 1:
+                fmt += f"{self.slot_size - SLOT_HEADER - spec.dtype.itemsize}x"
+            headers.append((_SLOT_HEAD.pack(channel, spec.dtype.itemsize),))
+        return struct.Struct(fmt), tuple(headers)
 
     def publish(self) -> bool:
         """Make written records visible (try-lock); False if deferred to the next put."""

@@ -18,12 +18,14 @@ from mcap.reader import NonSeekingReader, make_reader
 from onboard.logger import Logger, LoggerCore, LoggerSettings, read_log, session_path
 from onboard.logrec import (
     CHANNELS,
+    COMMANDS,
     CONTROL,
     IMU,
     PHASE,
     SESSION,
     SESSION_END,
     SESSION_START,
+    TAIL_STATE,
     LogRing,
     detail_bytes,
     json_schema,
@@ -188,6 +190,48 @@ def test_phase_record_from_values_matches_the_filled_record(t_ns: int, kind: Eve
         assert p1 == p2 == rec.tobytes()
     finally:
         ring.close()
+
+
+def _tick_records(k: int) -> tuple[tuple[int, ...], tuple[tuple, ...]]:
+    """A control tick's records as the daemon writes them (IMU, tail state, commands, control)."""
+    imu = (k, k, *(0.5 * k,) * 10)
+    tail = (k, *(0.25 * k,) * 11)
+    commands = (k, 1, 2, *(-0.5 * k,) * 11)
+    control = (k, 0.1 * k, *(0.1,) * 4, *(0.2 * k,) * 18, 16, *(0.3,) * 9, 0.4, math.nan, 1)
+    return (IMU.id, TAIL_STATE.id, COMMANDS.id, CONTROL.id), (imu, tail, commands, control)
+
+
+@pytest.mark.parametrize("capacity", [64, 6, 7])
+def test_put_many_writes_what_put_values_writes(capacity: int) -> None:
+    """The tick's group write gives the consumer the same bytes, in the same order, as one
+    put_values per record: in the middle of the ring and across its end (capacity 6 and 7 put
+    groups astride the wrap); unpublished until the publish."""
+    one, many = LogRing.create(capacity), LogRing.create(capacity)
+    try:
+        for k in range(9):
+            channels, records = _tick_records(k)
+            cut = 1 + k % 3                      # groups of 1..4 records, as the daemon's ticks vary
+            channels, records = channels[-cut - 1:], records[-cut - 1:]
+            for c, r in zip(channels, records):
+                assert one.put_values(c, r, False)
+            one.publish()
+            assert many.put_many(channels, records, publish=False) == 0
+            if capacity == 64:                   # (a small ring publishes to see its free slots)
+                assert list(many.drain()) == []  # not published yet
+            assert many.publish()
+            assert list(many.drain()) == list(one.drain())
+    finally:
+        one.close()
+        many.close()
+
+
+def test_put_many_drops_what_does_not_fit_and_counts_it(ring: LogRing) -> None:
+    channels, records = _tick_records(1)
+    results = [ring.put_many(channels, records) for _ in range(17)]   # 68 records, 64 slots
+    assert results == [0] * 16 + [4] and ring.dropped == 4
+    assert len(list(ring.drain())) == 64
+    with pytest.raises(ValueError, match="log channel 99"):
+        ring.put_many((99,), ((0,),))
 
 
 def test_ring_full_drops_and_counts_without_blocking(ring: LogRing) -> None:
