@@ -648,6 +648,7 @@ class Daemon:
     def _install_library(self, path: Path, library: Library, index: PlanIndex,
                          trackers: dict[int, PlanTracker]) -> None:
         self.library, self.library_path, self._index, self._trackers = library, path, index, trackers
+        self._gc.settle()
         log.info("library %s: %d plans for robot %s", path, len(library.plans), library.robot_name)
 
     def _load_configured_library(self) -> None:

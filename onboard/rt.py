@@ -117,6 +117,15 @@ class FlightGc:
     def __init__(self) -> None:
         self.paused = False
 
+    def settle(self) -> None:
+        """After a big allocation that lives on (a library's trackers: ~10^6 tuples of floats):
+        collect once and freeze what survives, so later collections (the one at arming, the
+        automatic ones while idle) skip it: measured 11-17 ms per 50 plans before, microseconds
+        after, where 15 ms in the loop silenced the motors past their reply timeout right after
+        arming. Frozen objects are still freed by reference counting (trackers hold no cycles)."""
+        gc.collect()
+        gc.freeze()
+
     def armed(self) -> None:
         gc.collect()
 

@@ -157,6 +157,7 @@ class DropSummary:
     counters: dict[str, int] = field(default_factory=dict)
     log: str = ""
     upload: str = ""
+    scheduling: str = ""                        # real time: what the harness's thread got
     wall_s: float = 0.0
     virtual_s: float = 0.0
 
@@ -206,7 +207,7 @@ class DropSummary:
             "events": [{"t_s": _r(t - (self.release_t or 0.0), 4), "kind": k, "detail": d}
                        for t, k, d in self.events],
             "faults": list(self.faults), "false_events": self.false_events,
-            "loops": self.loops, "counters": self.counters, "log": self.log, "upload": self.upload,
+            "loops": self.loops, "counters": self.counters, "log": self.log, "upload": self.upload, "scheduling": self.scheduling,
             "wall_s": _r(self.wall_s, 2), "virtual_s": _r(self.virtual_s, 3),
         }
 
@@ -217,6 +218,8 @@ class DropSummary:
                  f"inertia x{self.inertia_scale:g}, seed {self.seed}"]
         if self.upload:
             lines.append(f"  library      {self.upload}")
+        if self.scheduling:
+            lines.append(f"  scheduling   {self.scheduling}")
         if not self.released:
             lines.append(f"  NOT RELEASED: {self.arm_refused or 'arming did not complete'}")
         lines.append(f"  plan         {self.plan or '-'}")

@@ -20,10 +20,19 @@ landing posture and stance gains from the first foot contact (its foot sensors).
 
 Times: the daemon and the harness both read CLOCK_MONOTONIC, so the daemon's event times and
 the harness's ground truth are on one clock.
+
+Scheduling: the daemon runs as in production, its control thread on SCHED_FIFO (priority
+DAEMON_RT_PRIORITY), and the harness's physics thread stands in for the devices' own processors
+on SCHED_FIFO just below it (HARNESS_RT_PRIORITY); both fall back to the normal scheduler where
+that is not permitted (the summary says which). Why: at normal priority a busy machine (a test
+run, a sweep) delays the emulated motors' replies past the daemon's 10 ms reply timeout and the
+drop ends in a MOTOR_TIMEOUT fault, which is the daemon doing its job on devices that are not
+keeping real time.
 """
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import shutil
@@ -33,7 +42,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 import yaml
@@ -44,6 +53,21 @@ from sim_harness.drop import (RIG_SETTINGS, DropMonitor, DropResult, DropSummary
 REPO = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 30.0
 ARM_TIMEOUT_S = 30.0
+DAEMON_RT_PRIORITY = 50      # tailrightd's default (systemd/tailright.service grants it)
+HARNESS_RT_PRIORITY = 45     # the emulated devices: below the daemon, above everything else
+
+
+@contextlib.contextmanager
+def harness_priority(priority: int = HARNESS_RT_PRIORITY) -> Iterator[str]:
+    """The calling (physics) thread on SCHED_FIFO for the block, if permitted; yields what it got."""
+    from onboard.rt import set_fifo
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    step = set_fifo(priority)
+    try:
+        yield f"harness {'SCHED_FIFO ' + str(priority) if step.ok else 'normal scheduler: ' + step.detail}"
+    finally:
+        if step.ok:
+            os.sched_setscheduler(0, before[0], before[1])
 
 
 def free_udp_port() -> int:
@@ -94,6 +118,10 @@ class _GroundStation:
         self.thread = threading.Thread(target=self._run, name="ground-station", daemon=True)
 
     def _run(self) -> None:
+        from onboard.rt import set_fifo
+        # This thread takes the GIL from the physics thread; preempted by a busy machine while
+        # holding it, it would stall the (real-time) physics thread behind it: keep it real-time too.
+        set_fifo(HARNESS_RT_PRIORITY - 1)
         try:
             from host_tools.upload import upload_library
             r = upload_library(self.library, f"udpout:127.0.0.1:{self.port}", timeout=60.0)
@@ -133,6 +161,8 @@ class _GroundStation:
                     self.refusals.append("accepted, then not armed: disarmed to retry")
                     conn.mav.command_long_send(target[0], target[1], mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
                                                0, 0, 0, 0, 0, 0, 0, 0)
+                    time.sleep(0.2)
+                    os.kill(self.pid, signal.SIGUSR1)    # prepare again: back to the zero pose
                 time.sleep(0.2)
             self.error = "not armed within %.0f s: %s" % (ARM_TIMEOUT_S, (self.refusals or ["no answer"])[-1])
         finally:
@@ -213,15 +243,18 @@ async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSu
     err = open(state / "daemon.stderr", "wb")
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "sim_harness.daemon_process", "--stats-out", str(stats_path), "--",
-        "--config", str(config), "--without-legs", "--rt-priority", "0", "--no-mlock", "--log-level", "INFO",
+        "--config", str(config), "--without-legs", "--rt-priority", str(DAEMON_RT_PRIORITY), "--no-mlock",
+        "--log-level", "INFO",
         env=env, stderr=err)
     station = _GroundStation(state / "upload.tlib", port, proc.pid)
     monitor = _RealtimeMonitor(scenario, world, None, None, summary, cfg, linger_s=linger_s,
                                station=station, proc=proc)
     station.thread.start()
     try:
-        await run_realtime(world.plant, world.devices, until_s, on_step=monitor.on_step,
-                           stop=lambda: monitor.finished)
+        with harness_priority() as got:
+            summary.scheduling = got
+            await run_realtime(world.plant, world.devices, until_s, on_step=monitor.on_step,
+                               stop=lambda: monitor.finished)
     finally:
         if proc.returncode is None:
             proc.send_signal(signal.SIGTERM)

@@ -87,6 +87,25 @@ def test_rt_fifo_in_a_child_process():
     assert (ok == "True" and "SCHED_FIFO" in detail) or (ok == "False" and detail)
 
 
+def test_flight_gc_settle_freezes_what_lives_on_and_refcounting_still_frees_it():
+    # In a child: freezing is process-wide.
+    code = (
+        "import gc, weakref\n"
+        "from onboard.rt import FlightGc\n"
+        "class Tracker: pass\n"
+        "live = [Tracker() for _ in range(1000)]\n"
+        "probe = weakref.ref(live[0])\n"
+        "before = gc.get_freeze_count()\n"
+        "FlightGc().settle()\n"
+        "frozen = gc.get_freeze_count() - before\n"
+        "del live\n"
+        "print(frozen >= 1000, probe() is None, gc.isenabled())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30,
+                         cwd=os.path.dirname(os.path.dirname(__file__)))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "True", "True"]
+
+
 # ---- estimator ------------------------------------------------------------------------------
 def _sample(quat_xyzw, gyro, acc, t=1.0):
     return ImuSample(t=t, timestamp=7, acc=acc, gyro=gyro, quat=quat_xyzw)
