@@ -198,14 +198,13 @@ class _Packer:
 _NO_SETPOINT = MitSetpoint(0.0, 0.0, 0.0, 0.0, 0.0)
 _IMU_ID, _TAIL_STATE_ID, _COMMANDS_ID = logrec.IMU.id, logrec.TAIL_STATE.id, logrec.COMMANDS.id
 _CONTROL_ID, _PHASE_ID = logrec.CONTROL.id, logrec.PHASE.id
+_TAIL_COMMANDS = (_TAIL_STATE_ID, _COMMANDS_ID)        # the tick's record groups, in ring order
+_TAIL_COMMANDS_CONTROL = (_TAIL_STATE_ID, _COMMANDS_ID, _CONTROL_ID)
+_IMU_TAIL_COMMANDS = (_IMU_ID, *_TAIL_COMMANDS)
+_IMU_TAIL_COMMANDS_CONTROL = (_IMU_ID, *_TAIL_COMMANDS_CONTROL)
 _EV_ARMED, _EV_RELEASE, _EV_ARM_REFUSED = EventKind.ARMED, EventKind.RELEASE, EventKind.ARM_REFUSED
 _EV_DISARMED, _EV_FAULT = EventKind.DISARMED, EventKind.FAULT
 _WARNING_EVENTS = frozenset({EventKind.FAULT, EventKind.ARM_REFUSED})
-
-
-def _published() -> bool:
-    """`_publish` for a sink without a ring: its records are visible as they are put."""
-    return True
 
 
 def _journal_event(ev: Event) -> None:
@@ -334,10 +333,11 @@ class Daemon:
         # records through put.
         self._sink_values: Callable[..., bool] | None = getattr(log_sink, "put_values", None)
         ring = getattr(log_sink, "ring", None)
+        with_ring = isinstance(ring, logrec.LogRing)
         self._write: Callable[[int, tuple[Any, ...], bool], bool] = (
-            ring.put_values if isinstance(ring, logrec.LogRing) else self._sink_write)
-        self._publish: Callable[[], object] = (
-            ring.publish if isinstance(ring, logrec.LogRing) else _published)
+            ring.put_values if with_ring else self._sink_write)
+        self._write_many: Callable[[tuple[int, ...], Sequence[tuple[Any, ...]]], int] = (
+            ring.put_many if with_ring else self._sink_write_many)
         self._target_error = math.inf
         self._q_plan: tuple[float, float, float, float] | None = None
 
@@ -1050,42 +1050,49 @@ class Daemon:
             return self._sink_values(spec, values)
         return self.log_sink.put(spec, self._packers[channel].pack(*values))  # type: ignore[union-attr]
 
+    def _sink_write_many(self, channels: tuple[int, ...], records: Sequence[tuple[Any, ...]]) -> int:
+        """`_write_many` for a sink without a ring: the records one by one; how many failed."""
+        return sum(not self._sink_write(c, r) for c, r in zip(channels, records))
+
     def _log_tick(self, now: float, est: Estimate, fresh: bool) -> None:
+        """The tick's records (IMU if fresh, tail state, commands, control while tracking) in
+        consecutive ring slots, published together with the tick's event records."""
         if self.log_sink is None:
             return
-        write = self._write
         t_ns = int(now * 1e9)
-        failed = 0
-        if fresh and not write(_IMU_ID, (int(est.t * 1e9), est.sensor_timestamp & 0xFFFFFFFF, *est.quat,
-                                         *est.omega, *est.acc), False):
-            failed += 1
         mt, temp = est.motor_torque, est.motor_temp
-        if not write(_TAIL_STATE_ID, (t_ns, est.pitch, est.yaw, est.length, est.dpitch, est.dyaw, est.dlength,
-                                      mt[0], mt[1], temp[0], temp[1], self.vesc.telemetry.current), False):
-            failed += 1
+        tail = (t_ns, est.pitch, est.yaw, est.length, est.dpitch, est.dyaw, est.dlength,
+                mt[0], mt[1], temp[0], temp[1], self.vesc.telemetry.current)
         pa, pb = self._setpoints
         actions = self.actions
-        if not write(_COMMANDS_ID, (t_ns, int(actions.tail), int(actions.length), pa.p, pb.p, pa.v, pb.v,
-                                    pa.kp, pb.kp, pa.kd, pb.kd, pa.t_ff, pb.t_ff, self._length_rate_cmd), False):
-            failed += 1
+        commands = (t_ns, int(actions.tail), int(actions.length), pa.p, pb.p, pa.v, pb.v,
+                    pa.kp, pb.kp, pa.kd, pb.kd, pa.t_ff, pb.t_ff, self._length_rate_cmd)
         f = self._flight
-        if f is not None and actions.tail == _TRACK and not self._log_control(t_ns, now, f):
-            failed += 1
-        self._publish()     # lock busy (the logger draining): the next put or publish takes them
+        control = self._control_values(t_ns, now, f) if f is not None and actions.tail == _TRACK else None
+        if fresh:
+            imu = (int(est.t * 1e9), est.sensor_timestamp & 0xFFFFFFFF, *est.quat, *est.omega, *est.acc)
+            if control is None:
+                failed = self._write_many(_IMU_TAIL_COMMANDS, (imu, tail, commands))
+            else:
+                failed = self._write_many(_IMU_TAIL_COMMANDS_CONTROL, (imu, tail, commands, control))
+        elif control is None:
+            failed = self._write_many(_TAIL_COMMANDS, (tail, commands))
+        else:
+            failed = self._write_many(_TAIL_COMMANDS_CONTROL, (tail, commands, control))
         if failed:
             self.counters.log_drops += failed
 
-    def _log_control(self, t_ns: int, now: float, f: _Flight) -> bool:
+    def _control_values(self, t_ns: int, now: float, f: _Flight) -> tuple[Any, ...]:
+        """The CONTROL record's flat values: the tracker's internals, padded to the record."""
         tr = f.tracker
         out = self._control_out
         n, nu = tr.ndx, tr.nu
         pad_x, pad_u = _ZEROS[:logrec.MAX_NDX - n], _ZEROS[:logrec.MAX_NU - nu]
         dx, u_ref, u = tr.internals()
-        return self._write(_CONTROL_ID, (
-            t_ns, now - f.t_release, *qmul(f.rz, tr.q_ref), *dx, *pad_x, n,
-            *u_ref, *pad_u, *u, *pad_u,
-            self._tau_out[0], self._tau_out[1], out.length_rate,
-            out.attitude_error, self._target_error, int(out.saturated)), False)
+        return (t_ns, now - f.t_release, *qmul(f.rz, tr.q_ref), *dx, *pad_x, n,
+                *u_ref, *pad_u, *u, *pad_u,
+                self._tau_out[0], self._tau_out[1], out.length_rate,
+                out.attitude_error, self._target_error, int(out.saturated))
 
     def _log_event(self, ev: Event) -> None:
         if self.log_sink is None:
