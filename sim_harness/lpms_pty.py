@@ -11,13 +11,12 @@ The slave fd is kept open by the harness so that the daemon closing and reopenin
 
 from __future__ import annotations
 
-import asyncio
 import os
-import tty
 from dataclasses import dataclass
 from typing import Any
 
 from sim_harness.emulators.lpms_emu import LpmsEmulator
+from sim_harness.pty_pair import PtyPair
 
 READ_CHUNK = 4096
 
@@ -30,24 +29,14 @@ class PtyCounters:
     read_errors: int = 0
 
 
-class PtyByteLink:
+class PtyByteLink(PtyPair):
     """A pty pair whose master end feeds `peer.receive` and carries `peer.send`."""
 
     def __init__(self, peer: Any) -> None:
+        super().__init__()
         self.peer = peer
-        self.master, self._slave = os.openpty()
-        tty.setraw(self._slave)           # no echo, no line discipline: a plain byte pipe
-        tty.setraw(self.master)
-        os.set_blocking(self.master, False)
-        self.slave_path = os.ttyname(self._slave)
         self.counters = PtyCounters()
-        self._loop: asyncio.AbstractEventLoop | None = None
         peer.send = self.write
-
-    def start(self) -> None:
-        """Serve in the running loop."""
-        self._loop = asyncio.get_running_loop()
-        self._loop.add_reader(self.master, self._on_readable)
 
     def _on_readable(self) -> None:
         try:
@@ -71,16 +60,6 @@ class PtyByteLink:
             return
         self.counters.bytes_out += sent
         self.counters.bytes_dropped += len(data) - sent
-
-    def close(self) -> None:
-        if self._loop is not None:
-            self._loop.remove_reader(self.master)
-            self._loop = None
-        for fd in (self.master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
 
     def __enter__(self) -> "PtyByteLink":
         return self

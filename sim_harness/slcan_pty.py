@@ -18,14 +18,14 @@ through (counted as bitrate_mismatch).
 
 from __future__ import annotations
 
-import asyncio
 import os
-import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import can
+
+from sim_harness.pty_pair import PtyPair
 
 BITRATES = {"S0": 10_000, "S1": 20_000, "S2": 50_000, "S3": 100_000, "S4": 125_000,
             "S5": 250_000, "S6": 500_000, "S7": 750_000, "S8": 1_000_000}
@@ -46,23 +46,18 @@ class SlcanCounters:
     overflows: int = 0            # pty buffer full
 
 
-class SlcanPty:
+class SlcanPty(PtyPair):
     """The adapter: pty slave for python-can, attached CAN nodes behind it."""
 
     def __init__(self, *, required_bitrate: int = 1_000_000) -> None:
+        super().__init__()
         self.required_bitrate = required_bitrate
-        self.master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        tty.setraw(self.master)
-        os.set_blocking(self.master, False)
-        self.slave_path = os.ttyname(self._slave)
         self.is_open = False
         self.listen_only = False
         self.bitrate: int | None = None
         self.counters = SlcanCounters()
         self._nodes: list[Any] = []
         self._buf = bytearray()
-        self._loop: asyncio.AbstractEventLoop | None = None
 
     # ---- wiring -------------------------------------------------------------------------
     def attach(self, node: Any) -> None:
@@ -76,20 +71,6 @@ class SlcanPty:
                     node.on_frame(msg)
             self._to_host(msg)
         return emit
-
-    def start(self) -> None:
-        self._loop = asyncio.get_running_loop()
-        self._loop.add_reader(self.master, self._on_readable)
-
-    def close(self) -> None:
-        if self._loop is not None:
-            self._loop.remove_reader(self.master)
-            self._loop = None
-        for fd in (self.master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
 
     # ---- host -> adapter ------------------------------------------------------------------
     def _on_readable(self) -> None:
