@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from typing import Any
 
 # Modules that provide subcommands, in the order `tailright --help` lists them.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
@@ -20,6 +21,17 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "host_tools.keygen",
     "host_tools.demo",
 )
+
+
+def load_robot_or_say(name: str, prog: str) -> Any:
+    """The robot's configuration, or None after printing `tailright <prog>: <what is wrong>` on
+    stderr (the subcommand then exits 2: a bad robot name or YAML is the user's to fix)."""
+    from onboard.config import ConfigError, load_robot
+    try:
+        return load_robot(name)
+    except ConfigError as exc:
+        print(f"tailright {prog}: {exc}", file=sys.stderr)
+        return None
 
 
 def build_parser() -> argparse.ArgumentParser:

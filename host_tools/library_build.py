@@ -260,12 +260,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from onboard.config import ConfigError, load_robot
+    from host_tools.cli import load_robot_or_say
 
-    try:
-        robot = load_robot(args.robot)
-    except ConfigError as exc:
-        print(f"tailright library: {exc}", file=sys.stderr)
+    robot = load_robot_or_say(args.robot, "library")
+    if robot is None:
         return 2
     if args.jobs < 1:
         print(f"tailright library: --jobs {args.jobs} must be >= 1", file=sys.stderr)

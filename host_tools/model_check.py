@@ -383,9 +383,12 @@ def _json_default(o: Any) -> Any:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from onboard.config import load_robot
+    from host_tools.cli import load_robot_or_say
 
-    report = run_checks(load_robot(args.robot))
+    robot = load_robot_or_say(args.robot, "model check")
+    if robot is None:
+        return 2
+    report = run_checks(robot)
     if args.json:
         print(json.dumps(report.as_dict(), default=_json_default, allow_nan=True))
     else:

@@ -356,12 +356,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from onboard.config import ConfigError, load_robot
+    from host_tools.cli import load_robot_or_say
 
-    try:
-        robot = load_robot(args.robot)
-    except ConfigError as exc:
-        print(f"tailright plan: {exc}", file=sys.stderr)
+    robot = load_robot_or_say(args.robot, "plan")
+    if robot is None:
         return 2
     if args.reference and args.tail != "2dof":
         print("tailright plan: --reference is the 2dof reference problem; drop --tail 3dof", file=sys.stderr)

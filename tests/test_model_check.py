@@ -122,3 +122,13 @@ def test_cli_json_and_exit_code(capsys, report):
     assert out["passed"] == all(f["passed"] for f in out["figures"])
     with pytest.raises(SystemExit):
         parser.parse_args(["model"])  # the action is required
+
+
+@pytest.mark.parametrize("argv", [["model", "check", "--robot", "nosuch"],
+                                  ["plan", "--robot", "nosuch", "--init-ypr", "0,0,0"],
+                                  ["library", "--robot", "nosuch", "--roll", "0", "--pitch", "0", "-o", "x.tlib"]])
+def test_an_unknown_robot_is_a_message_and_exit_2(argv, capsys):
+    from host_tools.cli import main
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"tailright {argv[0]}") and "unknown robot (allowed: a1_tail, test_platform" in err
