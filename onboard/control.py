@@ -34,6 +34,7 @@ Where the joint PD runs (decided): on the Pi, with the motors in pure torque mod
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Sequence
@@ -170,22 +171,37 @@ def _hermite(p0: np.ndarray, p1: np.ndarray, d0: np.ndarray, d1: np.ndarray) -> 
     return np.stack([p0, d0, 3.0 * (p1 - p0) - 2.0 * d0 - d1, 2.0 * (p0 - p1) + d0 + d1], axis=-2)
 
 
-class _Segment(NamedTuple):
-    """One knot interval of the reference, in plain floats (tau in [0, 1] across it)."""
-
-    conf: tuple[tuple[float, float, float, float], ...]   # cubic per column [p(3), r(3), q_t]
-    lin0: tuple[float, ...]         # [dp(3), omega(3), dq_t, u] at the start
-    dlin: tuple[float, ...]         # their change over the interval
-    k0: tuple[tuple[float, ...], ...]   # gain rows (nu x ndx) at the start
-    dk: tuple[tuple[float, ...], ...]   # their change over the interval
-
-
-def _cubics(coefs: Sequence[tuple[float, float, float, float]], tau: float) -> list[float]:
-    return [c0 + tau * (c1 + tau * (c2 + tau * c3)) for c0, c1, c2, c3 in coefs]
-
-
-def _lerps(a: Sequence[float], b: Sequence[float], tau: float) -> list[float]:
-    return [x + tau * y for x, y in zip(a, b)]
+def _coefficients(xs: np.ndarray, us: np.ndarray, K: np.ndarray, h: np.ndarray, quats_w: np.ndarray,
+                  nq: int) -> tuple[np.ndarray, ...]:
+    """Per segment (n knot intervals, then the held final state as segment n, tau = 0): cubic
+    Hermite coefficients (4, [p(3), r(3), q_t]) of the configuration, with r the rotation
+    tangent at the segment's first knot; start and change of the linear parts [dp, omega, dq_t,
+    u]; start and change of the gains. The final state: the last configuration, no
+    feed-forward once the plan is over, the last gains."""
+    v = 7 + nq  # index of dp
+    pos = np.concatenate([xs[:, 0:3], xs[:, 7:7 + nq]], axis=1)
+    dpos = np.concatenate([xs[:, v:v + 3], xs[:, v + 6:v + 6 + nq]], axis=1)
+    omega = xs[:, v + 3:v + 6]
+    hcol = h[:, None]
+    phi = so3.quat_log(so3.quat_mul(so3.quat_conj(quats_w[:-1]), quats_w[1:]))
+    w1 = np.einsum("kij,kj->ki", right_jacobian_inv(phi), omega[1:])
+    c_pos = _hermite(pos[:-1], pos[1:], hcol * dpos[:-1], hcol * dpos[1:])
+    c_rot = _hermite(np.zeros_like(phi), phi, hcol * omega[:-1], hcol * w1)
+    c_conf = np.concatenate([c_pos[..., :3], c_rot, c_pos[..., 3:]], axis=-1)  # (n, 4, 6 + nq)
+    # Linear parts: velocities (dp, omega, dq_t), inputs, gains; u and K are held at the end.
+    vel = xs[:, v:]
+    u_ext = np.concatenate([us, us[-1:]], axis=0)
+    lin = np.concatenate([vel, u_ext], axis=1)
+    k_ext = np.concatenate([K, K[-1:]], axis=0)
+    final_conf = np.zeros((1, 4, c_conf.shape[2]))
+    final_conf[0, 0] = np.concatenate([xs[-1, 0:3], np.zeros(3), xs[-1, 7:7 + nq]])
+    final_lin = lin[-1:].copy()
+    final_lin[0, vel.shape[1]:] = 0.0
+    c_conf = np.concatenate([c_conf, final_conf])
+    lin0 = np.concatenate([lin[:-1], final_lin])
+    dlin = np.concatenate([lin[1:] - lin[:-1], np.zeros_like(final_lin)])
+    dk = np.concatenate([k_ext[1:] - k_ext[:-1], np.zeros_like(K[-1:])])
+    return c_conf, lin0, dlin, k_ext, dk
 
 
 def _measured(nq: int) -> list[int]:
@@ -201,13 +217,17 @@ def _laws(knot_quat: Sequence[Quat], c_conf: np.ndarray, lin0: np.ndarray, dlin:
     omega(3), dq_t(nq), u(nu), one gain row per input: the measured columns at the start, then
     their slopes)."""
     cols = _measured(nq)
+    n1, nu = k0.shape[0], k0.shape[1]
+    parts = [c_conf[:, :, 3:6].transpose(0, 2, 1).reshape(n1, 12),
+             c_conf[:, :, 6:6 + nq].transpose(0, 2, 1).reshape(n1, 4 * nq),
+             np.stack([lin0[:, 3:], dlin[:, 3:]], axis=2).reshape(n1, -1)]
+    parts += [np.concatenate([k0[:, i, cols], dk[:, i, cols]], axis=1) for i in range(nu)]
+    ends = np.cumsum([p.shape[1] for p in parts]).tolist()
     out = []
-    for kq, c, a, b, ka, kb in zip(knot_quat, c_conf, lin0, dlin, k0, dk):
-        rot = tuple(c[:, 3:6].T.ravel().tolist())
-        joint = tuple(c[:, 6:6 + nq].T.ravel().tolist())
-        lin = tuple(np.stack([a[3:], b[3:]], axis=1).ravel().tolist())
-        rows = tuple(tuple(ka[i, cols].tolist() + kb[i, cols].tolist()) for i in range(ka.shape[0]))
-        out.append((tuple(kq), rot, joint, lin, rows))
+    # one tolist() for the whole plan, then slices: ~10x faster than per-segment indexing
+    for kq, row in zip(knot_quat, np.concatenate(parts, axis=1).tolist()):
+        a, b, c, *gains = (tuple(row[lo:hi]) for lo, hi in zip([0] + ends[:-1], ends))
+        out.append((kq, a, b, c, tuple(gains)))
     return out
 
 
@@ -344,40 +364,14 @@ class PlanTracker:
         self._final_quat = self._knot_quat[-1]
         self._final_conj = _conj(self._final_quat)
 
-        v = 7 + nq  # index of dp
-        pos = np.concatenate([xs[:, 0:3], xs[:, 7:7 + nq]], axis=1)
-        dpos = np.concatenate([xs[:, v:v + 3], xs[:, v + 6:v + 6 + nq]], axis=1)
-        omega = xs[:, v + 3:v + 6]
-        hcol = self.h[:, None]
-        phi = so3.quat_log(so3.quat_mul(so3.quat_conj(quats_w[:-1]), quats_w[1:]))
-        w1 = np.einsum("kij,kj->ki", right_jacobian_inv(phi), omega[1:])
-        c_pos = _hermite(pos[:-1], pos[1:], hcol * dpos[:-1], hcol * dpos[1:])
-        c_rot = _hermite(np.zeros_like(phi), phi, hcol * omega[:-1], hcol * w1)
-        c_conf = np.concatenate([c_pos[..., :3], c_rot, c_pos[..., 3:]], axis=-1)  # (n, 4, 6 + nq)
-
-        # Linear parts: velocities (dp, omega, dq_t), inputs, gains; u and K are held at the end.
-        vel = xs[:, v:]
-        u_ext = np.concatenate([us, us[-1:]], axis=0)
-        lin = np.concatenate([vel, u_ext], axis=1)
-        k_ext = np.concatenate([K, K[-1:]], axis=0)
-        # The held final state is one more segment (index n, tau = 0): the last configuration,
-        # no feed-forward once the plan is over, the last gains.
-        final_conf = np.zeros((1, 4, c_conf.shape[2]))
-        final_conf[0, 0] = np.concatenate([xs[-1, 0:3], np.zeros(3), xs[-1, 7:7 + nq]])
-        final_lin = lin[-1:].copy()
-        final_lin[0, vel.shape[1]:] = 0.0
-        c_conf = np.concatenate([c_conf, final_conf])
-        lin0 = np.concatenate([lin[:-1], final_lin])
-        dlin = np.concatenate([lin[1:] - lin[:-1], np.zeros_like(final_lin)])
-        dk = np.concatenate([k_ext[1:] - k_ext[:-1], np.zeros_like(K[-1:])])
-        # Plain Python floats per segment: a tick evaluates ~10 cubics and lerps and two dot
-        # products per torque; each numpy call would cost more than that arithmetic on a Pi.
-        self._segs = [_Segment(tuple(map(tuple, c.T.tolist())), tuple(a), tuple(b),
-                               tuple(map(tuple, ka)), tuple(map(tuple, kb)))
-                      for c, a, b, ka, kb in zip(c_conf, lin0.tolist(), dlin.tolist(),
-                                                 k_ext.tolist(), dk.tolist())]
-        self._nv = vel.shape[1]
+        c_conf, lin0, dlin, k_ext, dk = _coefficients(xs, us, K, self.h, quats_w, nq)
+        # Plain Python floats per segment, and only what the law reads: a tick evaluates a
+        # few cubics and lerps and the gain rows; each numpy call would cost more than that
+        # arithmetic on a Pi. The full reference (`reference`, for tests and tools) is
+        # recomputed from the plan on demand: a library's trackers live in the daemon's memory.
         self._laws = _laws(self._knot_quat, c_conf, lin0, dlin, k_ext, dk, nq)
+        self._plan_arrays = (xs, us, K, quats_w)
+        self._nv = 6 + nq           # dp, omega, dq_t: where u starts in the linear part
         self._law = _law_2dof if nq == 2 else _law_3dof
         g, d = differential.matrix.ravel().tolist(), differential.directions
         self._out_limits = (*limits.torque_limit, limits.retract_speed, *limits.length_range,
@@ -413,15 +407,19 @@ class PlanTracker:
         """The reference attitude: knot k's quaternion turned by the interpolated tangent r."""
         return _qmul(self._knot_quat[k], _qexp(r[0], r[1], r[2]))
 
+    @functools.cached_property
+    def _reference_arrays(self) -> tuple[np.ndarray, ...]:
+        xs, us, K, quats_w = self._plan_arrays
+        return _coefficients(xs, us, K, self.h, quats_w, self.nq)
+
     def reference(self, s: float) -> tuple[Quat, np.ndarray, np.ndarray]:
         """(q_ref world, configuration [p, r, q_t], linear part [dp, omega, dq_t, u, K flat]) at s."""
         k, tau = self._segment(s)
-        seg = self._segs[k]
-        pos = _cubics(seg.conf, tau)
-        lin = _lerps(seg.lin0, seg.dlin, tau)
-        for a, b in zip(seg.k0, seg.dk):
-            lin += _lerps(a, b, tau)
-        return self._attitude(k, pos[3:6]), np.array(pos), np.array(lin)
+        c_conf, lin0, dlin, k_ext, dk = self._reference_arrays
+        c = c_conf[k]
+        pos = c[0] + tau * (c[1] + tau * (c[2] + tau * c[3]))
+        lin = np.concatenate([lin0[k] + tau * dlin[k], (k_ext[k] + tau * dk[k]).ravel()])
+        return self._attitude(k, pos[3:6].tolist()), pos, lin
 
     def reference_state(self, s: float) -> np.ndarray:
         """The full reference state x_ref(s) in the plan's coordinates (world heading applied)."""
