@@ -777,9 +777,21 @@ def run_drop(scenario: Scenario, out_dir: str | Path, *, library: str | Path | N
     elif upload != "none":
         raise ValueError(f"upload must be 'link', 'copy' or 'none', got {upload!r}")
     result = run(_lockstep_stage(cfg, scenario, out_dir, summary))
+    label_flown_plan(summary, lib_path)
     summary.wall_s = time.perf_counter() - t0
     (out_dir / "summary.json").write_text(json.dumps(summary.as_dict(), indent=1, allow_nan=False) + "\n")
     return result
+
+
+def label_flown_plan(summary: DropSummary, library: Path) -> None:
+    """The summary's `tail` is the flown plan's (a library may hold either kind), not the
+    scenario's planning default."""
+    from onboard.tlib import load_library
+    if summary.plan:
+        for plan in load_library(library).plans:
+            if plan.name == summary.plan:
+                summary.tail = plan.tail
+                return
 
 
 def demo(out_dir: str | Path = "runs/demo", scenario: str = "a1-exp", plan_cache: str | Path | None = None) -> int:
@@ -825,6 +837,6 @@ def meets_targets(s: DropSummary) -> bool:
     return not target_misses(s)
 
 
-__all__ = ["Scenario", "SensorModel", "PAPER_SCENARIOS", "DropSummary", "DropResult", "run_drop",
+__all__ = ["Scenario", "SensorModel", "PAPER_SCENARIOS", "DropSummary", "DropResult", "run_drop", "label_flown_plan",
            "plan_library", "upload_over_link", "drop_config", "build_world", "demo", "target_misses",
            "meets_targets", "count_false_events"]

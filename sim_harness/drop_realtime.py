@@ -48,7 +48,7 @@ import numpy as np
 import yaml
 
 from sim_harness.drop import (RIG_SETTINGS, DropMonitor, DropResult, DropSummary, Scenario, build_world,
-                              count_false_events, drop_config, plan_library)
+                              count_false_events, drop_config, label_flown_plan, plan_library)
 
 REPO = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 30.0
@@ -329,6 +329,7 @@ def run_drop_realtime(scenario: Scenario, out_dir: str | Path, *, library: str |
     lib = Path(library) if library is not None else plan_library(
         scenario, out_dir / "plan.tlib", Path(plan_cache) if plan_cache is not None else None)
     result, stats = asyncio.run(_run(scenario, out_dir, lib, summary, linger_s, until_s))
+    label_flown_plan(summary, lib)
     t_from = (summary.release_t - 1.0) if summary.release_t is not None else -np.inf
     if "control" in stats:
         timing = control_timing(stats, t_from)

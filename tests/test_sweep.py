@@ -67,8 +67,9 @@ def test_small_sweep_runs_in_parallel_and_reports(tmp_path, library, capsys):
 
 
 def test_report_text_has_the_table_and_the_worst_drops(tmp_path, library):
-    spec = SweepSpec(rolls=(30.0,), pitches=(0.0,), heights=(1.0,), seeds=1, seed=3)
+    spec = SweepSpec(rolls=(30.0,), pitches=(0.0,), heights=(1.0,), seeds=1, seed=3, tail="2dof")
     rep = run_sweep(spec, library, tmp_path, jobs=1, progress=None)
+    assert rep.rows[0].summary["tail"] == "3dof"      # the flown plan's, not the planning default
     text = format_report(rep)
     assert "success" in text and "worst drops" in text and spec.scenarios()[0].name in text
 
