@@ -82,7 +82,7 @@ class MitCodec:
 
     __slots__ = (
         "p_max", "v_max", "t_max", "kp_max", "kd_max", "temperature_offset_c",
-        "_p_span", "_v_span", "_t_span", "_enc", "_dec",
+        "_p_span", "_v_span", "_t_span", "_enc", "_dec", "_torque_word",
     )
 
     def __init__(self, p_max: float, v_max: float, t_max: float, kp_max: float,
@@ -104,6 +104,10 @@ class MitCodec:
                      self._p_span, self._v_span, self._t_span)
         self._dec = (self.p_max, self.v_max, self.t_max, self._p_span, self._v_span,
                      self._t_span, self.temperature_offset_c)
+        # p = v = kp = kd = 0: the fields every pure-torque command shares (mid-range p and v
+        # codes, never one of the special frames' all-ones patterns)
+        self._torque_word = ((int(self.p_max * 65535 / self._p_span) << 48)
+                             | (int(self.v_max * 4095 / self._v_span) << 36))
 
     @classmethod
     def from_config(cls, ak: Any) -> "MitCodec":
@@ -143,6 +147,15 @@ class MitCodec:
         if word >= _SPECIAL_LOW:
             word = _demote_special(word)
         return word.to_bytes(8, "big")
+
+    def encode_torque(self, t_ff: float) -> bytes:
+        """encode_command(0, 0, 0, 0, t_ff) in a third of the time: the tracking law's command
+        (pure torque mode) twice per tick."""
+        if t_ff != t_ff:
+            raise ValueError("NaN in MIT torque command; the torque must be a number")
+        tm = self.t_max
+        t_ff = -tm if t_ff < -tm else tm if t_ff > tm else t_ff
+        return (self._torque_word | int((t_ff + tm) * 4095 / self._t_span)).to_bytes(8, "big")
 
     # -- decoding -----------------------------------------------------------------------
     def decode_reply(self, data: bytes | bytearray) -> MitReply | None:

@@ -127,6 +127,16 @@ class Ak60Device:
         self.counters.commands += 1
         return self._send(data)
 
+    def command_torque(self, t_ff: float) -> bool:
+        """`command(0, 0, 0, 0, t_ff)` (pure torque mode, the tracking law's), encoded faster."""
+        tl = self.torque_limit
+        if t_ff > tl or t_ff < -tl:
+            self.counters.saturated += 1
+            t_ff = tl if t_ff > tl else -tl
+        data = self.codec.encode_torque(t_ff)
+        self.counters.commands += 1
+        return self._send(data)
+
     def poll(self) -> bool:
         """Ask for a state reply without changing the command (the enter frame is idempotent
         in motor mode). Only while enabled: in rest mode it would enable the motor."""

@@ -913,11 +913,10 @@ class Daemon:
         if tail_mode == _TRACK and self._flight is not None:
             out = self._track(now, est)
             pa, pb = self._track_setpoints(est, out.tau_pitch, out.tau_yaw)
-        elif tail_mode == _HOLD_ZERO:
-            pa, pb = self._mit_limited(self._hold)
+            self._send_torques(pa, pb)
         else:
-            pa, pb = self._mit_limited(self._damp)
-        self._send_motors(pa, pb)
+            pa, pb = self._mit_limited(self._hold if tail_mode == _HOLD_ZERO else self._damp)
+            self._send_motors(pa, pb)
         self._apply_length(length_mode, out)
         self.vesc.tick(now)
         self._apply_legs(actions.legs)
@@ -967,6 +966,15 @@ class Daemon:
         ma, mb = self.motors
         ok_a = ma.command(*pa)      # MitSetpoint is (p, v, kp, kd, t_ff), the argument order
         ok_b = mb.command(*pb)
+        if not (ok_a and ok_b):
+            self.counters.command_failures += 1
+
+    def _send_torques(self, pa: MitSetpoint, pb: MitSetpoint) -> None:
+        """_send_motors for pure torque set points (the tracking law's), on the faster encoder."""
+        self._setpoints = (pa, pb)
+        ma, mb = self.motors
+        ok_a = ma.command_torque(pa.t_ff)
+        ok_b = mb.command_torque(pb.t_ff)
         if not (ok_a and ok_b):
             self.counters.command_failures += 1
 

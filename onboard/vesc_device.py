@@ -235,6 +235,8 @@ class VescDevice:
         self._target = 0.0
         self._rate = 0.0
         self._max_speed: float | None = None
+        self._length: float | None = None
+        self._length_speed = 0.0
         self._waiters: dict[int, list[asyncio.Future[bytes]]] = {}
         self._last_error: Exception | None = None
 
@@ -286,14 +288,19 @@ class VescDevice:
     # ---- length ---------------------------------------------------------------------------
     @property
     def length(self) -> float | None:
-        t = self.telemetry
-        if t.t_tacho is None or not self.drive.referenced:
-            return None
-        return self.drive.length(t.tachometer)
+        """Metres, None until referenced and a tachometer arrived (kept from the last status:
+        the control tick reads it several times, the tachometer changes at the status rate)."""
+        return self._length
 
     @property
     def length_speed(self) -> float:
-        return self.drive.speed(self.telemetry.erpm)
+        """m/s from the last motion status (+ = extending)."""
+        return self._length_speed
+
+    def _update_length(self) -> None:
+        t = self.telemetry
+        self._length = (None if t.t_tacho is None or not self.drive.referenced
+                        else self.drive.length(t.tachometer))
 
     def set_length_reference(self, length: float) -> None:
         """The tail is at `length` now (e.g. fully retracted at start-up)."""
@@ -301,6 +308,7 @@ class VescDevice:
             raise RuntimeError("no tachometer reading yet: enable CAN status 5 (or poll "
                                "GET_VALUES) before referencing the length")
         self.drive.reference(length, self.telemetry.tachometer)
+        self._update_length()
 
     def set_length_target(self, length: float) -> None:
         """Close the length loop on the Pi toward `length` (clamped to the stroke)."""
@@ -509,9 +517,11 @@ class VescDevice:
 
     def _on_motion(self, now: float) -> None:
         t = self.telemetry
-        self.stall.update(now, t.current, self.drive.speed(t.erpm))
+        self._length_speed = speed = self.drive.speed(t.erpm)
+        self.stall.update(now, t.current, speed)
 
     def _on_tacho(self) -> None:
+        self._update_length()
         if self._mode != "direct":
             self._run_length_loop()
 

@@ -124,6 +124,16 @@ def test_encoder_equals_reference_mapping(p, v, kp, kd, t):
         assert fields == u
 
 
+@given(finite)
+def test_torque_encoder_equals_the_full_encoder(t):
+    assert CODEC.encode_torque(t) == CODEC.encode_command(0.0, 0.0, 0.0, 0.0, t)
+
+
+def test_torque_encoder_refuses_nan():
+    with pytest.raises(ValueError, match="NaN"):
+        CODEC.encode_torque(float("nan"))
+
+
 @given(st.floats(-12.5, 12.5), st.floats(-45, 45), st.floats(-15, 15))
 def test_round_trip_within_one_code(p, v, t):
     """Command codes decoded with the reply mapping land within one resolution step below."""

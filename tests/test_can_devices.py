@@ -232,6 +232,13 @@ def test_ak_limits_feed_forward_to_peak_torque():
         assert dev.counters.saturated == 1
         with pytest.raises(ValueError, match="NaN"):
             dev.command(math.nan, 0, 0, 0, 0)
+        n = len(sim.received)
+        dev.command_torque(-14.0)                          # the tracking law's fast path
+        await until(lambda: len(sim.received) > n)
+        assert sim.received[-1] == CODEC.encode_command(0, 0, 0, 0, -AK.torque_limit)
+        assert dev.counters.saturated == 2
+        with pytest.raises(ValueError, match="NaN"):
+            dev.command_torque(math.nan)
         sim.close()
         transport.close()
     run(main())
