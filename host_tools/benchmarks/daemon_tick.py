@@ -321,6 +321,13 @@ def _tracking(res: ScenarioResult) -> np.ndarray:
     return np.asarray(res.tick_us.get("FLIGHT", []) + res.tick_us.get("RETRACT", []))
 
 
+def _interpreter() -> str:
+    """Which Python ran the ticks (the figure depends on the build: Debian's, as on the Pi?)."""
+    import platform
+    import sys
+    return f"{platform.python_implementation()} {platform.python_version()} at {sys._base_executable}"
+
+
 def run() -> list[Any]:
     from host_tools.bench import Figure
     # Four drops: ~1160 tracking ticks, so p99 is a stable figure (the 12th worst, not the 3rd).
@@ -336,7 +343,7 @@ def run() -> list[Any]:
                          ("IDLE (damping)", np.asarray(res.tick_us.get("IDLE", [])))):
         if values.size == 0:
             continue
-        note = f"{values.size} ticks, daemon code only (CAN sends excluded)"
+        note = f"{values.size} ticks, daemon code only (CAN sends excluded); {_interpreter()}"
         figures.append(Figure(f"daemon tick median, {name}", float(np.median(values)), "us",
                               "tick budget", TICK_BUDGET_US, note))
         figures.append(Figure(f"daemon tick p99, {name}", float(np.percentile(values, 99)), "us",
