@@ -181,6 +181,17 @@ def progress_bar(stream: Any = None, width: int = 30) -> Callable[[float | None]
     return show
 
 
+def upload_in_own_process(path: str | os.PathLike[str], url: str, key: bytes | None = None,
+                           timeout: float = 60.0) -> UploadResult:
+    """upload_library in a fresh (spawned) process, as from another machine: pymavlink's FTP
+    client polls, and in the process of the link it talks to (a harness, a benchmark) it takes
+    the GIL from that side's event loop until replies time out."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(upload_library, path, url, key, timeout).result()
+
+
 def upload_library(path: str | os.PathLike[str], url: str, key: bytes | None = None, timeout: float = 60.0,
                    slot: int = 0, progress: Callable[[float | None], None] | None = None) -> UploadResult:
     """Upload, verify and activate a library; raise UploadError naming the failed step."""

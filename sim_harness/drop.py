@@ -34,11 +34,9 @@ import dataclasses
 import hashlib
 import json
 import math
-import multiprocessing
 import os
 import shutil
 import tempfile
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -428,7 +426,7 @@ def upload_over_link(cfg: Any, scenario: Scenario, library: Path, timeout: float
 
 
 async def _upload_stage(cfg: Any, scenario: Scenario, library: Path, timeout: float) -> str:
-    from host_tools.upload import upload_library
+    from host_tools.upload import upload_in_own_process
     from onboard.config import with_overrides
     from onboard.daemon import Daemon, Transports
     from onboard.mavlink_link import MavlinkLink
@@ -451,11 +449,10 @@ async def _upload_stage(cfg: Any, scenario: Scenario, library: Path, timeout: fl
         try:
             while not daemon.ready:
                 await asyncio.sleep(0.05)
-            # The host is another machine: its pymavlink client runs in its own process, so its
-            # polling loop cannot take the GIL from the real-time daemon and plant in this one.
-            with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as host_pc:
-                outcome["result"] = await loop.run_in_executor(
-                    host_pc, upload_library, library, f"udpout:127.0.0.1:{port}", None, timeout)
+            # The host is another machine: its client runs in its own process (a thread here
+            # only waits for it), so its polling cannot take the GIL from the daemon and plant.
+            outcome["result"] = await loop.run_in_executor(
+                None, upload_in_own_process, library, f"udpout:127.0.0.1:{port}", None, timeout)
             await asyncio.sleep(0.05)          # the activation is installed between two ticks
         except BaseException as exc:  # noqa: BLE001 - reported to the caller below
             outcome["error"] = exc

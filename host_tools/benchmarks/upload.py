@@ -18,7 +18,7 @@ from typing import Any
 
 from host_tools.bench import Figure
 from host_tools.benchmarks.plan_library import grid_library
-from host_tools.upload import upload_library
+from host_tools.upload import upload_in_own_process
 from onboard.config import load_onboard, with_overrides
 from onboard.mavlink_link import LinkStatus, MavlinkLink
 from onboard.tlib import encode_library
@@ -84,9 +84,8 @@ def run() -> list[Figure]:
         server.start()
         ready.wait(10)
         try:
-            t0 = time.perf_counter()
-            result = upload_library(src, f"udpout:{box['addr'][0]}:{box['addr'][1]}", timeout=300)
-            seconds = time.perf_counter() - t0
+            result = upload_in_own_process(src, f"udpout:{box['addr'][0]}:{box['addr'][1]}", timeout=300)
+            seconds = result.seconds      # the client's own clock: without the process start
         finally:
             stop.set()
             server.join(30)
