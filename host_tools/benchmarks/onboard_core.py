@@ -43,8 +43,9 @@ def tracker_tick_us(tail: str) -> tuple[float, float]:
     tr = PlanTracker(plan, TailLimits(), Differential([[0.5, 0.5], [0.5, -0.5]]), heading=0.3)
     nq = tr.nq
     x = tr.reference_state(0.1)
-    q = tuple(so3.quat_mul(x[3:7], so3.quat_exp(np.array([0.01, -0.02, 0.03]))))
-    om, qt, dqt = tuple(x[10 + nq:13 + nq]), tuple(x[7:7 + nq]), tuple(x[13 + nq:])
+    # plain floats, as the daemon's estimator hands them over (numpy scalars cost ~2x here)
+    q = tuple(so3.quat_mul(x[3:7], so3.quat_exp(np.array([0.01, -0.02, 0.03]))).tolist())
+    om, qt, dqt = tuple(x[10 + nq:13 + nq].tolist()), tuple(x[7:7 + nq].tolist()), tuple(x[13 + nq:].tolist())
     s = [0.0]
 
     def tick() -> None:
