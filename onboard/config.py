@@ -455,8 +455,13 @@ class RobotConfig(_Section):
     landing: LandingConfig | None = spec(default=None)
 
     def hash(self) -> str:
-        """Identity of these parameters for plan files (see `config_hash`)."""
-        return config_hash(self)
+        """Identity of these parameters for plan files (see `config_hash`); computed once (the
+        configuration is frozen), since arming stamps it into every log session."""
+        cached = self.__dict__.get("_hash")
+        if cached is None:
+            cached = config_hash(self)
+            object.__setattr__(self, "_hash", cached)
+        return cached
 
     def _invariants(self) -> Iterator[tuple[str, Any, str]]:
         if self.body.kind == "a1" and self.legs is None:
