@@ -140,6 +140,7 @@ def test_hash_ignores_formatting_and_key_order_but_not_values(tmp_path: Path) ->
     assert reformatted == original and reformatted.hash() == original.hash()
     heavier = dataclasses.replace(original, tail=dataclasses.replace(original.tail, mass=1.75))
     assert len(heavier.hash()) == 64 and heavier.hash() != original.hash()
+    assert original.hash() == C.config_hash(original)      # the cached identity is the computed one
 
 
 def test_replace_and_with_overrides_are_validated() -> None:
