@@ -1,11 +1,8 @@
 """tailrightd as its own OS process for real-time harness runs: `python -m onboard`'s own main(),
-plus two harness hooks that the production entry point does not have.
+plus one harness hook that the production entry point does not have.
 
     python -m sim_harness.daemon_process --stats-out FILE -- --config onboard.yaml [tailrightd args]
 
-  * SIGUSR1 calls Daemon.prepare() (hold the tail at zero, extend it to full length). The
-    operator does this before arming; there is no MAVLink command for it yet (see the drop's
-    report), and without it the pre-arm check tail_at_full_length can never pass.
   * Every control-loop cycle's (deadline, start, end) on the daemon's clock is kept and written
     to FILE as JSON when the daemon exits, with the three loops' final summaries: the loops'
     own LoopStats keep only a window, a benchmark of "a drop and 10 s after" needs them all.
@@ -18,7 +15,6 @@ import argparse
 import array
 import dataclasses
 import json
-import signal
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -64,13 +60,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         held["control"] = _Recorder(self.stats["control"])
 
     daemon_module.Daemon.__init__ = init  # type: ignore[method-assign]
-
-    def on_usr1(signum: int, frame: Any) -> None:
-        d = held.get("daemon")
-        if d is not None:
-            d.prepare()
-
-    signal.signal(signal.SIGUSR1, on_usr1)
     rc = entry.main(rest)
     _write_stats(args.stats_out, held, rc)
     return rc

@@ -8,13 +8,13 @@ the device addresses and the robot's storage: the LPMS on a pseudo-terminal, the
 through python-can's `slcan` interface on another (the harness's SLCAN adapter emulator, with
 both AK60-6 and the VESC behind it), the MAVLink link on a UDP port of localhost, its own MCAP
 logger process. It is started as `python -m sim_harness.daemon_process -- --config ...`, which
-is `python -m onboard` plus a SIGUSR1 hook for prepare() (no MAVLink command for it exists yet)
-and a record of every control cycle's timing for the benchmark.
+is `python -m onboard` plus a record of every control cycle's timing for the benchmark.
 
 The harness side is the same world as in lockstep (MuJoCo plant in the rig, the emulators)
 driven by virtual_loop.run_realtime at 1 kHz on the wall clock; the operator is a ground station
-on MAVLink: `tailright upload`'s upload_library, then prepare (SIGUSR1), then ARM commands
-until the pre-arm checks pass, then the rig opens. `--without-legs` is passed (the robot build
+on MAVLink: `tailright upload`'s upload_library (in its own process, as from another machine),
+then prepare (MAV_CMD_USER_3), then ARM commands until the pre-arm checks pass, then the rig
+opens. `--without-legs` is passed (the robot build
 has no A1 leg driver); the harness plays the A1's own controller: flight posture in the air,
 landing posture and stance gains from the first foot contact (its foot sensors).
 
@@ -109,8 +109,8 @@ def write_config(scenario: Scenario, state: Path, imu_port: str, can_port: str, 
 class _GroundStation:
     """The operator's side over MAVLink, in a thread (pymavlink blocks): upload, prepare, arm."""
 
-    def __init__(self, library: Path, port: int, pid: int) -> None:
-        self.library, self.port, self.pid = library, port, pid
+    def __init__(self, library: Path, port: int) -> None:
+        self.library, self.port = library, port
         self.upload_text = ""
         self.armed_at: float | None = None
         self.error = ""
@@ -123,11 +123,10 @@ class _GroundStation:
         # holding it, it would stall the (real-time) physics thread behind it: keep it real-time too.
         set_fifo(HARNESS_RT_PRIORITY - 1)
         try:
-            from host_tools.upload import upload_library
-            r = upload_library(self.library, f"udpout:127.0.0.1:{self.port}", timeout=60.0)
+            from host_tools.upload import upload_in_own_process
+            r = upload_in_own_process(self.library, f"udpout:127.0.0.1:{self.port}", timeout=60.0)
             self.upload_text = (f"{self.library.name} uploaded over MAVLink FTP to {r.remote_name}: {r.size} bytes, "
                                 f"{r.seconds:.1f} s; robot: {r.robot_message}")
-            os.kill(self.pid, signal.SIGUSR1)            # prepare: hold at zero, extend
             self._arm()
         except Exception as exc:  # noqa: BLE001 - reported in the summary
             self.error = f"{type(exc).__name__}: {exc}"
@@ -144,6 +143,7 @@ class _GroundStation:
                     hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
                     if hb is not None and hb.type != mavutil.mavlink.MAV_TYPE_GCS:
                         target = (hb.get_srcSystem(), hb.get_srcComponent())
+                        self._prepare(conn, target)
                     continue
                 conn.mav.command_long_send(target[0], target[1], mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
                                            0, 1, 0, 0, 0, 0, 0, 0)
@@ -162,12 +162,18 @@ class _GroundStation:
                     conn.mav.command_long_send(target[0], target[1], mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
                                                0, 0, 0, 0, 0, 0, 0, 0)
                     time.sleep(0.2)
-                    os.kill(self.pid, signal.SIGUSR1)    # prepare again: back to the zero pose
+                    self._prepare(conn, target)          # again: back to the zero pose, extended
                 time.sleep(0.2)
             self.error = "not armed within %.0f s: %s" % (ARM_TIMEOUT_S, (self.refusals or ["no answer"])[-1])
         finally:
             conn.close()
 
+
+    @staticmethod
+    def _prepare(conn: Any, target: tuple[int, int]) -> None:
+        """MAV_CMD_USER_3 param1 = 1: hold the zero pose and extend, so the pre-arm checks can pass."""
+        from pymavlink import mavutil
+        conn.mav.command_long_send(target[0], target[1], mavutil.mavlink.MAV_CMD_USER_3, 0, 1, 0, 0, 0, 0, 0, 0)
 
     @staticmethod
     def _armed_heartbeat(conn: Any, target: tuple[int, int], timeout: float = 2.5) -> bool:
@@ -246,7 +252,7 @@ async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSu
         "--config", str(config), "--without-legs", "--rt-priority", str(DAEMON_RT_PRIORITY), "--no-mlock",
         "--log-level", "INFO",
         env=env, stderr=err)
-    station = _GroundStation(state / "upload.tlib", port, proc.pid)
+    station = _GroundStation(state / "upload.tlib", port)
     monitor = _RealtimeMonitor(scenario, world, None, None, summary, cfg, linger_s=linger_s,
                                station=station, proc=proc)
     station.thread.start()
