@@ -34,6 +34,7 @@ Where the joint PD runs (decided): on the Pi, with the motors in pure torque mod
 """
 from __future__ import annotations
 
+import array
 import functools
 import math
 from dataclasses import dataclass
@@ -211,34 +212,31 @@ def _measured(nq: int) -> list[int]:
 
 
 def _laws(knot_quat: Sequence[Quat], c_conf: np.ndarray, lin0: np.ndarray, dlin: np.ndarray,
-          k0: np.ndarray, dk: np.ndarray, nq: int) -> list[tuple[Any, ...]]:
-    """Per segment, what `_law_2dof` / `_law_3dof` read, as flat float tuples: (knot quat,
+          k0: np.ndarray, dk: np.ndarray, nq: int) -> tuple[array.array, int]:
+    """Per segment, what `_law_2dof` / `_law_3dof` read, as one flat row of floats: knot quat,
     rotation-tangent cubics (3 x 4 coefficients), joint cubics (nq x 4), (start, slope) pairs of
-    omega(3), dq_t(nq), u(nu), one gain row per input: the measured columns at the start, then
-    their slopes)."""
+    omega(3), dq_t(nq), u(nu), one gain row per input (the measured columns at the start, then
+    their slopes). All rows in one array('d') with their stride: 8 bytes a number, where a
+    tuple of Python floats costs ~32 (a 330-plan library: ~40 MB instead of ~190 MB)."""
     cols = _measured(nq)
     n1, nu = k0.shape[0], k0.shape[1]
-    parts = [c_conf[:, :, 3:6].transpose(0, 2, 1).reshape(n1, 12),
+    parts = [np.asarray(knot_quat, dtype=float)[:n1],
+             c_conf[:, :, 3:6].transpose(0, 2, 1).reshape(n1, 12),
              c_conf[:, :, 6:6 + nq].transpose(0, 2, 1).reshape(n1, 4 * nq),
              np.stack([lin0[:, 3:], dlin[:, 3:]], axis=2).reshape(n1, -1)]
     parts += [np.concatenate([k0[:, i, cols], dk[:, i, cols]], axis=1) for i in range(nu)]
-    ends = np.cumsum([p.shape[1] for p in parts]).tolist()
-    out = []
-    # one tolist() for the whole plan, then slices: ~10x faster than per-segment indexing
-    for kq, row in zip(knot_quat, np.concatenate(parts, axis=1).tolist()):
-        a, b, c, *gains = (tuple(row[lo:hi]) for lo, hi in zip([0] + ends[:-1], ends))
-        out.append((kq, a, b, c, tuple(gains)))
-    return out
+    rows = np.ascontiguousarray(np.concatenate(parts, axis=1), dtype=np.float64)
+    return array.array("d", rows.tobytes()), rows.shape[1]
 
 
-def _attitude_error(kq: Quat, rx: float, ry: float, rz: float,
+def _attitude_error(ax: float, ay: float, az: float, aw: float, rx: float, ry: float, rz: float,
                     quat: Sequence[float]) -> tuple[Quat, float, float, float]:
-    """q_ref = kq (x) Exp(r) and dtheta = log(q_ref^-1 (x) quat): so3.qexp, qmul, qconj, qmul
-    and qlog in one function (the calls cost about a third of this arithmetic)."""
+    """q_ref = kq (x) Exp(r) (kq = (ax, ay, az, aw)) and dtheta = log(q_ref^-1 (x) quat):
+    so3.qexp, qmul, qconj, qmul and qlog in one function (the calls cost about a third of this
+    arithmetic)."""
     angle = math.sqrt(rx * rx + ry * ry + rz * rz)
     k = 0.5 - angle * angle / 48.0 if angle < 1e-6 else math.sin(0.5 * angle) / angle
     bx, by, bz, bw = rx * k, ry * k, rz * k, math.cos(0.5 * angle)
-    ax, ay, az, aw = kq
     x = aw * bx + ax * bw + ay * bz - az * by
     y = aw * by - ax * bz + ay * bw + az * bx
     z = aw * bz + ax * by - ay * bx + az * bw
@@ -260,15 +258,15 @@ def _attitude_error(kq: Quat, rx: float, ry: float, rz: float,
 # per layout: slices, zips, comprehensions and sum(map(...)) over these few floats cost more
 # than the arithmetic (the general form took ~16 us on x86, this ~7).
 
-def _law_2dof(law: tuple[Any, ...], tau: float, quat: Sequence[float], omega: Sequence[float],
+def _law_2dof(law: Sequence[float], tau: float, quat: Sequence[float], omega: Sequence[float],
               q_t: Sequence[float], dq_t: Sequence[float]) -> tuple[Any, ...]:
-    kq, rot, joint, lin, (ka, kb) = law
-    a0, a1, a2, a3, b0, b1, b2, b3, c0, c1, c2, c3 = rot
-    q_ref, d0, d1, d2 = _attitude_error(kq, a0 + tau * (a1 + tau * (a2 + tau * a3)),
+    (qx, qy, qz, qw, a0, a1, a2, a3, b0, b1, b2, b3, c0, c1, c2, c3,
+     p0, p1, p2, p3, y0, y1, y2, y3,
+     wx, dwx, wy, dwy, wz, dwz, vp, dvp, vy, dvy, ua, dua, ub, dub, *gains) = law
+    q_ref, d0, d1, d2 = _attitude_error(qx, qy, qz, qw, a0 + tau * (a1 + tau * (a2 + tau * a3)),
                                         b0 + tau * (b1 + tau * (b2 + tau * b3)),
                                         c0 + tau * (c1 + tau * (c2 + tau * c3)), quat)
-    p0, p1, p2, p3, y0, y1, y2, y3 = joint
-    wx, dwx, wy, dwy, wz, dwz, vp, dvp, vy, dvy, ua, dua, ub, dub = lin
+    ka, kb = gains[:20], gains[20:]
     ep = q_t[0] - (p0 + tau * (p1 + tau * (p2 + tau * p3)))
     ey = q_t[1] - (y0 + tau * (y1 + tau * (y2 + tau * y3)))
     ox, oy, oz = omega
@@ -287,16 +285,16 @@ def _law_2dof(law: tuple[Any, ...], tau: float, quat: Sequence[float], omega: Se
             (la, lb), math.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
 
 
-def _law_3dof(law: tuple[Any, ...], tau: float, quat: Sequence[float], omega: Sequence[float],
+def _law_3dof(law: Sequence[float], tau: float, quat: Sequence[float], omega: Sequence[float],
               q_t: Sequence[float], dq_t: Sequence[float]) -> tuple[Any, ...]:
-    kq, rot, joint, lin, (ka, kb, kc) = law
-    a0, a1, a2, a3, b0, b1, b2, b3, c0, c1, c2, c3 = rot
-    q_ref, d0, d1, d2 = _attitude_error(kq, a0 + tau * (a1 + tau * (a2 + tau * a3)),
+    (qx, qy, qz, qw, a0, a1, a2, a3, b0, b1, b2, b3, c0, c1, c2, c3,
+     p0, p1, p2, p3, y0, y1, y2, y3, l0, l1, l2, l3,
+     wx, dwx, wy, dwy, wz, dwz, vp, dvp, vy, dvy, vl, dvl,
+     ua, dua, ub, dub, uc, duc, *gains) = law
+    q_ref, d0, d1, d2 = _attitude_error(qx, qy, qz, qw, a0 + tau * (a1 + tau * (a2 + tau * a3)),
                                         b0 + tau * (b1 + tau * (b2 + tau * b3)),
                                         c0 + tau * (c1 + tau * (c2 + tau * c3)), quat)
-    p0, p1, p2, p3, y0, y1, y2, y3, l0, l1, l2, l3 = joint
-    (wx, dwx, wy, dwy, wz, dwz, vp, dvp, vy, dvy, vl, dvl,
-     ua, dua, ub, dub, uc, duc) = lin
+    ka, kb, kc = gains[:24], gains[24:48], gains[48:]
     ep = q_t[0] - (p0 + tau * (p1 + tau * (p2 + tau * p3)))
     ey = q_t[1] - (y0 + tau * (y1 + tau * (y2 + tau * y3)))
     el = q_t[2] - (l0 + tau * (l1 + tau * (l2 + tau * l3)))
@@ -360,8 +358,8 @@ class PlanTracker:
         for k in range(1, n + 1):
             if np.dot(quats_w[k], quats_w[k - 1]) < 0.0:
                 quats_w[k] = -quats_w[k]
-        self._knot_quat = [tuple(float(c) for c in q) for q in quats_w]
-        self._final_quat = self._knot_quat[-1]
+        knot_quat = quats_w.tolist()
+        self._final_quat = tuple(knot_quat[-1])
         self._final_conj = _conj(self._final_quat)
 
         c_conf, lin0, dlin, k_ext, dk = _coefficients(xs, us, K, self.h, quats_w, nq)
@@ -369,7 +367,7 @@ class PlanTracker:
         # few cubics and lerps and the gain rows; each numpy call would cost more than that
         # arithmetic on a Pi. The full reference (`reference`, for tests and tools) is
         # recomputed from the plan on demand: a library's trackers live in the daemon's memory.
-        self._laws = _laws(self._knot_quat, c_conf, lin0, dlin, k_ext, dk, nq)
+        self._laws, self._stride = _laws(knot_quat, c_conf, lin0, dlin, k_ext, dk, nq)
         self._plan_arrays = (xs, us, K, quats_w)
         self._nv = 6 + nq           # dp, omega, dq_t: where u starts in the linear part
         self._law = _law_2dof if nq == 2 else _law_3dof
@@ -377,13 +375,13 @@ class PlanTracker:
         self._out_limits = (*limits.torque_limit, limits.retract_speed, *limits.length_range,
                             limits.motor_torque_limit, d[0], g[0], g[2], d[1], g[1], g[3])
 
-        self._t_list = t.tolist()
-        self._h_list = self.h.tolist()
+        self._t_list = array.array("d", t.tobytes())     # knot times and steps, 8 bytes each
+        self._h_list = array.array("d", self.h.tobytes())
         # The last tick's internals, for the log (`internals`; copies as arrays: dx, u_ref, u).
         self._dx: tuple[float, ...] = (0.0,) * ndx
         self._u_ref: tuple[float, ...] = (0.0,) * nu
         self._u: tuple[float, ...] = (0.0,) * nu
-        self.q_ref: Quat = self._knot_quat[0]
+        self.q_ref: Quat = tuple(knot_quat[0])
 
     @classmethod
     def at_release(cls, plan: Any, q_release: Sequence[float], limits: TailLimits,
@@ -405,7 +403,7 @@ class PlanTracker:
 
     def _attitude(self, k: int, r: Sequence[float]) -> Quat:
         """The reference attitude: knot k's quaternion turned by the interpolated tangent r."""
-        return _qmul(self._knot_quat[k], _qexp(r[0], r[1], r[2]))
+        return _qmul(tuple(self._plan_arrays[3][k].tolist()), _qexp(r[0], r[1], r[2]))
 
     @functools.cached_property
     def _reference_arrays(self) -> tuple[np.ndarray, ...]:
@@ -459,7 +457,8 @@ class PlanTracker:
         reference's rotation, joint, rate and input parts), in straight-line float arithmetic.
         """
         k, tau = self._segment(s)
-        q_ref, self._dx, u_ref, u, att_err = self._law(self._laws[k], tau, quat, omega, q_t, dq_t)
+        st = self._stride
+        q_ref, self._dx, u_ref, u, att_err = self._law(self._laws[k * st:k * st + st], tau, quat, omega, q_t, dq_t)
         self._u_ref, self._u, self.q_ref = u_ref, u, q_ref
         return self._saturate_and_mix(u, q_t, att_err)
 
