@@ -118,11 +118,12 @@ class FlightGc:
         self.paused = False
 
     def settle(self) -> None:
-        """After a big allocation that lives on (a library's trackers: ~10^6 tuples of floats):
-        collect once and freeze what survives, so later collections (the one at arming, the
-        automatic ones while idle) skip it: measured 11-17 ms per 50 plans before, microseconds
-        after, where 15 ms in the loop silenced the motors past their reply timeout right after
-        arming. Frozen objects are still freed by reference counting (trackers hold no cycles)."""
+        """After a big allocation that lives on (a library and its trackers): collect once and
+        freeze what survives, so later collections (the one at arming, the automatic ones while
+        idle) skip it. With trackers as tuples of floats the arming collection took 11-17 ms per
+        50 plans, which silenced the motors past their reply timeout right after arming; frozen,
+        it walks only what came since. Frozen objects are still freed by reference counting
+        (trackers hold no cycles)."""
         gc.collect()
         gc.freeze()
 
