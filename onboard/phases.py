@@ -15,16 +15,9 @@ Rules (in the order `step` applies them within one tick):
      In IDLE the same conditions show as failing pre-arm checks instead: latching a fault in a
      phase whose actions are already the safe ones would only make the operator disarm twice.
   4. The phase's own transitions: ARM (pre-arm checks by name) -> ARMED; release (free-fall
-     detector or RELEASE command) -> FLIGHT with the plan the daemon selected; -> RETRACT when
-     the plan's own retraction starts (a plan solved with its retraction: `retract_start`
-     before touch-down), else when the attitude is within tolerance, and in any case when too
-     little time is left to retract; touch-down (only after the minimum flight time) -> STANCE;
-     stance_time_s later -> IDLE (disarmed).
-Why a planned retraction overrides the tolerance: such a plan's torques assume the tail at full
-length until retract_start; retracting earlier (the body already near its target mid-swing)
-leaves the plan swinging a shorter, weaker tail and the body misses by 20 deg (the pitch +-45
-sweep drops). A 3-DoF plan's length follows the plan in FLIGHT (its retract_start only marks
-its first fast pull-in, not a retraction the daemon must run); RETRACT finishes what is left.
+     detector or RELEASE command) -> FLIGHT with the plan the daemon selected; attitude within
+     tolerance or too little time left to retract -> RETRACT; touch-down (only after the
+     minimum flight time) -> STANCE; stance_time_s later -> IDLE (disarmed).
 FAULT holds until DISARM; its actions are the safe ones: tail torques zero with damping, VESC
 stopped (the worm gear holds the length).
 """
@@ -165,7 +158,6 @@ class PlanInfo:
     tail: str
     touchdown_time: float
     height: float = math.nan
-    retract_start: float = math.nan   # from release; NaN or >= touchdown_time: not planned
 
 
 class Inputs(NamedTuple):
@@ -191,7 +183,6 @@ class State:
     touchdown_time: float = math.nan  # predicted, from release
     plan_name: str = ""
     plan_tail: str = ""
-    retract_at: float = math.nan      # the plan's retraction start from release (NaN: none)
     fault: FaultReason = FaultReason.NONE
     fault_detail: str = ""
     fault_phase: Phase = Phase.IDLE   # the phase the fault interrupted
@@ -333,15 +324,6 @@ def step(state: State, inputs: Inputs, cfg: PhaseConfig) -> tuple[State, tuple[E
     return new, events, actions_for(new)
 
 
-def planned_retraction(plan: Any, touchdown_time: float) -> float:
-    """When (from release) a 2-DoF plan solved with its retraction expects the daemon to
-    retract; NaN if it leaves the timing to the daemon (or is a 3-DoF plan)."""
-    start = getattr(plan, "retract_start", math.nan)
-    if plan.tail == "2dof" and isinstance(start, (int, float)) and 0.0 <= start < touchdown_time - 1e-6:
-        return float(start)
-    return math.nan
-
-
 def _go(state: State, phase: Phase, t: float, kind: EventKind, detail: str = "",
         fresh: bool = False, **changes: Any) -> tuple[State, tuple[Event, ...]]:
     """Enter `phase`; fresh=True forgets the flight (release, plan, fault) on the way."""
@@ -403,8 +385,7 @@ def _armed(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tuple[Ev
         td = math.sqrt(2.0 * height / cfg.gravity)
     how = "command" if inp.command == Command.RELEASE else "free fall"
     return _go(state, Phase.FLIGHT, inp.t, EventKind.RELEASE, f"{how}, plan {plan.name}",
-               t_release=t_release, touchdown_time=td, plan_name=plan.name, plan_tail=plan.tail,
-               retract_at=planned_retraction(plan, td))
+               t_release=t_release, touchdown_time=td, plan_name=plan.name, plan_tail=plan.tail)
 
 
 def _airborne(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tuple[Event, ...]]:
@@ -416,12 +397,7 @@ def _airborne(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tuple
         return _fault(state, inp.t, FaultReason.NO_TOUCHDOWN,
                       f"no touch-down {elapsed:.3f} s after release (predicted {state.touchdown_time:.3f} s)")
     if state.phase == _FLIGHT:
-        planned = state.retract_at
-        if planned == planned:          # not NaN: the plan says when
-            if elapsed >= planned:
-                return _go(state, Phase.RETRACT, inp.t, EventKind.RETRACT,
-                           f"plan: retraction from {planned:.3f} s")
-        elif inp.attitude_error <= cfg.retract_tolerance:
+        if inp.attitude_error <= cfg.retract_tolerance:
             return _go(state, Phase.RETRACT, inp.t, EventKind.RETRACT,
                        f"attitude error {math.degrees(inp.attitude_error):.2f} deg")
         remaining = state.touchdown_time - elapsed

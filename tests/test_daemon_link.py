@@ -80,8 +80,8 @@ def test_ground_station_arms_releases_disarms_the_daemon(tmp_path):
                 assert hb is not None and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
                 ack = _command(conn, rig.cfg, M.MAV_CMD_USER_1)
                 assert ack.result == M.MAV_RESULT_ACCEPTED, ack
-                # level on the bench: the level plan is chosen; it retracts on its schedule
-                # (0.3 s), which the disarm may come before
+                # level on the bench: the level plan is chosen and, already on target, the
+                # daemon retracts at once (FLIGHT may last less than a telemetry period)
                 _text(conn, "phase ARMED -> ")
                 ack = _command(conn, rig.cfg, M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
                 assert ack.result == M.MAV_RESULT_ACCEPTED
@@ -93,8 +93,7 @@ def test_ground_station_arms_releases_disarms_the_daemon(tmp_path):
             await loop.run_in_executor(None, arm_release_disarm)
             await until(lambda: d.state.phase == Phase.IDLE)
             kinds = [e.kind.name for e in d.events]
-            last = kinds[len(kinds) - kinds[::-1].index("ARMED") - 1:]
-            assert last in (["ARMED", "RELEASE", "DISARMED"], ["ARMED", "RELEASE", "RETRACT", "DISARMED"]), kinds
+            assert kinds[-4:] == ["ARMED", "RELEASE", "RETRACT", "DISARMED"], kinds
         finally:
             link.close()
 

@@ -183,35 +183,6 @@ def test_retract_time_uses_measured_length_so_3dof_finishes_the_rest() -> None:
     assert s2.phase == Phase.RETRACT
 
 
-PLAN_2_SCHED = PlanInfo(name="p2s", tail="2dof", touchdown_time=0.61, height=1.85, retract_start=0.37)
-PLAN_3_SCHED = PlanInfo(name="p3s", tail="3dof", touchdown_time=0.61, height=1.85, retract_start=0.0)
-
-
-def test_planned_retraction_ignores_the_tolerance_and_starts_on_schedule() -> None:
-    s = flying(PLAN_2_SCHED)  # released at 1.982
-    assert s.retract_at == 0.37
-    s1, ev, act = tick(s, 1.982 + 0.2, attitude_error=math.radians(1.0))
-    assert s1.phase == Phase.FLIGHT and ev == () and act.length == LengthMode.STOP
-    s2, ev, act = tick(s, 1.982 + 0.37 + 1e-9, attitude_error=math.radians(1.0))
-    assert s2.phase == Phase.RETRACT and ev[0].detail.startswith("plan")
-    assert act.length == LengthMode.RETRACT
-
-
-def test_plan_retracting_at_touchdown_leaves_it_to_the_tolerance() -> None:
-    plan = PlanInfo(name="sep", tail="2dof", touchdown_time=0.61, height=1.85, retract_start=0.61)
-    s = flying(plan)
-    assert math.isnan(s.retract_at)
-    s2, ev, _ = tick(s, 2.1, attitude_error=math.radians(3.9))
-    assert s2.phase == Phase.RETRACT and "attitude" in ev[0].detail
-
-
-def test_3dof_plan_keeps_the_tolerance_rule_and_retracts_at_full_speed() -> None:
-    s = flying(PLAN_3_SCHED)
-    assert math.isnan(s.retract_at)     # its retract_start marks a pull-in, not a daemon retraction
-    r, ev, act = tick(s, 2.1, attitude_error=math.radians(3.9))
-    assert r.phase == Phase.RETRACT and "attitude" in ev[0].detail and act.length == LengthMode.RETRACT
-
-
 def test_unknown_length_retracts_for_the_full_stroke() -> None:
     s = flying()
     t = 1.982 + 0.61 - CFG.retract_time(CFG.full_length) - CFG.retract_lead_s + 1e-6
