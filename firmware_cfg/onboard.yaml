@@ -18,7 +18,7 @@ detector:
   release_accel_g: 0.3             # |a| below this is free fall
   release_samples: 10
   touchdown_accel_g: 2.5           # vertical-acceleration spike: A1 feet give 5-10 g 2-4 ms after contact;
-  touchdown_samples: 1             # worst in flight: 1.8 g over a 50-drop sweep (fast swings, retraction start)
+  touchdown_samples: 1             # worst in flight: 2.15 g over a 70-drop sweep (fast swings, retraction start)
   touchdown_min_flight_s: 0.15
 phases:
   retract_tolerance_deg: 4.0
