@@ -13,6 +13,7 @@ process drains them, encodes each as JSON on a JSON-schema channel and writes MC
 """
 from __future__ import annotations
 
+import abc
 import json
 import multiprocessing
 import os
@@ -272,32 +273,15 @@ def logger_main(handle: RingHandle, metadata_q: Any, stop: Any, settings: Logger
         ring.close()
 
 
-class Logger:
-    """Control-process side of the log: the ring, the logger process, session boundaries.
+class RingSink(abc.ABC):
+    """What every log sink of the control process shares (the daemon's LogSink): records into a
+    LogRing, session boundaries as SESSION records in the same ring (so they stay in order with
+    the data), each session's metadata handed to whoever writes the files (`_send_metadata`)."""
 
-    Everything here is non-blocking except start() and stop(), which run outside the ticks.
-    """
-
-    def __init__(self, settings: LoggerSettings, capacity: int = 8192, ctx: Any = None) -> None:
-        self.settings = settings
-        self._ctx = multiprocessing.get_context("spawn") if ctx is None else ctx
-        self.ring = LogRing.create(capacity, ctx=self._ctx)
-        self._meta_q = self._ctx.Queue(maxsize=16)
-        self._stop = self._ctx.Event()
-        self._proc: Any = None
+    def __init__(self, ring: LogRing) -> None:
+        self.ring = ring
         self._session_no = 0
         self._session_rec = SESSION.new_record()
-        self.metadata_dropped = 0
-
-    def start(self) -> None:
-        self._proc = self._ctx.Process(target=logger_main, name="tailright-logger",
-                                       args=(self.ring.handle, self._meta_q, self._stop, self.settings),
-                                       daemon=True)
-        self._proc.start()
-
-    @property
-    def pid(self) -> int | None:
-        return None if self._proc is None else self._proc.pid
 
     def put(self, spec: ChannelSpec, record: np.ndarray) -> bool:
         return self.ring.put(spec.id, record)
@@ -310,23 +294,56 @@ class Logger:
         """Open a new log file (at arming); metadata: MCAP metadata records (name -> str map)."""
         self._session_no += 1
         if metadata:
-            try:
-                self._meta_q.put_nowait((self._session_no, metadata))
-            except queue.Full:
-                self.metadata_dropped += 1
-        self._session_record_put(t_ns, SESSION_START, name)
+            self._send_metadata(self._session_no, metadata)
+        self._session_record(t_ns, SESSION_START, name)
         return self._session_no
 
     def end_session(self, t_ns: int) -> None:
-        self._session_record_put(t_ns, SESSION_END, "")
+        self._session_record(t_ns, SESSION_END, "")
 
-    def _session_record_put(self, t_ns: int, action: int, name: str) -> None:
+    def _session_record(self, t_ns: int, action: int, name: str) -> None:
         rec = self._session_rec
         rec["t_ns"] = t_ns
         rec["action"] = action
         rec["session"] = self._session_no
         rec["name"] = name.encode("utf-8")[:SESSION_NAME_BYTES]
         self.ring.put(SESSION.id, rec)
+
+    @abc.abstractmethod
+    def _send_metadata(self, session: int, metadata: dict[str, dict[str, str]]) -> None:
+        """Hand one session's metadata to the writer (never blocking)."""
+
+
+class Logger(RingSink):
+    """Control-process side of the log: the ring, the logger process, session boundaries.
+
+    Everything here is non-blocking except start() and stop(), which run outside the ticks.
+    """
+
+    def __init__(self, settings: LoggerSettings, capacity: int = 8192, ctx: Any = None) -> None:
+        self.settings = settings
+        self._ctx = multiprocessing.get_context("spawn") if ctx is None else ctx
+        super().__init__(LogRing.create(capacity, ctx=self._ctx))
+        self._meta_q = self._ctx.Queue(maxsize=16)
+        self._stop = self._ctx.Event()
+        self._proc: Any = None
+        self.metadata_dropped = 0
+
+    def start(self) -> None:
+        self._proc = self._ctx.Process(target=logger_main, name="tailright-logger",
+                                       args=(self.ring.handle, self._meta_q, self._stop, self.settings),
+                                       daemon=True)
+        self._proc.start()
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    def _send_metadata(self, session: int, metadata: dict[str, dict[str, str]]) -> None:
+        try:
+            self._meta_q.put_nowait((session, metadata))
+        except queue.Full:
+            self.metadata_dropped += 1
 
     def alive(self, now_ns: int, max_age_s: float = 0.5) -> bool:
         """The logger_running pre-arm fact: its process is up and its heartbeat is fresh."""

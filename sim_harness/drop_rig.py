@@ -25,8 +25,8 @@ import mujoco
 import numpy as np
 
 from onboard import so3
-from onboard.logger import LoggerCore, LoggerSettings
-from onboard.logrec import SESSION, SESSION_END, SESSION_NAME_BYTES, SESSION_START, ChannelSpec, LogRing
+from onboard.logger import LoggerCore, LoggerSettings, RingSink
+from onboard.logrec import LogRing
 from sim_harness import mjcf, mjsim
 
 
@@ -131,46 +131,26 @@ def _rotvec_between(target_wxyz: Any, q_wxyz: Any) -> tuple[float, float, float]
     return (k * ex, k * ey, k * ez)
 
 
-class LockstepLogger:
+class LockstepLogger(RingSink):
     """onboard.logger.Logger's control-process side + its LoggerCore, stepped in-process on the
     virtual clock (module docstring). Implements the daemon's LogSink."""
 
     def __init__(self, log_dir: Path, clock: Any, capacity: int = 16384,
                  settings: LoggerSettings | None = None) -> None:
+        super().__init__(LogRing.create(capacity))
         self.clock = clock
         self.settings = settings or LoggerSettings(log_dir=Path(log_dir))
-        self.ring = LogRing.create(capacity)
         self._meta: queue.Queue[Any] = queue.Queue()
         self.core = LoggerCore(self.ring, self.settings, self._meta, clock=clock)
-        self._session_no = 0
-        self._session_rec = SESSION.new_record()
         self._last_step = -math.inf
 
     # -- LogSink ---------------------------------------------------------------------------
-    def put(self, spec: ChannelSpec, record: np.ndarray) -> bool:
-        return self.ring.put(spec.id, record)
-
-    def begin_session(self, t_ns: int, name: str, metadata: dict[str, dict[str, str]] | None = None) -> int:
-        self._session_no += 1
-        if metadata:
-            self._meta.put((self._session_no, metadata))
-        self._session_record(t_ns, SESSION_START, name)
-        return self._session_no
-
-    def end_session(self, t_ns: int) -> None:
-        self._session_record(t_ns, SESSION_END, "")
+    def _send_metadata(self, session: int, metadata: dict[str, dict[str, str]]) -> None:
+        self._meta.put((session, metadata))
 
     def alive(self, now_ns: int, max_age_s: float = 0.5) -> bool:
         """Stepped by the harness within max_age_s of virtual time (the logger's heartbeat)."""
         return now_ns * 1e-9 - self._last_step <= max_age_s
-
-    def _session_record(self, t_ns: int, action: int, name: str) -> None:
-        rec = self._session_rec
-        rec["t_ns"] = t_ns
-        rec["action"] = action
-        rec["session"] = self._session_no
-        rec["name"] = name.encode("utf-8")[:SESSION_NAME_BYTES]
-        self.ring.put(SESSION.id, rec)
 
     # -- harness side ----------------------------------------------------------------------
     def add_metadata(self, name: str, values: dict[str, str]) -> None:
