@@ -25,6 +25,7 @@ phases:
   retract_lead_s: 0.05             # start retracting this much before retraction would end too late
   stance_time_s: 1.5
   idle_damping: 0.05               # N m s/rad on the tail joints while idle
+  prepare_speed_dps: 90.0          # prepare moves the tail to its start pose no faster (deg/s)
 timeouts:
   imu_silence_s: 0.02
   motor_reply_s: 0.01

@@ -123,14 +123,18 @@ def _init_worker(robot: Any, tail: str, max_iter: int | None) -> None:
                    options=ddp.SolverOptions(max_iter=max_iter) if max_iter else ddp.SolverOptions())
 
 
-def _attempt(point: GridPoint, warm: ddp.WarmStart | None, options: ddp.SolverOptions) -> tuple[Any, bool, str]:
+def _attempt(point: GridPoint, warm: ddp.WarmStart | None,
+             options: ddp.SolverOptions) -> tuple[Any, Any, bool, str]:
+    """(flown, zero-pose) outcomes, whether the zero-pose solve converged, its status."""
     w = _WORKER
-    out = PL.solve_plan(w["robot"], point.ypr, point.height, w["tail"], models=w["models"], options=options,
-                        warm=warm, name=point.name)
-    res = out.result
+    out, zero = PL.solve_flight(w["robot"], point.ypr, point.height, w["tail"], models=w["models"],
+                                options=options, warm=warm, name=point.name, violation_tol=VIOLATION_TOL)
+    res = zero.result
     ok = res.converged and res.max_violation <= VIOLATION_TOL
     status = res.status if res.max_violation <= VIOLATION_TOL else f"{res.status}, violation {res.max_violation:.3g}"
-    return out, ok, status
+    if out is not zero:
+        status += f", tail starts at pitch {math.degrees(out.plan.xs[0, 7]):+.0f} deg"
+    return out, zero, ok, status
 
 
 def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
@@ -138,7 +142,9 @@ def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
 
     A warm start gets at most WARM_MAX_ITER iterations; if it does not converge the point is
     solved again from its own screened guess (a neighbour's barrier state can stall the polish:
-    seen on 2-DoF plans at 1 m, where the cold solve converged)."""
+    seen on 2-DoF plans at 1 m, where the cold solve converged). A point whose zero-pose plan
+    ends far from level also tries other tail start poses (plan.solve_flight); its neighbours
+    are warm-started from its zero-pose solution, which is the one their zero-pose solves share."""
     w = _WORKER
     t0 = time.perf_counter()
     options: ddp.SolverOptions = w["options"]
@@ -146,11 +152,11 @@ def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
     try:
         if warm is not None:
             capped = replace(options, max_iter=min(options.max_iter, WARM_MAX_ITER))
-            out, ok, status = _attempt(point, warm, capped)
-            iterations = out.result.iterations
+            out, zero, ok, status = _attempt(point, warm, capped)
+            iterations = zero.result.iterations
         if warm is None or not ok:
-            out, ok, status = _attempt(point, None, options)
-            iterations += out.result.iterations
+            out, zero, ok, status = _attempt(point, None, options)
+            iterations += zero.result.iterations
             status += "" if warm is None else " (after a warm start that did not converge)"
     except (ValueError, RuntimeError, ArithmeticError) as exc:
         return PointResult(point, None, None, f"error: {exc}", False, iterations, time.perf_counter() - t0)
@@ -159,7 +165,7 @@ def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
             check_plan(out.plan, Limits.from_robot(w["robot"]), where=point.name)
         except LibraryError as exc:
             ok, status = False, f"refused by the .tlib checks: {exc}"
-    return PointResult(point, out.plan if ok else None, out.result.warm_start() if ok else None, status, ok,
+    return PointResult(point, out.plan if ok else None, zero.result.warm_start() if ok else None, status, ok,
                        iterations, time.perf_counter() - t0)
 
 
@@ -285,6 +291,8 @@ def run(args: argparse.Namespace) -> int:
                  "yaw_deg": "release heading"},
         "left_out": [{"name": r.point.name, "status": r.status} for r in bad],
         "solver": {"max_iter": args.max_iter, "violation_tol": VIOLATION_TOL},
+        "start_search": {"beyond_deg": PL.START_SEARCH_DEG, "gain_deg": PL.START_GAIN_DEG,
+                         "pitch_deg_by_body_pitch_sign": {str(k): list(v) for k, v in PL.START_POSES.items()}},
         "build_wall_s": round(wall, 3),
     }
     write_library(args.output, PL.one_plan_library(robot, [r.plan for r in good], meta), robot=robot)

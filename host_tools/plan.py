@@ -116,8 +116,8 @@ class Models:
 
 
 def build_problem(robot: Any, model: TailModel, ypr_deg: tuple[float, float, float], height: float,
-                  reference: bool = False, N: int | None = None,
-                  plan_tail: str | None = None) -> tuple[P.TailProblem, P.FlightSchedule]:
+                  reference: bool = False, N: int | None = None, plan_tail: str | None = None,
+                  start: tuple[float, float] = (0.0, 0.0)) -> tuple[P.TailProblem, P.FlightSchedule]:
     """The problem of one plan and its schedule (the reference problem gets a flat one)."""
     if reference:
         prob = P.reference_problem(model, ypr_deg, height, N=N or P.REFERENCE_N)
@@ -125,7 +125,7 @@ def build_problem(robot: Any, model: TailModel, ypr_deg: tuple[float, float, flo
         sched = P.FlightSchedule(N=prob.N, dt=prob.dt, touchdown_time=max(P.touchdown_time(robot, height), prob.N * prob.dt),
                                  retract_start=prob.N * prob.dt, length=np.full(prob.N + 1, full))
         return prob, sched
-    return P.flight_problem(model, robot, ypr_deg, height, N=N, plan_tail=plan_tail)
+    return P.flight_problem(model, robot, ypr_deg, height, N=N, plan_tail=plan_tail, start=start)
 
 
 def tracking_gains(prob: P.TailProblem, xs: np.ndarray, us: np.ndarray,
@@ -221,14 +221,16 @@ def solve_plan(robot: Any, ypr_deg: tuple[float, float, float], height: float = 
                tail: str = "2dof", reference: bool = False, *, models: Models | None = None,
                options: ddp.SolverOptions | None = None, warm: ddp.WarmStart | None = None,
                name: str | None = None, N: int | None = None, gains: str | None = None,
-               robustness: bool = False, init: str = "screen", retraction: str = "planned") -> PlanOutcome:
+               robustness: bool = False, init: str = "screen", retraction: str = "planned",
+               start: tuple[float, float] = (0.0, 0.0)) -> PlanOutcome:
     """Solve one plan.
 
     gains: "ddp" (the solver's) or "tracking" (default for flight plans). init (without
     `warm`): "screen" (problem.screened_initial_guess, timed with the solve) or "zero" (zero
     torques, x0 repeated). retraction (2-DoF flight plans): "planned" solves on the 3-DoF model
     with the length on its schedule, "separate" on the full-length 2-DoF model, holding still
-    while a retraction the plan does not know about happens (the paper's way).
+    while a retraction the plan does not know about happens (the paper's way). start: the
+    tail's (pitch, yaw) at release, rad (flight plans; see solve_flight).
     """
     if init not in ("screen", "zero"):
         raise ValueError(f"init must be 'screen' or 'zero', got {init!r}")
@@ -237,7 +239,9 @@ def solve_plan(robot: Any, ypr_deg: tuple[float, float, float], height: float = 
     models = models or Models(robot)
     on_3dof = tail == "3dof" or (not reference and retraction == "planned")
     model = models.get("3dof" if on_3dof else "2dof")
-    prob, sched = build_problem(robot, model, ypr_deg, height, reference, N, plan_tail=tail)
+    if reference and any(start):
+        raise ValueError("the reference problem starts the tail at zero")
+    prob, sched = build_problem(robot, model, ypr_deg, height, reference, N, plan_tail=tail, start=start)
     t0 = time.perf_counter()
     if warm is None and init == "screen":
         warm = ddp.WarmStart(*P.screened_initial_guess(prob))
@@ -265,6 +269,61 @@ def solve_plan(robot: Any, ypr_deg: tuple[float, float, float], height: float = 
     plan = make_plan(name, prob, sched, height, res.xs, res.us, K, figures, tail=tail)
     return PlanOutcome(plan=plan, problem=prob, result=res, solve_time_s=solve_time, figures=figures,
                        model_K=K)
+
+
+# ---------------------------------------------------------------------------- start pose
+#: A zero-pose plan ending farther than this from level tries the START_POSES.
+START_SEARCH_DEG = 3.0
+#: A start pose is flown only if its plan ends this much nearer level than the zero pose's: it
+#: costs a move of the tail before arming, and the zero pose is the paper's start.
+START_GAIN_DEG = 1.0
+#: Tail pitch starts (deg, yaw 0) tried per sign of the body's initial pitch. From the zero pose
+#: the pitch joint swings at most 90 deg one way (its -90 limit) and 120 the other (the
+#: workspace cone), which bounds the body pitch it can undo in a planar swing to roughly
+#: 0.4 x that. Starting at the far side of the joint range doubles the swing; 10 deg of margin
+#: to the limits is kept for tracking. Measured (plan's own final tilt, deg, zero -> best):
+#: 1.0 m pitch -45: 22.1 -> 1.7; 1.0 m pitch +45: 12.7 -> 1.7; 1.0 m pitch -30 roll 30: 6.9 ->
+#: 2.2; 1.0 m pitch +45 roll 60: 14.6 -> 9.0.
+START_POSES = {-1: (60.0, 110.0), 0: (-45.0, 60.0), 1: (-45.0, -80.0)}
+
+
+def start_poses(ypr_deg: tuple[float, float, float]) -> tuple[tuple[float, float], ...]:
+    """The (pitch, yaw) starts, rad, a plan from this attitude tries after the zero pose.
+
+    A nose-up body (pitch < 0) is righted by a tail swinging towards negative pitch, so its
+    tail starts at positive pitch, and the other way round."""
+    sign = int(np.sign(ypr_deg[1]))
+    return tuple((math.radians(p), 0.0) for p in START_POSES[sign])
+
+
+def solve_flight(robot: Any, ypr_deg: tuple[float, float, float], height: float, tail: str = "2dof",
+                 *, models: Models | None = None, options: ddp.SolverOptions | None = None,
+                 warm: ddp.WarmStart | None = None, name: str | None = None,
+                 search_start: bool = True, violation_tol: float = 1e-4) -> tuple[PlanOutcome, PlanOutcome]:
+    """(flown, zero-pose) outcomes of a flight plan: the zero-pose plan, or, if it ends beyond
+    START_SEARCH_DEG from level, the start pose whose plan ends nearest level when that is at
+    least START_GAIN_DEG nearer (the daemon moves the tail there before arming). The zero-pose
+    outcome is returned too: it is what warm-starts a neighbour's zero-pose solve."""
+    models = models or Models(robot)
+    zero = solve_plan(robot, ypr_deg, height, tail, models=models, options=options, warm=warm, name=name)
+
+    def usable(o: PlanOutcome) -> bool:
+        return o.converged and o.result.max_violation <= violation_tol
+
+    def error(o: PlanOutcome) -> float:
+        return o.figures["final_attitude_error_deg"] + (START_GAIN_DEG if o is zero else 0.0)
+
+    if not search_start or not usable(zero) or zero.figures["final_attitude_error_deg"] <= START_SEARCH_DEG:
+        return zero, zero
+    best = zero
+    for start in start_poses(ypr_deg):
+        out = solve_plan(robot, ypr_deg, height, tail, models=models, options=options, name=name, start=start)
+        if usable(out) and error(out) < error(best):
+            best = out
+    if best is not zero:
+        best.figures["zero_pose_final_error_deg"] = zero.figures["final_attitude_error_deg"]
+        best.plan.figures["zero_pose_final_error_deg"] = zero.figures["final_attitude_error_deg"]
+    return best, zero
 
 
 # ---------------------------------------------------------------------------- 2-DoF vs 3-DoF

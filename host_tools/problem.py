@@ -535,8 +535,12 @@ def flight_schedule(robot: Any, height: float, tail: str, dt: float = REFERENCE_
 
 def flight_problem(model: TailModel, robot: Any, ypr_deg: tuple[float, float, float], height: float,
                    weights: FlightWeights = FlightWeights(), dt: float = REFERENCE_DT,
-                   N: int | None = None, plan_tail: str | None = None) -> tuple[TailProblem, FlightSchedule]:
+                   N: int | None = None, plan_tail: str | None = None,
+                   start: tuple[float, float] = (0.0, 0.0)) -> tuple[TailProblem, FlightSchedule]:
     """The problem a flight plan solves (module docstring): level at the release heading, still.
+
+    `start` is the tail's (pitch, yaw) at release, rad: the zero pose, or a pose the daemon moves
+    the tail to before arming (plan.START_POSES).
 
     plan_tail "2dof" with the 3-DoF `model`: the 2-DoF plan with its retraction schedule on the
     model (the length rate follows the schedule: input reference with weight
@@ -553,6 +557,7 @@ def flight_problem(model: TailModel, robot: Any, ypr_deg: tuple[float, float, fl
                         length=np.interp(np.linspace(0, 1, N + 1), np.linspace(0, 1, sched.N + 1), sched.length))
     n = sched.N
     x0 = model.initial_state(ypr_deg, height)
+    x0[7:9] = start
     target = so3.quat_from_heading(float(so3.heading(x0[3:7])))
     nt, nv = model.layout.nt, model.nv
     t = dt * np.arange(n)

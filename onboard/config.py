@@ -682,6 +682,7 @@ class PhasesConfig(_Section):
     retract_lead_s: float = spec(ge=0)
     stance_time_s: float = spec(ge=0)
     idle_damping: float = spec(ge=0)
+    prepare_speed_dps: float = spec(gt=0, le=360)
 
 
 @dataclass(frozen=True)

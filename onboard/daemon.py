@@ -177,7 +177,7 @@ _IDLE_HEALTH = Health()
 _IDLE, _ARMED = Phase.IDLE, Phase.ARMED
 _NO_COMMAND, _ARM, _RELEASE = Command.NONE, Command.ARM, Command.RELEASE
 _NO_FAULT = (FaultReason.NONE, "")
-_TRACK, _HOLD_ZERO = TailMode.TRACK, TailMode.HOLD_ZERO
+_TRACK, _HOLD_START = TailMode.TRACK, TailMode.HOLD_START
 _STOP, _RETRACT, _FOLLOW_PLAN = LengthMode.STOP, LengthMode.RETRACT, LengthMode.FOLLOW_PLAN
 
 
@@ -242,7 +242,15 @@ class Daemon:
         self.touchdown_detector = TouchdownDetector.from_config(cfg.detector, robot.gravity)
         self.leg_postures = LegPostures.from_config(robot.legs) if (legs is not None and robot.legs) else None
         self._damp = damp_setpoints(self.differential, cfg.phases.idle_damping)
+        self._hold_gains = hold_gains
         self._hold = hold_setpoints(self.differential, *hold_gains)
+        self._hold_pose = (0.0, 0.0)      # rad: the pose self._hold holds
+        # the start pose of the plan the attitude selects (pre-arm check; prepare moves there),
+        # and the one held since arming (release selects among plans starting from it)
+        self._start_target: tuple[float, float] = (0.0, 0.0)
+        self._armed_start: tuple[float, float] | None = None
+        self._prepare_step = math.radians(cfg.phases.prepare_speed_dps) / cfg.loops.control_hz
+        self._prepare_ticks = 0
         self.full_length = tail.length_range[1]
 
         self.imu = LpmsDevice(cfg.imu, clock, transport=transports.imu, on_sample=self.on_imu_sample)
@@ -506,8 +514,7 @@ class Daemon:
         for it among equally near ones.
         """
         if height is not None:
-            if isinstance(height, bool) or not isinstance(height, (int, float)) or not (
-                    math.isfinite(height) and 0.0 <= height <= 100.0):
+            if not _valid_height(height):
                 self.counters.bad_commands += 1
                 log.warning("arm refused: drop height %r is not a number of metres in 0..100", height)
                 return ("drop_height",)
@@ -517,7 +524,7 @@ class Daemon:
         if self.state.phase != Phase.IDLE:
             return ()
         now = self.clock()
-        return failing_checks(self._health_facts(now, self.estimator.estimate), now, self.phase_cfg)
+        return self._prearm_failing(now, self.estimator.estimate)
 
     def disarm(self) -> None:
         self._queue(Command.DISARM)
@@ -573,14 +580,58 @@ class Daemon:
         log.info("parameters applied: detector %s, phases %s, timeouts %s", cfg.detector, cfg.phases,
                  cfg.timeouts)
 
-    def prepare(self) -> str:
-        """IDLE only: hold the tail at the zero pose and extend it to full length, so that the
-        pre-arm checks tail_at_zero_pose and tail_at_full_length can pass. "" if accepted."""
+    def prepare(self, height: float | None = None) -> str:
+        """IDLE only: move the tail to the start pose of the plan the current attitude selects
+        (the zero pose unless the library says otherwise) at phases.prepare_speed_dps, hold it
+        there and extend the tail to full length, so that the pre-arm checks tail_at_start_pose
+        and tail_at_full_length can pass. `height` (m): the drop height arm() would get (plan
+        selection prefers its plans). "" if accepted."""
         if self.state.phase != Phase.IDLE:
             self.counters.bad_commands += 1
             return f"prepare refused in {self.state.phase.name} (allowed in IDLE only)"
+        if height is not None and not _valid_height(height):
+            self.counters.bad_commands += 1
+            return f"prepare refused: drop height {height!r} is not a number of metres in 0..100"
+        if height is not None:
+            self._drop_height = float(height)
+        est = self.estimator.estimate
+        if not self._prepare:   # move from where the tail is, not from the last hold
+            here = (est.pitch, est.yaw)
+            self._set_hold(here if all(map(math.isfinite, here)) else (0.0, 0.0))
         self._prepare = True
+        self._prepare_ticks = 0
         return ""
+
+    def _set_hold(self, pose: tuple[float, float]) -> None:
+        self._hold_pose = pose
+        self._hold = hold_setpoints(self.differential, *self._hold_gains, *pose)
+
+    def _refresh_start(self, est: Estimate) -> None:
+        """_start_target for the attitude now: the start pose of the plan it selects (NaN, so
+        tail_at_start_pose fails, when no plan can be selected)."""
+        if self._index is None:
+            self._start_target = (0.0, 0.0)
+            return
+        try:
+            self._start_target = self._index.select(est.quat, self._drop_height).start
+        except ValueError:
+            self._start_target = (math.nan, math.nan)
+
+    def _slew_hold(self, est: Estimate) -> None:
+        """A prepare tick: every PREPARE_RESELECT_TICKS re-select the start pose, and move the
+        held pose one step of at most prepare_speed towards it."""
+        if self._prepare_ticks % PREPARE_RESELECT_TICKS == 0:
+            self._refresh_start(est)
+        self._prepare_ticks += 1
+        target, (p, y) = self._start_target, self._hold_pose
+        if not (math.isfinite(target[0]) and math.isfinite(target[1])) or target == (p, y):
+            return
+        step = self._prepare_step
+        self._set_hold((p + max(-step, min(step, target[0] - p)), y + max(-step, min(step, target[1] - y))))
+
+    def _prearm_failing(self, now: float, est: Estimate) -> tuple[str, ...]:
+        self._refresh_start(est)
+        return failing_checks(self._health_facts(now, est), now, self.phase_cfg)
 
     def relax(self) -> None:
         """End prepare(): the tail is damped again and the length drive stopped."""
@@ -763,6 +814,8 @@ class Daemon:
         command = self._commands.popleft() if self._commands else _NO_COMMAND
         bus_off = self._bus_off()
         # Outside the armed phases the phase machine reads the health facts only for ARM.
+        if command == _ARM and phase == _IDLE:
+            self._refresh_start(est)
         if phase in ARMED_PHASES or command == _ARM:
             health = self._health_facts(now, est, bus_off)
         else:
@@ -815,6 +868,7 @@ class Daemon:
             self._index is not None,
             self._logger_ok,
             est.pitch, est.yaw, est.length,
+            self._start_target[0], self._start_target[1],
         )
 
     def _reply_times(self) -> tuple[float, float]:
@@ -844,7 +898,7 @@ class Daemon:
         if self._index is None:
             return None
         try:
-            sel = self._index.select(est.quat, self._drop_height)
+            sel = self._index.select(est.quat, self._drop_height, self._armed_start)
         except ValueError as exc:
             self._pending_fault = (FaultReason.BAD_LIBRARY, f"plan selection refused: {exc}")
             return None
@@ -856,8 +910,12 @@ class Daemon:
         """What an event changes now (flight, detectors, session, its log record, in order);
         the journal line and the garbage-collector work wait until the tick is over."""
         for ev in events:
-            self.events.append(ev)
             kind = ev.kind
+            if kind == _EV_ARMED:
+                p, y = self._start_target
+                ev = ev._replace(detail=f"tail held at its start pose: pitch {math.degrees(p):+.1f}, "
+                                        f"yaw {math.degrees(y):+.1f} deg")
+            self.events.append(ev)
             if kind == _EV_ARMED:
                 self._begin_session(now)     # the ARMED event is the first record of the session
             self._log_event(ev)
@@ -867,6 +925,8 @@ class Daemon:
             elif kind == _EV_ARMED:
                 self._after_tick(self._gc.armed)     # a full collection: milliseconds
                 self._prepare = False
+                self._armed_start = self._start_target
+                self._set_hold(self._start_target)
                 self.release_detector.reset()
             elif kind == _EV_ARM_REFUSED:
                 self.last_arm_refusal = ev.detail
@@ -875,6 +935,7 @@ class Daemon:
                 self._flight = None
                 self._drop_height = None
                 self._selection = None
+                self._armed_start = None
                 self._prepare = False
                 self.release_detector.reset()
                 self.touchdown_detector.reset()
@@ -908,14 +969,15 @@ class Daemon:
         actions = self.actions
         tail_mode, length_mode = actions.tail, actions.length
         if self._prepare and self.state.phase == _IDLE:
-            tail_mode, length_mode = _HOLD_ZERO, _EXTEND
+            tail_mode, length_mode = _HOLD_START, _EXTEND
+            self._slew_hold(est)
         out = None
         if tail_mode == _TRACK and self._flight is not None:
             out = self._track(now, est)
             pa, pb = self._track_setpoints(est, out.tau_pitch, out.tau_yaw)
             self._send_torques(pa, pb)
         else:
-            pa, pb = self._mit_limited(self._hold if tail_mode == _HOLD_ZERO else self._damp)
+            pa, pb = self._mit_limited(self._hold if tail_mode == _HOLD_START else self._damp)
             self._send_motors(pa, pb)
         self._apply_length(length_mode, out)
         self.vesc.tick(now)
@@ -1203,7 +1265,7 @@ class Daemon:
             text += f" {st.fault.name}: {st.fault_detail}"
         elif st.phase == Phase.IDLE:
             now = self.clock()
-            failing = failing_checks(self._health_facts(now, self.estimator.estimate), now, self.phase_cfg)
+            failing = self._prearm_failing(now, self.estimator.estimate)
             text += "; not ready: " + ", ".join(failing) if failing else "; ready to arm"
             if self._prepare:
                 text += " (preparing)"
@@ -1243,8 +1305,7 @@ class Daemon:
         """The MAVLink link's view of this tick (onboard.mavlink_link.LinkStatus)."""
         est = self.estimator.estimate
         st = self.state
-        failing = failing_checks(self._health_facts(now, est), now, self.phase_cfg) \
-            if st.phase == Phase.IDLE else ()
+        failing = self._prearm_failing(now, est) if st.phase == Phase.IDLE else ()
         ages = self._reply_times()
         return LinkStatus(
             phase=st.phase.name, phase_number=int(st.phase), armed=st.phase in ARMED_PHASES,
@@ -1258,8 +1319,7 @@ class Daemon:
         now = self.clock() if now is None else now
         est = self.estimator.estimate
         st = self.state
-        failing = failing_checks(self._health_facts(now, est), now, self.phase_cfg) \
-            if st.phase == Phase.IDLE else ()
+        failing = self._prearm_failing(now, est) if st.phase == Phase.IDLE else ()
         c = self.counters
         counters = {k: v for k, v in vars(c).items() if isinstance(v, int)}
         return DaemonStatus(
@@ -1271,6 +1331,12 @@ class Daemon:
 
 
 _EXTEND = "extend"   # prepare(): the IDLE length target is the full length
+PREPARE_RESELECT_TICKS = 25   # prepare re-selects the start pose every 50 ms at 500 Hz
+
+
+def _valid_height(height: Any) -> bool:
+    return (not isinstance(height, bool) and isinstance(height, (int, float))
+            and math.isfinite(height) and 0.0 <= height <= 100.0)
 
 
 _WARM_UP_CALLS = 16

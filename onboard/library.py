@@ -12,6 +12,12 @@ Z-Y-X yaw removal has no singularity when the body x axis is vertical (a nose-do
 Since qz(h) (x) p = cos(h/2) p + sin(h/2) (ez (x) p), with a = <p, q> and b = <ez (x) p, q> the
 best heading is h = 2 atan2(b, a) and d = 2 acos(hypot(a, b)). PlanIndex stores p and ez (x) p
 for every plan at load time, so the choice at release is one (P, 2, 4) @ (4,) product and an argmax.
+
+Start poses: a plan starts from the tail pose in its first state, xs[0] (pitch, yaw): the zero
+pose, or for attitudes the tail cannot right from zero, a pose the daemon moves the tail to
+before arming (host_tools.plan.START_POSES). At arming the daemon selects by attitude alone and
+holds that plan's start pose; at release it selects among the plans starting from the pose the
+tail holds (`start=`), since the tail cannot change pose in the air.
 """
 from __future__ import annotations
 
@@ -25,6 +31,7 @@ from onboard import so3
 from onboard.tlib import Library, Plan
 
 TIE_TOL_RAD = 1e-6  # plans this close in distance count as equally near (height, then order decides)
+START_MATCH_RAD = 1e-3  # plans whose start poses differ by less start from the same pose
 RELEASE_NORM_TOL = 0.01  # an estimate further from unit norm is a fault, not an attitude
 _EZ = np.array([0.0, 0.0, 1.0, 0.0])  # the pure quaternion of the world z axis
 
@@ -33,15 +40,18 @@ class Selection(NamedTuple):
     plan: Plan
     distance_rad: float  # attitude error left at release after the best heading rotation
     heading_rad: float  # rotate the plan's reference about world z by this (left-multiply), in [-pi, pi)
+    start: tuple[float, float]  # the plan's start pose (tail pitch, yaw), rad
 
 
 @dataclass(frozen=True)
 class PlanIndex:
-    """A library's initial attitudes as arrays: [p, ez (x) p] per plan, and the heights."""
+    """A library's initial attitudes as arrays: [p, ez (x) p] per plan, the heights and the
+    start poses."""
 
     library: Library
     bases: np.ndarray  # (2, P, 4): unit init_quat p, and ez (x) p
     heights: np.ndarray  # (P,) m
+    starts: np.ndarray  # (P, 2) rad: tail pitch and yaw in xs[0]
 
     @classmethod
     def from_library(cls, library: Library) -> PlanIndex:
@@ -51,17 +61,27 @@ class PlanIndex:
         quats = so3.quat_normalize(quats)
         bases = np.stack([quats, so3.quat_mul(_EZ, quats)])
         heights = np.array([p.height for p in library.plans], dtype=float)
-        bases.setflags(write=False)
-        heights.setflags(write=False)
-        return cls(library=library, bases=bases, heights=heights)
+        starts = np.array([np.asarray(p.xs, dtype=float)[0, 7:9] for p in library.plans]).reshape(-1, 2)
+        for a in (bases, heights, starts):
+            a.setflags(write=False)
+        return cls(library=library, bases=bases, heights=heights, starts=starts)
 
-    def select(self, q_release: np.ndarray, height: float | None = None) -> Selection:
+    def select(self, q_release: np.ndarray, height: float | None = None,
+               start: tuple[float, float] | None = None) -> Selection:
+        """The nearest plan (module docstring); with `start`, among those starting from that
+        tail pose (ValueError if none does)."""
         q = _checked_quat(q_release)
         if height is not None and not math.isfinite(height):
             raise ValueError(f"release height {height!r} must be a finite number of metres")
         a_all = self.bases[0] @ q
         b_all = self.bases[1] @ q
         reach2 = a_all * a_all + b_all * b_all  # cos^2(d/2): larger is nearer
+        if start is not None:
+            match = np.abs(self.starts - np.asarray(start, dtype=float)).max(axis=1) <= START_MATCH_RAD
+            if not match.any():
+                raise ValueError(f"no plan starts from the tail pose pitch {math.degrees(start[0]):.1f} deg, "
+                                 f"yaw {math.degrees(start[1]):.1f} deg")
+            reach2 = np.where(match, reach2, -1.0)
         best = int(reach2.argmax())
         # Plans within TIE_TOL_RAD of the nearest: reach >= cos((d_min + tol) / 2).
         d_min = 2.0 * math.acos(min(math.sqrt(float(reach2[best])), 1.0))
@@ -79,6 +99,7 @@ class PlanIndex:
             plan=self.library.plans[best],
             distance_rad=_residual_angle(self.bases[0, best], q, heading),
             heading_rad=_wrap(heading),
+            start=(float(self.starts[best, 0]), float(self.starts[best, 1])),
         )
 
 

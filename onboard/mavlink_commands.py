@@ -21,10 +21,12 @@ Commands (COMMAND_LONG params are float32):
       knows the validated bytes are the ones it sent. Refused while armed. The ACK comes after
       validation (ACCEPTED, or DENIED with a STATUSTEXT giving the reason; the old library stays).
   MAV_CMD_USER_3 (31012) "prepare"
-      param1 = 1: IDLE only, hold the tail at its zero pose and extend it to full length, so the
-      pre-arm checks tail_at_zero_pose and tail_at_full_length can pass (after power-up the tail is
-      retracted and the worm cannot be moved by hand). param1 = 0: relax (tail damped again).
-      Refused outside IDLE with the reason.
+      param1 = 1: IDLE only, move the tail to the start pose of the plan the current attitude
+      selects (the zero pose unless the library's plan starts elsewhere), hold it there and extend
+      the tail to full length, so the pre-arm checks tail_at_start_pose and tail_at_full_length can
+      pass (after power-up the tail is retracted and the worm cannot be moved by hand). param2 > 0:
+      the drop height in m (plan selection prefers its plans); 0 or NaN: none given. param1 = 0:
+      relax (tail damped again). Refused outside IDLE with the reason.
   MAV_CMD_REQUEST_MESSAGE (512) for AUTOPILOT_VERSION (148): ACCEPTED, the link sends it.
 
 While a library activation runs, every command but disarm is TEMPORARILY_REJECTED. Everything
@@ -63,8 +65,8 @@ class CommandTarget(Protocol):
     def release(self) -> str:
         """Trigger a manual release; "" if accepted, else why not."""
 
-    def prepare(self) -> str:
-        """Hold the zero pose and extend the tail (IDLE only); "" if accepted, else why not."""
+    def prepare(self, height: float | None = None) -> str:
+        """Move to the start pose, hold it, extend the tail (IDLE only); "" if accepted, else why not."""
 
     def relax(self) -> None:
         """End prepare: the tail is damped again."""
@@ -127,7 +129,7 @@ class CommandHandler:
         if command == SELECT_LIBRARY:
             return self._select(p)
         if command == PREPARE:
-            return self._prepare(p[0])
+            return self._prepare(p[0], p[1])
         if command == REQUEST_MESSAGE and p[0] == AUTOPILOT_VERSION_ID:
             return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, send_message=AUTOPILOT_VERSION_ID)
         return CommandOutcome(mavlink.MAV_RESULT_UNSUPPORTED)
@@ -143,17 +145,17 @@ class CommandHandler:
             return CommandOutcome(mavlink.MAV_RESULT_DENIED, "arm refused: " + ", ".join(failing), WARNING)
         return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "armed")
 
-    def _prepare(self, value: float) -> CommandOutcome:
+    def _prepare(self, value: float, height: float) -> CommandOutcome:
         if value == 0:
             self.target.relax()
             return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "tail relaxed")
         if value != 1:
             return CommandOutcome(mavlink.MAV_RESULT_DENIED,
                                   f"prepare: param1 = {value:g} (allowed: 1 prepare, 0 relax)", WARNING)
-        reason = self.target.prepare()
+        reason = self.target.prepare(height if math.isfinite(height) and height > 0 else None)
         if reason:
             return CommandOutcome(mavlink.MAV_RESULT_DENIED, reason, WARNING)
-        return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "preparing: tail to zero pose and full length")
+        return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "preparing: tail to its start pose and full length")
 
     def _select(self, p: tuple[float, ...]) -> CommandOutcome:
         slot = p[0]

@@ -85,7 +85,8 @@ _NO_FAULT = (FaultReason.NONE, "")
 
 class TailMode(IntEnum):
     DAMP = 0       # zero torque plus joint damping: safe, lets the tail hang
-    HOLD_ZERO = 1  # hold the zero pose, so a release starts from the plan's initial state
+    HOLD_START = 1  # hold the armed plan's start pose (mostly the zero pose): a release starts
+                    # from the plan's initial state
     TRACK = 2      # the tracking law on the selected plan
 
 
@@ -112,7 +113,7 @@ class Actions:
 
 _ACTIONS = {
     Phase.IDLE: Actions(TailMode.DAMP, LengthMode.STOP, LegMode.PASSIVE),
-    Phase.ARMED: Actions(TailMode.HOLD_ZERO, LengthMode.STOP, LegMode.FLIGHT),
+    Phase.ARMED: Actions(TailMode.HOLD_START, LengthMode.STOP, LegMode.FLIGHT),
     Phase.FLIGHT: Actions(TailMode.TRACK, LengthMode.STOP, LegMode.FLIGHT),
     Phase.RETRACT: Actions(TailMode.TRACK, LengthMode.RETRACT, LegMode.LANDING),
     Phase.STANCE: Actions(TailMode.DAMP, LengthMode.STOP, LegMode.LANDING),
@@ -148,6 +149,8 @@ class Health(NamedTuple):
     tail_pitch: float = math.nan
     tail_yaw: float = math.nan
     tail_length: float = math.nan
+    start_pitch: float = 0.0   # rad: the start pose of the plan the attitude selects now
+    start_yaw: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -205,7 +208,7 @@ class PhaseConfig:
     landing_length: float = 0.1225
     retract_speed: float = 2.0
     full_length_tolerance: float = 0.005
-    zero_pose_tolerance: float = math.radians(3.0)
+    start_pose_tolerance: float = math.radians(3.0)
     # No contact this long after the predicted touch-down: the detector missed it or the robot
     # was caught; either way the tail must stop swinging.
     touchdown_timeout_s: float = 0.5
@@ -266,9 +269,11 @@ def logger_running(h: Health, t: float, cfg: PhaseConfig) -> bool:
     return h.logger_running
 
 
-def tail_at_zero_pose(h: Health, t: float, cfg: PhaseConfig) -> bool:
-    # NaN (no reading) compares False: an unknown pose is not the zero pose.
-    return abs(h.tail_pitch) <= cfg.zero_pose_tolerance and abs(h.tail_yaw) <= cfg.zero_pose_tolerance
+def tail_at_start_pose(h: Health, t: float, cfg: PhaseConfig) -> bool:
+    """The tail at the start pose of the plan the current attitude selects (Health.start_*).
+    NaN (no reading, or no start pose) compares False: an unknown pose is not the start pose."""
+    tol = cfg.start_pose_tolerance
+    return abs(h.tail_pitch - h.start_pitch) <= tol and abs(h.tail_yaw - h.start_yaw) <= tol
 
 
 def tail_at_full_length(h: Health, t: float, cfg: PhaseConfig) -> bool:
@@ -277,7 +282,7 @@ def tail_at_full_length(h: Health, t: float, cfg: PhaseConfig) -> bool:
 
 PREARM_CHECKS: tuple[Callable[[Health, float, PhaseConfig], bool], ...] = (
     imu_fresh_at_rate, motors_answering, vesc_answering, library_valid, logger_running,
-    tail_at_zero_pose, tail_at_full_length,
+    tail_at_start_pose, tail_at_full_length,
 )
 
 

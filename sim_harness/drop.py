@@ -15,7 +15,7 @@ What happens, in the order a drop on the real rig happens:
      on SimByteLink / SimCanBus; the robot hangs in the rig (drop_rig.HoldRig) at the scenario's
      attitude and height with the tail RETRACTED, as it is at power-up (the daemon references
      the length as retracted when the VESC first answers); the harness then does what the
-     operator does: prepare (the daemon holds the tail at zero and extends it), arm at the drop
+     operator does: prepare (the daemon moves the tail to its plan's start pose and extends it), arm at the drop
      height once the pre-arm checks pass, and opens the rig `hold_s` later. From there nothing
      is scripted: the daemon detects the fall, flies the plan, retracts, detects touch-down and
      stands; the harness only watches the plant.
@@ -319,7 +319,7 @@ def drop_gains(outcome: Any) -> np.ndarray:
 
 def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -> Path:
     """A one-plan library for the scenario at `out` (from the cache when it holds it)."""
-    from host_tools.plan import one_plan_library, solve_plan
+    from host_tools.plan import one_plan_library, solve_flight
     from onboard.tlib import write_library
 
     robot = scenario.robot_config()
@@ -330,7 +330,7 @@ def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -
         if cached.is_file():
             shutil.copyfile(cached, out)
             return out
-    outcome = solve_plan(robot, scenario.init_ypr_deg, scenario.height, scenario.tail)
+    outcome, _ = solve_flight(robot, scenario.init_ypr_deg, scenario.height, scenario.tail)
     if not outcome.converged:
         raise RuntimeError(f"plan for {scenario.name} {scenario.init_ypr_deg} at {scenario.height} m did not "
                            f"converge: {outcome.result.status}")
@@ -530,7 +530,7 @@ class DropMonitor:
             self.finished = True
             return
         if self.stage == "start" and d.ready:
-            d.prepare()
+            d.prepare(height=self.scenario.height)
             self.stage = "prepare"
         elif self.stage == "prepare" and t >= self._next_check:
             self._next_check = t + 0.01

@@ -109,8 +109,8 @@ def write_config(scenario: Scenario, state: Path, imu_port: str, can_port: str, 
 class _GroundStation:
     """The operator's side over MAVLink, in a thread (pymavlink blocks): upload, prepare, arm."""
 
-    def __init__(self, library: Path, port: int) -> None:
-        self.library, self.port = library, port
+    def __init__(self, library: Path, port: int, height: float) -> None:
+        self.library, self.port, self.height = library, port, height
         self.upload_text = ""
         self.armed_at: float | None = None
         self.error = ""
@@ -162,7 +162,7 @@ class _GroundStation:
                     conn.mav.command_long_send(target[0], target[1], mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
                                                0, 0, 0, 0, 0, 0, 0, 0)
                     time.sleep(0.2)
-                    self._prepare(conn, target)          # again: back to the zero pose, extended
+                    self._prepare(conn, target)          # again: to the start pose, extended
                 time.sleep(0.2)
             self.error = "not armed within %.0f s: %s" % (ARM_TIMEOUT_S, (self.refusals or ["no answer"])[-1])
         finally:
@@ -170,10 +170,12 @@ class _GroundStation:
 
 
     @staticmethod
-    def _prepare(conn: Any, target: tuple[int, int]) -> None:
-        """MAV_CMD_USER_3 param1 = 1: hold the zero pose and extend, so the pre-arm checks can pass."""
+    def _prepare(self, conn: Any, target: tuple[int, int]) -> None:
+        """MAV_CMD_USER_3 param1 = 1, param2 = the drop height: the tail to its start pose,
+        extended, so the pre-arm checks can pass."""
         from pymavlink import mavutil
-        conn.mav.command_long_send(target[0], target[1], mavutil.mavlink.MAV_CMD_USER_3, 0, 1, 0, 0, 0, 0, 0, 0)
+        conn.mav.command_long_send(target[0], target[1], mavutil.mavlink.MAV_CMD_USER_3, 0, 1, self.height,
+                                   0, 0, 0, 0, 0)
 
     @staticmethod
     def _armed_heartbeat(conn: Any, target: tuple[int, int], timeout: float = 2.5) -> bool:
@@ -252,7 +254,7 @@ async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSu
         "--config", str(config), "--without-legs", "--rt-priority", str(DAEMON_RT_PRIORITY), "--no-mlock",
         "--log-level", "INFO",
         env=env, stderr=err)
-    station = _GroundStation(state / "upload.tlib", port)
+    station = _GroundStation(state / "upload.tlib", port, scenario.height)
     monitor = _RealtimeMonitor(scenario, world, None, None, summary, cfg, linger_s=linger_s,
                                station=station, proc=proc)
     station.thread.start()

@@ -53,10 +53,11 @@ class Daemon:
         self.phase = "FLIGHT"
         return ""
 
-    def prepare(self) -> str:
+    def prepare(self, height: float | None = None) -> str:
         if self.phase != "IDLE":
             return f"prepare refused in {self.phase} (allowed in IDLE only)"
         self.prepared = True
+        self.prepare_height = height
         return ""
 
     def relax(self) -> None:

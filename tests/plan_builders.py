@@ -31,7 +31,7 @@ def _slerp_to_level(q0: np.ndarray, s: np.ndarray) -> np.ndarray:
 
 def make_plan(name: str = "p0", tail: str = "2dof", ypr: tuple[float, float, float] = (0.0, 0.4, 0.5),
               height: float = 1.85, n: int = 200, rng: np.random.Generator | None = None,
-              limits: Limits = A1_LIMITS) -> Plan:
+              limits: Limits = A1_LIMITS, start: tuple[float, float] = (0.0, 0.0)) -> Plan:
     rng = np.random.default_rng(0) if rng is None else rng
     dims = TAIL_DIMS[tail]
     t = np.linspace(0.0, 0.4, n + 1)
@@ -43,6 +43,7 @@ def make_plan(name: str = "p0", tail: str = "2dof", ypr: tuple[float, float, flo
     xs[0, 3:7] = q0
     xs[:, 7] = 1.2 * np.sin(np.pi * s)
     xs[:, 8] = 0.8 * np.sin(2 * np.pi * s)
+    xs[:, 7:9] += np.outer(1.0 - s, start)   # the tail leaves its start pose
     nq = 7 + (3 if tail == "3dof" else 2)
     xs[:, nq + 2] = -9.81 * t
     xs[:, nq + 3:nq + 6] = rng.normal(0.0, 0.5, (n + 1, 3))

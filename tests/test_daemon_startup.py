@@ -39,7 +39,7 @@ def test_prepare_arm_release_touchdown_stance_idle_with_log(tmp_path):
 
     async def body(rig):
         d = rig.daemon
-        await until(lambda: d.status().failing_checks == ("tail_at_zero_pose", "tail_at_full_length")
+        await until(lambda: d.status().failing_checks == ("tail_at_start_pose", "tail_at_full_length")
                     or d.status().failing_checks == ("tail_at_full_length",), 10.0,
                     what=lambda: d.status().failing_checks)
         await rig.prepared()

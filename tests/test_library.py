@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from onboard import so3
-from onboard.library import TIE_TOL_RAD, PlanIndex, select_plan
+from onboard.library import START_MATCH_RAD, TIE_TOL_RAD, PlanIndex, select_plan
 from onboard.tlib import decode_library, encode_library
 from tests.plan_builders import make_library, make_plan
 
@@ -129,3 +129,37 @@ def test_non_unit_release_attitude_is_normalised():
     q = 1.005 * so3.quat_from_ypr(0.2, ANGLES[4], ANGLES[0])
     sel = INDEX.select(q)
     assert sel.plan.name == "p40_r-40" and sel.distance_rad < 1e-6
+
+
+# -- start poses ------------------------------------------------------------------------------
+UP, DOWN = (math.radians(110.0), 0.0), (math.radians(-80.0), 0.0)
+STARTS = make_library([
+    make_plan("nose_up_zero", ypr=(0.0, -0.7, 0.0), n=2),
+    make_plan("nose_up_from_up", ypr=(0.0, -0.8, 0.0), n=2, start=UP),
+    make_plan("nose_down_from_down", ypr=(0.0, 0.8, 0.0), n=2, start=DOWN),
+])
+STARTS_INDEX = PlanIndex.from_library(STARTS)
+
+
+def test_index_reads_each_plans_start_pose_from_its_first_state():
+    np.testing.assert_allclose(STARTS_INDEX.starts, [(0.0, 0.0), UP, DOWN], atol=1e-12)
+
+
+def test_selection_by_attitude_alone_names_the_plans_start_pose():
+    sel = STARTS_INDEX.select(so3.quat_from_ypr(0.3, -0.8, 0.0))
+    assert sel.plan.name == "nose_up_from_up" and sel.start == pytest.approx(UP)
+
+
+def test_release_selects_only_among_plans_starting_from_the_held_pose():
+    q = so3.quat_from_ypr(0.0, -0.8, 0.0)
+    # held at zero: the nearer plan starts elsewhere, so the zero-pose plan is flown
+    assert STARTS_INDEX.select(q, start=(0.0, 0.0)).plan.name == "nose_up_zero"
+    held = (UP[0] + 0.5 * START_MATCH_RAD, 0.0)
+    assert STARTS_INDEX.select(q, start=held).plan.name == "nose_up_from_up"
+    # a nose-down release while held nose-up: the only plan from that pose, far or not
+    assert STARTS_INDEX.select(so3.quat_from_ypr(0.0, 0.8, 0.0), start=UP).plan.name == "nose_up_from_up"
+
+
+def test_release_from_a_pose_no_plan_starts_from_is_refused_by_name():
+    with pytest.raises(ValueError, match="no plan starts from the tail pose pitch 45.0 deg, yaw 0.0 deg"):
+        STARTS_INDEX.select(so3.quat_from_ypr(0.0, 0.0, 0.0), start=(math.radians(45.0), 0.0))

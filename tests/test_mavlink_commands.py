@@ -22,6 +22,15 @@ def test_prepare_in_idle_then_relax(tmp_path: Path) -> None:
     assert handler.handle(PREPARE, (0.0,)).result == mavlink.MAV_RESULT_ACCEPTED and not daemon.prepared
 
 
+def test_prepare_passes_the_drop_height_in_param2(tmp_path: Path) -> None:
+    handler, daemon = _handler(tmp_path)
+    assert handler.handle(PREPARE, (1.0, 1.85)).result == mavlink.MAV_RESULT_ACCEPTED
+    assert daemon.prepare_height == 1.85
+    for none in (0.0, float("nan")):
+        assert handler.handle(PREPARE, (1.0, none)).result == mavlink.MAV_RESULT_ACCEPTED
+        assert daemon.prepare_height is None
+
+
 def test_prepare_refused_outside_idle_and_with_a_bad_param(tmp_path: Path) -> None:
     handler, daemon = _handler(tmp_path)
     assert handler.handle(ARM_DISARM, (1.0,)).result == mavlink.MAV_RESULT_ACCEPTED

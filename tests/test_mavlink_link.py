@@ -44,7 +44,7 @@ def test_telemetry_is_driven_by_ticks_and_encodes_our_conventions(tmp_path: Path
     half = math.sqrt(0.5)
 
     daemon.status = lambda: LinkStatus(phase="IDLE", quat=(half, 0.0, 0.0, half), omega=(0.1, 0.2, 0.3),
-                                       tail=(0.25, -0.5, 0.4), prearm_failures=("tail_at_zero_pose",),
+                                       tail=(0.25, -0.5, 0.4), prearm_failures=("tail_at_start_pose",),
                                        imu_ok=True, motors_ok=False, logger_ok=True)
 
     def client(addr):

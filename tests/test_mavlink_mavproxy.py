@@ -82,7 +82,7 @@ def test_mavproxy_params_and_ftp(tmp_path: Path):
             sent = mp.expect("Sent file of length")
             mp.send("ftp list")
             listed = mp.expect("slot1.tlib")
-            daemon.failing = ("tail_at_zero_pose",)
+            daemon.failing = ("tail_at_start_pose",)
             mp.send("arm throttle")
             refusal = mp.expect("arm refused")
             daemon.failing = ()
@@ -94,7 +94,7 @@ def test_mavproxy_params_and_ftp(tmp_path: Path):
 
     daemon = Daemon()
     before, after, sent, listed, refusal = run_link(cfg, daemon, client, timeout=90)
-    assert "tail_at_zero_pose" in refusal and daemon.armed
+    assert "tail_at_start_pose" in refusal and daemon.armed
     assert float(before.split()[-1]) == 2.5 and float(after.split()[-1]) == pytest.approx(2.7, abs=1e-6)
     assert f"length {len(data)}" in sent and listed.split() == ["slot1.tlib", str(len(data))]
     assert (Path(cfg.paths.library_dir) / "slot1.tlib").read_bytes() == data

@@ -32,7 +32,7 @@ CFG = PhaseConfig.from_onboard(load_onboard())
 PLAN_2 = PlanInfo(name="p2", tail="2dof", touchdown_time=0.61, height=1.85)
 PLAN_3 = PlanInfo(name="p3", tail="3dof", touchdown_time=0.61, height=1.85)
 CHECK_NAMES = ("imu_fresh_at_rate", "motors_answering", "vesc_answering", "library_valid",
-               "logger_running", "tail_at_zero_pose", "tail_at_full_length")
+               "logger_running", "tail_at_start_pose", "tail_at_full_length")
 
 
 def healthy(t: float, **changes) -> Health:
@@ -79,9 +79,11 @@ def test_prearm_check_names_are_the_contract() -> None:
     ("vesc_answering", dict(vesc_last_reply_t=0.0)),
     ("library_valid", dict(library_valid=False)),
     ("logger_running", dict(logger_running=False)),
-    ("tail_at_zero_pose", dict(tail_pitch=0.2)),
-    ("tail_at_zero_pose", dict(tail_yaw=-0.2)),
-    ("tail_at_zero_pose", dict(tail_pitch=math.nan)),
+    ("tail_at_start_pose", dict(tail_pitch=0.2)),
+    ("tail_at_start_pose", dict(tail_yaw=-0.2)),
+    ("tail_at_start_pose", dict(tail_pitch=math.nan)),
+    ("tail_at_start_pose", dict(start_pitch=1.9)),                  # the plan starts elsewhere
+    ("tail_at_start_pose", dict(start_pitch=math.nan, start_yaw=math.nan)),  # no plan selectable
     ("tail_at_full_length", dict(tail_length=0.3)),
     ("tail_at_full_length", dict(tail_length=math.nan)),
 ])
@@ -107,11 +109,16 @@ def test_idle_ignores_release_and_health_faults() -> None:
     assert act.tail == TailMode.DAMP and act.length == LengthMode.STOP and act.legs == LegMode.PASSIVE
 
 
-def test_armed_holds_zero_pose_and_waits() -> None:
+def test_a_tail_held_at_a_plans_start_pose_away_from_zero_may_arm() -> None:
+    h = healthy(1.0, tail_pitch=1.93, tail_yaw=-0.01, start_pitch=1.92, start_yaw=0.0)
+    assert failing_checks(h, 1.0, CFG) == ()
+
+
+def test_armed_holds_the_start_pose_and_waits() -> None:
     s = armed()
     s2, ev, act = tick(s, 1.5)
     assert s2 is s and ev == ()
-    assert (act.tail, act.length, act.legs) == (TailMode.HOLD_ZERO, LengthMode.STOP, LegMode.FLIGHT)
+    assert (act.tail, act.length, act.legs) == (TailMode.HOLD_START, LengthMode.STOP, LegMode.FLIGHT)
 
 
 def test_release_by_free_fall_records_release_time_and_plan() -> None:

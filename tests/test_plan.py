@@ -128,3 +128,33 @@ def test_3dof_plan_ends_at_landing_length_and_loads(tmp_path, robot, models):
 
     write_library(tmp_path / "p3.tlib", PL.one_plan_library(robot, [plan]), robot=robot)
     assert load_library(tmp_path / "p3.tlib", robot).plans[0].tail == "3dof"
+
+
+# -- start poses ------------------------------------------------------------------------------
+def test_start_poses_swing_the_tail_away_from_the_side_it_must_swing_to():
+    up = [p for p, _ in PL.start_poses((0.0, -45.0, 10.0))]
+    down = [p for p, _ in PL.start_poses((0.0, 45.0, 10.0))]
+    assert up and min(up) > 0.0 and down and max(down) < 0.0
+    assert {np.sign(p) for p, _ in PL.start_poses((0.0, 0.0, 60.0))} == {-1.0, 1.0}
+    for ypr in ((0.0, -45.0, 0.0), (0.0, 45.0, 0.0), (0.0, 0.0, 60.0)):     # inside the joint box
+        for pitch, yaw in PL.start_poses(ypr):
+            assert np.deg2rad(-90.0) < pitch < np.deg2rad(120.0) and yaw == 0.0
+
+
+def test_a_plan_within_reach_from_the_zero_pose_starts_there(robot, models):
+    flown, zero = PL.solve_flight(robot, (0.0, 10.0, 10.0), 1.85, models=models)
+    assert flown is zero and np.all(flown.plan.xs[0, 7:9] == 0.0)
+    assert "zero_pose_final_error_deg" not in flown.plan.figures
+
+
+def test_a_nose_up_drop_beyond_the_zero_pose_reach_starts_with_the_tail_up(robot, models):
+    """1 m, pitch -45 deg: from the zero pose the plan ends ~22 deg from level (the pitch joint
+    reaches its -90 deg limit); from a start pose at positive pitch it ends within 3 deg."""
+    flown, zero = PL.solve_flight(robot, (0.0, -45.0, 0.0), 1.0, models=models)
+    assert zero.figures["final_attitude_error_deg"] > 15.0
+    assert flown is not zero and flown.converged
+    assert flown.plan.xs[0, 7] > np.deg2rad(45.0) and flown.plan.xs[0, 8] == 0.0
+    assert flown.figures["final_attitude_error_deg"] < 3.0
+    assert flown.plan.figures["zero_pose_final_error_deg"] == zero.figures["final_attitude_error_deg"]
+    # the flown plan starts at rest in that pose
+    assert np.all(flown.plan.xs[0, 9:] == 0.0)
