@@ -169,7 +169,6 @@ class _GroundStation:
             conn.close()
 
 
-    @staticmethod
     def _prepare(self, conn: Any, target: tuple[int, int]) -> None:
         """MAV_CMD_USER_3 param1 = 1, param2 = the drop height: the tail to its start pose,
         extended, so the pre-arm checks can pass."""

@@ -41,7 +41,7 @@ def test_short_realtime_drop_with_the_daemon_in_its_own_process(tmp_path, plan_c
     if not s.released:
         # On a loaded 2-core machine the daemon can run too late to pass its own pre-arm checks
         # (IMU rate, motor replies): refused by name, which is the specified reaction.
-        assert s.arm_refused, s.format()
+        assert s.arm_refused and "Error" not in s.arm_refused, s.format()   # not the harness's own
         return
     assert kinds[kinds.index("ARMED") + 1] in ("RELEASE", "FAULT"), s.format()
     assert "TOUCHDOWN" in kinds or s.faults, s.format()          # a late daemon faults with a reason
