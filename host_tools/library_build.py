@@ -123,18 +123,13 @@ def _init_worker(robot: Any, tail: str, max_iter: int | None) -> None:
                    options=ddp.SolverOptions(max_iter=max_iter) if max_iter else ddp.SolverOptions())
 
 
-def _attempt(point: GridPoint, warm: ddp.WarmStart | None,
-             options: ddp.SolverOptions) -> tuple[Any, Any, bool, str]:
-    """(flown, zero-pose) outcomes, whether the zero-pose solve converged, its status."""
+def _attempt(point: GridPoint, warm: ddp.WarmStart | None, options: ddp.SolverOptions) -> tuple[Any, bool, str]:
     w = _WORKER
-    out, zero = PL.solve_flight(w["robot"], point.ypr, point.height, w["tail"], models=w["models"],
-                                options=options, warm=warm, name=point.name, violation_tol=VIOLATION_TOL)
-    res = zero.result
-    ok = res.converged and res.max_violation <= VIOLATION_TOL
+    out = PL.solve_plan(w["robot"], point.ypr, point.height, w["tail"], models=w["models"], options=options,
+                        warm=warm, name=point.name)
+    res = out.result
     status = res.status if res.max_violation <= VIOLATION_TOL else f"{res.status}, violation {res.max_violation:.3g}"
-    if out is not zero:
-        status += f", tail starts at pitch {math.degrees(out.plan.xs[0, 7]):+.0f} deg"
-    return out, zero, ok, status
+    return out, PL.usable(out, VIOLATION_TOL), status
 
 
 def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
@@ -143,8 +138,9 @@ def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
     A warm start gets at most WARM_MAX_ITER iterations; if it does not converge the point is
     solved again from its own screened guess (a neighbour's barrier state can stall the polish:
     seen on 2-DoF plans at 1 m, where the cold solve converged). A point whose zero-pose plan
-    ends far from level also tries other tail start poses (plan.solve_flight); its neighbours
-    are warm-started from its zero-pose solution, which is the one their zero-pose solves share."""
+    ends far from level, or did not converge, also tries other tail start poses
+    (plan.better_start); neighbours are warm-started from the zero-pose solution only, which is
+    the problem their own zero-pose solves share."""
     w = _WORKER
     t0 = time.perf_counter()
     options: ddp.SolverOptions = w["options"]
@@ -152,21 +148,26 @@ def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
     try:
         if warm is not None:
             capped = replace(options, max_iter=min(options.max_iter, WARM_MAX_ITER))
-            out, zero, ok, status = _attempt(point, warm, capped)
+            zero, ok, status = _attempt(point, warm, capped)
             iterations = zero.result.iterations
         if warm is None or not ok:
-            out, zero, ok, status = _attempt(point, None, options)
+            zero, ok, status = _attempt(point, None, options)
             iterations += zero.result.iterations
             status += "" if warm is None else " (after a warm start that did not converge)"
+        out = PL.better_start(w["robot"], point.ypr, point.height, w["tail"], zero, models=w["models"],
+                              options=options, name=point.name, violation_tol=VIOLATION_TOL)
     except (ValueError, RuntimeError, ArithmeticError) as exc:
         return PointResult(point, None, None, f"error: {exc}", False, iterations, time.perf_counter() - t0)
-    if ok:
+    if out is not zero:
+        status = f"tail starts at pitch {math.degrees(out.plan.xs[0, 7]):+.0f} deg; zero pose: {status}"
+    plan_ok = PL.usable(out, VIOLATION_TOL)
+    if plan_ok:
         try:
             check_plan(out.plan, Limits.from_robot(w["robot"]), where=point.name)
         except LibraryError as exc:
-            ok, status = False, f"refused by the .tlib checks: {exc}"
-    return PointResult(point, out.plan if ok else None, zero.result.warm_start() if ok else None, status, ok,
-                       iterations, time.perf_counter() - t0)
+            plan_ok, status = False, f"refused by the .tlib checks: {exc}"
+    return PointResult(point, out.plan if plan_ok else None, zero.result.warm_start() if ok else None, status,
+                       plan_ok, iterations, time.perf_counter() - t0)
 
 
 # ---------------------------------------------------------------------------- scheduling

@@ -296,34 +296,44 @@ def start_poses(ypr_deg: tuple[float, float, float]) -> tuple[tuple[float, float
     return tuple((math.radians(p), 0.0) for p in START_POSES[sign])
 
 
-def solve_flight(robot: Any, ypr_deg: tuple[float, float, float], height: float, tail: str = "2dof",
-                 *, models: Models | None = None, options: ddp.SolverOptions | None = None,
-                 warm: ddp.WarmStart | None = None, name: str | None = None,
-                 search_start: bool = True, violation_tol: float = 1e-4) -> tuple[PlanOutcome, PlanOutcome]:
-    """(flown, zero-pose) outcomes of a flight plan: the zero-pose plan, or, if it ends beyond
-    START_SEARCH_DEG from level, the start pose whose plan ends nearest level when that is at
-    least START_GAIN_DEG nearer (the daemon moves the tail there before arming). The zero-pose
-    outcome is returned too: it is what warm-starts a neighbour's zero-pose solve."""
-    models = models or Models(robot)
-    zero = solve_plan(robot, ypr_deg, height, tail, models=models, options=options, warm=warm, name=name)
+def usable(outcome: PlanOutcome, violation_tol: float = 1e-4) -> bool:
+    """Converged within the constraint tolerance: a plan a library may hold."""
+    return outcome.converged and outcome.result.max_violation <= violation_tol
 
-    def usable(o: PlanOutcome) -> bool:
-        return o.converged and o.result.max_violation <= violation_tol
+
+def better_start(robot: Any, ypr_deg: tuple[float, float, float], height: float, tail: str,
+                 zero: PlanOutcome, *, models: Models | None = None, options: ddp.SolverOptions | None = None,
+                 name: str | None = None, violation_tol: float = 1e-4) -> PlanOutcome:
+    """The plan to fly given the zero-pose outcome: itself if it ends within START_SEARCH_DEG of
+    level; else the start pose whose plan ends nearest level, if at least START_GAIN_DEG nearer
+    (the daemon moves the tail there before arming) or if the zero-pose solve failed."""
+    if usable(zero, violation_tol) and zero.figures["final_attitude_error_deg"] <= START_SEARCH_DEG:
+        return zero
 
     def error(o: PlanOutcome) -> float:
         return o.figures["final_attitude_error_deg"] + (START_GAIN_DEG if o is zero else 0.0)
 
-    if not search_start or not usable(zero) or zero.figures["final_attitude_error_deg"] <= START_SEARCH_DEG:
-        return zero, zero
-    best = zero
+    best = zero if usable(zero, violation_tol) else None
     for start in start_poses(ypr_deg):
         out = solve_plan(robot, ypr_deg, height, tail, models=models, options=options, name=name, start=start)
-        if usable(out) and error(out) < error(best):
+        if usable(out, violation_tol) and (best is None or error(out) < error(best)):
             best = out
-    if best is not zero:
+    if best is None:
+        return zero
+    if best is not zero and zero.result.converged:
         best.figures["zero_pose_final_error_deg"] = zero.figures["final_attitude_error_deg"]
         best.plan.figures["zero_pose_final_error_deg"] = zero.figures["final_attitude_error_deg"]
-    return best, zero
+    return best
+
+
+def solve_flight(robot: Any, ypr_deg: tuple[float, float, float], height: float, tail: str = "2dof",
+                 *, models: Models | None = None, options: ddp.SolverOptions | None = None,
+                 warm: ddp.WarmStart | None = None, name: str | None = None) -> tuple[PlanOutcome, PlanOutcome]:
+    """(flown, zero-pose) outcomes of a flight plan (better_start picks the flown one). The
+    zero-pose outcome is what warm-starts a neighbour's zero-pose solve."""
+    models = models or Models(robot)
+    zero = solve_plan(robot, ypr_deg, height, tail, models=models, options=options, warm=warm, name=name)
+    return better_start(robot, ypr_deg, height, tail, zero, models=models, options=options, name=name), zero
 
 
 # ---------------------------------------------------------------------------- 2-DoF vs 3-DoF
