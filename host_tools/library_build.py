@@ -293,7 +293,8 @@ def run(args: argparse.Namespace) -> int:
         "left_out": [{"name": r.point.name, "status": r.status} for r in bad],
         "solver": {"max_iter": args.max_iter, "violation_tol": VIOLATION_TOL},
         "start_search": {"beyond_deg": PL.START_SEARCH_DEG, "gain_deg": PL.START_GAIN_DEG,
-                         "pitch_deg_by_body_pitch_sign": {str(k): list(v) for k, v in PL.START_POSES.items()}},
+                         "pitch_yaw_deg_by_body_pitch_sign": {str(k): [list(p) for p in v]
+                                                              for k, v in PL.START_POSES.items()}},
         "build_wall_s": round(wall, 3),
     }
     write_library(args.output, PL.one_plan_library(robot, [r.plan for r in good], meta), robot=robot)

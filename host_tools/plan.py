@@ -33,10 +33,10 @@ tiny against the terminal weights: near touch-down they become dead-beat (up to 
 for the short 3-DoF tail, beyond tlib's GAIN_BOUND) and, with a 1.4x heavier tail in the
 model, left the 3-DoF body turning at 1 rad/s at touch-down. Flight plans therefore carry the
 gains of a time-varying LQR on the plan's own linearisation with TRACKING weights (`TrackingWeights`:
-attitude 100, body rate 1, joints 10, joint rates 0.1, torque 0.01, length rate 1 per node,
-and the planning terminal cost at the end). Measured with a 1.4x heavier tail in the model
-(closed loop of the onboard law: p/dp errors not measured, saturation as onboard), final
-attitude error at touch-down in deg (max |K|):
+attitude 100, body rate 1, joints 3, joint rates 0.1, torque 0.01, length rate 1 per node,
+and the planning terminal cost at the end). Measured with joints 10 and a 1.4x heavier tail in
+the model (closed loop of the onboard law: p/dp errors not measured, saturation as onboard),
+final attitude error at touch-down in deg (max |K|):
 
     plan                    planned   open loop   DDP gains       tracking gains
     2-DoF sim-a 1.85 m        0.59      21.2        2.03 (350)      1.62 (110)
@@ -44,6 +44,12 @@ attitude error at touch-down in deg (max |K|):
     3-DoF sim-a 1.85 m        0.64       8.3        1.60 (6593)     1.06 (109)
     3-DoF sim-b 1.85 m        2.06       8.5       12.8 (18287)     2.47 (105)
     3-DoF a1-exp 1.0 m        1.36       7.1        3.01 (5947)     1.80 (94)
+
+Joints 3 instead of 10: a tail heavier than planned lags its reference while the body, which
+feels the torque whatever the tail's mass, stays nearer its own; a large joint weight then
+spends torque pulling the tail back onto its path and turns the body past level. On the
+70-drop sweep (`tailright sweep --pitch=-45:45:15`, random tail mass 0.7-1.4x) the library's
+success went from 75.7 to 80.0 % (1 and 3 gave the same; the drop's weights below, 68.6 %).
 
 The reference plan keeps the DDP gains (the benchmark reports the solver's).
 """
@@ -82,7 +88,7 @@ class TrackingWeights:
 
     attitude: float = 100.0
     omega: float = 1.0
-    joints: float = 10.0
+    joints: float = 3.0
     joint_rates: float = 0.1
     torque: float = 0.01
     length_rate: float = 1.0
@@ -277,23 +283,32 @@ START_SEARCH_DEG = 3.0
 #: A start pose is flown only if its plan ends this much nearer level than the zero pose's: it
 #: costs a move of the tail before arming, and the zero pose is the paper's start.
 START_GAIN_DEG = 1.0
-#: Tail pitch starts (deg, yaw 0) tried per sign of the body's initial pitch. From the zero pose
-#: the pitch joint swings at most 90 deg one way (its -90 limit) and 120 the other (the
-#: workspace cone), which bounds the body pitch it can undo in a planar swing to roughly
-#: 0.4 x that. Starting at the far side of the joint range doubles the swing; 10 deg of margin
-#: to the limits is kept for tracking. Measured (plan's own final tilt, deg, zero -> best):
-#: 1.0 m pitch -45: 22.1 -> 1.7; 1.0 m pitch +45: 12.7 -> 1.7; 1.0 m pitch -30 roll 30: 6.9 ->
-#: 2.2; 1.0 m pitch +45 roll 60: 14.6 -> 9.0.
-START_POSES = {-1: (60.0, 110.0), 0: (-45.0, 60.0), 1: (-45.0, -80.0)}
+#: Tail (pitch, yaw) starts in deg tried per sign of the body's initial pitch; the second pair
+#: of each is mirrored in yaw by the sign of the roll and tried only with a roll. From the zero
+#: pose the pitch joint swings at most 90 deg one way (its -90 limit) and 120 the other (the
+#: workspace cone), which bounds the body pitch a planar swing undoes to roughly 0.4 x that.
+#: Starting at the far side of the range nearly doubles the swing, and a yawed start turns part
+#: of it into roll; 10 deg of margin to the limits is kept for tracking. Measured (the plan's own
+#: final tilt at 1 m, deg, zero pose -> best start): pitch -45: 22.1 -> 1.7 (110, 0); pitch +45:
+#: 12.7 -> 1.7 (-80, 0); pitch -45 roll 30: 21.6 -> 2.0 (110, -30); pitch -30 roll 60: 8.1 ->
+#: 1.5 (60, -60); pitch +45 roll 60: 14.6 -> 1.8 (-80, 60); pitch -45 roll 60: 25.8 -> 4.3 (60, -60).
+START_POSES: dict[int, tuple[tuple[float, float], ...]] = {
+    -1: ((60.0, 0.0), (110.0, 0.0), (60.0, -60.0), (110.0, -30.0)),
+    0: ((-45.0, 0.0), (60.0, 0.0), (60.0, -60.0), (-80.0, 60.0)),
+    1: ((-45.0, 0.0), (-80.0, 0.0), (-80.0, 60.0), (-45.0, 30.0)),
+}
 
 
 def start_poses(ypr_deg: tuple[float, float, float]) -> tuple[tuple[float, float], ...]:
     """The (pitch, yaw) starts, rad, a plan from this attitude tries after the zero pose.
 
     A nose-up body (pitch < 0) is righted by a tail swinging towards negative pitch, so its
-    tail starts at positive pitch, and the other way round."""
-    sign = int(np.sign(ypr_deg[1]))
-    return tuple((math.radians(p), 0.0) for p in START_POSES[sign])
+    tail starts at positive pitch, and the other way round; a rolled body (roll > 0) starts
+    the nose-up tail yawed to negative yaw. The robot is mirror-symmetric, so roll < 0 mirrors
+    the yaw."""
+    sign, roll = int(np.sign(ypr_deg[1])), float(np.sign(ypr_deg[2]))
+    poses = START_POSES[sign] if roll else START_POSES[sign][:2]
+    return tuple((math.radians(p), math.radians(roll * y)) for p, y in poses)
 
 
 def usable(outcome: PlanOutcome, violation_tol: float = 1e-4) -> bool:

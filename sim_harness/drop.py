@@ -301,7 +301,7 @@ def drop_tracking_weights() -> Any:
     """The tracking-LQR weights the drop's plans carry (host_tools.plan.TrackingWeights).
 
     Measured on the four paper scenarios in MuJoCo with a 1.4x tail (tilt at touch-down, deg,
-    plan.py's defaults -> these): sim-a 3.13 -> 1.55, sim-b 4.96 -> 2.81, a1-exp 2.20 -> 2.08,
+    plan.py's defaults of then, joints 10 -> these): sim-a 3.13 -> 1.55, sim-b 4.96 -> 2.81, a1-exp 2.20 -> 2.08,
     roll-50 5.84 -> 1.74. Why: with joint weight 10 the LQR prefers leaving a body attitude error
     to moving a retracted (short, light) tail the large angle needed to remove it, so the heavier
     tail's disturbance accumulates into a nose-down error at touch-down."""

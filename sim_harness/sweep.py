@@ -12,11 +12,12 @@ A drop succeeds when it landed safely: released, touch-down tilt <= 5 deg and |y
 within 5 ms is reported separately (with a sample of latency it cannot always be met).
 
 Reach: the plan the daemon flew says how close to level the tail can bring the body on the
-nominal model (its `final_attitude_error_deg`). From the zero pose (a pre-arm check) the pitch
-joint swings at most 90 deg one way (to -90) and 120 deg the other (the workspace cone), so
-large nose-up or nose-down starts end 10-25 deg short on the planner's own optimum: no
-tracking can land those level. Such drops are counted as "beyond reach" and the success rate
-is given over all drops and over the reachable ones.
+nominal model (its `final_attitude_error_deg`). From the zero pose the pitch joint swings at
+most 90 deg one way (to -90) and 120 deg the other (the workspace cone); plans that start
+from a pose at the far side of the range (host_tools.plan.START_POSES) reach further, but
+large pitch combined with large roll still ends 8-20 deg short on the planner's own optimum
+at 1 m: no tracking can land those level. Such drops are counted as "beyond reach" and the
+success rate is given over all drops and over the reachable ones.
 
 Drops run in worker processes (ProcessPoolExecutor; MuJoCo and the daemon are single-threaded),
 with a one-line progress bar; logs go to OUT/<point>/flight.mcap.

@@ -136,9 +136,13 @@ def test_start_poses_swing_the_tail_away_from_the_side_it_must_swing_to():
     down = [p for p, _ in PL.start_poses((0.0, 45.0, 10.0))]
     assert up and min(up) > 0.0 and down and max(down) < 0.0
     assert {np.sign(p) for p, _ in PL.start_poses((0.0, 0.0, 60.0))} == {-1.0, 1.0}
-    for ypr in ((0.0, -45.0, 0.0), (0.0, 45.0, 0.0), (0.0, 0.0, 60.0)):     # inside the joint box
+    assert all(yaw == 0.0 for _, yaw in PL.start_poses((0.0, -45.0, 0.0)))   # no roll: no yaw
+    # a mirrored roll mirrors the yaw
+    assert [(p, -y) for p, y in PL.start_poses((0.0, -45.0, 30.0))] == list(PL.start_poses((0.0, -45.0, -30.0)))
+    for ypr in ((0.0, -45.0, 60.0), (0.0, 45.0, -60.0), (0.0, 0.0, 60.0)):     # inside joint box and cone
         for pitch, yaw in PL.start_poses(ypr):
-            assert np.deg2rad(-90.0) < pitch < np.deg2rad(120.0) and yaw == 0.0
+            assert np.deg2rad(-90.0) < pitch < np.deg2rad(120.0) and abs(yaw) < np.deg2rad(80.0)
+            assert np.cos(pitch) * np.cos(yaw) > -0.5
 
 
 def test_a_plan_within_reach_from_the_zero_pose_starts_there(robot, models):
