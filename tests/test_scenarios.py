@@ -36,3 +36,16 @@ def test_paper_scenario_lands_level_and_on_time(name, tmp_path, plan_cache):
     else:
         assert s.stands_after_1s is None              # no legs: nothing to stand on
     assert target_misses(s) == []
+
+
+def test_nose_up_drop_beyond_the_zero_pose_reach_lands_level_from_a_start_pose(tmp_path, plan_cache):
+    """1 m, pitch -45 deg, tail 1.4x: from the zero pose the plan itself ends ~20 deg from level;
+    the plan starts with the tail lifted, the daemon prepares the tail there, and the drop
+    lands level and stands."""
+    from sim_harness.drop import Scenario
+    sc = Scenario("nose-up-45", "a1_tail", (0.0, -45.0, 0.0), 1.0, tail_mass_scale=1.4)
+    s = run_drop(sc, tmp_path / sc.name, plan_cache=plan_cache, upload="copy").summary
+    armed = [d for _, k, d in s.events if k == "ARMED"]
+    assert armed and "pitch +110.0" in armed[0], s.format()     # held at the plan's start pose
+    assert s.tilt_deg <= 5.0 and abs(s.error_ypr_deg[0]) <= 5.0, s.format()
+    assert s.stands_after_1s is True and s.false_events == 0 and s.faults == [], s.format()
