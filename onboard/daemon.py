@@ -242,8 +242,7 @@ class Daemon:
         self.touchdown_detector = TouchdownDetector.from_config(cfg.detector, robot.gravity)
         self.leg_postures = LegPostures.from_config(robot.legs) if (legs is not None and robot.legs) else None
         self._damp = damp_setpoints(self.differential, cfg.phases.idle_damping)
-        self._hold_gains = hold_gains
-        self._hold = hold_setpoints(self.differential, *hold_gains)
+        self._hold_zero = self._hold = hold_setpoints(self.differential, *hold_gains)
         self._hold_pose = (0.0, 0.0)      # rad: the pose self._hold holds
         # the start pose of the plan the attitude selects (pre-arm check; prepare moves there),
         # and the one held since arming (release selects among plans starting from it)
@@ -603,8 +602,12 @@ class Daemon:
         return ""
 
     def _set_hold(self, pose: tuple[float, float]) -> None:
+        """Hold `pose`: the zero-pose set points' gains with the pose's raw positions (no
+        numpy: a prepare moves the pose every tick)."""
         self._hold_pose = pose
-        self._hold = hold_setpoints(self.differential, *self._hold_gains, *pose)
+        za, zb = self._hold_zero
+        pa, pb = self.differential.raw_angles(*pose)
+        self._hold = (za._replace(p=pa), zb._replace(p=pb))
 
     def _refresh_start(self, est: Estimate) -> None:
         """_start_target for the attitude now: the start pose of the plan it selects (NaN, so
@@ -618,10 +621,11 @@ class Daemon:
             self._start_target = (math.nan, math.nan)
 
     def _slew_hold(self, est: Estimate) -> None:
-        """A prepare tick: every PREPARE_RESELECT_TICKS re-select the start pose, and move the
-        held pose one step of at most prepare_speed towards it."""
+        """A prepare tick: every PREPARE_RESELECT_TICKS re-select the start pose (right after the
+        tick: a selection over a few hundred plans costs ~20 us), and move the held pose one step
+        of at most prepare_speed towards it."""
         if self._prepare_ticks % PREPARE_RESELECT_TICKS == 0:
-            self._refresh_start(est)
+            self._after_tick(self._refresh_start, est)
         self._prepare_ticks += 1
         target, (p, y) = self._start_target, self._hold_pose
         if not (math.isfinite(target[0]) and math.isfinite(target[1])) or target == (p, y):
@@ -629,8 +633,11 @@ class Daemon:
         step = self._prepare_step
         self._set_hold((p + max(-step, min(step, target[0] - p)), y + max(-step, min(step, target[1] - y))))
 
-    def _prearm_failing(self, now: float, est: Estimate) -> tuple[str, ...]:
-        self._refresh_start(est)
+    def _prearm_failing(self, now: float, est: Estimate, refresh: bool = True) -> tuple[str, ...]:
+        """The failing pre-arm checks; refresh=False (status at telemetry rate) keeps the start
+        pose last selected (prepare re-selects it every 50 ms, ARM on its own tick)."""
+        if refresh or not self._prepare:
+            self._refresh_start(est)
         return failing_checks(self._health_facts(now, est), now, self.phase_cfg)
 
     def relax(self) -> None:
@@ -1265,7 +1272,7 @@ class Daemon:
             text += f" {st.fault.name}: {st.fault_detail}"
         elif st.phase == Phase.IDLE:
             now = self.clock()
-            failing = self._prearm_failing(now, self.estimator.estimate)
+            failing = self._prearm_failing(now, self.estimator.estimate, refresh=False)
             text += "; not ready: " + ", ".join(failing) if failing else "; ready to arm"
             if self._prepare:
                 text += " (preparing)"
@@ -1305,7 +1312,7 @@ class Daemon:
         """The MAVLink link's view of this tick (onboard.mavlink_link.LinkStatus)."""
         est = self.estimator.estimate
         st = self.state
-        failing = self._prearm_failing(now, est) if st.phase == Phase.IDLE else ()
+        failing = self._prearm_failing(now, est, refresh=False) if st.phase == Phase.IDLE else ()
         ages = self._reply_times()
         return LinkStatus(
             phase=st.phase.name, phase_number=int(st.phase), armed=st.phase in ARMED_PHASES,
@@ -1319,7 +1326,7 @@ class Daemon:
         now = self.clock() if now is None else now
         est = self.estimator.estimate
         st = self.state
-        failing = self._prearm_failing(now, est) if st.phase == Phase.IDLE else ()
+        failing = self._prearm_failing(now, est, refresh=False) if st.phase == Phase.IDLE else ()
         c = self.counters
         counters = {k: v for k, v in vars(c).items() if isinstance(v, int)}
         return DaemonStatus(

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from onboard import so3
+from onboard.control import hold_setpoints
+from onboard.daemon import DEFAULT_HOLD_GAINS
 from onboard.phases import Phase
 from onboard.tlib import Library, write_library
 from sim_harness import virtual_loop as vl
@@ -56,6 +58,7 @@ def test_prepare_moves_to_the_start_pose_and_release_flies_a_plan_from_it(tmp_pa
             await rig.wait(lambda: d.state.phase == Phase.ARMED, 1.0)
             await vl.asyncio.sleep(0.5)
             assert abs(d.estimator.estimate.pitch - UP) < math.radians(3.0)      # held there
+            assert d._hold == hold_setpoints(d.differential, *DEFAULT_HOLD_GAINS, UP, 0.0)
             # the rig is levelled: by attitude alone the level plan is nearer now, but the tail
             # holds the tilted plan's start pose, so that plan is flown
             rig.plant.script = replace(rig.plant.script, tilt_quat_wxyz=(1.0, 0.0, 0.0, 0.0))
