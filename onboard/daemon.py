@@ -693,7 +693,10 @@ class Daemon:
         # Trackers are built at heading 0 once here: the release applies the heading to the
         # estimate instead (identical error, see _Flight), so release costs no precomputation.
         trackers = {}
-        for plan in library.plans:
+        for plan, (pitch, yaw) in zip(library.plans, index.starts):
+            problem = self.safety.pose_problem(float(pitch), float(yaw))
+            if problem:      # prepare would hold the tail there
+                raise LibraryError(f"{path}: plan {plan.name!r}: start pose {problem}")
             try:
                 trackers[id(plan)] = PlanTracker(plan, self.limits, self.differential, heading=0.0)
             except ValueError as exc:

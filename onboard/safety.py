@@ -54,6 +54,20 @@ class TailSafety:
         return cls(tuple(t.torque_limit), t.pitch_range, t.yaw_range, t.cone_min_cos,
                    ak.torque_limit, differential)
 
+    def pose_problem(self, pitch: float, yaw: float) -> str:
+        """Why the tail may not be held at (pitch, yaw) rad ("" if it may): outside the joint
+        ranges or inside the forward cone. A plan's start pose is checked with it at load."""
+        (p0, p1), (y0, y1) = self.pitch_range, self.yaw_range
+        if not (p0 <= pitch <= p1 and y0 <= yaw <= y1):
+            return (f"pitch {math.degrees(pitch):.1f}, yaw {math.degrees(yaw):.1f} deg is outside the joint ranges "
+                    f"pitch [{math.degrees(p0):.0f}, {math.degrees(p1):.0f}], yaw [{math.degrees(y0):.0f}, "
+                    f"{math.degrees(y1):.0f}] deg")
+        c = math.cos(pitch) * math.cos(yaw)
+        if c < self.cone_min_cos:
+            return (f"pitch {math.degrees(pitch):.1f}, yaw {math.degrees(yaw):.1f} deg is inside the forward cone: "
+                    f"cos(pitch) cos(yaw) = {c:.3f}, allowed >= tail.cone_min_cos = {self.cone_min_cos}")
+        return ""
+
     def joint_torques(self, pitch: float, yaw: float, tau_p: float,
                       tau_y: float) -> tuple[float, float, Limited]:
         """Limited joint torques for the joint state (pitch, yaw) in rad."""

@@ -8,12 +8,13 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from onboard import so3
 from onboard.control import hold_setpoints
 from onboard.daemon import DEFAULT_HOLD_GAINS
 from onboard.phases import Phase
-from onboard.tlib import Library, write_library
+from onboard.tlib import Library, LibraryError, write_library
 from sim_harness import virtual_loop as vl
 from tests.daemon_sim_rig import SimRig
 from tests.plan_builders import make_plan
@@ -66,6 +67,25 @@ def test_prepare_moves_to_the_start_pose_and_release_flies_a_plan_from_it(tmp_pa
             assert d.release() == ""
             await rig.wait(lambda: d.state.phase == Phase.FLIGHT, 0.1)
             assert d.state.plan_name == "tilted_from_up"
+        finally:
+            await rig.stop()
+    vl.run(main())
+
+
+def test_a_library_whose_plan_starts_inside_the_forward_cone_is_refused_by_name(tmp_path: Path) -> None:
+    async def main() -> None:
+        rig = SimRig(tmp_path)
+        d = await rig.start()
+        try:
+            cfg = rig.cfg
+            bad = tmp_path / "cone.tlib"
+            plans = (make_plan("into_the_body", ypr=(0.0, 0.3, 0.0), start=(math.radians(150.0), 0.0)),)
+            write_library(bad, Library(plans=plans, robot_name=cfg.robot.name, robot_hash=cfg.robot.hash(),
+                                       created_utc="2026-01-01T00:00:00Z", tool_version="test"), robot=cfg.robot)
+            with pytest.raises(LibraryError, match=r"plan 'into_the_body': start pose pitch 150.0, yaw 0.0 deg "
+                                                   r"is inside the forward cone.*allowed >= tail.cone_min_cos"):
+                d.load_library(bad)
+            assert d.library is not None and d.library_path != bad        # the old library stays
         finally:
             await rig.stop()
     vl.run(main())
