@@ -39,7 +39,7 @@ from host_tools import ddp
 from host_tools import plan as PL
 from onboard.tlib import LibraryError, Plan, check_plan, Limits, write_library
 
-VIOLATION_TOL = 1e-4
+VIOLATION_TOL = PL.VIOLATION_TOL
 WARM_MAX_ITER = 150  # a warm start that needs more is worse than the point's own cold start
 
 
@@ -129,7 +129,7 @@ def _attempt(point: GridPoint, warm: ddp.WarmStart | None, options: ddp.SolverOp
                         warm=warm, name=point.name)
     res = out.result
     status = res.status if res.max_violation <= VIOLATION_TOL else f"{res.status}, violation {res.max_violation:.3g}"
-    return out, PL.usable(out, VIOLATION_TOL), status
+    return out, PL.usable(out), status
 
 
 def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
@@ -155,12 +155,12 @@ def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
             iterations += zero.result.iterations
             status += "" if warm is None else " (after a warm start that did not converge)"
         out = PL.better_start(w["robot"], point.ypr, point.height, w["tail"], zero, models=w["models"],
-                              options=options, name=point.name, violation_tol=VIOLATION_TOL)
+                              options=options, name=point.name)
     except (ValueError, RuntimeError, ArithmeticError) as exc:
         return PointResult(point, None, None, f"error: {exc}", False, iterations, time.perf_counter() - t0)
     if out is not zero:
         status = f"tail starts at pitch {math.degrees(out.plan.xs[0, 7]):+.0f} deg; zero pose: {status}"
-    plan_ok = PL.usable(out, VIOLATION_TOL)
+    plan_ok = PL.usable(out)
     if plan_ok:
         try:
             check_plan(out.plan, Limits.from_robot(w["robot"]), where=point.name)

@@ -311,27 +311,31 @@ def start_poses(ypr_deg: tuple[float, float, float]) -> tuple[tuple[float, float
     return tuple((math.radians(p), math.radians(roll * y)) for p, y in poses)
 
 
-def usable(outcome: PlanOutcome, violation_tol: float = 1e-4) -> bool:
-    """Converged within the constraint tolerance: a plan a library may hold."""
-    return outcome.converged and outcome.result.max_violation <= violation_tol
+#: The largest constraint violation a plan a library holds may have.
+VIOLATION_TOL = 1e-4
+
+
+def usable(outcome: PlanOutcome) -> bool:
+    """Converged within VIOLATION_TOL: a plan a library may hold."""
+    return outcome.converged and outcome.result.max_violation <= VIOLATION_TOL
 
 
 def better_start(robot: Any, ypr_deg: tuple[float, float, float], height: float, tail: str,
                  zero: PlanOutcome, *, models: Models | None = None, options: ddp.SolverOptions | None = None,
-                 name: str | None = None, violation_tol: float = 1e-4) -> PlanOutcome:
+                 name: str | None = None) -> PlanOutcome:
     """The plan to fly given the zero-pose outcome: itself if it ends within START_SEARCH_DEG of
     level; else the start pose whose plan ends nearest level, if at least START_GAIN_DEG nearer
     (the daemon moves the tail there before arming) or if the zero-pose solve failed."""
-    if usable(zero, violation_tol) and zero.figures["final_attitude_error_deg"] <= START_SEARCH_DEG:
+    if usable(zero) and zero.figures["final_attitude_error_deg"] <= START_SEARCH_DEG:
         return zero
 
     def error(o: PlanOutcome) -> float:
         return o.figures["final_attitude_error_deg"] + (START_GAIN_DEG if o is zero else 0.0)
 
-    best = zero if usable(zero, violation_tol) else None
+    best = zero if usable(zero) else None
     for start in start_poses(ypr_deg):
         out = solve_plan(robot, ypr_deg, height, tail, models=models, options=options, name=name, start=start)
-        if usable(out, violation_tol) and (best is None or error(out) < error(best)):
+        if usable(out) and (best is None or error(out) < error(best)):
             best = out
     if best is None:
         return zero

@@ -588,10 +588,10 @@ class Daemon:
         if self.state.phase != Phase.IDLE:
             self.counters.bad_commands += 1
             return f"prepare refused in {self.state.phase.name} (allowed in IDLE only)"
-        if height is not None and not _valid_height(height):
-            self.counters.bad_commands += 1
-            return f"prepare refused: drop height {height!r} is not a number of metres in 0..100"
         if height is not None:
+            if not _valid_height(height):
+                self.counters.bad_commands += 1
+                return f"prepare refused: drop height {height!r} is not a number of metres in 0..100"
             self._drop_height = float(height)
         est = self.estimator.estimate
         if not self._prepare:   # move from where the tail is, not from the last hold
@@ -635,7 +635,8 @@ class Daemon:
 
     def _prearm_failing(self, now: float, est: Estimate, refresh: bool = True) -> tuple[str, ...]:
         """The failing pre-arm checks; refresh=False (status at telemetry rate) keeps the start
-        pose last selected (prepare re-selects it every 50 ms, ARM on its own tick)."""
+        pose last selected while preparing (prepare re-selects it every 50 ms; arm() refreshes
+        it just before it queues ARM, so the ARM tick itself does no selection)."""
         if refresh or not self._prepare:
             self._refresh_start(est)
         return failing_checks(self._health_facts(now, est), now, self.phase_cfg)
@@ -824,8 +825,6 @@ class Daemon:
         command = self._commands.popleft() if self._commands else _NO_COMMAND
         bus_off = self._bus_off()
         # Outside the armed phases the phase machine reads the health facts only for ARM.
-        if command == _ARM and phase == _IDLE:
-            self._refresh_start(est)
         if phase in ARMED_PHASES or command == _ARM:
             health = self._health_facts(now, est, bus_off)
         else:

@@ -55,13 +55,9 @@ class TailSafety:
                    ak.torque_limit, differential)
 
     def pose_problem(self, pitch: float, yaw: float) -> str:
-        """Why the tail may not be held at (pitch, yaw) rad ("" if it may): outside the joint
-        ranges or inside the forward cone. A plan's start pose is checked with it at load."""
-        (p0, p1), (y0, y1) = self.pitch_range, self.yaw_range
-        if not (p0 <= pitch <= p1 and y0 <= yaw <= y1):
-            return (f"pitch {math.degrees(pitch):.1f}, yaw {math.degrees(yaw):.1f} deg is outside the joint ranges "
-                    f"pitch [{math.degrees(p0):.0f}, {math.degrees(p1):.0f}], yaw [{math.degrees(y0):.0f}, "
-                    f"{math.degrees(y1):.0f}] deg")
+        """Why the tail may not be held at (pitch, yaw) rad ("" if it may): inside the forward
+        cone. A plan's start pose is checked with it at load; the .tlib loader has already
+        checked every state against the joint ranges."""
         c = math.cos(pitch) * math.cos(yaw)
         if c < self.cone_min_cos:
             return (f"pitch {math.degrees(pitch):.1f}, yaw {math.degrees(yaw):.1f} deg is inside the forward cone: "
