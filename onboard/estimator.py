@@ -69,10 +69,6 @@ class Estimate:
         self.motor_temp: tuple[float, float] = (NAN, NAN)
         self.tail_t = -math.inf              # time of the older of the two motor replies
 
-    @property
-    def has_attitude(self) -> bool:
-        return self.t > -math.inf
-
 
 class Estimator:
     """IMU samples and drive states -> Estimate (see the module docstring for the frames)."""
