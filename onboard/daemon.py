@@ -1063,7 +1063,7 @@ class Daemon:
             rate = out.length_rate if out is not None else 0.0
             if math.isfinite(rate) and vesc.length is not None:
                 self._length_rate_cmd = rate
-                if not vesc.set_rpm(vesc.drive.gearing.erpm(rate)):
+                if not vesc.set_length_rate(rate):
                     self.counters.command_failures += 1
             else:
                 self._length_rate_cmd = 0.0

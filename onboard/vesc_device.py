@@ -322,13 +322,15 @@ class VescDevice:
         self.stall.reset()
         self._run_length_loop()
 
-    def set_length_rate(self, speed: float) -> None:
+    def set_length_rate(self, speed: float) -> bool:
         """Extend (+) or retract (-) at `speed` m/s (a 3-DoF plan's length-rate command),
-        stopping at the ends of the stroke. Without a length reference it does not move."""
+        stopping at the ends of the stroke: driven into its stop, the speed loop winds up to the
+        current limit, which is what the stall detector (rightly) calls a stall. Without a length
+        reference it does not move. False if the set point could not be sent."""
         if speed != speed:
             raise ValueError("NaN length rate refused; a finite number is required")
         self._mode, self._rate = "rate", speed
-        self._run_length_loop()
+        return self._run_length_loop()
 
     def home(self) -> None:
         """Retract at homing_speed whatever the length is believed to be, onto the end stop: the
@@ -351,19 +353,17 @@ class VescDevice:
     def stalled(self) -> bool:
         return self.stall.stalled
 
-    def _run_length_loop(self) -> None:
+    def _run_length_loop(self) -> bool:
         if self._mode == "home":
-            return          # a fixed speed until the stall; the keep-alive repeats it
+            return True     # a fixed speed until the stall; the keep-alive repeats it
         length = self.length
         if self._mode == "rate":
             erpm = 0.0 if length is None else self.drive.erpm_for_rate(self._rate, length)
         elif length is None:
-            return
+            return True
         else:
             erpm = self.drive.erpm_for(self._target, length, self._max_speed)
-        self._setpoint = ("rpm", erpm)
-        self.counters.commands += 1
-        self._send_setpoint()
+        return self._command("rpm", erpm)
 
     # ---- periodic -------------------------------------------------------------------------
     def tick(self, now: float | None = None) -> None:

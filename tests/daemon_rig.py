@@ -26,7 +26,7 @@ from onboard.config import load_onboard, with_overrides
 from onboard.daemon import Daemon, Transports
 from onboard.sd_notify import SdNotifier
 from onboard.serial_transport import SerialTransport
-from onboard.tlib import Library, write_library
+from onboard.tlib import Library, Plan, write_library
 from tests.plan_builders import make_plan
 from tests.test_can_devices import AkSim, VescSim, channel
 from tests.test_lpms_device import Pty, Responder
@@ -55,8 +55,12 @@ def make_config(imu_port: str, can_channel: str, tmp: Path, **extra: Any) -> Any
     return with_overrides(load_onboard(), values)
 
 
-def write_test_library(cfg: Any, path: Path, tail: str = "2dof") -> Library:
-    plans = (make_plan("tilted", tail, ypr=(0.0, 0.4, 0.5)), make_plan("level", tail, ypr=(0.0, 0.0, 0.0)))
+def default_plans(tail: str = "2dof") -> tuple[Plan, Plan]:
+    return make_plan("tilted", tail, ypr=(0.0, 0.4, 0.5)), make_plan("level", tail, ypr=(0.0, 0.0, 0.0))
+
+
+def write_test_library(cfg: Any, path: Path, tail: str = "2dof", plans: tuple[Plan, ...] | None = None) -> Library:
+    plans = default_plans(tail) if plans is None else plans
     lib = Library(plans=plans, robot_name=cfg.robot.name, robot_hash=cfg.robot.hash(),
                   created_utc="2026-01-01T00:00:00Z", tool_version="test")
     write_library(path, lib, robot=cfg.robot)

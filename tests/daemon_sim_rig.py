@@ -17,6 +17,7 @@ from host_tools.benchmarks.daemon_tick import DropScript, ScriptedPlant, _Lockst
 from onboard.config import load_onboard, with_overrides
 from onboard.daemon import Daemon, Transports
 from onboard.sd_notify import SdNotifier
+from onboard.tlib import Plan
 from sim_harness import virtual_loop as vl
 from sim_harness.emulators import AkMotorParams, EmulatorSet, LpmsImperfections, VescParams
 from tests.daemon_rig import NotifySocket, write_test_library
@@ -24,7 +25,7 @@ from tests.daemon_rig import NotifySocket, write_test_library
 
 class SimRig:
     def __init__(self, tmp: Path, *, tail: str = "2dof", imu_clock_ppm: float = 0.0, legs: bool = False,
-                 **cfg_extra: Any) -> None:
+                 plans: tuple[Plan, ...] | None = None, **cfg_extra: Any) -> None:
         self.tmp = tmp
         self.with_legs = legs
         self.imu_clock_ppm = imu_clock_ppm
@@ -32,7 +33,7 @@ class SimRig:
                   "paths.log_dir": str(tmp / "logs"), "paths.param_file": str(tmp / "params.yaml")}
         values.update(cfg_extra)
         self.cfg = with_overrides(load_onboard(), values)
-        write_test_library(self.cfg, Path(self.cfg.paths.library), tail)
+        write_test_library(self.cfg, Path(self.cfg.paths.library), tail, plans)
         self.plant = ScriptedPlant(DropScript(drop_at=math.inf), self.cfg.robot.tail.length_range)
         self.notify = NotifySocket(tmp / "notify")
         self.messages: list[tuple[float, str]] = []

@@ -6,6 +6,7 @@ import can
 import pytest
 
 from onboard.phases import FaultReason, Phase, TailMode
+from tests.daemon_rig import default_plans
 from tests.daemon_sim_rig import sim_run
 
 pytestmark = pytest.mark.timeout(60)
@@ -98,6 +99,30 @@ def test_retraction_stalls_under_centrifugal_load(tmp_path):
         await rig.wait(lambda: d.state.phase == Phase.RETRACT, 1.0, lambda: d.state)
         await _fault(rig, FaultReason.RETRACT_STALL, 0.5)
     sim_run(tmp_path, body)
+
+
+def test_a_3dof_plan_extending_at_full_length_does_not_drive_into_the_stop(tmp_path):
+    """A 3-DoF plan may ask for extension while the tail is already at full length (its
+    length-rate law near the bound). The daemon stops the drive at the stroke end; driven on,
+    the speed loop winds up against the stop at the current limit, and the stall detector
+    faults RETRACT_STALL at 0.49 m in mid-air (what the sweep found at 1.85 m, pitch +45)."""
+    plans = default_plans("3dof")
+    for p in plans:
+        p.us[:150, 2] = 0.3          # m/s outward, while the planned length is still the maximum
+        p.K[:, 2, :] = 0.0           # the length-rate law is the feed-forward alone
+
+    async def body(rig):
+        d = rig.daemon
+        await rig.armed()
+        homing_stalls = d.vesc.stall.events          # homing finds the retracted stop by a stall
+        assert d.release() == ""
+        await rig.wait(lambda: d.state.phase == Phase.FLIGHT, 0.1, lambda: d.state)
+        t = rig.loop.time()
+        await rig.wait(lambda: rig.loop.time() > t + 0.25, 1.0)
+        assert d.state.phase == Phase.FLIGHT and d.state.fault == FaultReason.NONE, d.state
+        assert d.vesc.stall.events == homing_stalls
+        assert rig.emus.vesc.current == 0.0          # the drive rests on the worm, not the stop
+    sim_run(tmp_path, body, tail="3dof", plans=plans)
 
 
 def test_corrupt_imu_bytes_are_counted_not_acted_on(tmp_path):
