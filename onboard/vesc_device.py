@@ -104,10 +104,14 @@ class LengthDrive:
 
 
     def erpm_for_rate(self, speed: float, length: float) -> float:
-        """ERPM for an extension speed, 0 once the stroke end in that direction is reached."""
-        if (speed > 0 and length >= self.length_max - self.tolerance) or (
-                speed < 0 and length <= self.length_min + self.tolerance):
+        """ERPM for an extension speed, braked toward the stroke end it moves to (at most kp
+        times the room left), 0 within the tolerance of it: a slide run into its end stop
+        at speed jolts the body by several g, which the touch-down detector cannot tell from a
+        landing."""
+        room = self.length_max - length if speed > 0 else length - self.length_min
+        if room <= self.tolerance:
             return 0.0
+        speed = min(max(speed, -self.kp * room), self.kp * room)
         erpm = self.gearing.erpm(speed)
         lim = self.erpm_limit
         return lim if erpm > lim else -lim if erpm < -lim else erpm
@@ -297,6 +301,12 @@ class VescDevice:
         """m/s from the last motion status (+ = extending)."""
         return self._length_speed
 
+    def _length_now(self, length: float) -> float:
+        """The length extrapolated from the last tachometer at the last measured speed: at the
+        status rate (50 Hz) the reading is up to 20 ms old, 2-4 cm at a 3-DoF plan's speeds."""
+        t = self.telemetry.t_tacho
+        return length if t is None else length + self._length_speed * (self.clock() - t)
+
     def _update_length(self) -> None:
         t = self.telemetry
         self._length = (None if t.t_tacho is None or not self.drive.referenced
@@ -358,7 +368,7 @@ class VescDevice:
             return True     # a fixed speed until the stall; the keep-alive repeats it
         length = self.length
         if self._mode == "rate":
-            erpm = 0.0 if length is None else self.drive.erpm_for_rate(self._rate, length)
+            erpm = 0.0 if length is None else self.drive.erpm_for_rate(self._rate, self._length_now(length))
         elif length is None:
             return True
         else:

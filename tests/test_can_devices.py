@@ -616,6 +616,10 @@ def test_length_rate_stops_at_the_stroke_ends():
     assert drive.erpm_for_rate(0.5, 0.49) == 0.0 and drive.erpm_for_rate(-0.5, 0.12) == 0.0
     assert drive.erpm_for_rate(-0.5, 0.49) != 0.0
     assert abs(drive.erpm_for_rate(100.0, 0.3)) == VESC.erpm_limit
+    # braked toward the end it moves to: at most kp times the room left
+    assert drive.speed(drive.erpm_for_rate(1.0, 0.47)) == pytest.approx(VESC.length_kp * 0.02)
+    assert drive.speed(drive.erpm_for_rate(-1.0, 0.14)) == pytest.approx(-VESC.length_kp * 0.02)
+    assert drive.speed(drive.erpm_for_rate(-1.0, 0.47)) == pytest.approx(-1.0)
 
 
 def test_vesc_length_rate_mode_on_the_bus():
