@@ -258,7 +258,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--roll", type=lambda s: parse_axis(s, "roll"), required=True, help="deg: start:stop:step or list")
     p.add_argument("--pitch", type=lambda s: parse_axis(s, "pitch"), required=True, help="deg: start:stop:step or list")
     p.add_argument("--height", type=lambda s: parse_axis(s, "height"), default=(1.85,), help="m, list (default 1.85)")
-    p.add_argument("--tail", choices=("2dof", "3dof"), default="2dof")
+    p.add_argument("--tail", choices=("2dof", "3dof"), default="3dof",
+                   help="plan model (default 3dof: the plans choose the length; on the sweep of issue 6 "
+                        "they land level more often than 2-DoF plans on a fixed retraction schedule)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: CPUs)")
     p.add_argument("--max-iter", type=int, default=None, help="solver iteration cap per plan")
     p.add_argument("-o", "--output", required=True, help="library file to write")

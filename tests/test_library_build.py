@@ -115,7 +115,8 @@ def test_library_command_writes_a_valid_library(tmp_path, capsys):
 def test_failing_points_are_reported_and_left_out(tmp_path, capsys):
     out = tmp_path / "mixed.tlib"
     # 0.2 m is below the landing clearance (~0.27 m): those two points cannot be planned
-    rc = _cli(["library", "--roll", "0,10", "--pitch", "0", "--height", "0.6,0.2", "--jobs", "2", "-o", str(out)])
+    rc = _cli(["library", "--roll", "0,10", "--pitch", "0", "--height", "0.6,0.2", "--tail", "2dof", "--jobs", "2",
+               "-o", str(out)])
     cap = capsys.readouterr()
     assert rc == 1
     left = [line for line in cap.err.splitlines() if line.startswith("left out")]
@@ -129,8 +130,8 @@ def test_failing_points_are_reported_and_left_out(tmp_path, capsys):
 
 def test_an_impossible_iteration_cap_leaves_everything_out(tmp_path, capsys):
     out = tmp_path / "none.tlib"
-    rc = _cli(["library", "--roll", "0,30", "--pitch", "20", "--height", "0.6", "--jobs", "2", "--max-iter", "1",
-               "-o", str(out)])
+    rc = _cli(["library", "--roll", "0,30", "--pitch", "20", "--height", "0.6", "--tail", "2dof", "--jobs", "2",
+               "--max-iter", "1", "-o", str(out)])
     err = capsys.readouterr().err
     assert rc == 2 and not out.exists()
     assert err.count("max_iter=1") == 2 and "nothing written" in err
