@@ -181,11 +181,21 @@ class Plant:
         if self.has_legs:
             d.ctrl[self._leg_act] = self._leg_tau
         mujoco.mj_step(self.model, d)
+        self._check_stable()
         if self.has_length:  # the forward pass of this step computed the servo's force
             self._length_force = float(d.actuator_force[self._len_act[0]]
                                        + d.actuator_force[self._len_act[1]])
         self.steps += 1
         self._contacts()
+
+    def _check_stable(self) -> None:
+        """MuJoCo answers a non-finite or huge acceleration by resetting the whole state to the
+        model's default (a warning on its log file, nothing more): whatever ran on would measure
+        a robot teleported back to the origin. A run it happens in is not a result."""
+        w = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+        if w.number > 0:
+            raise PlantError(f"MuJoCo found the simulation unstable at t = {self.time:.4f} s (bad "
+                             f"acceleration at DOF {w.lastinfo}) and reset its state: this run is invalid")
 
     def _contacts(self) -> None:
         t_state = self.time - self.dt   # contacts come from the forward pass at the step's start

@@ -224,3 +224,14 @@ def test_trunk_ground_contact_is_detected_and_agrees_with_mjsim():
     assert agree == 400
     assert plant.trunk_contact_time is not None
     assert plant.first_contact_time is not None and plant.first_contact_time <= plant.trunk_contact_time
+
+
+def test_an_unstable_simulation_is_an_error_not_a_reset(tmp_path, monkeypatch):
+    """MuJoCo resets the state on a bad acceleration; the plant refuses to run on from there."""
+    monkeypatch.chdir(tmp_path)      # MuJoCo writes its warning to MUJOCO_LOG.TXT in the cwd
+    plant = Plant(ROBOT)
+    plant.reset(height=2.0)
+    plant.step()
+    plant.set_tail_torques(1e30, 0.0)
+    with pytest.raises(PlantError, match=r"unstable at t = 0\.00\d+ s .*this run is invalid"):
+        plant.step()
