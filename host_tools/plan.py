@@ -84,9 +84,16 @@ def tool_version() -> str:
 
 @dataclass(frozen=True)
 class TrackingWeights:
-    """Per-node weights of the tracking LQR whose gains a flight plan carries (docstring)."""
+    """Per-node weights of the tracking LQR whose gains a flight plan carries (docstring).
 
-    attitude: float = 100.0
+    attitude 300 (was 100), measured on the 3-DoF library with the issue-6 sweeps (gains
+    recomputed, plans unchanged): 70-drop grid 95.7 -> 97.1 %, issue grid 93.3 -> 96.7 %,
+    3 draws per point 93.3 -> 96.7 %. At 1 m the plans use the torque limits almost throughout,
+    so the body's error is what the little headroom must go to. The same ratio by a smaller
+    torque weight (0.003) scored the same on the 70-drop grid; joints 1 / joint_rates 0.01 /
+    omega 5 scored 88.6 %, length_rate 10 scored 92.9 %."""
+
+    attitude: float = 300.0
     omega: float = 1.0
     joints: float = 3.0
     joint_rates: float = 0.1

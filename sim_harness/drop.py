@@ -306,7 +306,7 @@ def drop_tracking_weights() -> Any:
     to moving a retracted (short, light) tail the large angle needed to remove it, so the heavier
     tail's disturbance accumulates into a nose-down error at touch-down."""
     from host_tools.plan import TrackingWeights
-    return TrackingWeights(joints=1.0, joint_rates=0.01, omega=5.0)
+    return TrackingWeights(attitude=100.0, joints=1.0, joint_rates=0.01, omega=5.0)
 
 
 def drop_gains(outcome: Any) -> np.ndarray:
