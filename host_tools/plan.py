@@ -33,9 +33,9 @@ tiny against the terminal weights: near touch-down they become dead-beat (up to 
 for the short 3-DoF tail, beyond tlib's GAIN_BOUND) and, with a 1.4x heavier tail in the
 model, left the 3-DoF body turning at 1 rad/s at touch-down. Flight plans therefore carry the
 gains of a time-varying LQR on the plan's own linearisation with TRACKING weights (`TrackingWeights`:
-attitude 100, body rate 1, joints 3, joint rates 0.1, torque 0.01, length rate 1 per node,
-and the planning terminal cost at the end). Measured with joints 10 and a 1.4x heavier tail in
-the model (closed loop of the onboard law: p/dp errors not measured, saturation as onboard),
+attitude 300, body rate 1, joints 3, joint rates 0.1, torque 0.01, length rate 1 per node,
+and the planning terminal cost at the end). Measured with attitude 100, joints 10 and a 1.4x
+heavier tail in the model (closed loop of the onboard law: p/dp errors not measured, saturation as onboard),
 final attitude error at touch-down in deg (max |K|):
 
     plan                    planned   open loop   DDP gains       tracking gains

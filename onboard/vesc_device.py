@@ -104,17 +104,13 @@ class LengthDrive:
 
 
     def erpm_for_rate(self, speed: float, length: float) -> float:
-        """ERPM for an extension speed, braked toward the stroke end it moves to (at most kp
-        times the room left), 0 within the tolerance of it: a slide run into its end stop
-        at speed jolts the body by several g, which the touch-down detector cannot tell from a
-        landing."""
-        room = self.length_max - length if speed > 0 else length - self.length_min
-        if room <= self.tolerance:
+        """ERPM for an extension speed: the P-loop toward the stroke end it moves to, capped at
+        that speed, so braked near the end (kp times the room left) and 0 within the tolerance
+        of it. A slide run into its end stop at speed jolts the body by several g, which the
+        touch-down detector cannot tell from a landing."""
+        if speed == 0.0:
             return 0.0
-        speed = min(max(speed, -self.kp * room), self.kp * room)
-        erpm = self.gearing.erpm(speed)
-        lim = self.erpm_limit
-        return lim if erpm > lim else -lim if erpm < -lim else erpm
+        return self.erpm_for(self.length_max if speed > 0 else self.length_min, length, abs(speed))
 
 
 class StallDetector:

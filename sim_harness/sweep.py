@@ -15,8 +15,8 @@ Reach: the plan the daemon flew says how close to level the tail can bring the b
 nominal model (its `final_attitude_error_deg`). From the zero pose the pitch joint swings at
 most 90 deg one way (to -90) and 120 deg the other (the workspace cone); plans that start
 from a pose at the far side of the range (host_tools.plan.START_POSES) reach further (with
-them every plan of the README's library ends within 4.3 deg of level; from the zero pose
-alone, up to 26 deg at 1 m). A drop whose plan ends beyond the tilt target cannot be landed
+them every plan of the README's library ends within 2.9 deg of level (4.3 with 2-DoF plans);
+from the zero pose alone, up to 26 deg at 1 m). A drop whose plan ends beyond the tilt target cannot be landed
 level by any tracking: such drops are counted as "beyond reach" and the success rate is given
 over all drops and over the reachable ones.
 
