@@ -69,7 +69,7 @@ def _out_dir(args: argparse.Namespace, sc: Any) -> Path:
 
 
 def run_drop_cmd(args: argparse.Namespace) -> int:
-    from onboard.config import ConfigError
+    from onboard.config.loading import ConfigError
     from sim_harness.drop import run_drop, target_misses
 
     try:
@@ -109,7 +109,7 @@ def run_drop_cmd(args: argparse.Namespace) -> int:
 
 def run_sweep_cmd(args: argparse.Namespace) -> int:
     from host_tools.library_build import parse_axis
-    from onboard.config import ConfigError
+    from onboard.config.loading import ConfigError
     from sim_harness.sweep import SweepSpec, format_report, run_sweep
 
     try:

@@ -1,7 +1,7 @@
 """`tailright keygen -o FILE`: a random 32-byte MAVLink 2 signing key, mode 0600.
 
 The same file goes to the ground station (`tailright upload --key FILE`) and to the robot
-(link.key_file in onboard.yaml, owned by the daemon's user or root); onboard.mavlink_signing
+(link.key_file in onboard.yaml, owned by the daemon's user or root); onboard.link.signing
 refuses a key that group or others can read. The file is created exclusively with mode 0600
 (never world-readable, not even for a moment), so an existing key is not overwritten unless
 --force is given.
@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from onboard.mavlink_signing import KEY_BYTES
+from onboard.link.signing import KEY_BYTES
 
 
 def write_key(path: str | os.PathLike[str], force: bool = False) -> Path:

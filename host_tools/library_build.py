@@ -5,7 +5,7 @@
 
 Yaw is not a grid axis: every plan starts at heading 0 and ends level at its release heading,
 and the daemon rotates the chosen plan about world z by the heading it measures at release
-(onboard.library). The grid is (height, pitch, roll).
+(onboard.plans.index). The grid is (height, pitch, roll).
 
 Order (wavefront). Per height, the point nearest level (pitch 0, roll 0) is solved cold first
 (the easiest problem); when a point converges, each of its not-yet-queued grid neighbours (the
@@ -37,7 +37,7 @@ from typing import Any, Callable, TextIO
 
 from host_tools import ddp
 from host_tools import plan as PL
-from onboard.tlib import LibraryError, Plan, check_plan, Limits, write_library
+from onboard.plans.tlib import LibraryError, Plan, check_plan, Limits, write_library
 
 VIOLATION_TOL = PL.VIOLATION_TOL
 WARM_MAX_ITER = 150  # a warm start that needs more is worse than the point's own cold start

@@ -56,7 +56,7 @@ from host_tools import model_symbolic as ms
 from host_tools.model_compile import Compiler
 from host_tools.model_eval import BatchEvaluator
 from host_tools.model_params import TAILS, ModelParams, planar_effectiveness
-from onboard import so3
+from onboard.common import so3
 
 __all__ = ["TailModel", "ModelParams", "planar_effectiveness", "TAILS", "SCHEMES"]
 
@@ -107,7 +107,7 @@ class TailModel:
     def from_robot(
         cls, robot: Any, tail: str = "2dof", scheme: str = "rk4", length: float | None = None, **kw: Any
     ) -> "TailModel":
-        """Model of a RobotConfig (onboard.config.load_robot); length defaults to the maximum."""
+        """Model of a RobotConfig (onboard.config.loading.load_robot); length defaults to the maximum."""
         return cls(ModelParams.from_robot(robot), tail=tail, scheme=scheme, length=length, **kw)
 
     # ------------------------------------------------------------ dimensions

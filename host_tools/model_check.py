@@ -31,7 +31,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from onboard import so3
+from onboard.common import so3
 
 CASES_YPR_DEG: tuple[tuple[float, float, float], ...] = ((15, 25, 35), (40, 40, 30), (0, 30, 30), (0, 0, -50))
 HEIGHT = 1.85

@@ -1,4 +1,4 @@
-"""One plan: solve a reorientation problem and make it an `onboard.tlib.Plan`; `tailright plan`.
+"""One plan: solve a reorientation problem and make it an `onboard.plans.tlib.Plan`; `tailright plan`.
 
     tailright plan --robot a1_tail --init-ypr 15,25,35 [--height 1.85] [--tail 2dof|3dof]
                    [--reference] [--compare-retraction] [--json] [-o sim-a.tlib]
@@ -69,8 +69,8 @@ from host_tools import ddp
 from host_tools import problem as P
 from host_tools.ddp_backward import backward_pass, sweep_data
 from host_tools.model import TailModel
-from onboard import so3
-from onboard.tlib import Library, Plan, write_library
+from onboard.common import so3
+from onboard.plans.tlib import Library, Plan, write_library
 
 
 def tool_version() -> str:

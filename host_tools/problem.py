@@ -53,7 +53,7 @@ import numpy as np
 
 from host_tools import ddp
 from host_tools.model import TailModel
-from onboard import so3
+from onboard.common import so3
 
 REFERENCE_DT = 0.002
 REFERENCE_N = 200

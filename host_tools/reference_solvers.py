@@ -32,7 +32,7 @@ import numpy as np
 
 from host_tools import problem as P
 from host_tools.model import TailModel
-from onboard import so3
+from onboard.common import so3
 
 PENALTY_WEIGHT = 1e5
 

@@ -1,6 +1,6 @@
 """`tailright review`: what happened in a drop, from its MCAP log.
 
-Reads a log written by onboard.logger (also one cut off by a crash: everything flushed before the
+Reads a log written by onboard.records.logger (also one cut off by a crash: everything flushed before the
 cut is reviewed, and the summary says the log is incomplete) and summarises the flight: phase
 timeline, orientation at release and touch-down, the plan flown and how far the actual start was
 from it, tracking error, tail torques against their limits, tail length and retraction speed,
@@ -9,7 +9,7 @@ faults. `-o DIR` also writes the figures (host_tools.review_figures) and an HTML
 
 Contracts this module reads (written by others):
   * MCAP metadata "plan" (the daemon, at release): name, tail, distance_rad, heading_rad,
-    touchdown_time_s -- the selection as the daemon made it (onboard.library.Selection).
+    touchdown_time_s -- the selection as the daemon made it (onboard.plans.index.Selection).
     Without it the plan name comes from the release event's detail and the distance is
     estimated from the first tracked tick.
   * MCAP metadata "limits" (the daemon, optional): torque_limit_pitch_nm, torque_limit_yaw_nm,
@@ -32,8 +32,8 @@ from typing import Any, Sequence
 import numpy as np
 
 
-from onboard import so3
-from onboard.logger import read_log
+from onboard.common import so3
+from onboard.records.logger import read_log
 
 GROUND_TRUTH_METADATA = "sim"
 GROUND_TRUTH_FILE = "sim_ground_truth.json"
@@ -197,7 +197,7 @@ class ReviewLimits:
 
 def review_limits(metadata: dict[str, dict[str, str]]) -> ReviewLimits:
     """The limits the flight ran under: metadata "limits" if logged, else the repo's config."""
-    from onboard.config import load_onboard
+    from onboard.config.loading import load_onboard
 
     cfg = load_onboard()
     tail = cfg.robot.tail

@@ -1,7 +1,7 @@
 """`tailright upload LIB --to URL`: put a plan library on the robot and make it the active one.
 
 Steps, each with a clear error if it fails:
-  1. check the file locally (onboard.tlib.decode_library: the robot would refuse it anyway);
+  1. check the file locally (onboard.plans.tlib.decode_library: the robot would refuse it anyway);
   2. connect (pymavlink URL: `udp:0.0.0.0:14550` listens for a robot configured with
      link.url = udpout:<host>:14550; `udpout:ROBOT:PORT` talks to a robot in udpin mode), send a
      GCS heartbeat and wait for the robot's;
@@ -30,11 +30,11 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported: sign and 
 
 from pymavlink import mavftp, mavutil  # noqa: E402
 
-from onboard.mavftp_server import FtpError, FtpPacket, Op, mavlink_crc32, parse_packet  # noqa: E402
-from onboard.mavlink_commands import SELECT_LIBRARY, split_crc  # noqa: E402
-from onboard.mavlink_library import MAX_SLOT, slot_name  # noqa: E402
-from onboard.mavlink_signing import load_key  # noqa: E402
-from onboard.tlib import LibraryError, decode_library  # noqa: E402
+from onboard.link.ftp import FtpError, FtpPacket, Op, mavlink_crc32, parse_packet  # noqa: E402
+from onboard.link.commands import SELECT_LIBRARY, split_crc  # noqa: E402
+from onboard.link.library_slots import MAX_SLOT, slot_name  # noqa: E402
+from onboard.link.signing import load_key  # noqa: E402
+from onboard.plans.tlib import LibraryError, decode_library  # noqa: E402
 
 GCS_SYSTEM, GCS_COMPONENT = 255, mavutil.mavlink.MAV_COMP_ID_MISSIONPLANNER
 WRITE_BLOCK = 239        # the FTP maximum: three times fewer round trips than pymavlink's default 80

@@ -54,7 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
-    from onboard.config import ConfigError, load_onboard
+    from onboard.config.loading import ConfigError, load_onboard
     try:
         cfg = load_onboard(args.config)
     except ConfigError as exc:
@@ -77,7 +77,7 @@ def _legs(cfg: Any, without: bool) -> Any:
     """The leg port, None without legs, False if the robot has legs this build cannot drive."""
     if cfg.robot.legs is None or without:
         return None
-    from onboard.legs import LegsUnavailableError, RobotLegPort
+    from onboard.drivers.legs import LegsUnavailableError, RobotLegPort
     try:
         return RobotLegPort()
     except LegsUnavailableError as exc:
@@ -86,11 +86,11 @@ def _legs(cfg: Any, without: bool) -> Any:
 
 
 async def _serve(cfg: Any, args: argparse.Namespace, legs: Any) -> int:
-    from onboard.can_transport import CanTransport, CanTransportError
-    from onboard.daemon import Daemon, DaemonError, Transports
-    from onboard.rt import configure_control_thread
-    from onboard.sd_notify import SdNotifier
-    from onboard.serial_transport import SerialTransport
+    from onboard.transports.can import CanTransport, CanTransportError
+    from onboard.app.daemon import Daemon, DaemonError, Transports
+    from onboard.app.rt import configure_control_thread
+    from onboard.app.sd_notify import SdNotifier
+    from onboard.transports.serial import SerialTransport
 
     clock = time.monotonic
     notifier = SdNotifier.from_environment()
@@ -139,7 +139,7 @@ def _on_signal(daemon: Any, sig: signal.Signals) -> None:
 
 async def _open_link(cfg: Any, daemon: Any) -> Any:
     """The MAVLink link on link.url; the parameters persisted by it apply to the daemon."""
-    from onboard.mavlink_link import MavlinkLink
+    from onboard.link.mavlink import MavlinkLink
     try:
         link = MavlinkLink(cfg, daemon)
         await link.open()
@@ -153,7 +153,7 @@ async def _open_link(cfg: Any, daemon: Any) -> Any:
 
 
 def _start_logger(cfg: Any) -> Any:
-    from onboard.logger import Logger, LoggerSettings
+    from onboard.records.logger import Logger, LoggerSettings
     logger = Logger(LoggerSettings(log_dir=Path(cfg.paths.log_dir)))
     logger.start()
     return logger

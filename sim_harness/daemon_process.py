@@ -49,7 +49,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rest = rest[1:]
 
     from onboard import __main__ as entry
-    from onboard import daemon as daemon_module
+    from onboard.app import daemon as daemon_module
 
     held: dict[str, Any] = {}
     original_init = daemon_module.Daemon.__init__

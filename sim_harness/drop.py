@@ -43,7 +43,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from onboard import so3
+from onboard.common import so3
 
 LANDING_TOL_M = 0.005            # "at the landing length" (vesc.length_tolerance)
 STAND_TILT_DEG = 15.0
@@ -99,7 +99,7 @@ class Scenario:
         return "test_platform" if self.robot_config().body.kind == "cuboid" else "a1"
 
     def robot_config(self) -> Any:
-        from onboard.config import load_robot
+        from onboard.config.loading import load_robot
         return load_robot(self.robot)
 
     def release_quat(self) -> np.ndarray:
@@ -320,7 +320,7 @@ def drop_gains(outcome: Any) -> np.ndarray:
 def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -> Path:
     """A one-plan library for the scenario at `out` (from the cache when it holds it)."""
     from host_tools.plan import one_plan_library, solve_flight
-    from onboard.tlib import write_library
+    from onboard.plans.tlib import write_library
 
     robot = scenario.robot_config()
     out = Path(out)
@@ -350,7 +350,7 @@ def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -
 def drop_config(scenario: Scenario, state_dir: Path, extra: dict[str, Any] | None = None) -> Any:
     """The production onboard config with the scenario's robot and the robot's storage in
     `state_dir` (library, logs, parameters) and the rig's RIG_SETTINGS; nothing else changes."""
-    from onboard.config import load_onboard, with_overrides
+    from onboard.config.loading import load_onboard, with_overrides
     state_dir = Path(state_dir)
     values: dict[str, Any] = {
         "paths.library": str(state_dir / "library" / "active.tlib"),
@@ -427,9 +427,9 @@ def upload_over_link(cfg: Any, scenario: Scenario, library: Path, timeout: float
 
 async def _upload_stage(cfg: Any, scenario: Scenario, library: Path, timeout: float) -> str:
     from host_tools.upload import upload_in_own_process
-    from onboard.config import with_overrides
-    from onboard.daemon import Daemon, Transports
-    from onboard.mavlink_link import MavlinkLink
+    from onboard.config.loading import with_overrides
+    from onboard.app.daemon import Daemon, Transports
+    from onboard.link.mavlink import MavlinkLink
     from sim_harness.virtual_loop import run_realtime
 
     loop = asyncio.get_running_loop()
@@ -523,7 +523,7 @@ class DropMonitor:
 
     def _operator(self, t: float) -> None:
         d = self.daemon
-        from onboard.phases import Phase
+        from onboard.core.phases import Phase
         if t > self.scenario.arm_timeout_s and self.stage != "armed":
             self.s.arm_refused = self.s.arm_refused or f"not armed within {self.scenario.arm_timeout_s} s: " \
                 + (d.last_arm_refusal or ", ".join(d.status(t).failing_checks) or d.state.phase.name)
@@ -593,7 +593,7 @@ class DropMonitor:
         return touchdown_time(self.cfg.robot, self.scenario.height) + 1.0 + STAND_AFTER_S
 
     def _session_over(self) -> bool:
-        from onboard.phases import Phase
+        from onboard.core.phases import Phase
         return self.daemon is None or self.daemon.state.phase in (Phase.IDLE, Phase.FAULT)
 
     def _root_quat(self) -> np.ndarray:
@@ -643,10 +643,10 @@ class DropMonitor:
         self.record_events(list(self.daemon.events))
 
     def record_events(self, evs: list[Any]) -> None:
-        """Daemon events (onboard.phases.Event) not seen yet into the summary."""
+        """Daemon events (onboard.core.phases.Event) not seen yet into the summary."""
         if len(evs) == self._events_seen:
             return
-        from onboard.phases import EventKind
+        from onboard.core.phases import EventKind
         for ev in evs[self._events_seen:]:
             self.s.events.append((ev.t, ev.kind.name, ev.detail))
             if ev.kind == EventKind.RELEASE and self.s.release_detected_t is None:
@@ -679,7 +679,7 @@ def count_false_events(s: DropSummary) -> int:
 
 
 async def _lockstep_stage(cfg: Any, scenario: Scenario, out_dir: Path, summary: DropSummary) -> DropResult:
-    from onboard.daemon import Daemon, Transports
+    from onboard.app.daemon import Daemon, Transports
     from sim_harness.drop_rig import LockstepLogger
     from sim_harness.virtual_loop import run_lockstep
 
@@ -783,7 +783,7 @@ def run_drop(scenario: Scenario, out_dir: str | Path, *, library: str | Path | N
 def label_flown_plan(summary: DropSummary, library: Path) -> None:
     """The summary's `tail` is the flown plan's (a library may hold either kind), not the
     scenario's planning default."""
-    from onboard.tlib import load_library
+    from onboard.plans.tlib import load_library
     if summary.plan:
         for plan in load_library(library).plans:
             if plan.name == summary.plan:

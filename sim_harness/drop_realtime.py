@@ -60,7 +60,7 @@ HARNESS_RT_PRIORITY = 45     # the emulated devices: below the daemon, above eve
 @contextlib.contextmanager
 def harness_priority(priority: int = HARNESS_RT_PRIORITY) -> Iterator[str]:
     """The calling (physics) thread on SCHED_FIFO for the block, if permitted; yields what it got."""
-    from onboard.rt import set_fifo
+    from onboard.app.rt import set_fifo
     before = os.sched_getscheduler(0), os.sched_getparam(0)
     step = set_fifo(priority)
     try:
@@ -118,7 +118,7 @@ class _GroundStation:
         self.thread = threading.Thread(target=self._run, name="ground-station", daemon=True)
 
     def _run(self) -> None:
-        from onboard.rt import set_fifo
+        from onboard.app.rt import set_fifo
         # This thread takes the GIL from the physics thread; preempted by a busy machine while
         # holding it, it would stall the (real-time) physics thread behind it: keep it real-time too.
         set_fifo(HARNESS_RT_PRIORITY - 1)
@@ -199,7 +199,7 @@ class _RealtimeMonitor(DropMonitor):
         legs = self.cfg.robot.legs
         self._postures = None
         if legs is not None and self.world.emulators.legs is not None:
-            from onboard.legs import LegPostures
+            from onboard.drivers.legs import LegPostures
             self._postures = LegPostures.from_config(legs)
             self.world.emulators.legs.apply(self._postures.flight)
         self._landed_legs = False
@@ -228,7 +228,7 @@ class _RealtimeMonitor(DropMonitor):
 
 async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSummary, linger_s: float,
                until_s: float) -> tuple[DropResult, dict[str, Any]]:
-    from onboard.config import load_onboard
+    from onboard.config.loading import load_onboard
     from sim_harness.emulators import realtime_ports
     from sim_harness.virtual_loop import run_realtime
 
@@ -293,10 +293,10 @@ async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSu
 
 
 class _Ev:
-    """A daemon event read back from the process's stats file (onboard.phases.Event fields)."""
+    """A daemon event read back from the process's stats file (onboard.core.phases.Event fields)."""
 
     def __init__(self, t: float, kind: str, detail: str) -> None:
-        from onboard.phases import EventKind
+        from onboard.core.phases import EventKind
         self.t, self.kind, self.detail = float(t), EventKind[kind], detail
 
 

@@ -7,9 +7,9 @@ in-process log writer on virtual time, and the ground truth the harness keeps.
   held robot feels: +1 g specific force, the tail's reactions while it extends; and what makes
   the release real: the wrench is gone from the next physics step, the robot falls.
 * `LockstepLogger`: the daemon's LogSink for lockstep runs. On the robot the MCAP writer lives
-  in a separate process (onboard.logger.Logger) whose chunk flushes follow the wall clock, which
+  in a separate process (onboard.records.logger.Logger) whose chunk flushes follow the wall clock, which
   would make a lockstep log differ from run to run. Here the same writer core
-  (onboard.logger.LoggerCore, the same ring, records and MCAP session code) runs in-process and
+  (onboard.records.logger.LoggerCore, the same ring, records and MCAP session code) runs in-process and
   is stepped by the harness after every physics step on the VIRTUAL clock: flushes happen at the
   same virtual times every run, so the same seed gives a byte-identical file.
 """
@@ -24,9 +24,9 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from onboard import so3
-from onboard.logger import LoggerCore, LoggerSettings, RingSink
-from onboard.logrec import LogRing
+from onboard.common import so3
+from onboard.records.logger import LoggerCore, LoggerSettings, RingSink
+from onboard.records.schema import LogRing
 from sim_harness import mjcf, mjsim
 
 
@@ -132,7 +132,7 @@ def _rotvec_between(target_wxyz: Any, q_wxyz: Any) -> tuple[float, float, float]
 
 
 class LockstepLogger(RingSink):
-    """onboard.logger.Logger's control-process side + its LoggerCore, stepped in-process on the
+    """onboard.records.logger.Logger's control-process side + its LoggerCore, stepped in-process on the
     virtual clock (module docstring). Implements the daemon's LogSink."""
 
     def __init__(self, log_dir: Path, clock: Any, capacity: int = 16384,

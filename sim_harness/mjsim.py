@@ -14,7 +14,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from onboard import so3
+from onboard.common import so3
 from sim_harness import mjcf
 
 

@@ -31,8 +31,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from onboard import so3
-from onboard.config import with_overrides
+from onboard.common import so3
+from onboard.config.loading import with_overrides
 from sim_harness import mjcf, mjsim
 from sim_harness.emulators.lpms_emu import ImuReading, resting_reading
 

@@ -2,7 +2,7 @@
 
 Both are real implementations of the interfaces the onboard devices use (the ByteTransport
 protocol of LpmsDevice / VescDevice, and python-can's BusABC wrapped by the REAL
-onboard.can_transport.CanTransport), with no thread and no fd: the harness is the other end.
+onboard.transports.can.CanTransport), with no thread and no fd: the harness is the other end.
 
 Direction and timing (the same rules for both):
   * host -> device: `write` / `send` hands the bytes or frame to the attached emulator
@@ -27,8 +27,8 @@ from typing import Any, Protocol
 
 import can
 
-from onboard.can_transport import CanTransport
-from onboard.serial_transport import TransportError, TransportState
+from onboard.transports.can import CanTransport
+from onboard.transports.serial import TransportError, TransportState
 
 UART_BITS_PER_BYTE = 10  # 8N1
 

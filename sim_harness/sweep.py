@@ -225,7 +225,7 @@ def run_sweep(spec: SweepSpec, library: Path, out_dir: Path, *, jobs: int | None
 
 def _plan_errors(library: Path) -> dict[str, float]:
     """Plan name -> its own final attitude error (deg) on the nominal model."""
-    from onboard.tlib import load_library
+    from onboard.plans.tlib import load_library
     return {p.name: float(p.figures.get("final_attitude_error_deg", math.nan))
             for p in load_library(library).plans}
 

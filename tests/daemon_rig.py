@@ -20,13 +20,13 @@ from typing import Any
 
 import can
 
-from onboard import lpms as L
-from onboard.can_transport import CanTransport
-from onboard.config import load_onboard, with_overrides
-from onboard.daemon import Daemon, Transports
-from onboard.sd_notify import SdNotifier
-from onboard.serial_transport import SerialTransport
-from onboard.tlib import Library, Plan, write_library
+from onboard.drivers.lpms import codec as L
+from onboard.transports.can import CanTransport
+from onboard.config.loading import load_onboard, with_overrides
+from onboard.app.daemon import Daemon, Transports
+from onboard.app.sd_notify import SdNotifier
+from onboard.transports.serial import SerialTransport
+from onboard.plans.tlib import Library, Plan, write_library
 from tests.plan_builders import make_plan
 from tests.test_can_devices import AkSim, VescSim, channel
 from tests.test_lpms_device import Pty, Responder
@@ -242,7 +242,7 @@ __all__ = ["Rig", "ImuSim", "NotifySocket", "make_config", "write_test_library",
 
 async def arm_rig(rig: Rig) -> None:
     """prepare(), then arm; returns in ARMED."""
-    from onboard.phases import Phase
+    from onboard.core.phases import Phase
     await rig.prepared()
     assert rig.daemon.arm() == ()
     await until(lambda: rig.daemon.state.phase == Phase.ARMED, 3.0, what=lambda: rig.daemon.events)

@@ -14,10 +14,10 @@ from pathlib import Path
 from typing import Any
 
 from host_tools.benchmarks.daemon_tick import DropScript, ScriptedPlant, _LockstepLogSink
-from onboard.config import load_onboard, with_overrides
-from onboard.daemon import Daemon, Transports
-from onboard.sd_notify import SdNotifier
-from onboard.tlib import Plan
+from onboard.config.loading import load_onboard, with_overrides
+from onboard.app.daemon import Daemon, Transports
+from onboard.app.sd_notify import SdNotifier
+from onboard.plans.tlib import Plan
 from sim_harness import virtual_loop as vl
 from sim_harness.emulators import AkMotorParams, EmulatorSet, LpmsImperfections, VescParams
 from tests.daemon_rig import NotifySocket, write_test_library
@@ -94,7 +94,7 @@ class SimRig:
             await asyncio.sleep(0.002)
 
     async def armed(self) -> None:
-        from onboard.phases import Phase
+        from onboard.core.phases import Phase
         d = self.daemon
         assert d.prepare() == ""
         await self.wait(lambda: d.status().failing_checks == (), 3.0, lambda: d.status().failing_checks)

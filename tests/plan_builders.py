@@ -10,8 +10,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from onboard import so3
-from onboard.tlib import TAIL_DIMS, Library, Limits, Plan
+from onboard.common import so3
+from onboard.plans.tlib import TAIL_DIMS, Library, Limits, Plan
 
 A1_LIMITS = Limits(
     torque_limit=(9.0, 9.0),

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard import ak60
-from onboard.ak60 import (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO, MitCodec, error_name,
+from onboard.drivers.ak60 import codec as ak60
+from onboard.drivers.ak60.codec import (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO, MitCodec, error_name,
                           float_to_uint, uint_to_float)
 
 CFG = Path(__file__).resolve().parents[1] / "firmware_cfg"
@@ -98,7 +98,7 @@ def test_bad_ranges_are_named():
 
 
 def test_from_config_uses_firmware_constants():
-    config = pytest.importorskip("onboard.config")
+    config = pytest.importorskip("onboard.config.loading")
     ak = config.load_device("tail_motors", CFG / "devices" / "ak60_6.yaml")
     codec = MitCodec.from_config(ak)
     assert (codec.p_max, codec.v_max, codec.t_max) == (12.5, 45.0, 15.0)

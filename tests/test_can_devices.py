@@ -17,12 +17,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from onboard import vesc as vc
-from onboard.ak60 import ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO, MitCodec, float_to_uint
-from onboard.ak60_device import Ak60Device
-from onboard.can_transport import CanTransport, CanTransportError
-from onboard.config import CanConfig, load_device
-from onboard.vesc_device import LengthDrive, StallDetector, VescDevice
+from onboard.drivers.vesc import codec as vc
+from onboard.drivers.ak60.codec import ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO, MitCodec, float_to_uint
+from onboard.drivers.ak60.device import Ak60Device
+from onboard.transports.can import CanTransport, CanTransportError
+from onboard.config.loading import CanConfig, load_device
+from onboard.drivers.vesc.device import LengthDrive, StallDetector, VescDevice
 
 CFG = Path(__file__).resolve().parents[1] / "firmware_cfg" / "devices"
 AK = dataclasses.replace(load_device("tail_motors", CFG / "ak60_6.yaml"), zero_settle_s=0.05)
@@ -685,7 +685,7 @@ class UartVescSim:
 
 def test_vesc_uart_over_pty():
     async def main():
-        from onboard.serial_transport import SerialTransport
+        from onboard.transports.serial import SerialTransport
         master, slave = os.openpty()
         sim = UartVescSim(master)
         clock = Clock()

@@ -1,4 +1,4 @@
-"""Tests for onboard.config: the real files load, and every kind of bad value fails at load
+"""Tests for onboard.config.loading: the real files load, and every kind of bad value fails at load
 with one message naming file, key path, value and what is allowed."""
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from onboard import config as C
-from onboard.config import ConfigError
+from onboard.config import loading as C
+from onboard.config.loading import ConfigError
 
-REAL_DIR = Path(C.__file__).resolve().parent.parent / "firmware_cfg"
+REAL_DIR = Path(C.__file__).resolve().parents[2] / "firmware_cfg"
 DELETE = object()
 
 # --------------------------------------------------------------------------------------------
@@ -109,7 +109,7 @@ def test_real_onboard_loads_and_resolves_relative_references() -> None:
 
 
 def test_lpms_field_table_matches_the_lpms_codec() -> None:
-    lpms = pytest.importorskip("onboard.lpms")
+    lpms = pytest.importorskip("onboard.drivers.lpms.codec")
     assert {f.name: (f.bit, f.count) for f in lpms.FIELDS} == C.LPMS_OUTPUT_FIELDS
 
 

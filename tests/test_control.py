@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard import so3
-from onboard.control import (
+from onboard.common import so3
+from onboard.control.tracker import (
     PlanTracker,
     TailLimits,
     damp_setpoints,
@@ -20,8 +20,8 @@ from onboard.control import (
     state_integrate,
     torque_setpoints,
 )
-from onboard.tail_mechanism import Differential
-from onboard.tlib import Plan
+from onboard.drivers.transmission import Differential
+from onboard.plans.tlib import Plan
 from tests.plan_builders import make_plan
 
 DIFF = Differential([[0.5, 0.5], [0.5, -0.5]])
@@ -342,7 +342,7 @@ def test_inconsistent_plan_shapes_rejected() -> None:
 
 
 def test_log_into_control_record() -> None:
-    from onboard.logrec import CONTROL, to_message
+    from onboard.records.schema import CONTROL, to_message
     plan = quiet_plan("3dof")
     tr = PlanTracker(plan, LIMITS, DIFF)
     x = tr.reference_state(0.1)

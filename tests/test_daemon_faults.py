@@ -9,10 +9,10 @@ import time
 import can
 import pytest
 
-from onboard import vesc as vc
-from onboard.ak60 import MitCodec
-from onboard.logger import Logger, LoggerSettings
-from onboard.phases import FaultReason, Phase, TailMode
+from onboard.drivers.vesc import codec as vc
+from onboard.drivers.ak60.codec import MitCodec
+from onboard.records.logger import Logger, LoggerSettings
+from onboard.core.phases import FaultReason, Phase, TailMode
 from tests.daemon_rig import arm_rig, run, until, with_rig
 
 pytestmark = pytest.mark.timeout(60)

@@ -6,9 +6,9 @@ import asyncio
 
 import pytest
 
-from onboard.logger import Logger, LoggerSettings
-from onboard.mavlink_link import MavlinkLink
-from onboard.phases import Phase
+from onboard.records.logger import Logger, LoggerSettings
+from onboard.link.mavlink import MavlinkLink
+from onboard.core.phases import Phase
 from tests.daemon_rig import run, until, with_rig
 from tests.mavlink_harness import connect, mavutil
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import pytest
 
 from host_tools.benchmarks.daemon_tick import DropScript, _LockstepLogSink, scripted_drop
-from onboard.phases import EventKind, Phase
+from onboard.core.phases import EventKind, Phase
 
 pytestmark = pytest.mark.timeout(60)
 

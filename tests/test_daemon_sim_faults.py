@@ -5,7 +5,7 @@ from __future__ import annotations
 import can
 import pytest
 
-from onboard.phases import FaultReason, Phase, TailMode
+from onboard.core.phases import FaultReason, Phase, TailMode
 from tests.daemon_rig import default_plans
 from tests.daemon_sim_rig import sim_run
 
@@ -139,7 +139,7 @@ def test_corrupt_imu_bytes_are_counted_not_acted_on(tmp_path):
 
 
 def test_silent_imu_at_start_up_fails_with_a_diagnosis(tmp_path):
-    from onboard.daemon import DaemonError
+    from onboard.app.daemon import DaemonError
     from tests.daemon_sim_rig import SimRig
     from sim_harness import virtual_loop as vl
 
@@ -177,7 +177,7 @@ def test_an_imu_off_rate_is_paced_without_bursts_or_storms(tmp_path, ppm):
 
 
 def test_leg_postures_follow_the_phases(tmp_path):
-    from onboard.legs import LegPostures
+    from onboard.drivers.legs import LegPostures
 
     async def body(rig):
         d = rig.daemon

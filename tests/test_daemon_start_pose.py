@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from onboard import so3
-from onboard.control import hold_setpoints
-from onboard.daemon import DEFAULT_HOLD_GAINS
-from onboard.phases import Phase
-from onboard.tlib import Library, LibraryError, write_library
+from onboard.common import so3
+from onboard.control.tracker import hold_setpoints
+from onboard.app.daemon import DEFAULT_HOLD_GAINS
+from onboard.core.phases import Phase
+from onboard.plans.tlib import Library, LibraryError, write_library
 from sim_harness import virtual_loop as vl
 from tests.daemon_sim_rig import SimRig
 from tests.plan_builders import make_plan

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from onboard.phases import EventKind, Phase
+from onboard.core.phases import EventKind, Phase
 from tests.daemon_rig import run, until, with_rig
 
 pytestmark = pytest.mark.timeout(60)
@@ -32,7 +32,7 @@ def test_startup_ready_then_arm_refused_with_names(tmp_path):
 
 
 def test_prepare_arm_release_touchdown_stance_idle_with_log(tmp_path):
-    from onboard.logger import Logger, LoggerSettings, read_log
+    from onboard.records.logger import Logger, LoggerSettings, read_log
 
     logger = Logger(LoggerSettings(log_dir=tmp_path / "logs"))
     logger.start()
@@ -82,8 +82,8 @@ def test_prepare_arm_release_touchdown_stance_idle_with_log(tmp_path):
 
 
 def test_stop_while_driving_releases_the_vesc_and_exits_motor_mode(tmp_path):
-    from onboard import vesc as vc
-    from onboard.ak60 import EXIT_MOTOR_MODE
+    from onboard.drivers.vesc import codec as vc
+    from onboard.drivers.ak60.codec import EXIT_MOTOR_MODE
 
     async def body(rig):
         assert rig.daemon.prepare() == ""   # the VESC drives the tail out

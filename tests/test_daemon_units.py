@@ -14,14 +14,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard import logrec, so3
-from onboard.control import MitSetpoint
-from onboard.estimator import Estimator, quat_from_rpy_deg
-from onboard.lpms import ImuSample
-from onboard.rt import set_affinity, set_fifo
-from onboard.safety import Limited, TailSafety
-from onboard.sd_notify import SdNotifier, watchdog_interval_s
-from onboard.tail_mechanism import Differential
+from onboard.records import schema as logrec
+
+from onboard.common import so3
+from onboard.control.tracker import MitSetpoint
+from onboard.core.estimator import Estimator, quat_from_rpy_deg
+from onboard.drivers.lpms.codec import ImuSample
+from onboard.app.rt import set_affinity, set_fifo
+from onboard.core.safety import Limited, TailSafety
+from onboard.app.sd_notify import SdNotifier, watchdog_interval_s
+from onboard.drivers.transmission import Differential
 
 DIFF = Differential([[0.5, 0.5], [0.5, -0.5]])
 SAFETY = TailSafety(torque_limit=(9.0, 9.0), pitch_range=(math.radians(-90), math.radians(180)),
@@ -79,7 +81,7 @@ def test_rt_refusals_are_reported_not_raised():
 
 def test_rt_fifo_in_a_child_process():
     # In a child: as root it may succeed, which must not touch this test process.
-    code = ("from onboard.rt import set_fifo; s = set_fifo(1); print(s.ok, s.detail)")
+    code = ("from onboard.app.rt import set_fifo; s = set_fifo(1); print(s.ok, s.detail)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30,
                          cwd=os.path.dirname(os.path.dirname(__file__)))
     assert out.returncode == 0
@@ -91,7 +93,7 @@ def test_flight_gc_settle_freezes_what_lives_on_and_refcounting_still_frees_it()
     # In a child: freezing is process-wide.
     code = (
         "import gc, weakref\n"
-        "from onboard.rt import FlightGc\n"
+        "from onboard.app.rt import FlightGc\n"
         "class Tracker: pass\n"
         "live = [Tracker() for _ in range(1000)]\n"
         "probe = weakref.ref(live[0])\n"
@@ -138,7 +140,7 @@ def test_estimator_rejects_incomplete_or_non_finite_samples():
 
 
 def test_estimator_tail_through_the_differential():
-    from onboard.ak60_device import MotorState
+    from onboard.drivers.ak60.device import MotorState
     est = Estimator((0, 0, 0), DIFF)
     ra, rb = DIFF.raw_angles(0.4, -0.2)
     va, vb = DIFF.raw_velocities(1.0, 2.0)
@@ -157,7 +159,7 @@ def test_estimator_tail_through_the_differential():
        st.lists(st.floats(-30.0, 30.0), min_size=4, max_size=4))
 def test_estimator_tail_is_exactly_the_differentials(directions, offsets, raw):
     """The estimator's inline joint arithmetic is Differential.joint_angles / joint_velocities."""
-    from onboard.ak60_device import MotorState
+    from onboard.drivers.ak60.device import MotorState
     diff = Differential([[0.5, 0.5], [0.5, -0.5]], directions=directions, zero_offsets=offsets)
     est = Estimator((0, 0, 0), diff)
     est.update_tail(MotorState(1.0, raw[0], raw[2], 0.0, 20, 0), MotorState(1.0, raw[1], raw[3], 0.0, 21, 0),
@@ -216,7 +218,7 @@ def test_mit_unknown_state_keeps_damping_only():
 
 # ---- log record packing --------------------------------------------------------------------
 def test_packed_records_match_numpy_field_assignment():
-    from onboard.daemon import _Packer
+    from onboard.app.daemon import _Packer
     rec = logrec.COMMANDS.new_record()
     _Packer(logrec.COMMANDS, rec).pack(123, 2, 2, 0.1, 0.2, 0.3, 0.4, 1.0, 2.0, 0.5, 0.6, -1.5, 1.5, 0.25)
     msg = logrec.to_message(logrec.COMMANDS, rec.tobytes())

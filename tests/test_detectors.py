@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard import so3
-from onboard.detectors import (
+from onboard.common import so3
+from onboard.core.detectors import (
     ReleaseDetector,
     TouchdownDetector,
     TouchdownPredictor,

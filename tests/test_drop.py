@@ -100,7 +100,7 @@ def test_target_misses_name_what_was_missed():
 
 
 def test_the_rig_holds_the_robot_at_one_g_and_lets_it_fall():
-    from onboard.config import load_onboard
+    from onboard.config.loading import load_onboard
     from sim_harness.drop_rig import HoldRig
     from sim_harness.emulators import LegServos
     from sim_harness.plant import Plant
@@ -120,7 +120,7 @@ def test_the_rig_holds_the_robot_at_one_g_and_lets_it_fall():
     held = plant.truth()
     acc = np.asarray(plant.imu_reading().specific_force)
     assert np.linalg.norm(held.body_position - start) < 2e-3
-    from onboard import so3
+    from onboard.common import so3
     assert math.degrees(so3.geodesic_angle(held.body_quat, q0)) < 0.2
     assert np.linalg.norm(acc) == pytest.approx(9.81, abs=0.3)
     rig.release(plant.time)
@@ -132,8 +132,8 @@ def test_the_rig_holds_the_robot_at_one_g_and_lets_it_fall():
 
 
 def test_lockstep_logger_writes_the_same_bytes_for_the_same_records(tmp_path):
-    from onboard import logrec
-    from onboard.logger import read_log
+    from onboard.records import schema as logrec
+    from onboard.records.logger import read_log
     from sim_harness.drop_rig import LockstepLogger
 
     def write(d: Path) -> bytes:

@@ -16,13 +16,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard import lpms as L
-from onboard import vesc as V
-from onboard.ak60 import MitCodec
-from onboard.ak60_device import Ak60Device
-from onboard.config import DEFAULT_CONFIG_DIR, load_device, with_overrides
-from onboard.lpms_device import LpmsDevice, LpmsDeviceError
-from onboard.vesc_device import VescDevice
+from onboard.drivers.lpms import codec as L
+from onboard.drivers.vesc import codec as V
+from onboard.drivers.ak60.codec import MitCodec
+from onboard.drivers.ak60.device import Ak60Device
+from onboard.config.loading import DEFAULT_CONFIG_DIR, load_device, with_overrides
+from onboard.drivers.lpms.device import LpmsDevice, LpmsDeviceError
+from onboard.drivers.vesc.device import VescDevice
 from sim_harness import virtual_loop as vl
 from sim_harness.emulators import (AkMotorParams, LegServos, LpmsEmulator, LpmsFactory,
                                    LpmsImperfections, TailMotorsEmulator, VescEmulator,
@@ -196,7 +196,7 @@ def test_lpms_index_baud_encoding():
     unit=st.sampled_from([0, 1]),
 )
 def test_lpms_packets_decode_to_the_reading(f, w, rv, precision, unit):
-    from onboard import so3
+    from onboard.common import so3
     q = so3.quat_exp(np.array(rv))
     reading = ImuReading(0.0, tuple(f), tuple(w), (q[3], q[0], q[1], q[2]))
     mask = L.mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion", "euler",
@@ -659,8 +659,8 @@ def test_lpms_device_reconfigures_after_unplug_and_power_loss():
 
 def test_daemon_starts_against_the_emulator_set_in_lockstep_deterministically():
     """The seam check: the unchanged onboard Daemon on EmulatorSet.lockstep_transports()."""
-    from onboard.config import load_onboard
-    from onboard.daemon import Daemon, Transports
+    from onboard.config.loading import load_onboard
+    from onboard.app.daemon import Daemon, Transports
     from sim_harness.emulators import EmulatorSet
     from sim_harness.plant import Plant
 

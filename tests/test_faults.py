@@ -11,7 +11,7 @@ import dataclasses
 
 import pytest
 
-from onboard.logger import read_log
+from onboard.records.logger import read_log
 from sim_harness import faults as F
 from sim_harness.drop import PAPER_SCENARIOS, run_drop, target_misses
 from tests.drop_fixtures import plan_cache  # noqa: F401 - the shared fixture
@@ -105,7 +105,7 @@ def test_a_bad_library_file_is_refused_and_arming_with_it(tmp_path, plan_cache):
 
 def test_a_library_for_another_robot_is_refused_by_the_robot_over_the_link(tmp_path, plan_cache):
     from host_tools.upload import UploadError
-    from onboard.tlib import write_library
+    from onboard.plans.tlib import write_library
     from tests.plan_builders import make_library, make_plan
     other = tmp_path / "other.tlib"
     write_library(other, make_library([make_plan("foreign", "3dof")]))   # a valid file, another robot's hash

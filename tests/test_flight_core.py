@@ -9,12 +9,12 @@ import math
 
 import numpy as np
 
-from onboard.config import load_onboard
-from onboard.control import PlanTracker, TailLimits, damp_setpoints
-from onboard.detectors import ReleaseDetector, TouchdownDetector
-from onboard.logrec import CONTROL, PHASE, LogRing, set_detail, to_message
-from onboard.phases import Command, EventKind, Health, Inputs, Phase, PhaseConfig, State, TailMode, step
-from onboard.tail_mechanism import Differential
+from onboard.config.loading import load_onboard
+from onboard.control.tracker import PlanTracker, TailLimits, damp_setpoints
+from onboard.core.detectors import ReleaseDetector, TouchdownDetector
+from onboard.records.schema import CONTROL, PHASE, LogRing, set_detail, to_message
+from onboard.core.phases import Command, EventKind, Health, Inputs, Phase, PhaseConfig, State, TailMode, step
+from onboard.drivers.transmission import Differential
 from tests.plan_builders import make_plan
 
 G = 9.81

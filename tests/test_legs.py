@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import pytest
 
-from onboard.config import load_robot
-from onboard.legs import LegCommand, LegPort, LegPostures, LegsUnavailableError, RobotLegPort, full_posture
-from onboard.phases import LegMode
+from onboard.config.loading import load_robot
+from onboard.drivers.legs import LegCommand, LegPort, LegPostures, LegsUnavailableError, RobotLegPort, full_posture
+from onboard.core.phases import LegMode
 
 LEGS = load_robot("a1_tail").legs
 

@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard import so3
-from onboard.library import START_MATCH_RAD, TIE_TOL_RAD, PlanIndex, select_plan
-from onboard.tlib import decode_library, encode_library
+from onboard.common import so3
+from onboard.plans.index import START_MATCH_RAD, TIE_TOL_RAD, PlanIndex, select_plan
+from onboard.plans.tlib import decode_library, encode_library
 from tests.plan_builders import make_library, make_plan
 
 ANGLES = np.deg2rad([-40.0, -20.0, 0.0, 20.0, 40.0])

@@ -15,8 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import NonSeekingReader, make_reader
 
-from onboard.logger import Logger, LoggerCore, LoggerSettings, read_log, session_path
-from onboard.logrec import (
+from onboard.records.logger import Logger, LoggerCore, LoggerSettings, read_log, session_path
+from onboard.records.schema import (
     CHANNELS,
     COMMANDS,
     CONTROL,
@@ -33,7 +33,7 @@ from onboard.logrec import (
     set_detail,
     to_message,
 )
-from onboard.phases import EventKind, FaultReason, Phase
+from onboard.core.phases import EventKind, FaultReason, Phase
 
 
 class FakeQueue:

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard.loop_stats import DeadlineSchedule, LoopStats, RingBuffer
+from onboard.app.loop_stats import DeadlineSchedule, LoopStats, RingBuffer
 
 PERIOD = 0.002
 
@@ -121,7 +121,7 @@ def test_loop_stats_rejects_negative_skips() -> None:
 
 
 def test_summary_fills_a_loop_stats_log_record() -> None:
-    from onboard.logrec import LOOP_STATS, fill_loop_stats, to_message
+    from onboard.records.schema import LOOP_STATS, fill_loop_stats, to_message
     stats = LoopStats(PERIOD)
     for k in range(5):
         stats.record(k * PERIOD, k * PERIOD + 0.0001, k * PERIOD + 0.0003)

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from onboard import lpms as L
+from onboard.drivers.lpms import codec as L
 
 # --------------------------------------------------------------------------------------------
 # Worked frames (protocols.md 1.3 table and the SET_UART_BAUDRATE examples in 1.4)
@@ -519,8 +519,8 @@ def test_encode_decode_roundtrip(layout, ts, data):
 
 
 def test_config_field_table_agrees_with_codec():
-    """onboard.config validates output_fields and bandwidth with its own copy of table 1.5."""
-    from onboard import config
+    """onboard.config.loading validates output_fields and bandwidth with its own copy of table 1.5."""
+    from onboard.config import loading as config
 
     assert config.LPMS_OUTPUT_FIELDS == {f.name: (f.bit, f.count) for f in L.FIELDS}
     cfg = config.load_device("imu", config.DEFAULT_CONFIG_DIR / "devices" / "lpms_be1.yaml")

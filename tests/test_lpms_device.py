@@ -18,10 +18,10 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from onboard import lpms as L
-from onboard.config import DEFAULT_CONFIG_DIR, load_device, with_overrides
-from onboard.lpms_device import DeviceState, LpmsDevice, LpmsDeviceError
-from onboard.serial_transport import SerialTransport, TransportError, TransportState
+from onboard.drivers.lpms import codec as L
+from onboard.config.loading import DEFAULT_CONFIG_DIR, load_device, with_overrides
+from onboard.drivers.lpms.device import DeviceState, LpmsDevice, LpmsDeviceError
+from onboard.transports.serial import SerialTransport, TransportError, TransportState
 
 pytestmark = pytest.mark.timeout(60)
 

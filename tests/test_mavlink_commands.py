@@ -5,8 +5,8 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from onboard.mavlink_commands import ARM_DISARM, PREPARE, CommandHandler
-from onboard.mavlink_library import LibraryActivator
+from onboard.link.commands import ARM_DISARM, PREPARE, CommandHandler
+from onboard.link.library_slots import LibraryActivator
 from tests.mavlink_harness import Daemon, make_cfg
 
 

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from onboard.mavftp_server import (MAX_DATA, PAYLOAD_BYTES, FtpError, FtpLimits, FtpPacket, MavFtpServer, Op,
+from onboard.link.ftp import (MAX_DATA, PAYLOAD_BYTES, FtpError, FtpLimits, FtpPacket, MavFtpServer, Op,
                                    file_crc32, mavlink_crc32, parse_packet)
 from tests.mavlink_harness import Daemon, connect, library_bytes, make_cfg, run_link
 

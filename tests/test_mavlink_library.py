@@ -5,9 +5,9 @@ from pathlib import Path
 
 import pytest
 
-from onboard.config import load_robot
-from onboard.mavftp_server import mavlink_crc32
-from onboard.mavlink_library import ActivationError, LibraryActivator, slot_name
+from onboard.config.loading import load_robot
+from onboard.link.ftp import mavlink_crc32
+from onboard.link.library_slots import ActivationError, LibraryActivator, slot_name
 from tests.mavlink_harness import library_bytes
 
 

@@ -10,8 +10,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from onboard.mavlink_commands import RELEASE, SELECT_LIBRARY, join_crc, split_crc
-from onboard.mavlink_link import LinkStatus, MavlinkLink, parse_url
+from onboard.link.commands import RELEASE, SELECT_LIBRARY, join_crc, split_crc
+from onboard.link.mavlink import LinkStatus, MavlinkLink, parse_url
 from tests.mavlink_harness import Daemon, RawGcs, library_bytes, make_cfg, run_link
 
 ACK = "COMMAND_ACK"
@@ -156,7 +156,7 @@ def test_select_library_checks_crc_and_arming(tmp_path: Path):
     data = library_bytes(1, 10)
     (Path(cfg.paths.library_dir) / "slot0.tlib").write_bytes(data)
     daemon = Daemon()
-    from onboard.mavftp_server import mavlink_crc32
+    from onboard.link.ftp import mavlink_crc32
     good, bad = split_crc(mavlink_crc32(data)), split_crc(mavlink_crc32(data) ^ 1)
     assert join_crc(*good) == mavlink_crc32(data)
 

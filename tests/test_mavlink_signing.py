@@ -11,9 +11,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from host_tools import keygen
 from host_tools.upload import UploadError, upload_library
-from onboard.mavftp_server import FtpError, FtpPacket, Op, parse_packet
-from onboard.mavlink_link import MavlinkLink
-from onboard.mavlink_signing import (RESTART_MARGIN, KeyFileError, TimestampStore, install_signing, load_key,
+from onboard.link.ftp import FtpError, FtpPacket, Op, parse_packet
+from onboard.link.mavlink import MavlinkLink
+from onboard.link.signing import (RESTART_MARGIN, KeyFileError, TimestampStore, install_signing, load_key,
                                      start_timestamp, timestamp_from_unix)
 from tests.mavlink_harness import Daemon, RawGcs, library_bytes, make_cfg, run_link
 

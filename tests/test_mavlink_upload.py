@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 
 from host_tools.upload import UploadError, upload_library
-from onboard.config import load_robot
-from onboard.mavftp_server import mavlink_crc32
-from onboard.mavlink_commands import SELECT_LIBRARY
-from onboard.tlib import encode_library, load_library
+from onboard.config.loading import load_robot
+from onboard.link.ftp import mavlink_crc32
+from onboard.link.commands import SELECT_LIBRARY
+from onboard.plans.tlib import encode_library, load_library
 from tests.mavlink_harness import Daemon, connect, library_bytes, make_cfg, run_link
 from tests.plan_builders import make_library, make_plan
 

@@ -16,9 +16,9 @@ from typing import Any
 import pytest
 from mcap.writer import CompressionType, Writer
 
-from onboard.logger import read_log
-from onboard.logger import LoggerCore, LoggerSettings, read_log
-from onboard.logrec import CHANNELS, IMU, SESSION, SESSION_END, SESSION_START, LogRing, json_schema
+from onboard.records.logger import read_log
+from onboard.records.logger import LoggerCore, LoggerSettings, read_log
+from onboard.records.schema import CHANNELS, IMU, SESSION, SESSION_END, SESSION_START, LogRing, json_schema
 from tests.test_review import generate_drop
 
 REPO = Path(__file__).resolve().parents[1]
@@ -68,7 +68,7 @@ def drop_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _python_counts(path: Path) -> dict[str, int]:
-    # review's reader: onboard.logger.read_log raises struct.error on some cuts (reported)
+    # review's reader: onboard.records.logger.read_log raises struct.error on some cuts (reported)
     return {topic: len(msgs) for topic, msgs in read_log(path).messages.items()}
 
 

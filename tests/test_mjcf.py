@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard import so3
-from onboard.config import load_robot
+from onboard.common import so3
+from onboard.config.loading import load_robot
 from sim_harness import mjcf, mjsim
 
 

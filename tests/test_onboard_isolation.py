@@ -56,7 +56,7 @@ def run_checker(package: str, *extra_path: Path) -> subprocess.CompletedProcess[
 def test_onboard_imports_without_host_packages() -> None:
     result = run_checker("onboard")
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "onboard.config" in result.stdout
+    assert "onboard.config.loading" in result.stdout
 
 
 def test_checker_catches_a_forbidden_import(tmp_path: Path) -> None:

@@ -9,10 +9,10 @@ import pytest
 
 from host_tools import plan as PL
 from host_tools import problem as P
-from onboard import so3
-from onboard.config import load_robot
-from onboard.library import select_plan
-from onboard.tlib import load_library
+from onboard.common import so3
+from onboard.config.loading import load_robot
+from onboard.plans.index import select_plan
+from onboard.plans.tlib import load_library
 
 SIM_A = P.REFERENCE_CASES["sim-a"]
 
@@ -74,7 +74,7 @@ def test_bad_arguments_are_refused(capsys):
 def test_plan_round_trips_exactly(tmp_path, robot, models):
     out = PL.solve_plan(robot, SIM_A, 1.85, "2dof", True, models=models, N=60)
     path = tmp_path / "p.tlib"
-    from onboard.tlib import write_library
+    from onboard.plans.tlib import write_library
 
     write_library(path, PL.one_plan_library(robot, [out.plan]), robot=robot)
     assert load_library(path, robot).plans[0] == out.plan
@@ -124,7 +124,7 @@ def test_3dof_plan_ends_at_landing_length_and_loads(tmp_path, robot, models):
     assert plan.length[-1] == pytest.approx(P.landing_length(robot), abs=2e-3)
     assert np.all(np.abs(plan.us[:, 2]) <= robot.tail.retract_speed * (1 + 1e-9))
     assert out.figures["final_attitude_error_deg"] < 3.0  # a 1 m drop: 2-DoF + retraction cannot do this
-    from onboard.tlib import write_library
+    from onboard.plans.tlib import write_library
 
     write_library(tmp_path / "p3.tlib", PL.one_plan_library(robot, [plan]), robot=robot)
     assert load_library(tmp_path / "p3.tlib", robot).plans[0].tail == "3dof"

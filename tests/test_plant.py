@@ -11,9 +11,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from onboard import so3
-from onboard.config import DEFAULT_CONFIG_DIR, load_device, load_robot
-from onboard.legs import LegPostures
+from onboard.common import so3
+from onboard.config.loading import DEFAULT_CONFIG_DIR, load_device, load_robot
+from onboard.drivers.legs import LegPostures
 from sim_harness import mjcf, mjsim
 from sim_harness import virtual_loop as vl
 from sim_harness.emulators import LegServos, TailMotorsEmulator, VescEmulator, VescParams

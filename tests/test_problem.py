@@ -9,8 +9,8 @@ from hypothesis import strategies as st
 from host_tools import ddp
 from host_tools import problem as P
 from host_tools.model import TailModel
-from onboard import so3
-from onboard.config import load_robot
+from onboard.common import so3
+from onboard.config.loading import load_robot
 
 
 @pytest.fixture(scope="module")

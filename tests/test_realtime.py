@@ -13,7 +13,7 @@ import json
 
 import pytest
 
-from onboard.logger import read_log
+from onboard.records.logger import read_log
 from sim_harness.drop import PAPER_SCENARIOS
 from sim_harness.drop_realtime import control_timing, run_drop_realtime
 from tests.drop_fixtures import plan_cache  # noqa: F401 - the shared fixture

@@ -1,7 +1,7 @@
 """Log review on logs the real logger wrote: a generated drop, a crash-truncated copy, a fault.
 
 The generated drop runs the real detectors, phase machine, tracker, loop statistics and record
-fillers at 500 Hz and writes every channel through onboard.logger.LoggerCore into MCAP, as the
+fillers at 500 Hz and writes every channel through onboard.records.logger.LoggerCore into MCAP, as the
 daemon does; only the body and the devices are synthetic (the body follows the plan with a
 decaying error, the tail follows its reference, the worm drive retracts at a fixed speed).
 """
@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from onboard import so3
-from onboard.config import load_onboard
-from onboard.control import PlanTracker, TailLimits
-from onboard.detectors import ReleaseDetector, TouchdownDetector
-from onboard.logger import LoggerCore, LoggerSettings, read_log
-from onboard.logrec import (
+from onboard.common import so3
+from onboard.config.loading import load_onboard
+from onboard.control.tracker import PlanTracker, TailLimits
+from onboard.core.detectors import ReleaseDetector, TouchdownDetector
+from onboard.records.logger import LoggerCore, LoggerSettings, read_log
+from onboard.records.schema import (
     COMMANDS,
     CONTROL,
     HEALTH,
@@ -38,9 +38,9 @@ from onboard.logrec import (
     fill_loop_stats,
     set_detail,
 )
-from onboard.loop_stats import LoopStats
-from onboard.phases import Command, EventKind, FaultReason, Health, Inputs, Phase, PhaseConfig, State, TailMode, step
-from onboard.tail_mechanism import Differential
+from onboard.app.loop_stats import LoopStats
+from onboard.core.phases import Command, EventKind, FaultReason, Health, Inputs, Phase, PhaseConfig, State, TailMode, step
+from onboard.drivers.transmission import Differential
 from tests.plan_builders import make_plan
 
 G = 9.81
@@ -473,7 +473,7 @@ def test_committed_layout_is_the_generated_one() -> None:
 
 
 def test_layout_panels_and_paths_resolve_to_log_fields() -> None:
-    from onboard.logrec import CHANNELS, json_schema
+    from onboard.records.schema import CHANNELS, json_schema
 
     layout = json.loads(LAYOUT_FILE.read_text())
     assert sorted(_leaves(layout["layout"])) == sorted(layout["configById"])

@@ -9,11 +9,11 @@ import time
 import can
 import pytest
 
-from onboard.ak60_device import Ak60Device
-from onboard.can_transport import CanTransport
-from onboard.config import DEFAULT_CONFIG_DIR, load_device, load_onboard, with_overrides
-from onboard.lpms_device import LpmsDevice
-from onboard.serial_transport import TransportError
+from onboard.drivers.ak60.device import Ak60Device
+from onboard.transports.can import CanTransport
+from onboard.config.loading import DEFAULT_CONFIG_DIR, load_device, load_onboard, with_overrides
+from onboard.drivers.lpms.device import LpmsDevice
+from onboard.transports.serial import TransportError
 from sim_harness import virtual_loop as vl
 from sim_harness.emulators import EmulatorSet, realtime_ports
 from sim_harness.plant import Plant, StaticPlant
@@ -237,7 +237,7 @@ def test_slcan_line_codec_round_trip():
 def test_realtime_lpms_and_slcan_over_ptys():
     """The production transports (pyserial, python-can slcan) on pty slaves, the whole emulator
     set (A1 plant in free fall) on the masters, paced in real time by run_realtime."""
-    from onboard.vesc_device import VescDevice
+    from onboard.drivers.vesc.device import VescDevice
 
     cfg = load_onboard()
 

@@ -2,7 +2,7 @@
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from onboard import so3
+from onboard.common import so3
 
 angles = st.floats(-3.0, 3.0)
 

@@ -17,8 +17,8 @@ pytestmark = pytest.mark.timeout(300)
 def library(tmp_path_factory) -> Path:
     from host_tools.library_build import build_library
     from host_tools.plan import one_plan_library
-    from onboard.config import load_robot
-    from onboard.tlib import write_library
+    from onboard.config.loading import load_robot
+    from onboard.plans.tlib import write_library
 
     robot = load_robot("a1_tail")
     results, _ = build_library(robot, (1.0,), (0.0,), (-30.0, 30.0), tail="3dof", jobs=2)

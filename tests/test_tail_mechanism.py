@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from onboard.tail_mechanism import Differential, LengthGearing
+from onboard.drivers.transmission import Differential, LengthGearing
 
 CFG = Path(__file__).resolve().parents[1] / "firmware_cfg"
 G = ((0.5, 0.5), (0.5, -0.5))
@@ -64,7 +64,7 @@ def test_power_conservation_and_torque_inverse(m, da, db, tp, ty, wa, wb):
 
 
 def test_from_config():
-    config = pytest.importorskip("onboard.config")
+    config = pytest.importorskip("onboard.config.loading")
     diff = config.load_device("differential", CFG / "devices" / "differential.yaml")
     ak = config.load_device("tail_motors", CFG / "devices" / "ak60_6.yaml")
     d = Differential.from_config(diff, ak)

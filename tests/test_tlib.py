@@ -13,8 +13,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from onboard import tlib
-from onboard.tlib import LibraryError, Limits, decode_library, encode_library, load_library, write_library
+from onboard.plans import tlib
+from onboard.plans.tlib import LibraryError, Limits, decode_library, encode_library, load_library, write_library
 from tests.plan_builders import A1_LIMITS, make_library, make_plan, with_plan
 
 SMALL = make_library([make_plan("a", "2dof", n=3), make_plan("b", "3dof", (0.2, -0.3, 0.4), n=2)])
@@ -372,7 +372,7 @@ def test_encoder_refuses_what_the_loader_refuses():
 # --- the real robot config ---------------------------------------------------------------------
 
 def _robot():
-    config = pytest.importorskip("onboard.config")
+    config = pytest.importorskip("onboard.config.loading")
     return config.load_robot("a1_tail")
 
 

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard import vesc
-from onboard.vesc import (CanBufferAssembler, CanPacket, Comm, Status1, Status4, Status5,
+from onboard.drivers.vesc import codec as vesc
+from onboard.drivers.vesc.codec import (CanBufferAssembler, CanPacket, Comm, Status1, Status4, Status5,
                           UartPacketParser, VescValues, crc16, decode_status, encode_can_buffer,
                           encode_packet, parse_fw_version, parse_get_values)
 

@@ -15,12 +15,13 @@ from pathlib import Path
 import can
 
 from host_tools.bench import Figure, per_call_us
-from onboard import lpms, vesc
-from onboard.ak60 import MitCodec
-from onboard.ak60_device import Ak60Device
-from onboard.can_transport import CanTransport
-from onboard.config import load_device
-from onboard.vesc_device import VescDevice
+from onboard.drivers.lpms import codec as lpms
+from onboard.drivers.vesc import codec as vesc
+from onboard.drivers.ak60.codec import MitCodec
+from onboard.drivers.ak60.device import Ak60Device
+from onboard.transports.can import CanTransport
+from onboard.config.loading import load_device
+from onboard.drivers.vesc.device import VescDevice
 
 PERIOD_US = 2000.0
 CFG = Path(__file__).resolve().parents[2] / "firmware_cfg" / "devices"

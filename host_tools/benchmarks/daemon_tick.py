@@ -1,6 +1,6 @@
 """CPU cost of tailrightd's control tick and its start-up time, in a scripted lockstep drop.
 
-The REAL daemon (onboard.daemon.Daemon, production config: 500 Hz) runs in the harness's
+The REAL daemon (onboard.app.daemon.Daemon, production config: 500 Hz) runs in the harness's
 virtual-time loop against the harness's device emulators (LPMS-BE1 on a SimByteLink, two
 AK60-6 and the VESC on a SimCanBus), wrapped around a small scripted plant instead of MuJoCo:
 the robot rests tilted on a rig, the tail joints integrate the motor torques on a point-mass
@@ -33,8 +33,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from onboard.config import load_onboard, with_overrides
-from onboard.phases import Phase
+from onboard.config.loading import load_onboard, with_overrides
+from onboard.core.phases import Phase
 
 TICK_BUDGET_US = 100.0
 BENCH_DROPS = 4
@@ -145,8 +145,8 @@ def scripted_drop(duration_s: float | None = None, script: DropScript = DropScri
 
 
 def _library(cfg: Any, path: Path, tail: str, q_wxyz: tuple[float, ...]) -> None:
-    from onboard import so3
-    from onboard.tlib import TAIL_DIMS, Library, Plan, write_library
+    from onboard.common import so3
+    from onboard.plans.tlib import TAIL_DIMS, Library, Plan, write_library
     w, x, y, z = q_wxyz
     n = 200
     dims = TAIL_DIMS[tail]
@@ -176,7 +176,7 @@ def _library(cfg: Any, path: Path, tail: str, q_wxyz: tuple[float, ...]) -> None
 
 async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
                 library_path: Path | None, log_sink: Callable[[], Any]) -> ScenarioResult:
-    from onboard.daemon import Daemon, Transports
+    from onboard.app.daemon import Daemon, Transports
     from sim_harness.emulators import EmulatorSet
     from sim_harness.virtual_loop import run_lockstep
 
@@ -243,7 +243,7 @@ class _LockstepLogSink:
     process on the wall clock), so it is reported alive."""
 
     def __init__(self) -> None:
-        from onboard.logrec import LogRing
+        from onboard.records.schema import LogRing
         self.ring = LogRing.create(8192)
         self.records = 0
         self.digest = hashlib.sha256()       # of every drained (channel, payload), in order
@@ -273,7 +273,7 @@ class _LockstepLogSink:
 
 
 def _count_rpm_frames(vesc: Any) -> list[int]:
-    from onboard import vesc as V
+    from onboard.drivers.vesc import codec as V
     count = [0]
     on_frame = vesc.on_frame
 

@@ -11,11 +11,11 @@ import math
 import numpy as np
 
 from host_tools.bench import Figure, per_call_us
-from onboard import so3
-from onboard.control import PlanTracker, TailLimits
-from onboard.phases import Health, Inputs, PhaseConfig, Phase, State, step
-from onboard.tail_mechanism import Differential
-from onboard.tlib import TAIL_DIMS, Plan
+from onboard.common import so3
+from onboard.control.tracker import PlanTracker, TailLimits
+from onboard.core.phases import Health, Inputs, PhaseConfig, Phase, State, step
+from onboard.drivers.transmission import Differential
+from onboard.plans.tlib import TAIL_DIMS, Plan
 
 PERIOD_US = 2000.0
 

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from host_tools.bench import Figure
-from onboard import so3
-from onboard.library import PlanIndex
-from onboard.tlib import TAIL_DIMS, Library, Limits, Plan, load_library, write_library
+from onboard.common import so3
+from onboard.plans.index import PlanIndex
+from onboard.plans.tlib import TAIL_DIMS, Library, Limits, Plan, load_library, write_library
 
 LIMITS = Limits(torque_limit=(9.0, 9.0), length_range=(0.12, 0.49), retract_speed=2.0)
 

@@ -19,9 +19,9 @@ from typing import Any
 from host_tools.bench import Figure
 from host_tools.benchmarks.plan_library import grid_library
 from host_tools.upload import upload_in_own_process
-from onboard.config import load_onboard, with_overrides
-from onboard.mavlink_link import LinkStatus, MavlinkLink
-from onboard.tlib import encode_library
+from onboard.config.loading import load_onboard, with_overrides
+from onboard.link.mavlink import LinkStatus, MavlinkLink
+from onboard.plans.tlib import encode_library
 
 REFERENCE_BYTES_PER_S = 1_000_000
 

@@ -7,7 +7,7 @@ to); CAN devices expose `on_frame(msg)` and an `emit` callback (set by the bus).
 
 `EmulatorSet.from_config(cfg)` builds the whole robot's set from an OnboardConfig, and
 `lockstep_transports()` wires it to SimByteLink / SimCanBus + the real CanTransport, ready to
-be handed to onboard.daemon.Transports; `realtime_ports(set)` serves it on pseudo-terminals
+be handed to onboard.app.daemon.Transports; `realtime_ports(set)` serves it on pseudo-terminals
 for a daemon in its own process (real-time HIL).
 """
 
@@ -32,7 +32,7 @@ __all__ = [
 
 @dataclass
 class LockstepWiring:
-    """The lockstep transports of one EmulatorSet (fields match onboard.daemon.Transports)."""
+    """The lockstep transports of one EmulatorSet (fields match onboard.app.daemon.Transports)."""
 
     imu: Any                      # SimByteLink
     can: Any                      # CanTransport on a SimCanBus
@@ -112,7 +112,7 @@ class RealtimeWiring:
     """The emulators served on pseudo-terminals for a daemon in its own process.
 
     `overrides` are the OnboardConfig keys to point the production config at them
-    (onboard.config.with_overrides takes them as they are)."""
+    (onboard.config.loading.with_overrides takes them as they are)."""
 
     lpms: Any                     # sim_harness.lpms_pty.LpmsPty
     can: Any                      # sim_harness.slcan_pty.SlcanPty

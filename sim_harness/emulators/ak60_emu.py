@@ -28,9 +28,9 @@ from typing import Any
 
 import can
 
-from onboard.ak60 import (ENTER_MOTOR_MODE, ERROR_NONE, ERROR_OVER_TEMPERATURE, EXIT_MOTOR_MODE,
+from onboard.drivers.ak60.codec import (ENTER_MOTOR_MODE, ERROR_NONE, ERROR_OVER_TEMPERATURE, EXIT_MOTOR_MODE,
                           SET_ZERO, MitCodec, uint_to_float)
-from onboard.tail_mechanism import Differential
+from onboard.drivers.transmission import Differential
 
 
 @dataclass

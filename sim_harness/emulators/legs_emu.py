@@ -1,4 +1,4 @@
-"""The A1's leg servo loop: the harness's implementation of onboard.legs.LegPort.
+"""The A1's leg servo loop: the harness's implementation of onboard.drivers.legs.LegPort.
 
 The A1's motor drivers run a joint PD at the commanded posture with the commanded gains
 (velocity target 0); here it is evaluated at every physics step and limited to the joints'
@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from onboard.legs import LegPort
+from onboard.drivers.legs import LegPort
 
 N_JOINTS = 12
 

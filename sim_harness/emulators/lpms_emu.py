@@ -8,7 +8,7 @@ Behaves like the device where the driver and the controller can tell:
     SET/GET other than the mode switches are NACKed in stream mode (a driver must switch
     first); RESTORE_FACTORY_VALUE (5) is ignored and counted, never obeyed;
   * streams command-9 packets on its own sample clock (n / rate, optional ppm drift) with the
-    configured fields, precision and angle unit, encoded with onboard.lpms.encode_packet;
+    configured fields, precision and angle unit, encoded with onboard.drivers.lpms.codec.encode_packet;
   * readings in sensor units (g, rad/s or deg/s, quaternion w,x,y,z) from the plant's
     accelerometer (specific force), gyro and frame quaternion; saturated at the set ranges.
 
@@ -28,8 +28,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from onboard import lpms as L
-from onboard import so3
+from onboard.drivers.lpms import codec as L
+from onboard.common import so3
 
 ACC_RANGES_G = (2, 4, 8, 16)
 GYRO_RANGES_DPS = (125, 250, 500, 1000, 2000)

@@ -17,7 +17,7 @@ moves when the motor moves it. The motor follows a linear force-speed line
 the load opposing the motion stays below the line; when it exceeds `force_limit_n` the drive
 stalls (no progress, current at current_limit). Current mode pushes with F = F_max I/I_max.
 The slide is coupled to the drive position by the plant (`set_length_drive`); the tachometer
-counts the drive's motion through onboard.tail_mechanism.LengthGearing (6 per electrical
+counts the drive's motion through onboard.drivers.transmission.LengthGearing (6 per electrical
 revolution, sign per extend_positive).
 """
 
@@ -31,8 +31,8 @@ from typing import Any
 
 import can
 
-from onboard import vesc as V
-from onboard.tail_mechanism import LengthGearing
+from onboard.drivers.vesc import codec as V
+from onboard.drivers.transmission import LengthGearing
 
 
 @dataclass

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 from enum import IntFlag
 from typing import Any
 
-from onboard.control import MitSetpoint
-from onboard.tail_mechanism import Differential
+from onboard.control.tracker import MitSetpoint
+from onboard.drivers.transmission import Differential
 
 
 class Limited(IntFlag):

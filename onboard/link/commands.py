@@ -16,7 +16,7 @@ Commands (COMMAND_LONG params are float32):
       detected. Only while ARMED; otherwise DENIED with the reason. No parameters.
   MAV_CMD_USER_2 (31011) "select library"
       param1 = slot N (0..99): validate library_dir/slot<N>.tlib completely and make it the active
-      library (onboard.mavlink_library). param4 = 1: also require the file's MAVLink CRC32 to be
+      library (onboard.link.library_slots). param4 = 1: also require the file's MAVLink CRC32 to be
       param2 + 65536 * param3 (low and high 16-bit halves, exact in float32), so the uploader
       knows the validated bytes are the ones it sent. Refused while armed. The ACK comes after
       validation (ACCEPTED, or DENIED with a STATUSTEXT giving the reason; the old library stays).
@@ -40,7 +40,7 @@ from typing import Callable, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from onboard.mavlink_library import MAX_SLOT, ActivationError, Activated, LibraryActivator
+from onboard.link.library_slots import MAX_SLOT, ActivationError, Activated, LibraryActivator
 
 ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 RELEASE = mavlink.MAV_CMD_USER_1

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from onboard.atomic_file import write_atomic
+from onboard.common.atomic_file import write_atomic
 
 KEY_BYTES = 32
 EPOCH_2015_UNIX_S = 1_420_070_400

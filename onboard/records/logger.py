@@ -29,7 +29,7 @@ from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from onboard.logrec import (
+from onboard.records.schema import (
     CHANNEL_BY_ID,
     CHANNELS,
     SESSION,

@@ -11,7 +11,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from onboard.phases import LegMode
+from onboard.core.phases import LegMode
 
 _RIGHT = ("FR", "RR")
 

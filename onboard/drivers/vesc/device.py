@@ -26,13 +26,13 @@ from typing import Any, Protocol
 
 import can
 
-from onboard import vesc as codec
-from onboard.can_transport import CanTransport
-from onboard.tail_mechanism import LengthGearing
+from onboard.drivers.vesc import codec
+from onboard.transports.can import CanTransport
+from onboard.drivers.transmission import LengthGearing
 
 
 class ByteTransport(Protocol):
-    """What the UART path needs from onboard.serial_transport.SerialTransport."""
+    """What the UART path needs from onboard.transports.serial.SerialTransport."""
 
     on_bytes: Callable[[bytes], None] | None
 
@@ -215,7 +215,7 @@ class VescDevice:
         self._own_serial = False
         if self.uart:
             if serial is None:
-                from onboard.serial_transport import SerialTransport
+                from onboard.transports.serial import SerialTransport
                 self._serial = SerialTransport(cfg.uart_port, cfg.uart_baud)
                 self._own_serial = True
             assert self._serial is not None

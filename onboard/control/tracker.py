@@ -8,7 +8,7 @@ velocity parts as derivatives, and the knot-to-knot slopes of everything interpo
 few cubics and lerps, a handful of scalar quaternion products and one (nu x ndx) mat-vec, all
 in Python floats: on a Pi one numpy call on a small array costs more than that arithmetic.
 
-Conventions (the plan's, `onboard/tlib.py`):
+Conventions (the plan's, `onboard/plans/tlib.py`):
   x  = (p, quat xyzw, q_t, dp world, omega body, dq_t)
   dx = (dp, dtheta, dq_t, ddp, domega, ddq_t), dtheta body frame: R = R_ref Exp(dtheta),
        so dtheta = log(q_ref^-1 (x) q). u = u_ref + K dx (the DDP's sign: K acts on x - x_ref).
@@ -42,10 +42,10 @@ from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
-from onboard import so3
-from onboard.so3 import Quat
-from onboard.so3 import qconj as _conj, qexp as _qexp, qlog as _qlog, qmul as _qmul
-from onboard.tail_mechanism import Differential
+from onboard.common import so3
+from onboard.common.so3 import Quat
+from onboard.common.so3 import qconj as _conj, qexp as _qexp, qlog as _qlog, qmul as _qmul
+from onboard.drivers.transmission import Differential
 
 
 # -- the tangent convention, shared with the planner -------------------------------------------

@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Protocol
 
-from onboard import lpms as L
-from onboard.serial_transport import SerialTransport, TransportState
+from onboard.drivers.lpms import codec as L
+from onboard.transports.serial import SerialTransport, TransportState
 
 
 class LpmsDeviceError(RuntimeError):
@@ -30,7 +30,7 @@ class LpmsDeviceError(RuntimeError):
 
 
 class LpmsSettings(Protocol):
-    """The fields of onboard.config.LpmsConfig this driver reads."""
+    """The fields of onboard.config.loading.LpmsConfig this driver reads."""
 
     port: str
     baud: int

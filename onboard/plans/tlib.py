@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from onboard.atomic_file import write_atomic
+from onboard.common.atomic_file import write_atomic
 
 MAGIC = b"TLIB"
 FORMAT_VERSION = 1

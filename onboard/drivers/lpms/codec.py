@@ -1,7 +1,7 @@
 """LPBUS codec for the LP-Research LPMS-BE1 IMU (LPMS3 / IG1-style command set).
 
 Pure functions and small stateful parsers only: no I/O, no clock. The device driver
-(`onboard.lpms_device`) and the simulator's emulator both build on this module.
+(`onboard.drivers.lpms.device`) and the simulator's emulator both build on this module.
 
 Wire format (protocols.md 1.3), identical in both directions::
 

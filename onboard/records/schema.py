@@ -22,7 +22,7 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from onboard.phases import EventKind, FaultReason, LengthMode, Phase, TailMode
+from onboard.core.phases import EventKind, FaultReason, LengthMode, Phase, TailMode
 
 DETAIL_BYTES = 120  # event detail text, UTF-8, truncated
 MAX_NDX = 18

@@ -16,8 +16,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from onboard.so3 import Quat, qmul
-from onboard.tail_mechanism import Differential
+from onboard.common.so3 import Quat, qmul
+from onboard.drivers.transmission import Differential
 
 Vec3 = tuple[float, float, float]
 

@@ -21,9 +21,9 @@ from typing import Any, NamedTuple
 
 import can
 
-from onboard.ak60 import (ENTER_MOTOR_MODE, ERROR_NONE, ERROR_OVER_TEMPERATURE,
+from onboard.drivers.ak60.codec import (ENTER_MOTOR_MODE, ERROR_NONE, ERROR_OVER_TEMPERATURE,
                           EXIT_MOTOR_MODE, SET_ZERO, MitCodec, error_name)
-from onboard.can_transport import CanTransport
+from onboard.transports.can import CanTransport
 
 MAX_OUTSTANDING = 64
 

@@ -10,7 +10,7 @@ leaves the old library or the new one, never a mix. A refused upload leaves the 
 untouched; the error says why.
 
 Uploads live in the library directory under slot names `slot<N>.tlib`, N = 0..MAX_SLOT; the
-"select library" command (MAV_CMD_USER_2, see onboard.mavlink_commands) names the slot.
+"select library" command (MAV_CMD_USER_2, see onboard.link.commands) names the slot.
 """
 from __future__ import annotations
 
@@ -19,9 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from onboard.atomic_file import write_atomic
-from onboard.mavftp_server import mavlink_crc32
-from onboard.tlib import Library, LibraryError, decode_library
+from onboard.common.atomic_file import write_atomic
+from onboard.link.ftp import mavlink_crc32
+from onboard.plans.tlib import Library, LibraryError, decode_library
 
 MAX_SLOT = 99
 DEFAULT_MAX_BYTES = 64 * 1024 * 1024

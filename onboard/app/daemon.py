@@ -34,27 +34,27 @@ from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
-from onboard import logrec
-from onboard.ak60 import ERROR_NONE, ERROR_OVER_TEMPERATURE
-from onboard.ak60_device import Ak60Device
-from onboard.can_transport import CanTransport
-from onboard.control import MitSetpoint, PlanTracker, TailLimits, damp_setpoints, hold_setpoints
-from onboard.detectors import ReleaseDetector, TouchdownDetector
-from onboard.estimator import Estimate, Estimator
-from onboard.legs import LegPort, LegPostures
-from onboard.library import PlanIndex, Selection
-from onboard.loop_stats import DeadlineSchedule, LoopStats, LoopSummary
-from onboard.lpms_device import ByteTransport, LpmsDevice, LpmsDeviceError
-from onboard.mavlink_link import LinkStatus
-from onboard.phases import (AIRBORNE_PHASES, ARMED_PHASES, Actions, Command, Event, EventKind,
+from onboard.records import schema as logrec
+from onboard.drivers.ak60.codec import ERROR_NONE, ERROR_OVER_TEMPERATURE
+from onboard.drivers.ak60.device import Ak60Device
+from onboard.transports.can import CanTransport
+from onboard.control.tracker import MitSetpoint, PlanTracker, TailLimits, damp_setpoints, hold_setpoints
+from onboard.core.detectors import ReleaseDetector, TouchdownDetector
+from onboard.core.estimator import Estimate, Estimator
+from onboard.drivers.legs import LegPort, LegPostures
+from onboard.plans.index import PlanIndex, Selection
+from onboard.app.loop_stats import DeadlineSchedule, LoopStats, LoopSummary
+from onboard.drivers.lpms.device import ByteTransport, LpmsDevice, LpmsDeviceError
+from onboard.link.mavlink import LinkStatus
+from onboard.core.phases import (AIRBORNE_PHASES, ARMED_PHASES, Actions, Command, Event, EventKind,
                             FaultReason, Health, Inputs, LegMode, LengthMode, Phase, PhaseConfig,
                             State, TailMode, actions_for, failing_checks, step)
-from onboard.rt import FlightGc
-from onboard.safety import Limited, TailSafety
-from onboard.so3 import qmul
-from onboard.tail_mechanism import Differential
-from onboard.tlib import Library, LibraryError, load_library
-from onboard.vesc_device import VescDevice
+from onboard.app.rt import FlightGc
+from onboard.core.safety import Limited, TailSafety
+from onboard.common.so3 import qmul
+from onboard.drivers.transmission import Differential
+from onboard.plans.tlib import Library, LibraryError, load_library
+from onboard.drivers.vesc.device import VescDevice
 
 log = logging.getLogger("tailrightd")
 
@@ -74,7 +74,7 @@ class DaemonError(RuntimeError):
 
 
 class LogSink(Protocol):
-    """What the daemon needs of onboard.logger.Logger (records go in; never blocks). A sink may
+    """What the daemon needs of onboard.records.logger.Logger (records go in; never blocks). A sink may
     also offer `put_values(spec, values) -> bool` (the record as flat field values, as
     logrec.record_struct packs them): the tick then uses it instead of filling a record. A sink
     whose `ring` is a logrec.LogRing (the Logger's) gets the tick's records written straight
@@ -96,7 +96,7 @@ class Notifier(Protocol):
 
 
 class Link(Protocol):
-    """The MAVLink side (onboard.mavlink_link.MavlinkLink): `tick` at the telemetry rate while
+    """The MAVLink side (onboard.link.mavlink.MavlinkLink): `tick` at the telemetry rate while
     the control loop runs; commands come back as calls of arm / disarm / release / is_armed /
     library_activated / params_changed."""
 
@@ -1311,7 +1311,7 @@ class Daemon:
 
     # ================================================================ status ==============
     def link_status(self, now: float) -> LinkStatus:
-        """The MAVLink link's view of this tick (onboard.mavlink_link.LinkStatus)."""
+        """The MAVLink link's view of this tick (onboard.link.mavlink.LinkStatus)."""
         est = self.estimator.estimate
         st = self.state
         failing = self._prearm_failing(now, est, refresh=False) if st.phase == Phase.IDLE else ()

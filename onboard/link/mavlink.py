@@ -3,8 +3,8 @@
 Why like this: QGroundControl, MAVProxy and pymavlink scripts must see, command and update the
 robot with nothing but stock MAVLink, and nothing they send may stall or crash the daemon. So
 the link is an asyncio datagram endpoint that parses with pymavlink's own parser, answers the
-command, parameter and FTP protocols through the components in onboard.mavlink_commands,
-onboard.mavlink_params and onboard.mavftp_server, and runs anything slow (CRC over a file,
+command, parameter and FTP protocols through the components in onboard.link.commands,
+onboard.link.params and onboard.link.ftp, and runs anything slow (CRC over a file,
 library validation, fsync) in a worker thread.
 
 Interface to the daemon (narrow on purpose):
@@ -21,7 +21,7 @@ Interface to the daemon (narrow on purpose):
 Telemetry choices:
   * HEARTBEAT: type MAV_TYPE_GENERIC, autopilot MAV_AUTOPILOT_GENERIC (so ground stations offer
     parameters and commands), base_mode CUSTOM_MODE_ENABLED | SAFETY_ARMED while armed,
-    custom_mode = the phase number (onboard.phases.Phase), system_status STANDBY / ACTIVE /
+    custom_mode = the phase number (onboard.core.phases.Phase), system_status STANDBY / ACTIVE /
     CRITICAL (fault).
   * SYS_STATUS: IMU (3D gyro + accel), motor outputs, logging and MAV_SYS_STATUS_PREARM_CHECK;
     the pre-arm bit's health flag is set only when every pre-arm check passes.
@@ -35,7 +35,7 @@ serves whoever talks to it. Either way every peer heard in the last PEER_TIMEOUT
 telemetry (at most MAX_PEERS), and replies go to the address the request came from, addressed
 to the requester's system/component.
 
-Signing (onboard.mavlink_signing): with link.key_file set, the key is loaded at construction
+Signing (onboard.link.signing): with link.key_file set, the key is loaded at construction
 (refusing a group/world-readable file), everything sent is signed, and unsigned or badly signed
 COMMAND_LONG / PARAM_SET are dropped by the parser and counted (`counters.refused_signature`);
 FTP writes from them are NAKed (FailErrno EPERM, counted in `ftp.counters.refused_unsigned`).
@@ -57,12 +57,12 @@ os.environ["MAVLINK20"] = "1"  # pymavlink.mavutil reads it at import; the v20 d
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from onboard.config import OnboardConfig  # noqa: E402
-from onboard.mavftp_server import FtpLimits, MavFtpServer  # noqa: E402
-from onboard.mavlink_commands import AUTOPILOT_VERSION_ID, CommandHandler, CommandOutcome, CommandTarget  # noqa: E402
-from onboard.mavlink_library import LibraryActivator  # noqa: E402
-from onboard.mavlink_params import ParamReply, ParamServer, ParamStore  # noqa: E402
-from onboard.mavlink_signing import TimestampStore, install_signing, load_key, start_timestamp, timestamp_from_unix  # noqa: E402,E501
+from onboard.config.loading import OnboardConfig  # noqa: E402
+from onboard.link.ftp import FtpLimits, MavFtpServer  # noqa: E402
+from onboard.link.commands import AUTOPILOT_VERSION_ID, CommandHandler, CommandOutcome, CommandTarget  # noqa: E402
+from onboard.link.library_slots import LibraryActivator  # noqa: E402
+from onboard.link.params import ParamReply, ParamServer, ParamStore  # noqa: E402
+from onboard.link.signing import TimestampStore, install_signing, load_key, start_timestamp, timestamp_from_unix  # noqa: E402,E501
 
 HEARTBEAT_PERIOD_S = 1.0
 SYS_STATUS_PERIOD_S = 1.0

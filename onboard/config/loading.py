@@ -41,7 +41,7 @@ __all__ = [
 ]
 
 CONFIG_DIR_ENV = "TAILRIGHT_CONFIG_DIR"
-_REPO_CONFIG_DIR = Path(__file__).resolve().parent.parent / "firmware_cfg"
+_REPO_CONFIG_DIR = Path(__file__).resolve().parents[2] / "firmware_cfg"
 
 
 def config_dir() -> Path:
