@@ -89,3 +89,20 @@ def with_plan(library: Library, index: int, **changes) -> Library:
     plans = list(library.plans)
     plans[index] = replace(plans[index], **changes)
     return replace(library, plans=tuple(plans))
+
+
+def release_tracker(plan: Plan, q_release) -> "PlanTracker":
+    """The plan's tracker at the heading that maps its start attitude onto q_release (what the
+    daemon's plan selection hands the flight)."""
+    from onboard.control.tracker import PlanTracker
+    d = float(so3.heading(np.asarray(q_release, dtype=float)) - so3.heading(np.asarray(plan.init_quat, dtype=float)))
+    return PlanTracker(plan, heading=(d + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+def control_record_values(tracker, t_ns: int, s: float, out, cmd, target_error: float) -> tuple:
+    """The CONTROL record the daemon writes for one tracking tick (records.builders)."""
+    from onboard.core.safety import SATURATION
+    from onboard.records import builders
+    dx, u_ref, u = tracker.internals()
+    return builders.control_values(t_ns, s, tracker.q_ref, dx, u_ref, u, (cmd.tau_pitch, cmd.tau_yaw, cmd.length_rate),
+                                   out.attitude_error, target_error, bool(cmd.limited & SATURATION))

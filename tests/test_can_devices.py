@@ -221,22 +221,21 @@ def test_ak_enable_command_reply_disable():
     run(main())
 
 
-def test_ak_limits_feed_forward_to_peak_torque():
+def test_ak_sends_the_set_point_clamped_only_to_the_wire_range():
+    """Limits are core.safety's (one limiter chain); the driver adds only the codec's clamp."""
     async def main():
         ch = channel()
         sim = AkSim(ch, 1)
         transport, dev = await ak_setup(ch, time.monotonic)
         dev.command(0, 100.0, 0, 0, 14.0)
         await until(lambda: sim.received)
-        assert sim.received[-1] == CODEC.encode_command(0, AK.velocity_limit, 0, 0, AK.torque_limit)
-        assert dev.counters.saturated == 1
+        assert sim.received[-1] == CODEC.encode_command(0, CODEC.v_max, 0, 0, 14.0)    # v beyond the wire's range
         with pytest.raises(ValueError, match="NaN"):
             dev.command(math.nan, 0, 0, 0, 0)
         n = len(sim.received)
         dev.command_torque(-14.0)                          # the tracking law's fast path
         await until(lambda: len(sim.received) > n)
-        assert sim.received[-1] == CODEC.encode_command(0, 0, 0, 0, -AK.torque_limit)
-        assert dev.counters.saturated == 2
+        assert sim.received[-1] == CODEC.encode_command(0, 0, 0, 0, -14.0)
         with pytest.raises(ValueError, match="NaN"):
             dev.command_torque(math.nan)
         sim.close()

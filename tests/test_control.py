@@ -9,23 +9,21 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from onboard.common import so3
-from onboard.control.tracker import (
-    PlanTracker,
-    TailLimits,
-    damp_setpoints,
-    hold_setpoints,
-    release_heading,
-    right_jacobian_inv,
-    state_difference,
-    state_integrate,
-    torque_setpoints,
-)
+from onboard.control.setpoints import damp_setpoints, hold_setpoints, torque_setpoint
+from onboard.control.tracker import PlanTracker, right_jacobian_inv, state_difference, state_integrate
+from onboard.core.safety import SATURATION, TailSafety
 from onboard.drivers.transmission import Differential
 from onboard.plans.tlib import Plan
-from tests.plan_builders import make_plan
+from tests.plan_builders import control_record_values, make_plan, release_tracker
 
 DIFF = Differential([[0.5, 0.5], [0.5, -0.5]])
-LIMITS = TailLimits()
+# The limiter chain the daemon runs the law's output through (wide joint ranges, no cone).
+SAFETY = TailSafety((9.0, 9.0), (-math.pi, math.pi), (-math.pi, math.pi), -2.0, 9.0, DIFF, 2.0, (0.12, 0.49))
+
+
+def limited(out, q_t, safety: TailSafety = SAFETY):
+    length = q_t[2] if len(q_t) == 3 else 0.3
+    return safety.tracking(q_t[0], q_t[1], length, out.tau_pitch, out.tau_yaw, out.length_rate)
 
 
 def angle_between(a, b) -> float:
@@ -77,7 +75,7 @@ def analytic_plan(n: int, horizon: float = 0.4) -> Plan:
 def test_reference_exact_at_knots() -> None:
     for tail in ("2dof", "3dof"):
         plan = quiet_plan(tail)
-        tr = PlanTracker(plan, LIMITS, DIFF)
+        tr = PlanTracker(plan)
         for k in (0, 1, 57, 199, 200):
             x = tr.reference_state(float(plan.t[k]))
             ref = plan.xs[k].copy()
@@ -92,7 +90,7 @@ def test_reference_exact_at_knots() -> None:
 
 def test_inputs_and_gains_linear_between_knots() -> None:
     plan = quiet_plan()
-    tr = PlanTracker(plan, LIMITS, DIFF)
+    tr = PlanTracker(plan)
     s = float(plan.t[10] + 0.25 * (plan.t[11] - plan.t[10]))
     _, _, lin = tr.reference(s)
     np.testing.assert_allclose(lin[tr._nv:tr._nv + 2], 0.75 * plan.us[10] + 0.25 * plan.us[11], atol=1e-12)
@@ -102,7 +100,7 @@ def test_inputs_and_gains_linear_between_knots() -> None:
 def interpolation_error(n: int) -> tuple[float, float]:
     """Max attitude (rad) and tail-angle errors of the reference between knots, vs the analytic curve."""
     plan = analytic_plan(n)
-    tr = PlanTracker(plan, LIMITS, DIFF)
+    tr = PlanTracker(plan)
     s = (plan.t[:-1] + 0.5 * np.diff(plan.t))[::max(1, n // 20)]
     _, q_true, qt_true, *_ = analytic(s)
     att, joint = 0.0, 0.0
@@ -130,7 +128,7 @@ def test_hermite_beats_slerp_by_orders_of_magnitude() -> None:
     q0, q1 = plan.xs[k, 3:7], plan.xs[k + 1, 3:7]
     slerp = so3.quat_mul(q0, so3.quat_exp(0.5 * so3.quat_log(so3.quat_mul(so3.quat_conj(q0), q1))))
     _, q_true, *_ = analytic(np.array([s]))
-    x = PlanTracker(plan, LIMITS, DIFF).reference_state(s)
+    x = PlanTracker(plan).reference_state(s)
     assert angle_between(x[3:7], q_true[0]) < 0.01 * angle_between(slerp, q_true[0])
 
 
@@ -150,7 +148,7 @@ def test_right_jacobian_inverse_matches_derivative_of_log() -> None:
 def test_zero_error_gives_feed_forward() -> None:
     for tail in ("2dof", "3dof"):
         plan = quiet_plan(tail)
-        tr = PlanTracker(plan, LIMITS, DIFF)
+        tr = PlanTracker(plan)
         for s in (0.0, 0.0123, 0.2, 0.399):
             x = tr.reference_state(s)
             out = tr.update(s, *estimate_from_state(x, tr.nq))
@@ -159,7 +157,7 @@ def test_zero_error_gives_feed_forward() -> None:
             assert out.tau_pitch == pytest.approx(tr.u_ref[0], abs=1e-7)
             assert out.tau_yaw == pytest.approx(tr.u_ref[1], abs=1e-7)
             assert out.attitude_error == pytest.approx(0.0, abs=1e-9)
-            assert not out.saturated
+            assert not limited(out, estimate_from_state(x, tr.nq)[2]).limited & SATURATION
 
 
 def test_state_integrate_and_difference_are_inverse() -> None:
@@ -176,8 +174,7 @@ def test_error_map_matches_ddp_tangent_convention_by_finite_differences() -> Non
     """d tau / d(dx_i) along x_ref (+) eps e_i is K[:, i] for measured parts, 0 for p and dp."""
     for tail in ("2dof", "3dof"):
         plan = quiet_plan(tail)
-        tr = PlanTracker(plan, TailLimits(torque_limit=(1e9, 1e9), retract_speed=1e9,
-                                          length_range=(-1e9, 1e9), motor_torque_limit=1e9), DIFF)
+        tr = PlanTracker(plan)
         k = 50
         s = float(plan.t[k])
         x_ref = tr.reference_state(s)
@@ -200,7 +197,7 @@ def test_error_map_matches_ddp_tangent_convention_by_finite_differences() -> Non
 
 def test_attitude_error_is_body_frame_right_perturbation() -> None:
     plan = quiet_plan()
-    tr = PlanTracker(plan, LIMITS, DIFF)
+    tr = PlanTracker(plan)
     s = 0.1
     x_ref = tr.reference_state(s)
     d = np.array([0.05, -0.03, 0.02])
@@ -216,8 +213,8 @@ def test_attitude_error_is_body_frame_right_perturbation() -> None:
 def test_heading_rotates_reference_about_world_z() -> None:
     plan = quiet_plan()
     h = 1.1
-    tr0 = PlanTracker(plan, LIMITS, DIFF)
-    tr = PlanTracker(plan, LIMITS, DIFF, heading=h)
+    tr0 = PlanTracker(plan)
+    tr = PlanTracker(plan, heading=h)
     rz = so3.quat_from_heading(h)
     for s in (0.0, 0.05, 0.3, 0.5):
         x0, x = tr0.reference_state(s), tr.reference_state(s)
@@ -232,19 +229,18 @@ def test_heading_rotates_reference_about_world_z() -> None:
     assert a.tau_pitch == pytest.approx(b.tau_pitch, abs=1e-9) and a.tau_yaw == pytest.approx(b.tau_yaw, abs=1e-9)
 
 
-def test_release_heading_maps_plan_start_onto_release_attitude() -> None:
+def test_a_tracker_at_the_release_heading_starts_at_the_release_attitude() -> None:
     plan = quiet_plan()
-    q_rel = so3.quat_mul(so3.quat_from_heading(2.5), plan.init_quat)
-    h = release_heading(q_rel, plan.init_quat)
-    assert h == pytest.approx(2.5)
-    tr = PlanTracker.at_release(plan, q_rel, LIMITS, DIFF)
-    assert angle_between(tr.reference_state(0.0)[3:7], q_rel) < 1e-9
-    assert release_heading(so3.quat_mul(so3.quat_from_heading(-3.0), plan.init_quat), plan.init_quat) == pytest.approx(-3.0)
+    for h in (2.5, -3.0):
+        q_rel = so3.quat_mul(so3.quat_from_heading(h), plan.init_quat)
+        tr = release_tracker(plan, q_rel)
+        assert tr.heading == pytest.approx(h)
+        assert angle_between(tr.reference_state(0.0)[3:7], q_rel) < 1e-9
 
 
 def test_target_error_measures_to_final_attitude() -> None:
     plan = quiet_plan()
-    tr = PlanTracker(plan, LIMITS, DIFF, heading=0.4)
+    tr = PlanTracker(plan, heading=0.4)
     q_final = tr.reference_state(1.0)[3:7]
     assert tr.target_error(q_final) == pytest.approx(0.0, abs=1e-9)
     tilted = so3.quat_mul(q_final, so3.quat_exp(np.array([0.0, 0.1, 0.0])))
@@ -253,7 +249,7 @@ def test_target_error_measures_to_final_attitude() -> None:
 
 def test_after_the_plan_holds_final_state_without_feed_forward() -> None:
     plan = quiet_plan()
-    tr = PlanTracker(plan, LIMITS, DIFF)
+    tr = PlanTracker(plan)
     x_end = tr.reference_state(plan.t[-1] + 0.2)
     xs_end = plan.xs[-1].copy()
     assert angle_between(x_end[3:7], xs_end[3:7]) < 1e-9
@@ -265,13 +261,13 @@ def test_after_the_plan_holds_final_state_without_feed_forward() -> None:
 
 def test_torque_saturation_and_motor_scaling() -> None:
     plan = quiet_plan(gain=3000.0)  # huge gains: any error saturates
-    tr = PlanTracker(plan, LIMITS, DIFF)
+    tr = PlanTracker(plan)
     x = tr.reference_state(0.1)
     q, om, qt, dqt = estimate_from_state(x, 2)
-    out = tr.update(0.1, so3.quat_mul(q, so3.quat_exp(np.array([0.3, -0.2, 0.1]))), om, qt, dqt)
-    assert out.saturated
+    out = limited(tr.update(0.1, so3.quat_mul(q, so3.quat_exp(np.array([0.3, -0.2, 0.1]))), om, qt, dqt), qt)
+    assert out.limited & SATURATION
     assert abs(out.tau_pitch) <= 9.0 + 1e-12 and abs(out.tau_yaw) <= 9.0 + 1e-12
-    assert max(abs(out.motor_a), abs(out.motor_b)) <= LIMITS.motor_torque_limit + 1e-12
+    assert max(abs(out.motor_a), abs(out.motor_b)) <= SAFETY.motor_torque_limit + 1e-12
     ma, mb = DIFF.raw_torques(out.tau_pitch, out.tau_yaw)
     assert (out.motor_a, out.motor_b) == pytest.approx((ma, mb))
 
@@ -279,11 +275,12 @@ def test_torque_saturation_and_motor_scaling() -> None:
 def test_motor_limit_scales_both_motors_and_keeps_direction() -> None:
     diff = Differential([[1.0, 1.0], [1.0, -1.0]])  # a gearing where |tau_motor| can exceed the joint box
     plan = quiet_plan(gain=3000.0)
-    tr = PlanTracker(plan, TailLimits(motor_torque_limit=5.0), diff)
+    tr = PlanTracker(plan)
+    safety = TailSafety((9.0, 9.0), (-math.pi, math.pi), (-math.pi, math.pi), -2.0, 5.0, diff)
     x = tr.reference_state(0.1)
     q, om, qt, dqt = estimate_from_state(x, 2)
-    out = tr.update(0.1, q, om, qt + np.array([0.01, 0.004]), dqt)
-    assert out.saturated and max(abs(out.motor_a), abs(out.motor_b)) == pytest.approx(5.0)
+    out = limited(tr.update(0.1, q, om, qt + np.array([0.01, 0.004]), dqt), qt, safety)
+    assert out.limited & SATURATION and max(abs(out.motor_a), abs(out.motor_b)) == pytest.approx(5.0)
     raw = np.clip(tr.u[:2], -9.0, 9.0)
     assert out.tau_pitch / out.tau_yaw == pytest.approx(raw[0] / raw[1])
 
@@ -294,16 +291,17 @@ def test_length_rate_saturates_and_stops_at_the_ends() -> None:
     K[:, 2, 17] = -1000.0  # length rate command from the length-rate error only
     plan = Plan(name="len", tail="3dof", init_quat=base.init_quat, height=base.height, t=base.t,
                 xs=base.xs, us=base.us, K=K, length=base.length, retract_start=0.3, touchdown_time=0.61)
-    tr = PlanTracker(plan, LIMITS, DIFF)
+    tr = PlanTracker(plan)
     x = tr.reference_state(0.35)
     q, om, qt, dqt = estimate_from_state(x, 3)
     for dl, expected in ((0.01, -2.0), (-0.01, 2.0)):
-        out = tr.update(0.35, q, om, qt, dqt + np.array([0.0, 0.0, dl]))
-        assert out.saturated and out.length_rate == pytest.approx(expected)
+        out = limited(tr.update(0.35, q, om, qt, dqt + np.array([0.0, 0.0, dl])), qt)
+        assert out.limited & SATURATION and out.length_rate == pytest.approx(expected)
     # At the short end a command to shorten further is dropped; at the long end, to lengthen.
     for length, dl in ((0.12, 0.01), (0.49, -0.01)):
-        out = tr.update(0.35, q, om, np.array([qt[0], qt[1], length]), dqt + np.array([0.0, 0.0, dl]))
-        assert out.length_rate == 0.0 and out.saturated
+        q_t = np.array([qt[0], qt[1], length])
+        out = limited(tr.update(0.35, q, om, q_t, dqt + np.array([0.0, 0.0, dl])), q_t)
+        assert out.length_rate == 0.0 and out.limited & SATURATION
 
 
 @settings(max_examples=100, deadline=None)
@@ -311,10 +309,10 @@ def test_length_rate_saturates_and_stops_at_the_ends() -> None:
        st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3))
 def test_outputs_always_within_limits(s: float, heading: float, err: list[float]) -> None:
     plan = make_plan(tail="3dof")
-    tr = PlanTracker(plan, LIMITS, DIFF, heading=heading)
+    tr = PlanTracker(plan, heading=heading)
     x = tr.reference_state(s)
     q, om, qt, dqt = estimate_from_state(x, 3)
-    out = tr.update(s, so3.quat_mul(q, so3.quat_exp(np.array(err))), om + np.array(err), qt, dqt)
+    out = limited(tr.update(s, so3.quat_mul(q, so3.quat_exp(np.array(err))), om + np.array(err), qt, dqt), qt)
     assert all(math.isfinite(v) for v in out[:5])
     assert abs(out.tau_pitch) <= 9.0 + 1e-9 and abs(out.tau_yaw) <= 9.0 + 1e-9
     assert abs(out.length_rate) <= 2.0 + 1e-9
@@ -322,7 +320,7 @@ def test_outputs_always_within_limits(s: float, heading: float, err: list[float]
 
 
 def test_mit_setpoints() -> None:
-    a, b = torque_setpoints((1.5, -2.0))
+    a, b = torque_setpoint(1.5), torque_setpoint(-2.0)
     assert (a.kp, a.kd, a.t_ff, b.t_ff) == (0.0, 0.0, 1.5, -2.0)
     a, b = damp_setpoints(DIFF, 0.05)
     # Joint damping d through the bevel differential: G^T d G = d / 2 on each motor.
@@ -338,22 +336,27 @@ def test_inconsistent_plan_shapes_rejected() -> None:
     bad = Plan(name="bad", tail="2dof", init_quat=plan.init_quat, height=1.0, t=plan.t[:-1], xs=plan.xs,
                us=plan.us, K=plan.K, length=plan.length, retract_start=0.3, touchdown_time=0.6)
     with pytest.raises(ValueError, match="bad"):
-        PlanTracker(bad, LIMITS, DIFF)
+        PlanTracker(bad)
 
 
-def test_log_into_control_record() -> None:
-    from onboard.records.schema import CONTROL, to_message
+def test_the_control_record_holds_the_law_internals() -> None:
+    from onboard.records.schema import CONTROL, LogRing, to_message
     plan = quiet_plan("3dof")
-    tr = PlanTracker(plan, LIMITS, DIFF)
+    tr = PlanTracker(plan)
     x = tr.reference_state(0.1)
     q, om, qt, dqt = estimate_from_state(x, 3)
     out = tr.update(0.1, q, om, qt + 0.01, dqt)
-    rec = CONTROL.new_record()
-    tr.log_into(rec, 123, 0.1, out, tr.target_error(q))
-    msg = to_message(CONTROL, rec.tobytes())
+    cmd = limited(out, qt + 0.01)
+    ring = LogRing.create(capacity=8)
+    try:
+        assert ring.put_values(CONTROL.id, control_record_values(tr, 123, 0.1, out, cmd, tr.target_error(q)))
+        ((_, payload),) = list(ring.drain())
+    finally:
+        ring.close()
+    msg = to_message(CONTROL, payload)
     assert msg["t_ns"] == 123 and msg["n_tangent"] == 18
     assert msg["tangent_error"] == pytest.approx(tr.dx.tolist())
-    assert msg["tau_out"] == pytest.approx([out.tau_pitch, out.tau_yaw, out.length_rate])
+    assert msg["tau_out"] == pytest.approx([cmd.tau_pitch, cmd.tau_yaw, cmd.length_rate])
     assert msg["tau_ref"] == pytest.approx(tr.u_ref.tolist())
 
 
@@ -391,7 +394,7 @@ def test_law_matches_the_plain_numpy_law(tail: str, grid: str) -> None:
     plan = nonuniform(plan) if grid == "nonuniform" else plan
     rng = np.random.default_rng(7)
     diff = Differential([[0.5, 0.5], [0.5, -0.5]], directions=(-1, 1))
-    tr = PlanTracker(plan, LIMITS, diff, heading=0.7)
+    tr = PlanTracker(plan, heading=0.7)
     nq = tr.nq
     times = [-0.1, 0.0, float(plan.t[1]), float(plan.t[57]), float(plan.t[-1]), 0.5,
              *rng.uniform(0.0, float(plan.t[-1]), 40)]
@@ -410,15 +413,13 @@ def test_law_matches_the_plain_numpy_law(tail: str, grid: str) -> None:
         np.testing.assert_allclose(tr.u_ref, u_ref, rtol=0.0, atol=1e-12)
         np.testing.assert_allclose(tr.u, u, rtol=0.0, atol=1e-11)
         assert out.attitude_error == pytest.approx(float(np.linalg.norm(dx[3:6])), abs=1e-12)
-        assert (out.motor_a, out.motor_b) == pytest.approx(diff.raw_torques(out.tau_pitch, out.tau_yaw),
-                                                           abs=1e-12)
         assert len(tr.internals()[0]) == tr.ndx
 
 
 @settings(max_examples=50, deadline=None)
 @given(st.floats(-math.pi, math.pi), st.lists(st.floats(-2.0, 2.0), min_size=3, max_size=3))
 def test_plan_frame_error_is_the_rotated_target_error(heading: float, rot: list[float]) -> None:
-    tr = PlanTracker(quiet_plan(), LIMITS, DIFF)
+    tr = PlanTracker(quiet_plan())
     rz_inv = tuple(so3.quat_conj(so3.quat_from_heading(heading)).tolist())
     quat = tuple(so3.quat_exp(np.array(rot)).tolist())
     q_plan, err = tr.plan_frame_error(rz_inv, quat)

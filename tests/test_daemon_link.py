@@ -81,8 +81,9 @@ def test_ground_station_arms_releases_disarms_the_daemon(tmp_path):
                 ack = _command(conn, rig.cfg, M.MAV_CMD_USER_1)
                 assert ack.result == M.MAV_RESULT_ACCEPTED, ack
                 # level on the bench: the level plan is chosen and, already on target, the
-                # daemon retracts at once (FLIGHT may last less than a telemetry period)
-                _text(conn, "phase ARMED -> ")
+                # daemon retracts at once (FLIGHT may last less than a telemetry period, so the
+                # text may say ARMED -> RETRACT); disarm only once it has
+                _text(conn, "-> RETRACT")
                 ack = _command(conn, rig.cfg, M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
                 assert ack.result == M.MAV_RESULT_ACCEPTED
                 _text(conn, "-> IDLE")

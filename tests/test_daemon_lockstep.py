@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 
-from host_tools.benchmarks.daemon_tick import DropScript, _LockstepLogSink, scripted_drop
+from host_tools.benchmarks.daemon_tick import DropScript, scripted_drop
 from onboard.core.phases import EventKind, Phase
 
 pytestmark = pytest.mark.timeout(60)
@@ -56,25 +56,3 @@ def test_a_3dof_plan_drives_the_length_in_flight():
     assert c["tick_errors"] == 0 and c["command_failures"] == 0
     # FLIGHT with a 3-DoF plan sends a length-rate (RPM) command every tick
     assert drop.vesc_rpm_commands >= len(drop.tick_us["FLIGHT"])
-
-
-class _Without:
-    """The lockstep sink with some of its attributes hidden (a sink without a ring, or with put only)."""
-
-    def __init__(self, *hidden: str) -> None:
-        self._inner = _LockstepLogSink()
-        self._hidden = hidden
-
-    def __getattr__(self, name: str):
-        if name in self._hidden:
-            raise AttributeError(name)
-        return getattr(self._inner, name)
-
-
-@pytest.mark.parametrize("hidden", [("ring",), ("ring", "put_values")], ids=["put_values", "put"])
-def test_every_kind_of_sink_gets_the_same_log(drop, hidden):
-    """Straight into the ring (published once a tick), through put_values, or filled records
-    through put: the same records, byte for byte, in the same order."""
-    other = scripted_drop(log_sink=lambda: _Without(*hidden))
-    assert other.log_records == drop.log_records and other.log_digest == drop.log_digest
-    assert other.traffic_digest == drop.traffic_digest

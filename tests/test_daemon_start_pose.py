@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from onboard.common import so3
-from onboard.control.tracker import hold_setpoints
+from onboard.control.setpoints import hold_setpoints
 from onboard.app.daemon import DEFAULT_HOLD_GAINS
 from onboard.core.phases import Phase
 from onboard.plans.tlib import Library, LibraryError, write_library
@@ -46,7 +46,7 @@ def test_prepare_moves_to_the_start_pose_and_release_flies_a_plan_from_it(tmp_pa
             assert d.prepare() == ""
             t0, samples = rig.loop.time(), []
             while d.status().failing_checks:
-                samples.append((rig.loop.time(), d.estimator.estimate.pitch, d._hold_pose[0]))
+                samples.append((rig.loop.time(), d.estimator.estimate.pitch, d.decider.hold.pose[0]))
                 assert rig.loop.time() - t0 < 4.0, d.status().failing_checks
                 await vl.asyncio.sleep(0.01)
             t, pitch, held = np.array(samples).T
@@ -59,7 +59,7 @@ def test_prepare_moves_to_the_start_pose_and_release_flies_a_plan_from_it(tmp_pa
             await rig.wait(lambda: d.state.phase == Phase.ARMED, 1.0)
             await vl.asyncio.sleep(0.5)
             assert abs(d.estimator.estimate.pitch - UP) < math.radians(3.0)      # held there
-            assert d._hold == hold_setpoints(d.differential, *DEFAULT_HOLD_GAINS, UP, 0.0)
+            assert d.decider.hold.setpoints == hold_setpoints(d.differential, *DEFAULT_HOLD_GAINS, UP, 0.0)
             # the rig is levelled: by attitude alone the level plan is nearer now, but the tail
             # holds the tilted plan's start pose, so that plan is flown
             rig.plant.script = replace(rig.plant.script, tilt_quat_wxyz=(1.0, 0.0, 0.0, 0.0))

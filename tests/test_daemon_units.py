@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from onboard.records import schema as logrec
 
 from onboard.common import so3
-from onboard.control.tracker import MitSetpoint
+from onboard.control.setpoints import MitSetpoint
 from onboard.core.estimator import Estimator, quat_from_rpy_deg
 from onboard.drivers.lpms.codec import ImuSample
 from onboard.app.rt import set_affinity, set_fifo
@@ -217,13 +217,3 @@ def test_mit_unknown_state_keeps_damping_only():
 
 
 # ---- log record packing --------------------------------------------------------------------
-def test_packed_records_match_numpy_field_assignment():
-    from onboard.app.daemon import _Packer
-    rec = logrec.COMMANDS.new_record()
-    _Packer(logrec.COMMANDS, rec).pack(123, 2, 2, 0.1, 0.2, 0.3, 0.4, 1.0, 2.0, 0.5, 0.6, -1.5, 1.5, 0.25)
-    msg = logrec.to_message(logrec.COMMANDS, rec.tobytes())
-    assert msg["t_ns"] == 123 and msg["tail_mode"] == "track" and msg["length_mode"] == "retract"
-    assert msg["motor_p_rad"] == [0.1, 0.2] and msg["motor_torque_ff_nm"] == [-1.5, 1.5]
-    assert msg["length_rate_cmd_m_s"] == 0.25
-    for spec in (logrec.IMU, logrec.TAIL_STATE, logrec.CONTROL):
-        _Packer(spec, spec.new_record())     # every packed channel's layout is checked

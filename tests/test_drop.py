@@ -132,6 +132,7 @@ def test_the_rig_holds_the_robot_at_one_g_and_lets_it_fall():
 
 
 def test_lockstep_logger_writes_the_same_bytes_for_the_same_records(tmp_path):
+    from onboard.records import builders
     from onboard.records import schema as logrec
     from onboard.records.logger import read_log
     from sim_harness.drop_rig import LockstepLogger
@@ -140,11 +141,10 @@ def test_lockstep_logger_writes_the_same_bytes_for_the_same_records(tmp_path):
         clock = [0.0]
         log = LockstepLogger(d, lambda: clock[0])
         log.begin_session(0, "flight", {"config": {"robot": "a1_tail"}})
-        rec = logrec.HEALTH.new_record()
         for k in range(2000):
             clock[0] = k * 0.002
-            rec["t_ns"] = int(clock[0] * 1e9)
-            log.put(logrec.HEALTH, rec)
+            log.write(logrec.HEALTH.id, builders.health_values(int(clock[0] * 1e9), 0.0, 0.0, (0.0, 0.0), 0.0,
+                                                               False, (0.0, 0.0), 0, 0, 0))
             log.step()
         log.add_metadata("sim", {"release_t_ns": "1"})
         log.step()

@@ -10,12 +10,13 @@ import math
 import numpy as np
 
 from onboard.config.loading import load_onboard
-from onboard.control.tracker import PlanTracker, TailLimits, damp_setpoints
+from onboard.control.setpoints import damp_setpoints
+from onboard.core.safety import TailSafety
 from onboard.core.detectors import ReleaseDetector, TouchdownDetector
 from onboard.records.schema import CONTROL, PHASE, LogRing, set_detail, to_message
 from onboard.core.phases import Command, EventKind, Health, Inputs, Phase, PhaseConfig, State, TailMode, step
 from onboard.drivers.transmission import Differential
-from tests.plan_builders import make_plan
+from tests.plan_builders import control_record_values, make_plan, release_tracker
 
 G = 9.81
 DT = 0.002
@@ -25,7 +26,7 @@ def test_drop_through_detectors_phases_tracker_and_log() -> None:
     cfg = load_onboard()
     pcfg = PhaseConfig.from_onboard(cfg)
     diff = Differential.from_config(cfg.differential, cfg.tail_motors)
-    limits = TailLimits.from_config(cfg.robot, cfg.tail_motors)
+    safety = TailSafety.from_config(cfg.robot, cfg.tail_motors, diff)
     release = ReleaseDetector.from_config(cfg.detector, G)
     touchdown = TouchdownDetector.from_config(cfg.detector, G)
     plan = make_plan(tail="2dof")
@@ -53,7 +54,7 @@ def test_drop_through_detectors_phases_tracker_and_log() -> None:
             if state.phase == Phase.ARMED:
                 ev = release.update(t, acc)
                 if ev is not None:
-                    tracker = PlanTracker.at_release(plan, q_body, limits, diff)
+                    tracker = release_tracker(plan, q_body)
                     touchdown.arm(ev.t_release)
                     inp.update(free_fall=True, release_t=ev.t_release, plan=plan)
             elif state.phase in (Phase.FLIGHT, Phase.RETRACT):
@@ -69,9 +70,10 @@ def test_drop_through_detectors_phases_tracker_and_log() -> None:
             if actions.tail == TailMode.TRACK:
                 s = t - state.t_release
                 out = tracker.update(s, q_body, (0.0, 0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
-                assert abs(out.tau_pitch) <= 9.0 and abs(out.tau_yaw) <= 9.0
-                tracker.log_into(control_rec, int(t * 1e9), s, out, tracker.target_error(q_body))
-                assert ring.put(CONTROL.id, control_rec)
+                cmd = safety.tracking(0.0, 0.0, 0.49, out.tau_pitch, out.tau_yaw, out.length_rate)
+                assert abs(cmd.tau_pitch) <= 9.0 and abs(cmd.tau_yaw) <= 9.0
+                assert ring.put_values(CONTROL.id, control_record_values(
+                    tracker, int(t * 1e9), s, out, cmd, tracker.target_error(q_body)))
             elif actions.tail == TailMode.DAMP:
                 assert damp_setpoints(diff, cfg.phases.idle_damping)[0].kd > 0.0
         assert events == [(EventKind.ARMED, Phase.ARMED), (EventKind.RELEASE, Phase.FLIGHT),

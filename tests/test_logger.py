@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from mcap.reader import NonSeekingReader, make_reader
 
 from onboard.records.logger import Logger, LoggerCore, LoggerSettings, read_log, session_path
+from onboard.records import builders
 from onboard.records.schema import (
     CHANNELS,
     COMMANDS,
@@ -55,6 +56,11 @@ class Clock:
 
     def __call__(self) -> float:
         return self.t
+
+
+def imu_values(t_ns: int, k: int) -> tuple:
+    return builders.imu_values(t_ns, k, (0.0, 0.0, math.sin(k * 1e-3), math.cos(k * 1e-3)), (0.1 * k, -0.2, 0.3),
+                               (0.0, 0.0, 9.81))
 
 
 def imu_record(t_ns: int, k: int) -> np.ndarray:
@@ -405,7 +411,7 @@ def test_sigkill_keeps_everything_older_than_half_a_second(tmp_path: Path) -> No
         t0 = time.monotonic()
         k = 0
         while time.monotonic() - t0 < 1.5:  # 500 Hz for 1.5 s
-            assert logger.put(IMU, imu_record(time.monotonic_ns(), k))
+            assert logger.write(IMU.id, imu_values(time.monotonic_ns(), k))
             put_times.append(time.monotonic())
             k += 1
             time.sleep(0.002)

@@ -20,7 +20,7 @@ import pytest
 
 from onboard.common import so3
 from onboard.config.loading import load_onboard
-from onboard.control.tracker import PlanTracker, TailLimits
+from onboard.core.safety import TailSafety
 from onboard.core.detectors import ReleaseDetector, TouchdownDetector
 from onboard.records.logger import LoggerCore, LoggerSettings, read_log
 from onboard.records.schema import (
@@ -41,7 +41,7 @@ from onboard.records.schema import (
 from onboard.app.loop_stats import LoopStats
 from onboard.core.phases import Command, EventKind, FaultReason, Health, Inputs, Phase, PhaseConfig, State, TailMode, step
 from onboard.drivers.transmission import Differential
-from tests.plan_builders import make_plan
+from tests.plan_builders import control_record_values, release_tracker, make_plan
 
 G = 9.81
 DT = 0.002
@@ -76,7 +76,7 @@ class _Drop:
         self.cfg = load_onboard()
         self.pcfg = PhaseConfig.from_onboard(self.cfg)
         self.diff = Differential.from_config(self.cfg.differential, self.cfg.tail_motors)
-        self.limits = TailLimits.from_config(self.cfg.robot, self.cfg.tail_motors)
+        self.safety = TailSafety.from_config(self.cfg.robot, self.cfg.tail_motors, self.diff)
         self.release = ReleaseDetector.from_config(self.cfg.detector, G)
         self.touchdown = TouchdownDetector.from_config(self.cfg.detector, G)
         self.plan = make_plan(tail=spec.tail)
@@ -171,7 +171,7 @@ class _Drop:
         if self.state.phase == Phase.ARMED:
             ev = self.release.update(t, tuple(acc))
             if ev is not None:
-                self.tracker = PlanTracker.at_release(self.plan, tuple(self.q_body), self.limits, self.diff)
+                self.tracker = release_tracker(self.plan, tuple(self.q_body))
                 self.touchdown.arm(ev.t_release)
                 inp.update(free_fall=True, release_t=ev.t_release, plan=self.plan)
         elif self.state.phase in (Phase.FLIGHT, Phase.RETRACT):
@@ -195,9 +195,11 @@ class _Drop:
         if mode == TailMode.TRACK:
             s = t - self.state.t_release
             out = self.tracker.update(s, tuple(self.q_body), (0.0, 0.0, 0.0), tuple(self.tail_q), (0.0, 0.0))
-            self.tracker.log_into(self.recs[CONTROL.id], t_ns, s, out, self.tracker.target_error(tuple(self.q_body)))
-            assert self.ring.put(CONTROL.id, self.recs[CONTROL.id])
-            ff = (out.motor_a, out.motor_b)
+            cmd = self.safety.tracking(self.tail_q[0], self.tail_q[1], self.length, out.tau_pitch, out.tau_yaw,
+                                       out.length_rate)
+            assert self.ring.put_values(CONTROL.id, control_record_values(
+                self.tracker, t_ns, s, out, cmd, self.tracker.target_error(tuple(self.q_body))))
+            ff = (cmd.motor_a, cmd.motor_b)
         else:
             ff = (0.0, 0.0)
         self.put(COMMANDS, t_ns=t_ns, tail_mode=mode, length_mode=0, motor_p_rad=(0.0, 0.0), motor_v_rad_s=(0.0, 0.0),

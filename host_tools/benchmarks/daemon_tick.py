@@ -248,11 +248,11 @@ class _LockstepLogSink:
         self.records = 0
         self.digest = hashlib.sha256()       # of every drained (channel, payload), in order
 
-    def put(self, spec: Any, record: Any) -> bool:
-        return self.ring.put(spec.id, record)
+    def write(self, channel: int, values: tuple[Any, ...], publish: bool = True) -> bool:
+        return self.ring.put_values(channel, values, publish)
 
-    def put_values(self, spec: Any, values: tuple[Any, ...]) -> bool:
-        return self.ring.put_values(spec.id, values)
+    def write_many(self, channels: tuple[int, ...], records: Any) -> int:
+        return self.ring.put_many(channels, records)
 
     def drain(self) -> None:
         for channel, payload in self.ring.drain():

@@ -37,7 +37,6 @@ from __future__ import annotations
 import array
 import functools
 import math
-from dataclasses import dataclass
 from typing import Any, NamedTuple, Sequence
 
 import numpy as np
@@ -45,7 +44,6 @@ import numpy as np
 from onboard.common import so3
 from onboard.common.so3 import Quat
 from onboard.common.so3 import qconj as _conj, qexp as _qexp, qlog as _qlog, qmul as _qmul
-from onboard.drivers.transmission import Differential
 
 
 # -- the tangent convention, shared with the planner -------------------------------------------
@@ -95,75 +93,14 @@ def right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
     return np.eye(3) + 0.5 * s + coef * (s @ s)
 
 
-def release_heading(q_release: Sequence[float], plan_init_quat: Sequence[float]) -> float:
-    """Heading (rad, wrapped to [-pi, pi)) to rotate the plan by so it starts where the body is."""
-    d = float(so3.heading(np.asarray(q_release, dtype=float)) - so3.heading(np.asarray(plan_init_quat, dtype=float)))
-    return (d + math.pi) % (2.0 * math.pi) - math.pi
-
-
-# -- limits and motor set points ----------------------------------------------------------------
-
-@dataclass(frozen=True)
-class TailLimits:
-    """Output limits of the law: joint torques (N m), length range (m) and speed (m/s), motors."""
-
-    torque_limit: tuple[float, float] = (9.0, 9.0)
-    length_range: tuple[float, float] = (0.12, 0.49)
-    retract_speed: float = 2.0
-    motor_torque_limit: float = 9.0
-
-    @classmethod
-    def from_config(cls, robot: Any, ak: Any) -> "TailLimits":
-        t = robot.tail
-        return cls(tuple(t.torque_limit), tuple(t.length_range), t.retract_speed, ak.torque_limit)
-
-
-class MitSetpoint(NamedTuple):
-    """One AK60-6 MIT command in raw motor coordinates: tau = kp (p - p_m) + kd (v - v_m) + t_ff."""
-
-    p: float
-    v: float
-    kp: float
-    kd: float
-    t_ff: float
-
-
-def torque_setpoints(raw_torques: Sequence[float]) -> tuple[MitSetpoint, MitSetpoint]:
-    """Pure torque mode (the tracking law)."""
-    return (MitSetpoint(0.0, 0.0, 0.0, 0.0, raw_torques[0]), MitSetpoint(0.0, 0.0, 0.0, 0.0, raw_torques[1]))
-
-
-def _motor_gain(diff: Differential, joint_gain: float) -> tuple[float, float]:
-    # Joint gain D becomes G^T D G on the motors; with the bevel differential G^T G = I / 2, so
-    # diagonal. For other G only the diagonal is kept (each motor sees only its own angle).
-    g = diff.matrix
-    m = joint_gain * (g.T @ g)
-    return float(m[0, 0]), float(m[1, 1])
-
-
-def damp_setpoints(diff: Differential, joint_damping: float) -> tuple[MitSetpoint, MitSetpoint]:
-    """Zero torque plus joint damping (N m s/rad), run inside the motors."""
-    kd = _motor_gain(diff, joint_damping)
-    return (MitSetpoint(0.0, 0.0, 0.0, kd[0], 0.0), MitSetpoint(0.0, 0.0, 0.0, kd[1], 0.0))
-
-
-def hold_setpoints(diff: Differential, kp: float, kd: float,
-                   pitch: float = 0.0, yaw: float = 0.0) -> tuple[MitSetpoint, MitSetpoint]:
-    """Hold a joint pose (default the zero pose) with the motors' PD (joint gains kp, kd)."""
-    p = diff.raw_angles(pitch, yaw)
-    kpm, kdm = _motor_gain(diff, kp), _motor_gain(diff, kd)
-    return (MitSetpoint(p[0], 0.0, kpm[0], kdm[0], 0.0), MitSetpoint(p[1], 0.0, kpm[1], kdm[1], 0.0))
-
-
 # -- the tracker --------------------------------------------------------------------------------
 
 class ControlOutput(NamedTuple):
-    tau_pitch: float           # N m, joint, after saturation
+    """The law's raw output; core.safety.TailSafety.tracking limits and mixes it."""
+
+    tau_pitch: float           # N m, joint
     tau_yaw: float
-    length_rate: float         # m/s command (0 for a 2-DoF plan)
-    motor_a: float             # N m, raw motor torque commands (after the differential)
-    motor_b: float
-    saturated: bool            # any output was clipped
+    length_rate: float         # m/s (0 for a 2-DoF plan)
     attitude_error: float      # rad, |dtheta| to the reference
 
 
@@ -329,7 +266,7 @@ class PlanTracker:
     and the last gains.
     """
 
-    def __init__(self, plan: Any, limits: TailLimits, differential: Differential, heading: float = 0.0) -> None:
+    def __init__(self, plan: Any, heading: float = 0.0) -> None:
         t = np.asarray(plan.t, dtype=float)
         xs = np.asarray(plan.xs, dtype=float)
         us = np.asarray(plan.us, dtype=float)
@@ -342,8 +279,6 @@ class PlanTracker:
                              f"xs {xs.shape}, us {us.shape}, K {K.shape}")
         self.name = getattr(plan, "name", "")
         self.nq, self.nu, self.ndx, self.n = nq, nu, ndx, n
-        self.limits = limits
-        self.differential = differential
         self.heading = heading
         self.t = t
         self.h = np.diff(t)
@@ -371,9 +306,6 @@ class PlanTracker:
         self._plan_arrays = (xs, us, K, quats_w)
         self._nv = 6 + nq           # dp, omega, dq_t: where u starts in the linear part
         self._law = _law_2dof if nq == 2 else _law_3dof
-        g, d = differential.matrix.ravel().tolist(), differential.directions
-        self._out_limits = (*limits.torque_limit, limits.retract_speed, *limits.length_range,
-                            limits.motor_torque_limit, d[0], g[0], g[2], d[1], g[1], g[3])
 
         self._t_list = array.array("d", t.tobytes())     # knot times and steps, 8 bytes each
         self._h_list = array.array("d", self.h.tobytes())
@@ -382,11 +314,6 @@ class PlanTracker:
         self._u_ref: tuple[float, ...] = (0.0,) * nu
         self._u: tuple[float, ...] = (0.0,) * nu
         self.q_ref: Quat = tuple(knot_quat[0])
-
-    @classmethod
-    def at_release(cls, plan: Any, q_release: Sequence[float], limits: TailLimits,
-                   differential: Differential) -> "PlanTracker":
-        return cls(plan, limits, differential, release_heading(q_release, plan.init_quat))
 
     # -- reference --------------------------------------------------------------------------
     def _segment(self, s: float) -> tuple[int, float]:
@@ -460,7 +387,7 @@ class PlanTracker:
         st = self._stride
         q_ref, self._dx, u_ref, u, att_err = self._law(self._laws[k * st:k * st + st], tau, quat, omega, q_t, dq_t)
         self._u_ref, self._u, self.q_ref = u_ref, u, q_ref
-        return self._saturate_and_mix(u, q_t, att_err)
+        return ControlOutput(u[0], u[1], u[2] if self.nu == 3 else 0.0, att_err)
 
     @property
     def dx(self) -> np.ndarray:
@@ -481,46 +408,3 @@ class PlanTracker:
         """The last tick's (dx, u_ref, u) as the tuples update() made: the daemon logs them every
         tick, where three array copies would cost more than the law's arithmetic."""
         return self._dx, self._u_ref, self._u
-
-    def log_into(self, rec: np.ndarray, t_ns: int, s: float, out: ControlOutput,
-                 target_error: float = math.nan) -> None:
-        """Fill a logrec.CONTROL record (preallocated) with this tick's internals."""
-        r = rec[0]
-        r["t_ns"] = t_ns
-        r["plan_time_s"] = s
-        r["q_ref_xyzw"] = self.q_ref
-        r["tangent_error"][:self.ndx] = self._dx
-        r["n_tangent"] = self.ndx
-        r["tau_ref"][:self.nu] = self._u_ref
-        r["tau_law"][:self.nu] = self._u
-        r["tau_out"] = (out.tau_pitch, out.tau_yaw, out.length_rate)
-        r["attitude_error_rad"] = out.attitude_error
-        r["target_error_rad"] = target_error
-        r["saturated"] = out.saturated
-
-    def _saturate_and_mix(self, u: Sequence[float], q_t: Sequence[float], att_err: float) -> ControlOutput:
-        lp, ly, speed, short, long, motor_limit, da, ga, gb, db, gc, gd = self._out_limits
-        tp, ty = u[0], u[1]
-        sat = False
-        if tp > lp or tp < -lp:
-            tp, sat = math.copysign(lp, tp), True
-        if ty > ly or ty < -ly:
-            ty, sat = math.copysign(ly, ty), True
-        rate = 0.0
-        if self.nu == 3:
-            rate = u[2]
-            if rate > speed or rate < -speed:
-                rate, sat = math.copysign(speed, rate), True
-            length = q_t[2]
-            if (length <= short and rate < 0.0) or (length >= long and rate > 0.0):
-                rate, sat = 0.0, True
-        # Differential.raw_torques, inline: tau_motor = G^T tau_joint with the motor directions
-        ma, mb = da * (ga * tp + gb * ty), db * (gc * tp + gd * ty)
-        peak = ma if ma > -ma else -ma
-        if mb > peak or -mb > peak:
-            peak = mb if mb > -mb else -mb
-        if peak > motor_limit:
-            # Scale both motors together: the joint torque keeps its direction, loses magnitude.
-            scale = motor_limit / peak
-            ma, mb, tp, ty, sat = ma * scale, mb * scale, tp * scale, ty * scale, True
-        return ControlOutput(tp, ty, rate, ma, mb, sat, att_err)

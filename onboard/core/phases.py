@@ -26,7 +26,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from enum import IntEnum
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, NamedTuple, Sequence
+
+from onboard.drivers.ak60.codec import ERROR_NONE, ERROR_OVER_TEMPERATURE, error_name
 
 
 class Phase(IntEnum):
@@ -47,6 +49,8 @@ class Command(IntEnum):
     ARM = 1
     DISARM = 2
     RELEASE = 3  # manual release (a drop rig's trigger): skips the free-fall detector
+    PREPARE = 4  # IDLE: hold the tail at the plan's start pose and extend it to full length
+    RELAX = 5    # end PREPARE: damped tail, drive stopped
 
 
 class FaultReason(IntEnum):
@@ -79,6 +83,7 @@ class EventKind(IntEnum):
 # tick makes dozens of them. Transitions (rare) keep the spelled-out names.
 _IDLE, _ARMED, _FLIGHT, _FAULT = Phase.IDLE, Phase.ARMED, Phase.FLIGHT, Phase.FAULT
 _ARM, _DISARM, _RELEASE = Command.ARM, Command.DISARM, Command.RELEASE
+_PREPARE, _RELAX = Command.PREPARE, Command.RELAX
 _NONE = FaultReason.NONE
 _NO_FAULT = (FaultReason.NONE, "")
 
@@ -94,6 +99,7 @@ class LengthMode(IntEnum):
     STOP = 0         # VESC stopped: the non-backdrivable worm gear holds the length
     FOLLOW_PLAN = 1  # 3-DoF plan: length follows the plan's reference
     RETRACT = 2      # drive to the landing length at the retract speed
+    EXTEND = 3       # prepare: drive to the full length and hold it there
 
 
 class LegMode(IntEnum):
@@ -120,6 +126,7 @@ _ACTIONS = {
     Phase.FAULT: Actions(TailMode.DAMP, LengthMode.STOP, LegMode.PASSIVE),
 }
 _FLIGHT_3DOF = Actions(TailMode.TRACK, LengthMode.FOLLOW_PLAN, LegMode.FLIGHT)
+_PREPARING = Actions(TailMode.HOLD_START, LengthMode.EXTEND, LegMode.PASSIVE)
 # A fault in the air still ends on the ground: get the legs compliant for it.
 _FAULT_AIRBORNE = Actions(TailMode.DAMP, LengthMode.STOP, LegMode.LANDING)
 
@@ -189,6 +196,7 @@ class State:
     fault: FaultReason = FaultReason.NONE
     fault_detail: str = ""
     fault_phase: Phase = Phase.IDLE   # the phase the fault interrupted
+    preparing: bool = False           # IDLE sub-state: PREPARE received, no RELAX/ARM/fault since
 
 
 @dataclass(frozen=True)
@@ -312,7 +320,32 @@ def health_fault(h: Health, t: float, cfg: PhaseConfig) -> tuple[FaultReason, st
     return _NO_FAULT
 
 
+def motor_temperature(s: Any) -> float:
+    """A motor's temperature as the health rules read it (drivers.ak60.device.MotorState or
+    None): its own over-temperature flag reads as above any limit."""
+    if s is None:
+        return math.nan
+    if s.error == ERROR_OVER_TEMPERATURE:
+        return math.inf
+    return math.nan if s.temperature_c is None else s.temperature_c
+
+
+def is_motor_error(code: int) -> bool:
+    """An error code that faults the tail (over-temperature goes through the temperature rule)."""
+    return code != ERROR_NONE and code != ERROR_OVER_TEMPERATURE
+
+
+def motor_fault(names: Sequence[str], states: Sequence[Any]) -> tuple[FaultReason, str]:
+    """The first motor reporting an error code of its own, as a fault to latch."""
+    for name, s in zip(names, states):
+        if s is not None and is_motor_error(s.error):
+            return FaultReason.DEVICE_ERROR, f"motor {name} reports error {s.error} ({error_name(s.error)})"
+    return _NO_FAULT
+
+
 def actions_for(state: State) -> Actions:
+    if state.preparing:
+        return _PREPARING
     if state.phase == _FLIGHT and state.plan_tail == "3dof":
         return _FLIGHT_3DOF
     if state.phase == _FAULT and state.fault_phase in AIRBORNE_PHASES:
@@ -339,7 +372,7 @@ def _go(state: State, phase: Phase, t: float, kind: EventKind, detail: str = "",
 def _fault(state: State, t: float, reason: FaultReason, detail: str) -> tuple[State, tuple[Event, ...]]:
     text = f"{reason.name}: {detail}" if detail else reason.name
     return _go(state, Phase.FAULT, t, EventKind.FAULT, text, fault=reason, fault_detail=detail,
-               fault_phase=state.phase)
+               fault_phase=state.phase, preparing=False)
 
 
 def _transition(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tuple[Event, ...]]:
@@ -364,12 +397,16 @@ def _transition(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tup
 
 
 def _idle(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tuple[Event, ...]]:
-    if inp.command != _ARM:
+    command = inp.command
+    if command == _PREPARE or command == _RELAX:
+        preparing = command == _PREPARE
+        return (state if state.preparing == preparing else replace(state, preparing=preparing)), _NO_EVENTS
+    if command != _ARM:
         return state, _NO_EVENTS
     failing = failing_checks(inp.health, inp.t, cfg)
     if failing:
         return state, (Event(inp.t, EventKind.ARM_REFUSED, Phase.IDLE, Phase.IDLE, ", ".join(failing)),)
-    return _go(state, Phase.ARMED, inp.t, EventKind.ARMED)
+    return _go(state, Phase.ARMED, inp.t, EventKind.ARMED, preparing=False)
 
 
 def _armed(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tuple[Event, ...]]:

@@ -1,8 +1,8 @@
-"""Limits every tail command passes on its way to the motors: torque, joint range, cone.
+"""The one limiter chain every tail command passes on its way to the motors.
 
-The tracking law saturates its own output, but the phase actions (hold, damp) and any future
-mode must meet the same limits, and a limit enforced in one place cannot be forgotten in another.
-So the daemon runs every command through `TailSafety` right before encoding it:
+The tracking law returns its raw output; the phase actions (hold, damp) return motor set points.
+Both go through `TailSafety` once, right before encoding (the codec's clamp is only the wire
+format's guarantee), so a limit cannot be applied twice or forgotten:
 
   * joint torque: |tau_pitch|, |tau_yaw| <= robot.tail.torque_limit;
   * joint range: at or beyond a limit of robot.tail.{pitch,yaw}_range_deg, torque that would push
@@ -10,6 +10,8 @@ So the daemon runs every command through `TailSafety` right before encoding it:
   * cone: cos(pitch) cos(yaw) >= robot.tail.cone_min_cos keeps the tail out of the forward cone
     around the body; on or inside the cone boundary the torque component that drives deeper into
     it (against the gradient of cos(pitch) cos(yaw)) is removed;
+  * length rate (3-DoF plans): |rate| <= robot.tail.retract_speed, and zero toward a stroke end
+    the tail is already at;
   * motor torque: after the differential, both motors are scaled together to the AK60-6 peak
     torque (the joint torque keeps its direction);
   * MIT set points (hold, damp): the torque the motor's own PD would produce at the measured
@@ -25,7 +27,9 @@ from dataclasses import dataclass
 from enum import IntFlag
 from typing import Any
 
-from onboard.control.tracker import MitSetpoint
+from typing import NamedTuple
+
+from onboard.control.setpoints import MitSetpoint
 from onboard.drivers.transmission import Differential
 
 
@@ -37,6 +41,22 @@ class Limited(IntFlag):
     MOTOR = 8
     NONFINITE = 16
     UNKNOWN_STATE = 32
+    RATE = 64
+
+
+# What the law's own saturation was: the CONTROL record's `saturated` flag.
+SATURATION = Limited.TORQUE | Limited.MOTOR | Limited.RATE
+
+
+class TailCommand(NamedTuple):
+    """The tracking law's output after the limiter chain: joint and motor torques, length rate."""
+
+    tau_pitch: float
+    tau_yaw: float
+    motor_a: float
+    motor_b: float
+    length_rate: float
+    limited: Limited
 
 
 @dataclass(frozen=True)
@@ -47,12 +67,35 @@ class TailSafety:
     cone_min_cos: float
     motor_torque_limit: float
     differential: Differential
+    retract_speed: float = 2.0
+    length_range: tuple[float, float] = (0.12, 0.49)
 
     @classmethod
     def from_config(cls, robot: Any, ak: Any, differential: Differential) -> "TailSafety":
         t = robot.tail
         return cls(tuple(t.torque_limit), t.pitch_range, t.yaw_range, t.cone_min_cos,
-                   ak.torque_limit, differential)
+                   ak.torque_limit, differential, t.retract_speed, tuple(t.length_range))
+
+    def tracking(self, pitch: float, yaw: float, length: float, tau_p: float, tau_y: float,
+                 rate: float) -> TailCommand:
+        """The law's raw joint torques and length rate, limited, mixed to the motors."""
+        tp, ty, flags = self.joint_torques(pitch, yaw, tau_p, tau_y)
+        ma, mb, motor = self.motor_torques(tp, ty)
+        rate, rate_flags = self.length_rate(length, rate)
+        return TailCommand(tp, ty, ma, mb, rate, flags | motor | rate_flags)
+
+    def length_rate(self, length: float, rate: float) -> tuple[float, Limited]:
+        """A length rate within the drive's speed that does not push past a stroke end."""
+        if rate == 0.0:
+            return 0.0, _NONE
+        flags = _NONE
+        speed = self.retract_speed
+        if rate > speed or rate < -speed:
+            rate, flags = math.copysign(speed, rate), Limited.RATE
+        short, long = self.length_range
+        if (length <= short and rate < 0.0) or (length >= long and rate > 0.0):
+            rate, flags = 0.0, Limited.RATE
+        return rate, flags
 
     def pose_problem(self, pitch: float, yaw: float) -> str:
         """Why the tail may not be held at (pitch, yaw) rad ("" if it may): inside the forward

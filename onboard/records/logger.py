@@ -22,7 +22,7 @@ import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Sequence
 
 import numpy as np
 from mcap.records import Channel, Footer, Message, Metadata, Schema
@@ -283,12 +283,14 @@ class RingSink(abc.ABC):
         self._session_no = 0
         self._session_rec = SESSION.new_record()
 
-    def put(self, spec: ChannelSpec, record: np.ndarray) -> bool:
-        return self.ring.put(spec.id, record)
+    def write(self, channel: int, values: tuple[Any, ...], publish: bool = True) -> bool:
+        """One record as its flat field values (records.builders); False if the ring was full.
+        publish=False leaves it for the next publishing write (a tick's records go out together)."""
+        return self.ring.put_values(channel, values, publish)
 
-    def put_values(self, spec: ChannelSpec, values: tuple[Any, ...]) -> bool:
-        """A record as its flat field values (LogRing.put_values): the control tick's fast path."""
-        return self.ring.put_values(spec.id, values)
+    def write_many(self, channels: tuple[int, ...], records: Sequence[tuple[Any, ...]]) -> int:
+        """Records of several channels in consecutive slots, published; how many were dropped."""
+        return self.ring.put_many(channels, records)
 
     def begin_session(self, t_ns: int, name: str, metadata: dict[str, dict[str, str]] | None = None) -> int:
         """Open a new log file (at arming); metadata: MCAP metadata records (name -> str map)."""

@@ -50,7 +50,6 @@ class AkCounters:
     ignored: int = 0             # standard frames addressed to another motor
     malformed: int = 0           # standard frames that cannot be a reply (DLC not 6 / 8)
     during_zero: int = 0         # replies discarded while the zero was settling
-    saturated: int = 0           # commands limited to torque_limit / velocity_limit
     unwrap_turns: int = 0
 
 
@@ -67,8 +66,6 @@ class Ak60Device:
         self.codec = codec or MitCodec.from_config(ak)
         self.reply_timeout_s: float = ak.reply_timeout_s
         self.zero_settle_s: float = ak.zero_settle_s
-        self.torque_limit: float = min(ak.torque_limit, self.codec.t_max)
-        self.velocity_limit: float = min(ak.velocity_limit, self.codec.v_max)
         self.temperature_limit_c: float = ak.temperature_limit_c
         self.miss_limit = miss_limit
         self.counters = AkCounters()
@@ -115,24 +112,15 @@ class Ak60Device:
 
     # ---- commands -------------------------------------------------------------------------
     def command(self, p: float, v: float, kp: float, kd: float, t_ff: float) -> bool:
-        """Send one MIT command now (non-blocking). The feed-forward torque and the velocity
-        target are limited to the configured peak values (not just the encoding range).
-        NaN is refused (ValueError): a controller bug must not reach the motor."""
-        tl, vl = self.torque_limit, self.velocity_limit
-        if t_ff > tl or t_ff < -tl or v > vl or v < -vl:
-            self.counters.saturated += 1
-            t_ff = tl if t_ff > tl else -tl if t_ff < -tl else t_ff
-            v = vl if v > vl else -vl if v < -vl else v
+        """Send one MIT command now (non-blocking). The set point comes limited (core.safety);
+        the codec clamps only to its encoding range. NaN is refused (ValueError): a controller
+        bug must not reach the motor."""
         data = self.codec.encode_command(p, v, kp, kd, t_ff)
         self.counters.commands += 1
         return self._send(data)
 
     def command_torque(self, t_ff: float) -> bool:
         """`command(0, 0, 0, 0, t_ff)` (pure torque mode, the tracking law's), encoded faster."""
-        tl = self.torque_limit
-        if t_ff > tl or t_ff < -tl:
-            self.counters.saturated += 1
-            t_ff = tl if t_ff > tl else -tl
         data = self.codec.encode_torque(t_ff)
         self.counters.commands += 1
         return self._send(data)
