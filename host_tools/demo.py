@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from onboard.config.loading import load_robot
+from onboard.config import load_robot
 
 SCENARIOS = ("sim-a", "sim-b", "a1-exp", "roll-50")
 

@@ -107,7 +107,7 @@ class TailModel:
     def from_robot(
         cls, robot: Any, tail: str = "2dof", scheme: str = "rk4", length: float | None = None, **kw: Any
     ) -> "TailModel":
-        """Model of a RobotConfig (onboard.config.loading.load_robot); length defaults to the maximum."""
+        """Model of a RobotConfig (onboard.config.load_robot); length defaults to the maximum."""
         return cls(ModelParams.from_robot(robot), tail=tail, scheme=scheme, length=length, **kw)
 
     # ------------------------------------------------------------ dimensions

@@ -32,7 +32,7 @@ class ModelParams:
 
     @classmethod
     def from_robot(cls, robot: Any) -> "ModelParams":
-        """Read the tSRBD numbers of a RobotConfig (onboard.config.loading.load_robot)."""
+        """Read the tSRBD numbers of a RobotConfig (onboard.config.load_robot)."""
         tail = robot.tail
         return cls(
             gravity=float(robot.gravity),

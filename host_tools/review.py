@@ -197,7 +197,7 @@ class ReviewLimits:
 
 def review_limits(metadata: dict[str, dict[str, str]]) -> ReviewLimits:
     """The limits the flight ran under: metadata "limits" if logged, else the repo's config."""
-    from onboard.config.loading import load_onboard
+    from onboard.config import load_onboard
 
     cfg = load_onboard()
     tail = cfg.robot.tail

@@ -404,6 +404,6 @@ def write_foxglove_layout(path: Path, onboard_cfg: Any) -> Path:
 
 
 if __name__ == "__main__":  # regenerate the committed layout: python -m host_tools.review_figures
-    from onboard.config.loading import DEFAULT_CONFIG_DIR, load_onboard
+    from onboard.config import DEFAULT_CONFIG_DIR, load_onboard
 
     print(write_foxglove_layout(Path(DEFAULT_CONFIG_DIR) / "foxglove" / "tailright_layout.json", load_onboard()))

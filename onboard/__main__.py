@@ -54,7 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
-    from onboard.config.loading import ConfigError, load_onboard
+    from onboard.config import ConfigError, load_onboard
     try:
         cfg = load_onboard(args.config)
     except ConfigError as exc:

@@ -471,9 +471,9 @@ def build_mjcf(robot: Any, kind: str = "tsrbd", tail: str = "2dof", integrator: 
 
 def load_model(robot: Any, kind: str = "tsrbd", tail: str = "2dof", integrator: str | None = None,
                timestep: float | None = None) -> mujoco.MjModel:
-    """Compiled model; `robot` is a RobotConfig or a name/path for onboard.config.loading.load_robot."""
+    """Compiled model; `robot` is a RobotConfig or a name/path for onboard.config.load_robot."""
     if isinstance(robot, str):
-        from onboard.config.loading import load_robot
+        from onboard.config import load_robot
 
         robot = load_robot(robot)
     return mujoco.MjModel.from_xml_string(build_mjcf(robot, kind, tail, integrator, timestep))

@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 
 from onboard.common import so3
-from onboard.config.loading import with_overrides
+from onboard.config import with_overrides
 from sim_harness import mjcf, mjsim
 from sim_harness.emulators.lpms_emu import ImuReading, resting_reading
 

@@ -22,7 +22,7 @@ import can
 
 from onboard.drivers.lpms import codec as L
 from onboard.transports.can import CanTransport
-from onboard.config.loading import load_onboard, with_overrides
+from onboard.config import load_onboard, with_overrides
 from onboard.app.daemon import Daemon, Transports
 from onboard.app.sd_notify import SdNotifier
 from onboard.transports.serial import SerialTransport

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from host_tools.benchmarks.daemon_tick import DropScript, ScriptedPlant, _LockstepLogSink
-from onboard.config.loading import load_onboard, with_overrides
+from onboard.config import load_onboard, with_overrides
 from onboard.app.daemon import Daemon, Transports
 from onboard.app.sd_notify import SdNotifier
 from onboard.plans.tlib import Plan

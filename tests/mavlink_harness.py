@@ -15,7 +15,7 @@ from typing import Any, Callable
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
-from onboard.config.loading import OnboardConfig, load_onboard, load_robot, with_overrides  # noqa: E402
+from onboard.config import OnboardConfig, load_onboard, load_robot, with_overrides  # noqa: E402
 from onboard.link.mavlink import LinkStatus, MavlinkLink  # noqa: E402
 from onboard.plans.tlib import encode_library  # noqa: E402
 from tests.plan_builders import make_library, make_plan  # noqa: E402

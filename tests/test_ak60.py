@@ -98,7 +98,7 @@ def test_bad_ranges_are_named():
 
 
 def test_from_config_uses_firmware_constants():
-    config = pytest.importorskip("onboard.config.loading")
+    config = pytest.importorskip("onboard.config")
     ak = config.load_device("tail_motors", CFG / "devices" / "ak60_6.yaml")
     codec = MitCodec.from_config(ak)
     assert (codec.p_max, codec.v_max, codec.t_max) == (12.5, 45.0, 15.0)

@@ -21,7 +21,7 @@ from onboard.drivers.vesc import codec as vc
 from onboard.drivers.ak60.codec import ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO, MitCodec, float_to_uint
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.transports.can import CanTransport, CanTransportError
-from onboard.config.loading import CanConfig, load_device
+from onboard.config import CanConfig, load_device
 from onboard.drivers.vesc.device import LengthDrive, StallDetector, VescDevice
 
 CFG = Path(__file__).resolve().parents[1] / "firmware_cfg" / "devices"

@@ -1,4 +1,4 @@
-"""Tests for onboard.config.loading: the real files load, and every kind of bad value fails at load
+"""Tests for onboard.config: the real files load, and every kind of bad value fails at load
 with one message naming file, key path, value and what is allowed."""
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from onboard.config import loading as C
-from onboard.config.loading import ConfigError
+import onboard.config as C
+from onboard.config import ConfigError
 
 REAL_DIR = Path(C.__file__).resolve().parents[2] / "firmware_cfg"
 DELETE = object()

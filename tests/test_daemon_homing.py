@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from onboard.config.loading import ConfigError, load_onboard, with_overrides
+from onboard.config import ConfigError, load_onboard, with_overrides
 from sim_harness import virtual_loop as vl
 from tests.daemon_sim_rig import SimRig
 

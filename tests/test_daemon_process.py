@@ -23,7 +23,7 @@ import pytest
 import yaml
 
 from host_tools.benchmarks.daemon_tick import DropScript, ScriptedPlant
-from onboard.config.loading import load_onboard
+from onboard.config import load_onboard
 from sim_harness.emulators import EmulatorSet, realtime_ports
 from sim_harness.virtual_loop import run_realtime
 from tests.daemon_rig import NotifySocket

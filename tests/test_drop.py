@@ -100,7 +100,7 @@ def test_target_misses_name_what_was_missed():
 
 
 def test_the_rig_holds_the_robot_at_one_g_and_lets_it_fall():
-    from onboard.config.loading import load_onboard
+    from onboard.config import load_onboard
     from sim_harness.drop_rig import HoldRig
     from sim_harness.emulators import LegServos
     from sim_harness.plant import Plant

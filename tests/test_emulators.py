@@ -20,7 +20,7 @@ from onboard.drivers.lpms import codec as L
 from onboard.drivers.vesc import codec as V
 from onboard.drivers.ak60.codec import MitCodec
 from onboard.drivers.ak60.device import Ak60Device
-from onboard.config.loading import DEFAULT_CONFIG_DIR, load_device, with_overrides
+from onboard.config import DEFAULT_CONFIG_DIR, load_device, with_overrides
 from onboard.drivers.lpms.device import LpmsDevice, LpmsDeviceError
 from onboard.drivers.vesc.device import VescDevice
 from sim_harness import virtual_loop as vl
@@ -659,7 +659,7 @@ def test_lpms_device_reconfigures_after_unplug_and_power_loss():
 
 def test_daemon_starts_against_the_emulator_set_in_lockstep_deterministically():
     """The seam check: the unchanged onboard Daemon on EmulatorSet.lockstep_transports()."""
-    from onboard.config.loading import load_onboard
+    from onboard.config import load_onboard
     from onboard.app.daemon import Daemon, Transports
     from sim_harness.emulators import EmulatorSet
     from sim_harness.plant import Plant

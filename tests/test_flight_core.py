@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from onboard.config.loading import load_onboard
+from onboard.config import load_onboard
 from onboard.control.tracker import PlanTracker, TailLimits, damp_setpoints
 from onboard.core.detectors import ReleaseDetector, TouchdownDetector
 from onboard.records.schema import CONTROL, PHASE, LogRing, set_detail, to_message

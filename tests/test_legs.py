@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from onboard.config.loading import load_robot
+from onboard.config import load_robot
 from onboard.drivers.legs import LegCommand, LegPort, LegPostures, LegsUnavailableError, RobotLegPort, full_posture
 from onboard.core.phases import LegMode
 

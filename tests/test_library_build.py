@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from host_tools import library_build as LB
-from onboard.config.loading import load_robot
+from onboard.config import load_robot
 from onboard.plans.index import select_plan
 from onboard.plans.tlib import load_library
 from onboard.common import so3

@@ -519,8 +519,8 @@ def test_encode_decode_roundtrip(layout, ts, data):
 
 
 def test_config_field_table_agrees_with_codec():
-    """onboard.config.loading validates output_fields and bandwidth with its own copy of table 1.5."""
-    from onboard.config import loading as config
+    """onboard.config validates output_fields and bandwidth with its own copy of table 1.5."""
+    import onboard.config as config
 
     assert config.LPMS_OUTPUT_FIELDS == {f.name: (f.bit, f.count) for f in L.FIELDS}
     cfg = config.load_device("imu", config.DEFAULT_CONFIG_DIR / "devices" / "lpms_be1.yaml")

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import pytest
 
 from onboard.drivers.lpms import codec as L
-from onboard.config.loading import DEFAULT_CONFIG_DIR, load_device, with_overrides
+from onboard.config import DEFAULT_CONFIG_DIR, load_device, with_overrides
 from onboard.drivers.lpms.device import DeviceState, LpmsDevice, LpmsDeviceError
 from onboard.transports.serial import SerialTransport, TransportError, TransportState
 

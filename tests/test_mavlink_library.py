@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from onboard.config.loading import load_robot
+from onboard.config import load_robot
 from onboard.link.ftp import mavlink_crc32
 from onboard.link.library_slots import ActivationError, LibraryActivator, slot_name
 from tests.mavlink_harness import library_bytes

@@ -9,7 +9,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from onboard.config.loading import load_onboard
+from onboard.config import load_onboard
 from onboard.link.params import ParamServer, ParamStore, build_table, float32
 from tests.mavlink_harness import Daemon, connect, make_cfg, run_link
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from host_tools.upload import UploadError, upload_library
-from onboard.config.loading import load_robot
+from onboard.config import load_robot
 from onboard.link.ftp import mavlink_crc32
 from onboard.link.commands import SELECT_LIBRARY
 from onboard.plans.tlib import encode_library, load_library

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from onboard.common import so3
-from onboard.config.loading import load_robot
+from onboard.config import load_robot
 from sim_harness import mjcf, mjsim
 
 

@@ -9,7 +9,7 @@ from host_tools.model import SCHEMES, TailModel, planar_effectiveness
 from host_tools.model_compile import Compiler
 from host_tools.model_params import ModelParams
 from onboard.common import so3
-from onboard.config.loading import load_robot
+from onboard.config import load_robot
 
 ROBOT = load_robot("a1_tail")
 PARAMS = ModelParams.from_robot(ROBOT)

@@ -10,7 +10,7 @@ import pytest
 
 from host_tools import model_check as mc
 from host_tools.model import TailModel, planar_effectiveness
-from onboard.config.loading import load_robot
+from onboard.config import load_robot
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard.config.loading import load_onboard
+from onboard.config import load_onboard
 from onboard.core.phases import (
     PREARM_CHECKS,
     Command,

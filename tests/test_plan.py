@@ -10,7 +10,7 @@ import pytest
 from host_tools import plan as PL
 from host_tools import problem as P
 from onboard.common import so3
-from onboard.config.loading import load_robot
+from onboard.config import load_robot
 from onboard.plans.index import select_plan
 from onboard.plans.tlib import load_library
 

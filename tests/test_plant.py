@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from onboard.common import so3
-from onboard.config.loading import DEFAULT_CONFIG_DIR, load_device, load_robot
+from onboard.config import DEFAULT_CONFIG_DIR, load_device, load_robot
 from onboard.drivers.legs import LegPostures
 from sim_harness import mjcf, mjsim
 from sim_harness import virtual_loop as vl

@@ -10,7 +10,7 @@ from host_tools import ddp
 from host_tools import problem as P
 from host_tools.model import TailModel
 from onboard.common import so3
-from onboard.config.loading import load_robot
+from onboard.config import load_robot
 
 
 @pytest.fixture(scope="module")

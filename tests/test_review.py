@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from onboard.common import so3
-from onboard.config.loading import load_onboard
+from onboard.config import load_onboard
 from onboard.control.tracker import PlanTracker, TailLimits
 from onboard.core.detectors import ReleaseDetector, TouchdownDetector
 from onboard.records.logger import LoggerCore, LoggerSettings, read_log

@@ -11,7 +11,7 @@ import pytest
 
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.transports.can import CanTransport
-from onboard.config.loading import DEFAULT_CONFIG_DIR, load_device, load_onboard, with_overrides
+from onboard.config import DEFAULT_CONFIG_DIR, load_device, load_onboard, with_overrides
 from onboard.drivers.lpms.device import LpmsDevice
 from onboard.transports.serial import TransportError
 from sim_harness import virtual_loop as vl

@@ -17,7 +17,7 @@ pytestmark = pytest.mark.timeout(300)
 def library(tmp_path_factory) -> Path:
     from host_tools.library_build import build_library
     from host_tools.plan import one_plan_library
-    from onboard.config.loading import load_robot
+    from onboard.config import load_robot
     from onboard.plans.tlib import write_library
 
     robot = load_robot("a1_tail")

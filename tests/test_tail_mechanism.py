@@ -64,7 +64,7 @@ def test_power_conservation_and_torque_inverse(m, da, db, tp, ty, wa, wb):
 
 
 def test_from_config():
-    config = pytest.importorskip("onboard.config.loading")
+    config = pytest.importorskip("onboard.config")
     diff = config.load_device("differential", CFG / "devices" / "differential.yaml")
     ak = config.load_device("tail_motors", CFG / "devices" / "ak60_6.yaml")
     d = Differential.from_config(diff, ak)

@@ -372,7 +372,7 @@ def test_encoder_refuses_what_the_loader_refuses():
 # --- the real robot config ---------------------------------------------------------------------
 
 def _robot():
-    config = pytest.importorskip("onboard.config.loading")
+    config = pytest.importorskip("onboard.config")
     return config.load_robot("a1_tail")
 
 

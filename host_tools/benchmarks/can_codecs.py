@@ -20,7 +20,7 @@ from onboard.drivers.vesc import codec as vesc
 from onboard.drivers.ak60.codec import MitCodec
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.transports.can import CanTransport
-from onboard.config.loading import load_device
+from onboard.config import load_device
 from onboard.drivers.vesc.device import VescDevice
 
 PERIOD_US = 2000.0

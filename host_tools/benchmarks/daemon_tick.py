@@ -33,7 +33,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from onboard.config.loading import load_onboard, with_overrides
+from onboard.config import load_onboard, with_overrides
 from onboard.core.phases import Phase
 
 TICK_BUDGET_US = 100.0

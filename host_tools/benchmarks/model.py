@@ -16,7 +16,7 @@ import numpy as np
 from host_tools.bench import Figure
 from host_tools.model import TailModel
 from host_tools.model_compile import Compiler
-from onboard.config.loading import load_robot
+from onboard.config import load_robot
 
 N, DT = 200, 0.002
 REPEATS = 10

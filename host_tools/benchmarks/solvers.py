@@ -30,7 +30,7 @@ from host_tools import problem as P
 from host_tools.bench import Figure
 from host_tools.model import TailModel
 from host_tools.reference_solvers import CrocoddylSolver, IpoptSolver, SolveReport, report
-from onboard.config.loading import load_robot
+from onboard.config import load_robot
 from onboard.plans.tlib import load_library, write_library
 
 ROBOT = "a1_tail"

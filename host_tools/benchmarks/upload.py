@@ -19,7 +19,7 @@ from typing import Any
 from host_tools.bench import Figure
 from host_tools.benchmarks.plan_library import grid_library
 from host_tools.upload import upload_in_own_process
-from onboard.config.loading import load_onboard, with_overrides
+from onboard.config import load_onboard, with_overrides
 from onboard.link.mavlink import LinkStatus, MavlinkLink
 from onboard.plans.tlib import encode_library
 

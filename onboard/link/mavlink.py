@@ -57,7 +57,7 @@ os.environ["MAVLINK20"] = "1"  # pymavlink.mavutil reads it at import; the v20 d
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from onboard.config.loading import OnboardConfig  # noqa: E402
+from onboard.config import OnboardConfig  # noqa: E402
 from onboard.link.ftp import FtpLimits, MavFtpServer  # noqa: E402
 from onboard.link.commands import AUTOPILOT_VERSION_ID, CommandHandler, CommandOutcome, CommandTarget  # noqa: E402
 from onboard.link.library_slots import LibraryActivator  # noqa: E402

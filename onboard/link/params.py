@@ -3,7 +3,7 @@
 Why: field tuning (detector thresholds, phase timing) must not need ssh and a YAML editor, yet a
 ground station must not be able to set a value the config loader would refuse. So every
 parameter maps to one dotted onboard.yaml key, its range comes from the config schema
-(`onboard.config.loading` field specs) narrowed by a safety ceiling kept here, and a new value is
+(`onboard.config` field specs) narrowed by a safety ceiling kept here, and a new value is
 accepted only if `config.with_overrides` accepts the whole configuration with it (cross-field
 invariants included, e.g. a timeout shorter than one IMU period is refused).
 
@@ -40,7 +40,7 @@ import numpy as np
 import yaml
 
 from onboard.common.atomic_file import write_atomic
-from onboard.config.loading import ConfigError, OnboardConfig, Spec, with_overrides
+from onboard.config import ConfigError, OnboardConfig, Spec, with_overrides
 
 NAME_CHARS = 16
 

@@ -112,7 +112,7 @@ class RealtimeWiring:
     """The emulators served on pseudo-terminals for a daemon in its own process.
 
     `overrides` are the OnboardConfig keys to point the production config at them
-    (onboard.config.loading.with_overrides takes them as they are)."""
+    (onboard.config.with_overrides takes them as they are)."""
 
     lpms: Any                     # sim_harness.lpms_pty.LpmsPty
     can: Any                      # sim_harness.slcan_pty.SlcanPty

@@ -30,7 +30,7 @@ class LpmsDeviceError(RuntimeError):
 
 
 class LpmsSettings(Protocol):
-    """The fields of onboard.config.loading.LpmsConfig this driver reads."""
+    """The fields of onboard.config.LpmsConfig this driver reads."""
 
     port: str
     baud: int
