@@ -18,7 +18,15 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Literal, Sequence
+
+if TYPE_CHECKING:
+    # imported where used at run time: `--check` and `--help` must not pay for the daemon stack
+    from onboard.app.daemon import Daemon
+    from onboard.config import OnboardConfig
+    from onboard.drivers.legs import RobotLegPort
+    from onboard.link.mavlink import MavlinkLink
+    from onboard.records.logger import Logger
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -73,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_FAILURE
 
 
-def _legs(cfg: Any, without: bool) -> Any:
+def _legs(cfg: OnboardConfig, without: bool) -> RobotLegPort | Literal[False] | None:
     """The leg port, None without legs, False if the robot has legs this build cannot drive."""
     if cfg.robot.legs is None or without:
         return None
@@ -85,7 +93,7 @@ def _legs(cfg: Any, without: bool) -> Any:
         return False
 
 
-async def _serve(cfg: Any, args: argparse.Namespace, legs: Any) -> int:
+async def _serve(cfg: OnboardConfig, args: argparse.Namespace, legs: RobotLegPort | None) -> int:
     from onboard.transports.can import CanTransport, CanTransportError
     from onboard.app.daemon import Daemon, DaemonError, Transports
     from onboard.app.rt import configure_control_thread
@@ -132,12 +140,12 @@ async def _serve(cfg: Any, args: argparse.Namespace, legs: Any) -> int:
         notifier.close()
 
 
-def _on_signal(daemon: Any, sig: signal.Signals) -> None:
+def _on_signal(daemon: Daemon, sig: signal.Signals) -> None:
     log.info("%s: stopping", sig.name)
     daemon.stop()
 
 
-async def _open_link(cfg: Any, daemon: Any) -> Any:
+async def _open_link(cfg: OnboardConfig, daemon: Daemon) -> MavlinkLink | None:
     """The MAVLink link on link.url; the parameters persisted by it apply to the daemon."""
     from onboard.link.mavlink import MavlinkLink
     try:
@@ -152,7 +160,7 @@ async def _open_link(cfg: Any, daemon: Any) -> Any:
     return link
 
 
-def _start_logger(cfg: Any) -> Any:
+def _start_logger(cfg: OnboardConfig) -> Logger:
     from onboard.records.logger import Logger, LoggerSettings
     logger = Logger(LoggerSettings(log_dir=Path(cfg.paths.log_dir)))
     logger.start()

@@ -14,7 +14,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Sequence
+
+if TYPE_CHECKING:
+    from onboard.config import DetectorConfig
 
 Vec3 = Sequence[float]
 Quat = Sequence[float]
@@ -57,7 +60,7 @@ class ReleaseDetector:
         self._run_start = 0.0
 
     @classmethod
-    def from_config(cls, detector: Any, gravity: float) -> "ReleaseDetector":
+    def from_config(cls, detector: DetectorConfig, gravity: float) -> "ReleaseDetector":
         return cls(detector.release_accel_g, detector.release_samples, gravity)
 
     def reset(self) -> None:
@@ -100,7 +103,7 @@ class TouchdownDetector:
         self._run_start = 0.0
 
     @classmethod
-    def from_config(cls, detector: Any, gravity: float) -> "TouchdownDetector":
+    def from_config(cls, detector: DetectorConfig, gravity: float) -> "TouchdownDetector":
         return cls(detector.touchdown_accel_g, detector.touchdown_samples,
                    detector.touchdown_min_flight_s, gravity)
 

@@ -26,7 +26,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from enum import IntEnum
-from typing import Any, Callable, NamedTuple
+from typing import TYPE_CHECKING, Any, Callable, NamedTuple
+
+if TYPE_CHECKING:
+    from onboard.config import OnboardConfig
 
 
 class Phase(IntEnum):
@@ -215,7 +218,7 @@ class PhaseConfig:
     gravity: float = 9.81
 
     @classmethod
-    def from_onboard(cls, cfg: Any, **overrides: Any) -> "PhaseConfig":
+    def from_onboard(cls, cfg: OnboardConfig, **overrides: Any) -> "PhaseConfig":
         tail = cfg.robot.tail
         lo, hi = tail.length_range
         values = dict(

@@ -23,10 +23,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntFlag
-from typing import Any
+from typing import TYPE_CHECKING
 
 from onboard.control.tracker import MitSetpoint
 from onboard.drivers.transmission import Differential
+
+if TYPE_CHECKING:
+    from onboard.config import AkConfig, RobotConfig
 
 
 class Limited(IntFlag):
@@ -49,7 +52,7 @@ class TailSafety:
     differential: Differential
 
     @classmethod
-    def from_config(cls, robot: Any, ak: Any, differential: Differential) -> "TailSafety":
+    def from_config(cls, robot: RobotConfig, ak: AkConfig, differential: Differential) -> "TailSafety":
         t = robot.tail
         return cls(tuple(t.torque_limit), t.pitch_range, t.yaw_range, t.cone_min_cos,
                    ak.torque_limit, differential)

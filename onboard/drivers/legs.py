@@ -9,9 +9,12 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Sequence
 
 from onboard.core.phases import LegMode
+
+if TYPE_CHECKING:
+    from onboard.config import LegsConfig
 
 _RIGHT = ("FR", "RR")
 
@@ -62,7 +65,7 @@ class RobotLegPort(LegPort):
         raise LegsUnavailableError("leg control on the robot is not available")
 
 
-def full_posture(legs: Any, per_leg: Sequence[float]) -> tuple[float, ...]:
+def full_posture(legs: LegsConfig, per_leg: Sequence[float]) -> tuple[float, ...]:
     """12 joint angles from one leg's (hip, thigh, calf), given for the left legs.
 
     Right legs mirror the hip (abduction) so the posture is symmetric; thigh and calf are the same.
@@ -91,7 +94,7 @@ class LegPostures:
     landing: LegCommand
 
     @classmethod
-    def from_config(cls, legs: Any) -> "LegPostures":
+    def from_config(cls, legs: LegsConfig) -> "LegPostures":
         return cls(
             flight=LegCommand(full_posture(legs, legs.flight_posture), legs.flight_kp, legs.flight_kd),
             landing=LegCommand(full_posture(legs, legs.landing_posture), legs.stance_kp, legs.stance_kd),

@@ -14,9 +14,12 @@ Torques follow from power conservation (tau_joint . dq = tau_motor . da): tau_mo
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from onboard.config import AkConfig, DifferentialConfig, VescConfig
 
 Pair = tuple[float, float]
 
@@ -49,7 +52,7 @@ class Differential:
         self.zero_offsets = (float(zero_offsets[0]), float(zero_offsets[1]))
 
     @classmethod
-    def from_config(cls, differential: Any, ak: Any) -> "Differential":
+    def from_config(cls, differential: DifferentialConfig, ak: AkConfig) -> "Differential":
         """From a DifferentialConfig and the AkConfig (motors in the order motor_a, motor_b)."""
         motors = ak.motors
         if len(motors) != 2:
@@ -144,7 +147,7 @@ class LengthGearing:
                              / (60.0 * pole_pairs * self.worm_ratio))
 
     @classmethod
-    def from_config(cls, vesc: Any) -> "LengthGearing":
+    def from_config(cls, vesc: VescConfig) -> "LengthGearing":
         return cls(vesc.motor_poles, vesc.worm_ratio, vesc.length_per_output_turn,
                    vesc.extend_positive)
 

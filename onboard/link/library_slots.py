@@ -17,11 +17,14 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from onboard.common.atomic_file import write_atomic
 from onboard.link.ftp import mavlink_crc32
 from onboard.plans.tlib import Library, LibraryError, decode_library
+
+if TYPE_CHECKING:
+    from onboard.config import RobotConfig
 
 MAX_SLOT = 99
 DEFAULT_MAX_BYTES = 64 * 1024 * 1024
@@ -47,7 +50,7 @@ class Activated:
 class LibraryActivator:
     library_dir: Path
     active_path: Path
-    robot: Any = None  # RobotConfig: hash and limits are checked when given
+    robot: RobotConfig | None = None  # hash and limits are checked when given
     max_bytes: int = DEFAULT_MAX_BYTES
 
     def slot_path(self, slot: int) -> Path:

@@ -115,7 +115,7 @@ def build_table(cfg_type: type = OnboardConfig) -> tuple[ParamDef, ...]:
     return tuple(out)
 
 
-def _get(cfg: Any, key: str) -> float:
+def _get(cfg: OnboardConfig, key: str) -> float:
     section, name = key.split(".")
     return float(getattr(getattr(cfg, section), name))
 

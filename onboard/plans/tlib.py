@@ -31,11 +31,14 @@ import struct
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from onboard.common.atomic_file import write_atomic
+
+if TYPE_CHECKING:
+    from onboard.config import RobotConfig
 
 MAGIC = b"TLIB"
 FORMAT_VERSION = 1
@@ -133,7 +136,7 @@ class Limits:
     yaw_range: tuple[float, float] | None = None
 
     @classmethod
-    def from_robot(cls, robot: Any) -> Limits:
+    def from_robot(cls, robot: RobotConfig) -> Limits:
         tail = robot.tail
         pitch = getattr(tail, "pitch_range", None)
         yaw = getattr(tail, "yaw_range", None)
@@ -150,7 +153,7 @@ class Limits:
 # Encoding
 
 
-def encode_library(library: Library, *, robot: Any = None, limits: Limits | None = None) -> bytes:
+def encode_library(library: Library, *, robot: RobotConfig | None = None, limits: Limits | None = None) -> bytes:
     """The file bytes of `library`; refuses (LibraryError) what a loader would refuse."""
     limits = _resolve_limits(robot, limits)
     _check_library_fields(library, robot)
@@ -198,7 +201,7 @@ def _plan_header(plan: Plan, arrays: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def write_library(path: str | os.PathLike[str], library: Library, *, robot: Any = None,
+def write_library(path: str | os.PathLike[str], library: Library, *, robot: RobotConfig | None = None,
                   limits: Limits | None = None) -> None:
     """Write atomically: a reader (or a power cut) sees the old file or the new one, never half."""
     write_atomic(path, encode_library(library, robot=robot, limits=limits))
@@ -208,7 +211,8 @@ def write_library(path: str | os.PathLike[str], library: Library, *, robot: Any 
 # Decoding
 
 
-def load_library(path: str | os.PathLike[str], robot: Any = None, *, limits: Limits | None = None) -> Library:
+def load_library(path: str | os.PathLike[str], robot: RobotConfig | None = None, *,
+                 limits: Limits | None = None) -> Library:
     """Read and fully validate a library file; every failure is a LibraryError naming the file."""
     p = Path(path)
     try:
@@ -224,7 +228,7 @@ def load_library(path: str | os.PathLike[str], robot: Any = None, *, limits: Lim
         raise LibraryError(f"{p}: {exc}") from exc
 
 
-def decode_library(data: bytes, *, robot: Any = None, limits: Limits | None = None) -> Library:
+def decode_library(data: bytes, *, robot: RobotConfig | None = None, limits: Limits | None = None) -> Library:
     """Parse and validate file bytes. With `robot`, also check its hash and its limits."""
     data = bytes(data)
     limits = _resolve_limits(robot, limits)
@@ -249,7 +253,7 @@ def decode_library(data: bytes, *, robot: Any = None, limits: Limits | None = No
     return library
 
 
-def _resolve_limits(robot: Any, limits: Limits | None) -> Limits | None:
+def _resolve_limits(robot: RobotConfig | None, limits: Limits | None) -> Limits | None:
     if limits is not None or robot is None:
         return limits
     return Limits.from_robot(robot)
@@ -419,7 +423,7 @@ def _array_view(desc: Any, data: bytes, payload_start: int, payload_bytes: int, 
 _HASH_RE = re.compile(r"[0-9a-f]{64}")
 
 
-def _check_library_fields(library: Library, robot: Any) -> None:
+def _check_library_fields(library: Library, robot: RobotConfig | None) -> None:
     for key in ("robot_name", "robot_hash", "created_utc", "tool_version"):
         if not isinstance(getattr(library, key), str):
             raise LibraryError(f"library {key} = {getattr(library, key)!r} must be a string")

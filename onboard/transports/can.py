@@ -23,9 +23,12 @@ import errno
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
+
+if TYPE_CHECKING:
+    from onboard.config import CanConfig
 
 Handler = Callable[[can.Message], None]
 EventCallback = Callable[[str, "Exception | None"], None]
@@ -91,7 +94,7 @@ class CanTransport:
         self._retry: asyncio.TimerHandle | None = None
 
     @classmethod
-    def from_config(cls, can_cfg: Any, *, clock: Callable[[], float],
+    def from_config(cls, can_cfg: CanConfig, *, clock: Callable[[], float],
                     on_event: EventCallback | None = None, **bus_kwargs: Any) -> "CanTransport":
         """Open the bus described by a CanConfig (interface, channel, bitrate)."""
         try:

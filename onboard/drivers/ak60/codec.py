@@ -14,7 +14,10 @@ opposite extreme. The range constants belong to the motor firmware (AkConfig.mit
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
+
+if TYPE_CHECKING:
+    from onboard.config import AkConfig
 
 ENTER_MOTOR_MODE = b"\xff\xff\xff\xff\xff\xff\xff\xfc"
 EXIT_MOTOR_MODE = b"\xff\xff\xff\xff\xff\xff\xff\xfd"
@@ -110,7 +113,7 @@ class MitCodec:
                              | (int(self.v_max * 4095 / self._v_span) << 36))
 
     @classmethod
-    def from_config(cls, ak: Any) -> "MitCodec":
+    def from_config(cls, ak: AkConfig) -> "MitCodec":
         """Build from an AkConfig (mit_ranges.* and temperature_offset_c)."""
         r = ak.mit_ranges
         return cls(r.p_max, r.v_max, r.t_max, r.kp_max, r.kd_max, ak.temperature_offset_c)

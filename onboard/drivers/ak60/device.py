@@ -17,13 +17,16 @@ import asyncio
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import can
 
 from onboard.drivers.ak60.codec import (ENTER_MOTOR_MODE, ERROR_NONE, ERROR_OVER_TEMPERATURE,
                           EXIT_MOTOR_MODE, SET_ZERO, MitCodec, error_name)
 from onboard.transports.can import CanTransport
+
+if TYPE_CHECKING:
+    from onboard.config import AkConfig, AkMotorConfig
 
 MAX_OUTSTANDING = 64
 
@@ -57,7 +60,7 @@ class AkCounters:
 class Ak60Device:
     """Driver for one motor; `motor` is an AkMotorConfig, `ak` the AkConfig it belongs to."""
 
-    def __init__(self, transport: CanTransport, motor: Any, ak: Any, *,
+    def __init__(self, transport: CanTransport, motor: AkMotorConfig, ak: AkConfig, *,
                  clock: Callable[[], float], miss_limit: int = 3,
                  codec: MitCodec | None = None) -> None:
         self.transport = transport
