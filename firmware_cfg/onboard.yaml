@@ -26,6 +26,10 @@ phases:
   stance_time_s: 1.5
   idle_damping: 0.05               # N m s/rad on the tail joints while idle
   prepare_speed_dps: 90.0          # prepare moves the tail to its start pose no faster (deg/s)
+  prepare_reselect_s: 0.05         # while preparing, re-select the start pose from the attitude this often
+  hold_gains:                      # joint PD while the tail holds a pose (~3 deg sag at full length)
+    kp: 150.0                      # N m/rad
+    kd: 6.0                        # N m s/rad
 timeouts:
   imu_silence_s: 0.02
   motor_reply_s: 0.01

@@ -22,7 +22,7 @@ __all__ = [
     "LPMS_OUTPUT_FIELDS", "LPMS_BAUDS", "LPMS_STREAM_RATES", "VESC_CAN_BITRATES", "CAN_BITRATES", "AK_CAN_BITRATE",
     "RobotConfig", "BodyConfig", "TailConfig", "LegsConfig", "ImuMountConfig", "LandingConfig",
     "LpmsConfig", "AkConfig", "AkMotorConfig", "MitRanges", "DifferentialConfig", "VescConfig",
-    "CanConfig", "LoopsConfig", "DetectorConfig", "PhasesConfig", "TimeoutsConfig", "PathsConfig",
+    "CanConfig", "LoopsConfig", "DetectorConfig", "HoldGainsConfig", "PhasesConfig", "TimeoutsConfig", "PathsConfig",
     "LinkConfig", "OnboardConfig",
 ]
 
@@ -375,14 +375,26 @@ class DetectorConfig(Section):
 
 
 @dataclass(frozen=True)
+class HoldGainsConfig(Section):
+    """Joint PD the motors run while the tail holds a pose (IDLE hold, prepare): stiff enough that
+    the full-length tail barely sags, within the MIT gain ranges through the differential."""
+
+    kp: float = spec(gt=0)  # N m/rad
+    kd: float = spec(gt=0)  # N m s/rad: a hold without damping rings
+
+
+@dataclass(frozen=True)
 class PhasesConfig(Section):
-    """Phase machine timing: when to retract, how long to stand, damping while idle."""
+    """Phase machine timing: when to retract, how long to stand, damping while idle, the hold."""
 
     retract_tolerance_deg: float = spec(gt=0, le=180)
     retract_lead_s: float = spec(ge=0)
     stance_time_s: float = spec(ge=0)
     idle_damping: float = spec(ge=0)
     prepare_speed_dps: float = spec(gt=0, le=360)
+    # The start pose follows the attitude while preparing; re-selecting it costs an index lookup.
+    prepare_reselect_s: float = spec(gt=0, le=1)
+    hold_gains: HoldGainsConfig = spec()
 
 
 @dataclass(frozen=True)
@@ -441,6 +453,7 @@ class OnboardConfig(Section):
         yield from self._bus_invariants()
         yield from self._imu_invariants()
         yield from self._tail_invariants()
+        yield from self._hold_invariants()
 
     def _rate_invariants(self) -> Iterator[tuple[str, Any, str]]:
         control, stream = self.loops.control_hz, self.imu.stream_rate_hz
@@ -454,6 +467,9 @@ class OnboardConfig(Section):
         if self.timeouts.imu_silence_s < 1.0 / stream:
             yield ("timeouts.imu_silence_s", self.timeouts.imu_silence_s,
                    f"shorter than one IMU period 1/{stream} s (every sample gap would count as silence)")
+        if self.phases.prepare_reselect_s * control < 1.0:
+            yield ("phases.prepare_reselect_s", self.phases.prepare_reselect_s,
+                   f"shorter than one control period 1/{control:g} s (allowed: >= 1/loops.control_hz)")
 
     def _bus_invariants(self) -> Iterator[tuple[str, Any, str]]:
         if self.can.bitrate != AK_CAN_BITRATE:
@@ -489,3 +505,15 @@ class OnboardConfig(Section):
             yield ("robot.tail.pitch_range_deg", tail.pitch_range_deg,
                    f"with yaw_range_deg needs motor angles up to {motor_angle.max():.3g} rad, beyond "
                    f"tail_motors.mit_ranges.p_max = {ak.mit_ranges.p_max:g} (the position field would wrap)")
+
+    def _hold_invariants(self) -> Iterator[tuple[str, Any, str]]:
+        # The motors see the joint gain times diag(G^T G) (onboard.control.tracker); beyond the
+        # MIT range the encoder would clamp it, a silently softer hold.
+        spread = float(np.diag(self.differential.matrix.T @ self.differential.matrix).max())
+        ranges, gains = self.tail_motors.mit_ranges, self.phases.hold_gains
+        for name, limit, unit in (("kp", ranges.kp_max, "N m/rad"), ("kd", ranges.kd_max, "N m s/rad")):
+            motor = getattr(gains, name) * spread
+            if motor > limit * (1 + 1e-9):
+                yield (f"phases.hold_gains.{name}", getattr(gains, name),
+                       f"needs {motor:g} {unit} per motor through the differential, "
+                       f"above tail_motors.mit_ranges.{name}_max = {limit:g}")
