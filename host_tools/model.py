@@ -3,7 +3,7 @@
 State x = (p, quat xyzw body->world, q_t, dp world, omega body, dq_t); 2-DoF q_t = (pitch, yaw),
 3-DoF q_t = (pitch, yaw, length). Tangent order (dp, dtheta, dq_t, ddp, domega, ddq_t) with the
 body-frame right perturbation R <- R exp(dtheta). Input u = (tau_pitch, tau_yaw[, v_l]).
-See ../shared/benchmarks/reorientation_problem.md for the reference problem this reproduces.
+It reproduces the reference problem of `host_tools.problem.reference_problem` (the design paper's tSRBD).
 
 Schemes (named, because they differ by up to ~5e-6 rad over 0.4 s):
   "rk4"          the reference: classic RK4, the quaternion as four coordinates

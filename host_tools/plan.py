@@ -3,7 +3,7 @@
     tailright plan --robot a1_tail --init-ypr 15,25,35 [--height 1.85] [--tail 2dof|3dof]
                    [--reference] [--compare-retraction] [--json] [-o sim-a.tlib]
 
-`--reference` solves the reference problem exactly (reorientation_problem.md); otherwise the
+`--reference` solves the reference problem exactly (host_tools.problem.reference_problem); otherwise the
 flight problem (host_tools.problem: level and still at the predicted touch-down).
 
 Initial guess: without a warm start, the cheapest of 13 open-loop swings

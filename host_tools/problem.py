@@ -3,7 +3,7 @@
 A `TailProblem` is the model, the initial state, the horizon and per-node weights; `to_ddp()`
 turns it into a `ddp.Problem` whose callbacks evaluate the whole horizon at once.
 
-Cost (the paper's, reorientation_problem.md), on the tangent space of the state:
+Cost (the design paper's, [PAPER] in firmware_cfg/robots/SOURCES.md), on the tangent space of the state:
     l_k = a_k e(R_d, R_k) + 1/2 v_k' Q_k v_k + 1/2 u_k' R_k u_k,       k = 0..N-1
     l_N = w e(R_d, R_N) + 1/2 v_N' Q_N v_N
 with v = u_f = (dp, omega, dq_t) and e(R_d, R) = 1/2 tr(I - R_d' R). With M = R_d' R, the
@@ -461,7 +461,7 @@ def reference_problem(
     model: TailModel, ypr_deg: tuple[float, float, float], height: float = REFERENCE_HEIGHT,
     N: int = REFERENCE_N, dt: float = REFERENCE_DT,
 ) -> TailProblem:
-    """The reference problem (reorientation_problem.md) exactly: target identity, w = 500, Q, R.
+    """The reference problem: the paper's cost with target identity and w = 500; Q, R chosen here.
 
     `N` may be shortened for tests; the benchmark uses the defaults (N = 200, dt = 2 ms)."""
     if model.layout.nt != 2:

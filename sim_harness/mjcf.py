@@ -1,7 +1,7 @@
 """MuJoCo models (MJCF) of Tailright, generated from the robot YAML so the simulator never drifts
 from the numbers the planner uses.
 
-Three kinds, all with the tail of ../shared/benchmarks/reorientation_problem.md (one body at the
+Three kinds, all with the tail of the reference problem (host_tools.problem; one body at the
 tail base; hinge "tail_pitch" about +y, then hinge "tail_yaw" about +z of the pitched frame, so
 R_bt = Ry(pitch) Rz(yaw); for 3-DoF a slide "tail_length" along -x whose qpos IS the length; the
 tail mass a point at the end). Actuators: torque motors "tail_pitch", "tail_yaw" (ctrl in N m,
@@ -59,11 +59,11 @@ POINT_INERTIA = 1e-12
 # 1e5 N/m moves a 1.25 kg end mass at 283 rad/s: resolved by a 1 ms step, holds the 60 N
 # centrifugal load of a fast swing within 0.6 mm; critically damped.
 LENGTH_SERVO_KP = 1.0e5
-# Menagerie leg joint dynamics (a1_tail_model.md section 4). The armature (reflected rotor
-# inertia) matters at touch-down, where it about doubles the calf's inertia. MuJoCo adds it to the
-# joint's mass without a reaction on the trunk, so angular momentum is not exactly conserved when
-# the legs accelerate; with the legs held in the flight posture the error stays below 2e-7 of the
-# tail's momentum (tests/test_mjcf.py, `tailright model check`).
+# Leg joint dynamics of the MuJoCo Menagerie A1 (google-deepmind/mujoco_menagerie, unitree_a1/a1.xml).
+# The armature (reflected rotor inertia) matters at touch-down, where it about doubles the calf's
+# inertia. MuJoCo adds it to the joint's mass without a reaction on the trunk, so angular momentum
+# is not exactly conserved when the legs accelerate; with the legs held in the flight posture the
+# error stays below 2e-7 of the tail's momentum (tests/test_mjcf.py, `tailright model check`).
 LEG_DAMPING = {"hip": 1.0, "thigh": 2.0, "calf": 2.0}
 LEG_FRICTIONLOSS = 0.2
 LEG_ARMATURE = 0.01

@@ -1,4 +1,5 @@
-"""AK60-6 MIT codec: byte-exact against protocols.md 2.4, saturation, properties, cross-check."""
+"""AK60-6 MIT codec: byte-exact against onboard/drivers/ak60/PROTOCOL.md section 4, saturation,
+properties, cross-check."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from onboard.drivers.ak60.codec import (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_Z
 CFG = Path(__file__).resolve().parents[1] / "firmware_cfg"
 CODEC = MitCodec(12.5, 45.0, 15.0, 500.0, 5.0, temperature_offset_c=-40.0)
 
-WORKED = [  # protocols.md 2.4 (constants P +-12.5, V +-45, T +-15, Kp 0-500, Kd 0-5)
+WORKED = [  # ak60/PROTOCOL.md section 4 (constants P +-12.5, V +-45, T +-15, Kp 0-500, Kd 0-5)
     ((0, 0, 5, 1, 0), (32767, 2047, 40, 819, 2047), "7F FF 7F F0 28 33 37 FF"),
     ((1.0, 2.0, 20, 0.5, 1.5), (35388, 2138, 163, 409, 2252), "8A 3C 85 A0 A3 19 98 CC"),
     ((-3.14159, 0, 0, 0, -2.0), (24532, 2047, 0, 0, 1774), "5F D4 7F F0 00 00 06 EE"),
@@ -113,7 +114,7 @@ finite = st.floats(allow_nan=False, allow_infinity=True, width=64)
 @given(finite, finite, finite, finite, finite)
 def test_encoder_equals_reference_mapping(p, v, kp, kd, t):
     """The fast packer and the reference float_to_uint agree bit for bit, and the packing is
-    the layout of protocols.md 2.2."""
+    the layout of ak60/PROTOCOL.md section 2."""
     data = CODEC.encode_command(p, v, kp, kd, t)
     u = CODEC.encode_uints(p, v, kp, kd, t)
     word = int.from_bytes(data, "big")
@@ -158,8 +159,8 @@ def test_any_bytes_decode_inside_physical_range_or_none(data):
 
 
 # ---- independent cross-check: dfki mini-cheetah-tmotor-python-can (PyPI
-# mini-cheetah-motor-driver-socketcan). Its float_to_uint is the firmware formula (protocols.md
-# 2.4), unlike TMotorCANControl's encoder; we compare its full command path (clip, convert,
+# mini-cheetah-motor-driver-socketcan). Its float_to_uint is the firmware formula (ak60/PROTOCOL.md
+# section 4), unlike TMotorCANControl's encoder; we compare its full command path (clip, convert,
 # BitArray packing) and its reply decoder. Its socket I/O is replaced by capture functions.
 
 def _dfki_controller():

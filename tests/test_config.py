@@ -114,7 +114,7 @@ def test_lpms_field_table_matches_the_lpms_codec() -> None:
 
 
 def test_lpms_frame_size_matches_protocol_example() -> None:
-    # protocols.md 1.6: calibrated acc + calibrated gyro + quaternion + Euler = 67 bytes (41 in 16 bit)
+    # lpms/PROTOCOL.md section 5: calibrated acc + calibrated gyro + quaternion + Euler = 67 bytes (41 in 16 bit)
     imu = C.load_device("imu", REAL_DIR / "devices/lpms_be1.yaml")
     fields = ("acc_calibrated", "gyro_align_calibrated", "quaternion", "euler")
     assert dataclasses.replace(imu, output_fields=fields).frame_bytes == 67

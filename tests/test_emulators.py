@@ -279,8 +279,8 @@ def test_ak_command_decode_inverts_the_driver_encoder(p, v, kp, kd, t):
     assert cmd.t_ff == pytest.approx(t, abs=30 / 4095 + 1e-9)
 
 
-def test_ak_reply_bytes_match_the_fact_sheet_and_wrap():
-    # protocols.md 2.4: reply 01 80 00 7F F8 01 32 00 (p_u 32768, v_u 2047, t_u 2049, 0x32)
+def test_ak_reply_bytes_match_the_protocol_note_and_wrap():
+    # ak60/PROTOCOL.md section 4: reply 01 80 00 7F F8 01 32 00 (p_u 32768, v_u 2047, t_u 2049, 0x32)
     p = 32768 * 25 / 65535 - 12.5 + 1e-9
     t = 2049 * 30 / 4095 - 15 + 1e-9
     v = 2047 * 90 / 4095 - 45 + 1e-9
@@ -419,7 +419,7 @@ def test_ak_faults_stop_answering_and_loss():
 
 # ---- VESC ------------------------------------------------------------------------------------
 
-def test_vesc_status_bytes_match_the_fact_sheet():
+def test_vesc_status_bytes_match_the_protocol_note():
     arb, data = encode_status(10, 1, erpm=3000, current=5.0, duty=0.1, temp_fet=0, temp_motor=0,
                               current_in=0, pid_pos=0, tachometer=0, v_in=0)
     assert arb == 0x090A and data == bytes.fromhex("00000BB800320064")

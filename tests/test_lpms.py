@@ -1,4 +1,4 @@
-"""LPBUS codec: byte-exact frames from protocols.md 1.3/1.4, packet decoding, stream parser."""
+"""LPBUS codec: byte-exact frames from onboard/drivers/lpms/PROTOCOL.md section 2, packet decoding, stream parser."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from onboard.drivers.lpms import codec as L
 
 # --------------------------------------------------------------------------------------------
-# Worked frames (protocols.md 1.3 table and the SET_UART_BAUDRATE examples in 1.4)
+# Worked frames (lpms/PROTOCOL.md section 2, SET_UART_BAUDRATE in both encodings)
 
 WORKED = [
     (lambda: L.goto_command_mode(1), "3A 01 00 06 00 00 00 07 00 0D 0A"),
@@ -295,7 +295,7 @@ def test_wrong_length_rejected():
 
 
 def test_bandwidth_example_sizes():
-    """protocols.md 1.6: acc cal, gyro cal, quat, euler = 67 B (float) / 41 B (fixed) frames."""
+    """lpms/PROTOCOL.md section 5: acc cal, gyro cal, quat, euler = 67 B (float) / 41 B (fixed) frames."""
     mask = L.mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion", "euler"])
     assert L.PacketLayout(mask, L.Precision.FLOAT32, 1).data_len + L.OVERHEAD == 67
     assert L.PacketLayout(mask, L.Precision.FIXED16, 1).data_len + L.OVERHEAD == 41
@@ -519,7 +519,8 @@ def test_encode_decode_roundtrip(layout, ts, data):
 
 
 def test_config_field_table_agrees_with_codec():
-    """onboard.config validates output_fields and bandwidth with its own copy of table 1.5."""
+    """onboard.config validates output_fields and bandwidth with its own copy of the bit table
+    (lpms/PROTOCOL.md section 4)."""
     import onboard.config as config
 
     assert config.LPMS_OUTPUT_FIELDS == {f.name: (f.bit, f.count) for f in L.FIELDS}

@@ -1,4 +1,4 @@
-"""MAVLink FTP server: byte-exact against the fact sheet, refusals with exact NAKs, real pymavlink client."""
+"""MAVLink FTP server: byte-exact against onboard/link/PROTOCOL.md, refusals with exact NAKs, real pymavlink client."""
 from __future__ import annotations
 
 import errno
@@ -42,7 +42,7 @@ def server(tmp_path: Path) -> MavFtpServer:
     return MavFtpServer(root, protected=frozenset({"active.tlib"}))
 
 
-# --- fact sheet 4.4 and 4.1, byte for byte ----------------------------------------------------
+# --- link/PROTOCOL.md sections 1-2, byte for byte-----------------------------------------------
 
 def test_crc32_vectors_are_not_zlib():
     import zlib
@@ -52,7 +52,7 @@ def test_crc32_vectors_are_not_zlib():
     assert mavlink_crc32(b"lo", mavlink_crc32(b"hel")) == 0xF032519B  # continues over chunks
 
 
-def test_fact_sheet_create_write_ack_bytes(server: MavFtpServer):
+def test_protocol_note_create_write_ack_bytes(server: MavFtpServer):
     (server.root / "tail").mkdir()
     create = req(5, Op.CREATE_FILE, b"/tail/params.bin")
     assert create[:12] == bytes.fromhex("050000061000000000000000") and create[12:28] == b"/tail/params.bin"
@@ -64,12 +64,12 @@ def test_fact_sheet_create_write_ack_bytes(server: MavFtpServer):
     assert (server.root / "tail" / "params.bin").read_bytes() == bytes(80) + bytes.fromhex("DEADBEEF")
 
 
-def test_fact_sheet_nak_file_not_found_bytes(server: MavFtpServer):
+def test_protocol_note_nak_file_not_found_bytes(server: MavFtpServer):
     out = server.handle(req(7, Op.CREATE_FILE, b"/nodir/params.bin"), CLIENT).replies[0]
     assert out == bytes.fromhex("08000081010600000000000" "00A").ljust(PAYLOAD_BYTES, b"\0")
 
 
-def test_fact_sheet_reset_sessions_frame_parses_zero_extended(server: MavFtpServer):
+def test_protocol_note_reset_sessions_frame_parses_zero_extended(server: MavFtpServer):
     from pymavlink.dialects.v20 import common as mavlink
 
     class Sink:

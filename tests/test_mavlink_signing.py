@@ -1,4 +1,5 @@
-"""MAVLink 2 signing: the fact-sheet vector, key files, replay and forgery, and the link's policy."""
+"""MAVLink 2 signing: the vector of onboard/link/PROTOCOL.md section 4, key files, replay and
+forgery, and the link's policy."""
 from __future__ import annotations
 
 import argparse
@@ -35,7 +36,7 @@ def _mav(key: bytes | None = None, ts: int = 0, link_id: int = 0, sysid: int = 1
     return m
 
 
-def test_fact_sheet_signing_vector():
+def test_protocol_note_signing_vector():
     m = _mav(VECTOR_KEY, 34715520000000, link_id=1)
     m.send(m.heartbeat_encode(18, 8, 0, 0, 4, 3))
     assert m.file.b == VECTOR_FRAME

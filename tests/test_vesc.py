@@ -1,4 +1,4 @@
-"""VESC codec: byte-exact against protocols.md 3.2-3.5, GET_VALUES/FW_VERSION, UART stream
+"""VESC codec: byte-exact against onboard/drivers/vesc/PROTOCOL.md sections 2-5, GET_VALUES/FW_VERSION, UART stream
 parser accounting and resync, multi-frame CAN buffer, pyvesc cross-check."""
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ def test_crc_check_value():
     assert crc16(b"") == 0
 
 
-# ---- 3.2 simple commands ---------------------------------------------------------------
+# ---- 2 simple commands -----------------------------------------------------------------
 @pytest.mark.parametrize("frame, arb, data", [
     (vesc.can_set_current(23, 51.0), 0x0117, "00 00 C7 38"),
     (vesc.can_set_rpm(10, 3000), 0x030A, "00 00 0B B8"),
@@ -45,7 +45,7 @@ def test_simple_command_scales_and_saturation():
         vesc.can_id(3, 256)
 
 
-# ---- 3.3 status ------------------------------------------------------------------------
+# ---- 3 status --------------------------------------------------------------------------
 def test_status1_worked_example():
     assert decode_status(0x090A, H("00 00 0B B8 00 32 00 64")) == Status1(10, 3000.0, 5.0, 0.1)
 
@@ -80,7 +80,7 @@ def test_any_extended_frame_decodes_in_range_or_none(arb, data):
         assert abs(s.current) <= 3276.8 and abs(s.duty) <= 32.768
 
 
-# ---- 3.4 multi-frame buffer ------------------------------------------------------------
+# ---- 4 multi-frame buffer --------------------------------------------------------------
 def test_get_values_request_is_one_short_frame():
     assert encode_can_buffer(vesc.comm_get_values(), 10, 0xFE) == [(0x080A, H("FE 00 04"))]
 
@@ -154,7 +154,7 @@ def test_assembler_never_raises(frames):
         assert out is None or len(out.payload) <= vesc.RX_BUFFER_SIZE
 
 
-# ---- 3.5 UART framing ------------------------------------------------------------------
+# ---- 5 UART framing --------------------------------------------------------------------
 UART_WORKED = [
     (vesc.comm_get_values(), "02 01 04 40 84 03"),
     (vesc.comm_fw_version(), "02 01 00 00 00 03"),
@@ -264,7 +264,7 @@ def test_uart_parser_never_raises(data):
         assert 1 <= len(p) <= vesc.UART_MAX_PAYLOAD
 
 
-# ---- 3.6 / 3.7 replies -------------------------------------------------------------------
+# ---- 6 replies -------------------------------------------------------------------------
 def test_get_values_offsets():
     payload = bytearray(74)
     payload[0] = Comm.GET_VALUES

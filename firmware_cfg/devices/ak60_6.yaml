@@ -1,4 +1,4 @@
-# Two T-motor AK60-6 in MIT mode (protocols.md section 2). The range constants belong to the
+# Two T-motor AK60-6 in MIT mode (onboard/drivers/ak60/PROTOCOL.md). The range constants belong to the
 # motor firmware (V1.1), not to the datasheet: a wrong torque range silently scales every command.
 bus: tail
 mit_ranges:
@@ -18,7 +18,7 @@ motors:
     zero_offset: 0.0
 torque_limit: 9.0                  # N m, peak output torque
 velocity_limit: 41.87              # rad/s, output side
-temperature_offset_c: -40.0        # reply byte - 40 = deg C (protocols.md 2.6: calibrate at power-up)
+temperature_offset_c: -40.0        # reply byte - 40 = deg C (ak60/PROTOCOL.md section 5: calibrate at power-up)
 temperature_limit_c: 80.0
 reply_timeout_s: 0.01
 zero_settle_s: 1.5                 # no replies while the motor sets its zero

@@ -1,4 +1,4 @@
-# LP-Research LPMS-BE1 over LPBUS (IG1-style command set, see protocols.md section 1).
+# LP-Research LPMS-BE1 over LPBUS (IG1-style command set, see onboard/drivers/lpms/PROTOCOL.md).
 port: /dev/ttyAMA0                 # PL011 UART (dtoverlay=disable-bt) for >= 460800 baud
 baud: 921600
 sensor_id: 1

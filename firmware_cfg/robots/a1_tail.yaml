@@ -1,6 +1,6 @@
 # Tailed Unitree A1: the tailed single-rigid-body (tSRBD) parameters of the design paper's table
-# of parameters, the reference problem (../shared/benchmarks/reorientation_problem.md) and the leg
-# data of a1_tail_model.md (MuJoCo Menagerie set, whose total mass is the paper's 12.45 kg).
+# of parameters, the reference problem's choices and the MuJoCo Menagerie A1 leg data (whose total
+# mass is the paper's 12.45 kg). Tags ([PAPER], [MJ], ...) and sources: SOURCES.md beside this file.
 name: a1_tail
 gravity: 9.81
 body:
@@ -22,7 +22,7 @@ tail:
   joint_velocity_limit: [40.0, 40.0]  # rad/s, pitch and yaw joint
   cone_min_cos: -0.5               # cos(pitch) cos(yaw) >= this (tail out of the forward 60 deg cone)
 legs:
-  # MuJoCo Menagerie convention (a1_tail_model.md section 7); joint order per leg: hip, thigh, calf.
+  # MuJoCo Menagerie convention [MJ]; joint order per leg: hip, thigh, calf.
   order: [FR, FL, RR, RL]
   hip_offset: [0.183, 0.047]       # m, (x, y) magnitude; signs by leg
   thigh_offset_y: 0.08505          # m

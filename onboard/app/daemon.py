@@ -1,6 +1,6 @@
 """tailrightd: the devices, the three loops, the synchronous control tick and the safety reactions.
 
-Process model (DESIGN.md): one asyncio loop runs everything the control tick needs. The tick
+Process model: one asyncio loop runs everything the control tick needs. The tick
 is paced by the IMU: each LPMS sample schedules one tick (several samples that arrive in one
 read make one tick with the newest sample: no burst), and a deadline guard runs the tick on
 time with the stale estimate when a sample is missing (counted as a miss; the phase machine's

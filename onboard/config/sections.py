@@ -174,7 +174,7 @@ class RobotConfig(Section):
 # Devices (devices/*.yaml)
 # --------------------------------------------------------------------------------------------
 
-#: LPMS-BE1 SET_IMU_TRANSMIT_DATA fields (protocols.md 1.5): name -> (bit, number of values).
+#: LPMS-BE1 SET_IMU_TRANSMIT_DATA fields (onboard/drivers/lpms/PROTOCOL.md section 4): name -> (bit, number of values).
 LPMS_OUTPUT_FIELDS: dict[str, tuple[int, int]] = {
     "acc_raw": (0, 3), "acc_calibrated": (1, 3), "gyro_raw": (3, 3),
     "gyro_bias_calibrated": (5, 3), "gyro_align_calibrated": (7, 3), "angular_velocity": (10, 3),
@@ -182,7 +182,7 @@ LPMS_OUTPUT_FIELDS: dict[str, tuple[int, int]] = {
 }
 LPMS_BAUDS = (115200, 230400, 256000, 460800, 921600)
 LPMS_STREAM_RATES = (5, 10, 50, 100, 250, 500)
-_LPMS_FRAME_OVERHEAD = 11 + 4  # header, LRC, CR LF + the always-32-bit timestamp (protocols.md 1.6)
+_LPMS_FRAME_OVERHEAD = 11 + 4  # header, LRC, CR LF + the always-32-bit timestamp (lpms/PROTOCOL.md 5)
 
 
 @dataclass(frozen=True)
@@ -222,7 +222,7 @@ class LpmsConfig(Section):
 
 @dataclass(frozen=True)
 class MitRanges(Section):
-    """MIT-mode encoding ranges: must equal the motor FIRMWARE's constants (protocols.md 2.5)."""
+    """MIT-mode encoding ranges: must equal the motor FIRMWARE's constants (ak60/PROTOCOL.md section 4)."""
 
     p_max: float = spec(gt=0)
     v_max: float = spec(gt=0)
@@ -341,7 +341,7 @@ class VescConfig(Section):
 # --------------------------------------------------------------------------------------------
 
 CAN_BITRATES = (10_000, 20_000, 50_000, 100_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)
-AK_CAN_BITRATE = 1_000_000  # AK60-6 MIT mode runs at 1 Mbit/s (protocols.md 2.1)
+AK_CAN_BITRATE = 1_000_000  # AK60-6 MIT mode runs at 1 Mbit/s (ak60/PROTOCOL.md)
 
 
 @dataclass(frozen=True)

@@ -119,7 +119,7 @@ class LengthGearing:
     """Telescoping drive: tachometer counts <-> motor turns <-> worm output turns <-> metres.
 
     Tachometer: 6 counts per electrical revolution, i.e. 3 * magnet poles per motor turn;
-    ERPM = mechanical RPM * pole pairs (protocols.md 3.9). `sign` is +1 when the counts grow as
+    ERPM = mechanical RPM * pole pairs (vesc/PROTOCOL.md section 8). `sign` is +1 when the counts grow as
     the tail extends (VescConfig.extend_positive).
     """
 

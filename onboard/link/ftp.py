@@ -4,9 +4,9 @@ Why a server of our own: the daemon must accept a plan library from any stock cl
 `mavftp.MAVFTP`, MAVProxy's `ftp`, QGroundControl) without trusting any path or byte it sends.
 The server knows nothing about sockets or MAVLink framing: `handle(payload, client, may_write)`
 takes the 251-byte FTP payload and returns reply payloads; the link wraps them in messages
-addressed to the requester (protocols.md 4.5).
+addressed to the requester (PROTOCOL.md beside this file, section 3).
 
-Protocol behaviour (what the clients rely on, protocols.md 4.2-4.5):
+Protocol behaviour (what the clients rely on, PROTOCOL.md sections 2-3):
   * every reply echoes seq + 1, the session, req_opcode and the offset; NAK sizes are exact
     (1, or 2 for FailErrno with the errno in data[1]);
   * sessions are the client's numbers, kept per (sysid, compid, session) so two clients using

@@ -1,7 +1,7 @@
 """MAVLink 2 message signing for the ground link: key file, timestamps, admission policy.
 
 Why this module: with a key configured, only holders of the key may command the robot, set
-parameters or write files. pymavlink implements the signature (protocols.md 5); this module adds
+parameters or write files. pymavlink implements the signature (PROTOCOL.md section 4); this module adds
 what the daemon needs around it:
 
   * `load_key` refuses a key file that is not exactly 32 bytes, or is readable or writable by

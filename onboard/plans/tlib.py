@@ -60,7 +60,7 @@ TIME_MARGIN_S = 1.0  # touchdown may come after the plan's horizon (the fall goe
 
 ARRAY_ORDER = ("t", "xs", "us", "K", "length")
 
-# State layout (see DESIGN.md): p(3), quat xyzw(4), q_t, dp(3), omega(3), dq_t.
+# State layout (host_tools.model's): p(3), quat xyzw(4), q_t, dp(3), omega(3), dq_t.
 QUAT_SLICE = slice(3, 7)
 PITCH_INDEX = 7
 YAW_INDEX = 8

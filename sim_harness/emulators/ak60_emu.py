@@ -1,6 +1,6 @@
 """AK60-6 emulator (MIT mode) and the differential that couples two of them to the tail.
 
-Firmware behaviour emulated (protocols.md 2, MIT reference firmware + CubeMars notes):
+Firmware behaviour emulated (onboard/drivers/ak60/PROTOCOL.md: MIT reference firmware + CubeMars notes):
   * standard-ID frames addressed to the motor's CAN ID; everything else is ignored;
   * rest mode at power-up: command frames are stored but produce no torque (CubeMars keeps the
     setpoint, which is why drivers send a zero command before FC); FC enters motor mode, FD

@@ -1,6 +1,6 @@
 """VESC + Antigravity 5008 + self-locking worm: the telescoping tail drive.
 
-Protocol (protocols.md 3, vedderb/bldc behaviour):
+Protocol (onboard/drivers/vesc/PROTOCOL.md, vedderb/bldc behaviour):
   * CAN simple commands to the VESC's id or 255: SET_DUTY / SET_CURRENT / SET_CURRENT_BRAKE /
     SET_RPM (4-byte big-endian);
   * COMM packets over CAN (FILL_RX_BUFFER[_LONG] + PROCESS_RX_BUFFER, PROCESS_SHORT_BUFFER),

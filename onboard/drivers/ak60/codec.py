@@ -1,4 +1,4 @@
-"""AK60-6 MIT-mode CAN codec (protocols.md section 2): pure functions, no I/O.
+"""AK60-6 MIT-mode CAN codec (PROTOCOL.md beside this file): pure functions, no I/O.
 
 Host -> motor: standard 11-bit ID = motor CAN ID, 8 data bytes, either a special frame
 (enter / exit motor mode, set zero) or a command (p, v, kp, kd, t_ff) bit-packed big-endian.
@@ -28,7 +28,7 @@ POSITION_BITS = 16
 FIELD_BITS = 12
 REPLY_DLCS = (6, 8)
 
-# CubeMars error byte (TMotorCANControl's table, protocols.md 2.3).
+# CubeMars error byte (TMotorCANControl's table, PROTOCOL.md section 3).
 ERROR_NONE = 0
 ERROR_OVER_TEMPERATURE = 1
 ERROR_NAMES: dict[int, str] = {

@@ -3,7 +3,7 @@
 Pure functions and small stateful parsers only: no I/O, no clock. The device driver
 (`onboard.drivers.lpms.device`) and the simulator's emulator both build on this module.
 
-Wire format (protocols.md 1.3), identical in both directions::
+Wire format (PROTOCOL.md beside this file, section 2), identical in both directions::
 
     0x3A | sensor_id u16 | command u16 | length u16 | data[length] | LRC u16 | 0x0D 0x0A
 
@@ -39,7 +39,7 @@ class LpmsError(ValueError):
 
 
 class Command(IntEnum):
-    """LPMS3/IG1-style command IDs as used by the BE1 (protocols.md 1.4)."""
+    """LPMS3/IG1-style command IDs as used by the BE1 (PROTOCOL.md section 3)."""
 
     REPLY_ACK = 0
     REPLY_NACK = 1
@@ -192,7 +192,7 @@ def set_degrad_output(sensor_id: int, unit: AngleUnit | int) -> bytes:
 
 
 def set_uart_baudrate(sensor_id: int, baud: int, encoding: str) -> bytes:
-    """SET_UART_BAUDRATE with the literal baud or the BE1 index (protocols.md 1.4, [?])."""
+    """SET_UART_BAUDRATE with the literal baud or the BE1 index (PROTOCOL.md section 3: the sources disagree)."""
     return encode_u32(sensor_id, Command.SET_UART_BAUDRATE, baud_parameter(baud, encoding))
 
 
@@ -399,7 +399,7 @@ class FieldSpec:
     kind: str  # "acc" (g), "gyro" (deg/s or rad/s), "angvel", "quat", "euler", "temp"
 
 
-# BE1 meaning of the SET_IMU_TRANSMIT_DATA bits (protocols.md 1.5); the BE's one gyro sits in
+# BE1 meaning of the SET_IMU_TRANSMIT_DATA bits (PROTOCOL.md section 4); the BE's one gyro sits in
 # the IG1 "gyro 1" positions 3/5/7, the even gyro bits and the magnetometer bits are reserved.
 FIELDS: tuple[FieldSpec, ...] = (
     FieldSpec("acc_raw", 0, 3, "acc"),
@@ -417,7 +417,7 @@ FIELD_BY_NAME = {f.name: f for f in FIELDS}
 KNOWN_MASK = sum(1 << f.bit for f in FIELDS)
 RESERVED_BITS = (2, 4, 6, 8, 9, 14, 15)
 
-# 16-bit fixed-point divisors per kind and angle unit (protocols.md 1.6; rad-mode values [S]).
+# 16-bit fixed-point divisors per kind and angle unit (PROTOCOL.md section 5; the rad-mode values have one source).
 _FIXED16_DIVISOR = {
     ("acc", AngleUnit.DEG): 1000.0,
     ("acc", AngleUnit.RAD): 1000.0,

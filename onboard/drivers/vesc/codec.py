@@ -1,4 +1,4 @@
-"""VESC codec (vedderb/bldc firmware; protocols.md section 3): pure functions, no I/O.
+"""VESC codec (vedderb/bldc firmware; PROTOCOL.md beside this file): pure functions, no I/O.
 
 Three layers, all big-endian scaled integers ("float16/32" in VESC speak is int ÷ scale):
   * CAN simple commands and status broadcasts: 29-bit ID = cmd << 8 | VESC ID, 4-8 bytes.
@@ -116,7 +116,7 @@ def can_set_duty(vesc_id: int, duty: float) -> tuple[int, bytes]:
 
 
 def can_set_current(vesc_id: int, amps: float) -> tuple[int, bytes]:
-    """4-byte form only: the 6-byte off-delay form is decoded inconsistently (3.2)."""
+    """4-byte form only: the 6-byte off-delay form is decoded inconsistently (PROTOCOL.md section 2)."""
     return _simple(CanPacket.SET_CURRENT, vesc_id, amps, 1e3, "current")
 
 
@@ -129,7 +129,7 @@ def can_set_rpm(vesc_id: int, erpm: float) -> tuple[int, bytes]:
 
 
 def can_set_pos(vesc_id: int, degrees: float) -> tuple[int, bytes]:
-    """Single-turn angle; meaningless on a sensorless motor (3.9)."""
+    """Single-turn angle; meaningless on a sensorless motor (PROTOCOL.md section 8)."""
     return _simple(CanPacket.SET_POS, vesc_id, degrees, 1e6, "position")
 
 
@@ -286,7 +286,7 @@ GET_VALUES_LEN = 74
 
 @dataclass(frozen=True, slots=True)
 class VescValues:
-    """COMM_GET_VALUES reply (current firmware layout, 3.7; not pyvesc's)."""
+    """COMM_GET_VALUES reply (current firmware layout, PROTOCOL.md section 6; not pyvesc's)."""
 
     temp_fet: float
     temp_motor: float

@@ -3,7 +3,7 @@
 What it does:
   * setpoints (current, RPM, brake) with a keep-alive: the last setpoint is re-sent every
     keepalive_period_s, well inside the firmware's command timeout (GET_VALUES does not reset
-    that timer, protocols.md 3.8);
+    that timer, PROTOCOL.md section 7);
   * telemetry from CAN status frames (STATUS 1, 4, 5) or by polling COMM_GET_VALUES (UART, or
     CAN through the multi-frame buffer);
   * the tail length, closed on the Pi: the VESC's single-turn "position" is useless on a
