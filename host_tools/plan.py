@@ -34,22 +34,11 @@ for the short 3-DoF tail, beyond tlib's GAIN_BOUND) and, with a 1.4x heavier tai
 model, left the 3-DoF body turning at 1 rad/s at touch-down. Flight plans therefore carry the
 gains of a time-varying LQR on the plan's own linearisation with TRACKING weights (`TrackingWeights`:
 attitude 300, body rate 1, joints 3, joint rates 0.1, torque 0.01, length rate 1 per node,
-and the planning terminal cost at the end). Measured with attitude 100, joints 10 and a 1.4x
-heavier tail in the model (closed loop of the onboard law: p/dp errors not measured, saturation as onboard),
-final attitude error at touch-down in deg (max |K|):
+and the planning terminal cost at the end), which hold the attitude against that model error.
 
-    plan                    planned   open loop   DDP gains       tracking gains
-    2-DoF sim-a 1.85 m        0.59      21.2        2.03 (350)      1.62 (110)
-    2-DoF sim-b 1.85 m        0.69      20.5        2.65 (555)      1.89 (118)
-    3-DoF sim-a 1.85 m        0.64       8.3        1.60 (6593)     1.06 (109)
-    3-DoF sim-b 1.85 m        2.06       8.5       12.8 (18287)     2.47 (105)
-    3-DoF a1-exp 1.0 m        1.36       7.1        3.01 (5947)     1.80 (94)
-
-Joints 3 instead of 10: a tail heavier than planned lags its reference while the body, which
-feels the torque whatever the tail's mass, stays nearer its own; a large joint weight then
-spends torque pulling the tail back onto its path and turns the body past level. On the
-70-drop sweep (`tailright sweep --pitch=-45:45:15`, random tail mass 0.7-1.4x) the library's
-success went from 75.7 to 80.0 % (1 and 3 gave the same; the drop's weights below, 68.6 %).
+Attitude first, joints 3 (not larger): a tail heavier than planned lags its reference while the
+body, which feels the torque whatever the tail's mass, stays nearer its own; a large joint weight
+then spends torque pulling the tail back onto its path and turns the body past level.
 
 The reference plan keeps the DDP gains (the benchmark reports the solver's).
 """
@@ -84,14 +73,10 @@ def tool_version() -> str:
 
 @dataclass(frozen=True)
 class TrackingWeights:
-    """Per-node weights of the tracking LQR whose gains a flight plan carries (docstring).
+    """Per-node weights of the tracking LQR whose gains a flight plan carries (module docstring).
 
-    attitude 300 (was 100), measured on the 3-DoF library with the issue-6 sweeps (gains
-    recomputed, plans unchanged): 70-drop grid 95.7 -> 97.1 %, issue grid 93.3 -> 96.7 %,
-    3 draws per point 93.3 -> 96.7 %. At 1 m the plans use the torque limits almost throughout,
-    so the body's error is what the little headroom must go to. The same ratio by a smaller
-    torque weight (0.003) scored the same on the 70-drop grid; joints 1 / joint_rates 0.01 /
-    omega 5 scored 88.6 %, length_rate 10 scored 92.9 %."""
+    The attitude weight dominates: at 1 m the plans use the torque limits almost throughout, so
+    the little headroom there is must go to the body's error, not to the tail's path."""
 
     attitude: float = 300.0
     omega: float = 1.0
