@@ -3,7 +3,7 @@
 State x = (p, quat xyzw body->world, q_t, dp world, omega body, dq_t); 2-DoF q_t = (pitch, yaw),
 3-DoF q_t = (pitch, yaw, length). Tangent order (dp, dtheta, dq_t, ddp, domega, ddq_t) with the
 body-frame right perturbation R <- R exp(dtheta). Input u = (tau_pitch, tau_yaw[, v_l]).
-See ../shared/benchmarks/reorientation_problem.md for the reference problem this reproduces.
+It reproduces the reference problem of `host_tools.problem.reference_problem` (the design paper's tSRBD).
 
 Schemes (named, because they differ by up to ~5e-6 rad over 0.4 s):
   "rk4"          the reference: classic RK4, the quaternion as four coordinates
@@ -107,7 +107,7 @@ class TailModel:
     def from_robot(
         cls, robot: Any, tail: str = "2dof", scheme: str = "rk4", length: float | None = None, **kw: Any
     ) -> "TailModel":
-        """Model of a RobotConfig (onboard.config.loading.load_robot); length defaults to the maximum."""
+        """Model of a RobotConfig (onboard.config.load_robot); length defaults to the maximum."""
         return cls(ModelParams.from_robot(robot), tail=tail, scheme=scheme, length=length, **kw)
 
     # ------------------------------------------------------------ dimensions

@@ -1,4 +1,4 @@
-"""Tests for onboard.config.loading: the real files load, and every kind of bad value fails at load
+"""Tests for onboard.config: the real files load, and every kind of bad value fails at load
 with one message naming file, key path, value and what is allowed."""
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from onboard.config import loading as C
-from onboard.config.loading import ConfigError
+import onboard.config as C
+from onboard.config import ConfigError
 
 REAL_DIR = Path(C.__file__).resolve().parents[2] / "firmware_cfg"
 DELETE = object()
@@ -114,7 +114,7 @@ def test_lpms_field_table_matches_the_lpms_codec() -> None:
 
 
 def test_lpms_frame_size_matches_protocol_example() -> None:
-    # protocols.md 1.6: calibrated acc + calibrated gyro + quaternion + Euler = 67 bytes (41 in 16 bit)
+    # lpms/PROTOCOL.md section 5: calibrated acc + calibrated gyro + quaternion + Euler = 67 bytes (41 in 16 bit)
     imu = C.load_device("imu", REAL_DIR / "devices/lpms_be1.yaml")
     fields = ("acc_calibrated", "gyro_align_calibrated", "quaternion", "euler")
     assert dataclasses.replace(imu, output_fields=fields).frame_bytes == 67

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from onboard.config.loading import load_onboard
+from onboard.config import load_onboard
 from onboard.control.setpoints import damp_setpoints
 from onboard.core.safety import TailSafety
 from onboard.core.detectors import ReleaseDetector, TouchdownDetector

@@ -55,8 +55,6 @@ SUMMARY_PERIOD_S = 1.0       # loop percentiles cost ~0.1 ms each: refreshed onc
 JOURNAL_PERIOD_S = 60.0      # and written to the journal once a minute
 WATCHDOG_DEFAULT_PERIOD_S = 0.1
 HEALTH_STALE_S = 1.0         # the watchdog also needs a health loop that ran this recently
-DEFAULT_HOLD_GAINS = (150.0, 6.0)  # joint N m/rad, N m s/rad: ~3 deg sag of the full-length tail
-PREPARE_RESELECT_S = 0.05    # prepare re-selects the start pose this often (~20 us a selection)
 
 _LIMIT_NAMES = {f: f.name.lower() for f in Limited if f}
 _EV_ARMED, _EV_RELEASE, _EV_DISARMED, _EV_FAULT = (EventKind.ARMED, EventKind.RELEASE, EventKind.DISARMED,
@@ -113,7 +111,6 @@ class Daemon:
     def __init__(self, cfg: Any, *, clock: Callable[[], float], transports: Transports,
                  legs: LegPort | None = None, notifier: Notifier | None = None,
                  log_sink: LogSink | None = None, link: Link | None = None,
-                 hold_gains: tuple[float, float] = DEFAULT_HOLD_GAINS,
                  session_prefix: str = "tailright", load_in_thread: bool = True) -> None:
         self.cfg = cfg
         self.clock = clock
@@ -136,13 +133,13 @@ class Daemon:
                               lambda now, deadline, from_sample: self.run_tick(now, deadline, from_sample))
         self.devices = Devices(cfg, clock, transports, self.pacer.on_sample)
         self.imu, self.motors, self.vesc = self.devices.imu, self.devices.motors, self.devices.vesc
-        hold = PoseHold(self.differential, *hold_gains,
+        hold = PoseHold(self.differential, cfg.phases.hold_gains.kp, cfg.phases.hold_gains.kd,
                         math.radians(cfg.phases.prepare_speed_dps) / cfg.loops.control_hz)
         self.decider = Decider(self.safety, PhaseConfig.from_onboard(cfg),
                                ReleaseDetector.from_config(cfg.detector, robot.gravity),
                                TouchdownDetector.from_config(cfg.detector, robot.gravity),
                                damp_setpoints(self.differential, cfg.phases.idle_damping), hold,
-                               max(1, round(PREPARE_RESELECT_S * cfg.loops.control_hz)))
+                               max(1, round(cfg.phases.prepare_reselect_s * cfg.loops.control_hz)))
         postures = LegPostures.from_config(robot.legs) if (legs is not None and robot.legs) else None
         self.outputs = Outputs(self.motors, self.vesc, legs, postures, robot.tail.retract_speed,
                                robot.tail.length_range[1], self.counters)

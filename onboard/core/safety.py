@@ -25,12 +25,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntFlag
-from typing import Any
+from typing import TYPE_CHECKING
 
 from typing import NamedTuple
 
 from onboard.control.setpoints import MitSetpoint
 from onboard.drivers.transmission import Differential
+
+if TYPE_CHECKING:
+    from onboard.config import AkConfig, RobotConfig
 
 
 class Limited(IntFlag):
@@ -71,7 +74,7 @@ class TailSafety:
     length_range: tuple[float, float] = (0.12, 0.49)
 
     @classmethod
-    def from_config(cls, robot: Any, ak: Any, differential: Differential) -> "TailSafety":
+    def from_config(cls, robot: RobotConfig, ak: AkConfig, differential: Differential) -> "TailSafety":
         t = robot.tail
         return cls(tuple(t.torque_limit), t.pitch_range, t.yaw_range, t.cone_min_cos,
                    ak.torque_limit, differential, t.retract_speed, tuple(t.length_range))

@@ -1,4 +1,4 @@
-"""AK60-6 MIT-mode CAN codec (protocols.md section 2): pure functions, no I/O.
+"""AK60-6 MIT-mode CAN codec (PROTOCOL.md beside this file): pure functions, no I/O.
 
 Host -> motor: standard 11-bit ID = motor CAN ID, 8 data bytes, either a special frame
 (enter / exit motor mode, set zero) or a command (p, v, kp, kd, t_ff) bit-packed big-endian.
@@ -14,7 +14,10 @@ opposite extreme. The range constants belong to the motor firmware (AkConfig.mit
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
+
+if TYPE_CHECKING:
+    from onboard.config import AkConfig
 
 ENTER_MOTOR_MODE = b"\xff\xff\xff\xff\xff\xff\xff\xfc"
 EXIT_MOTOR_MODE = b"\xff\xff\xff\xff\xff\xff\xff\xfd"
@@ -25,7 +28,7 @@ POSITION_BITS = 16
 FIELD_BITS = 12
 REPLY_DLCS = (6, 8)
 
-# CubeMars error byte (TMotorCANControl's table, protocols.md 2.3).
+# CubeMars error byte (TMotorCANControl's table, PROTOCOL.md section 3).
 ERROR_NONE = 0
 ERROR_OVER_TEMPERATURE = 1
 ERROR_NAMES: dict[int, str] = {
@@ -110,7 +113,7 @@ class MitCodec:
                              | (int(self.v_max * 4095 / self._v_span) << 36))
 
     @classmethod
-    def from_config(cls, ak: Any) -> "MitCodec":
+    def from_config(cls, ak: AkConfig) -> "MitCodec":
         """Build from an AkConfig (mit_ranges.* and temperature_offset_c)."""
         r = ak.mit_ranges
         return cls(r.p_max, r.v_max, r.t_max, r.kp_max, r.kd_max, ak.temperature_offset_c)
