@@ -97,13 +97,11 @@ def _lpms_start(cfg=IMU, factory=LpmsFactory(), imp=LpmsImperfections(), seconds
     async def main():
         loop = asyncio.get_running_loop()
         link, emu, plant = lpms_rig(cfg, factory, imp, max_chunk=max_chunk)
-        dev = LpmsDevice(cfg, loop.time, transport=link)
+        samples = []
+        dev = LpmsDevice(cfg, loop.time, transport=link, on_sample=samples.append)
         driver = asyncio.ensure_future(vl.run_lockstep(plant, [emu], seconds))
         report = await dev.start()
         await driver
-        samples = []
-        while not dev.samples.empty():
-            samples.append(dev.samples.get_nowait())
         return report, dev.health(), samples, emu, link.traffic.digest()
     return vl.run(main(), start_time=50.0)
 

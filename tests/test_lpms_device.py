@@ -233,11 +233,10 @@ def _physical(s: L.ImuSample) -> bool:
 
 def test_startup_applies_differing_settings_and_streams(pty):
     async def body(dev, resp):
+        samples = []
+        dev.on_sample = samples.append
         report = await dev.start()
         health = dev.health()
-        samples = []
-        while not dev.samples.empty():
-            samples.append(dev.samples.get_nowait())
         return report, health, samples, resp
 
     report, health, samples, resp = run(with_device(pty, cfg_kw={"precision": "fixed16"}, body=body))
@@ -289,11 +288,10 @@ def test_rate_too_low_is_reported_unhealthy(pty):
 
 def test_garbage_and_corrupt_frames_are_survived_and_counted(pty):
     async def body(dev, resp):
+        got = []
+        dev.on_sample = got.append
         report = await dev.start()
         await asyncio.sleep(0.3)
-        got = []
-        while not dev.samples.empty():
-            got.append(dev.samples.get_nowait())
         return report, dev.health(), got, resp
 
     report, health, got, resp = run(with_device(pty, responder_kw={"garbage_prob": 0.3}, body=body))

@@ -252,7 +252,8 @@ def test_realtime_lpms_and_slcan_over_ptys():
         over = ports.overrides
         rt_cfg = with_overrides(cfg, over)          # the production config, ptys for devices
         imu_cfg = with_overrides(rt_cfg.imu, {"stream_rate_hz": 100, "rate_tolerance": 0.2})
-        dev = LpmsDevice(imu_cfg, loop.time)
+        samples: list = []
+        dev = LpmsDevice(imu_cfg, loop.time, on_sample=samples.append)
         transport = CanTransport.from_config(rt_cfg.can, clock=loop.time, sleep_after_open=0)
         try:
             report = await dev.start()
@@ -264,7 +265,7 @@ def test_realtime_lpms_and_slcan_over_ptys():
             assert motor.command(0.0, 0.0, 5.0, 0.5, 0.0)
             assert await motor.wait_reply(1.0)
             fw = await vesc.fw_version(timeout=1.0)
-            sample = await dev.samples.get()
+            sample = samples[-1]
             return report, dev.health(), motor.state, fw, sample, ports, emus
         finally:
             driver.cancel()

@@ -109,7 +109,6 @@ class LpmsHealth:
     dropped_samples: int
     rejected_samples: int
     rejected_by_reason: dict[str, int]
-    queue_overflows: int
     foreign_frames: int
     transport_errors: int
     reconnects: int
@@ -126,7 +125,6 @@ class _Stats:
     samples: int = 0
     dropped: int = 0
     rejected: dict[str, int] = field(default_factory=lambda: {r: 0 for r in L.REJECT_REASONS})
-    queue_overflows: int = 0
     foreign_frames: int = 0
     unexpected_frames: int = 0
     ignored_packets: int = 0  # data packets before the layout is known (command-mode switch)
@@ -134,7 +132,11 @@ class _Stats:
 
 
 class LpmsDevice:
-    """One LPMS-BE1 on a byte transport. `await start()`, then read `samples` or `on_sample`."""
+    """One LPMS-BE1 on a byte transport. `await start()`; each sample goes to `on_sample`.
+
+    Samples are delivered, not stored: the consumer (the daemon's control tick) wants each one as
+    it arrives, and a buffer nobody drains would cost every sample a copy for nothing.
+    """
 
     def __init__(
         self,
@@ -143,7 +145,6 @@ class LpmsDevice:
         *,
         transport: ByteTransport | None = None,
         on_sample: Callable[[L.ImuSample], None] | None = None,
-        queue_size: int = 256,
         command_timeout_s: float = 0.5,
         command_retries: int = 3,
         rate_window_s: float = 1.0,
@@ -157,7 +158,6 @@ class LpmsDevice:
         self.transport.on_bytes = self._on_bytes
         self.transport.on_state = self._on_transport_state
         self.on_sample = on_sample
-        self.samples: asyncio.Queue[L.ImuSample] = asyncio.Queue(maxsize=queue_size)
         self.command_timeout_s = command_timeout_s
         self.command_retries = command_retries
         # at low rates a 1 s window holds too few samples to judge the rate
@@ -237,7 +237,6 @@ class LpmsDevice:
             dropped_samples=self.stats.dropped,
             rejected_samples=sum(self.stats.rejected.values()),
             rejected_by_reason=dict(self.stats.rejected),
-            queue_overflows=self.stats.queue_overflows,
             foreign_frames=self.stats.foreign_frames,
             transport_errors=getattr(tc, "errors", 0),
             reconnects=self._reconnects,
@@ -517,10 +516,6 @@ class LpmsDevice:
         self._account(sample)
         if self.on_sample is not None:
             self.on_sample(sample)
-        if self.samples.full():
-            self.samples.get_nowait()  # the newest sample matters most to control
-            self.stats.queue_overflows += 1
-        self.samples.put_nowait(sample)
 
     def _account(self, s: L.ImuSample) -> None:
         self.stats.samples += 1
