@@ -1,7 +1,7 @@
 """Lockstep transports: a byte link for the serial devices and a python-can backend for the bus.
 
-Both are real implementations of the interfaces the onboard devices use (the ByteTransport
-protocol of LpmsDevice / VescDevice, and python-can's BusABC wrapped by the REAL
+Both are real implementations of the interfaces the onboard devices use
+(onboard.transports.base.ByteTransport, and python-can's BusABC wrapped by the REAL
 onboard.transports.can.CanTransport), with no thread and no fd: the harness is the other end.
 
 Direction and timing (the same rules for both):
@@ -28,7 +28,7 @@ from typing import Any, Protocol
 import can
 
 from onboard.transports.can import CanTransport
-from onboard.transports.serial import TransportError, TransportState
+from onboard.transports.base import BytesCallback, StateCallback, TransportError, TransportState
 
 UART_BITS_PER_BYTE = 10  # 8N1
 
@@ -105,8 +105,8 @@ class SimByteLink:
         self.wire_time = wire_time
         self.latency_s = latency_s
         self.max_chunk = max_chunk
-        self.on_bytes: Callable[[bytes], None] | None = None
-        self.on_state: Callable[[TransportState, Exception | None], None] | None = None
+        self.on_bytes: BytesCallback | None = None
+        self.on_state: StateCallback | None = None
         self.state = TransportState.CLOSED
         self.counters = LinkCounters()
         self.traffic: Traffic | None = Traffic() if record else None

@@ -21,7 +21,8 @@ import pytest
 from onboard.drivers.lpms import codec as L
 from onboard.config.loading import DEFAULT_CONFIG_DIR, load_device, with_overrides
 from onboard.drivers.lpms.device import DeviceState, LpmsDevice, LpmsDeviceError
-from onboard.transports.serial import SerialTransport, TransportError, TransportState
+from onboard.transports.base import TransportError, TransportState
+from onboard.transports.serial import SerialTransport
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -13,7 +13,8 @@ from onboard.drivers.ak60.device import Ak60Device
 from onboard.transports.can import CanTransport
 from onboard.config.loading import DEFAULT_CONFIG_DIR, load_device, load_onboard, with_overrides
 from onboard.drivers.lpms.device import LpmsDevice
-from onboard.transports.serial import TransportError
+from onboard.transports.base import ByteTransport, TransportError
+from onboard.transports.serial import SerialTransport
 from sim_harness import virtual_loop as vl
 from sim_harness.emulators import EmulatorSet, realtime_ports
 from sim_harness.plant import Plant, StaticPlant
@@ -140,6 +141,13 @@ def test_run_lockstep_refuses_a_normal_loop_and_a_wrong_step():
 
 
 # ---- SimByteLink --------------------------------------------------------------------------
+
+@pytest.mark.parametrize("transport", [SimByteLink(), SerialTransport("/dev/null", 9600)],
+                         ids=["SimByteLink", "SerialTransport"])
+def test_byte_links_offer_the_whole_byte_transport_interface(transport):
+    members = set(ByteTransport.__annotations__) | {"open", "write", "close"}
+    assert {m for m in members if not hasattr(transport, m)} == set()
+
 
 class Echo:
     """A device that answers every byte string with itself reversed."""

@@ -15,23 +15,13 @@ from __future__ import annotations
 
 import asyncio
 import os
-from collections.abc import Callable
 from dataclasses import dataclass
-from enum import Enum
 
 import serial
 
+from onboard.transports.base import BytesCallback, StateCallback, TransportError, TransportState
+
 READ_CHUNK = 4096
-
-
-class TransportError(ConnectionError):
-    """The serial port could not be opened, or was used while closed."""
-
-
-class TransportState(str, Enum):
-    CLOSED = "closed"
-    OPEN = "open"
-    RECONNECTING = "reconnecting"
 
 
 @dataclass
@@ -48,11 +38,8 @@ class TransportCounters:
     bytes_dropped_in: int = 0  # read buffer overflow (nobody called read())
 
 
-StateCallback = Callable[[TransportState, "Exception | None"], None]
-
-
 class SerialTransport:
-    """One serial port as an asyncio byte stream.
+    """One serial port as an asyncio byte stream (a ByteTransport).
 
     Deliver received bytes either to `on_bytes(chunk)` (called in the event loop as soon as the
     fd is readable: lowest latency) or, without a callback, to `await read()`.
@@ -64,7 +51,7 @@ class SerialTransport:
         port: str,
         baud: int,
         *,
-        on_bytes: Callable[[bytes], None] | None = None,
+        on_bytes: BytesCallback | None = None,
         on_state: StateCallback | None = None,
         reconnect: bool = True,
         reconnect_delay_s: float = 0.5,

@@ -22,7 +22,8 @@ from enum import Enum
 from typing import Protocol
 
 from onboard.drivers.lpms import codec as L
-from onboard.transports.serial import SerialTransport, TransportState
+from onboard.transports.base import ByteTransport, TransportState
+from onboard.transports.serial import SerialTransport
 
 
 class LpmsDeviceError(RuntimeError):
@@ -42,19 +43,6 @@ class LpmsSettings(Protocol):
     baud_encoding: str
     startup_timeout_s: float
     rate_tolerance: float
-
-
-class ByteTransport(Protocol):
-    """What the device needs from a transport (SerialTransport or an in-process stand-in)."""
-
-    on_bytes: Callable[[bytes], None] | None
-    on_state: Callable[[TransportState, Exception | None], None] | None
-    port: str
-    baud: int
-
-    async def open(self) -> None: ...
-    def write(self, data: bytes) -> None: ...
-    def close(self) -> None: ...
 
 
 class DeviceState(str, Enum):

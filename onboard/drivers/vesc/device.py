@@ -22,25 +22,14 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import can
 
 from onboard.drivers.vesc import codec
+from onboard.transports.base import ByteTransport
 from onboard.transports.can import CanTransport
 from onboard.drivers.transmission import LengthGearing
-
-
-class ByteTransport(Protocol):
-    """What the UART path needs from onboard.transports.serial.SerialTransport."""
-
-    on_bytes: Callable[[bytes], None] | None
-
-    async def open(self) -> None: ...
-
-    def write(self, data: bytes) -> None: ...
-
-    def close(self) -> None: ...
 
 
 # ---------------------------------------------------------------------------------------
