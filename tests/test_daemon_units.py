@@ -18,7 +18,7 @@ from onboard.records import schema as logrec
 
 from onboard.common import so3
 from onboard.control.tracker import MitSetpoint
-from onboard.core.estimator import Estimator, quat_from_rpy_deg
+from onboard.core.estimator import Estimator
 from onboard.drivers.lpms.codec import ImuSample
 from onboard.app.rt import set_affinity, set_fifo
 from onboard.core.safety import Limited, TailSafety
@@ -119,7 +119,6 @@ def _sample(quat_xyzw, gyro, acc, t=1.0):
 def test_estimator_mount_rotation_matches_so3(rpy, gyro):
     est = Estimator(rpy, DIFF)
     q_bs = so3.quat_from_ypr(math.radians(rpy[2]), math.radians(rpy[1]), math.radians(rpy[0]))
-    assert np.allclose(quat_from_rpy_deg(rpy), q_bs, atol=1e-12)
     q_wb = so3.quat_normalize(so3.quat_from_ypr(0.3, -0.2, 0.1))
     q_ws = so3.quat_mul(q_wb, q_bs)                       # the sensor's attitude on this mount
     omega_b = np.array(gyro)

@@ -62,3 +62,10 @@ def test_scalar_helpers_match_the_array_functions(u, v):
     np.testing.assert_allclose(so3.qexp(*u), a, atol=1e-14)
     np.testing.assert_allclose(so3.qlog(tuple(a)), so3.quat_log(a), atol=1e-12)
     np.testing.assert_allclose(so3.qconj(tuple(a)), so3.quat_conj(a), atol=0)
+
+
+@given(angles, st.floats(-1.5, 1.5), angles)
+def test_scalar_euler_and_matrix_match_the_array_functions(yaw, pitch, roll):
+    q = so3.qfrom_ypr(yaw, pitch, roll)
+    np.testing.assert_allclose(q, so3.quat_from_ypr(yaw, pitch, roll), atol=1e-15)
+    np.testing.assert_allclose(np.reshape(so3.qto_rot(q), (3, 3)), so3.quat_to_rot(np.array(q)), atol=1e-15)

@@ -211,3 +211,20 @@ def qlog(q: Sequence[float]) -> tuple[float, float, float]:
 def qconj(q: Sequence[float]) -> Quat:
     """Inverse of a unit quaternion, scalar code."""
     return (-q[0], -q[1], -q[2], q[3])
+
+
+def qfrom_ypr(yaw: float, pitch: float, roll: float) -> Quat:
+    """Intrinsic Z-Y-X Euler angles (rad) to a quaternion, Rz(yaw) Ry(pitch) Rx(roll), scalar code."""
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
+
+
+def qto_rot(q: Sequence[float]) -> tuple[float, ...]:
+    """Row-major 3x3 rotation matrix (body to world) of a unit quaternion, scalar code."""
+    x, y, z, w = q
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))

@@ -16,28 +16,12 @@ import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
-from onboard.common.so3 import Quat, qmul
+from onboard.common.so3 import Quat, qconj, qfrom_ypr, qmul, qto_rot
 from onboard.drivers.transmission import Differential
 
 Vec3 = tuple[float, float, float]
 
 NAN = math.nan
-
-
-def quat_from_rpy_deg(rpy_deg: Sequence[float]) -> Quat:
-    """Rz(yaw) Ry(pitch) Rx(roll) from [roll, pitch, yaw] in degrees."""
-    r, p, y = (math.radians(float(v)) * 0.5 for v in rpy_deg)
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
-
-
-def rot_from_quat(q: Sequence[float]) -> tuple[float, ...]:
-    """Row-major 3x3 rotation matrix of a unit quaternion."""
-    x, y, z, w = q
-    return (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))
 
 
 @dataclass
@@ -77,10 +61,11 @@ class Estimator:
         self.differential = differential
         g = differential.matrix.ravel().tolist()
         self._joints = (*differential.directions, *differential.zero_offsets, *g)
-        q_bs = quat_from_rpy_deg(mount_rpy_deg)
+        roll, pitch, yaw = (math.radians(float(v)) for v in mount_rpy_deg)
+        q_bs = qfrom_ypr(yaw, pitch, roll)
         self._identity = all(abs(float(v)) == 0.0 for v in mount_rpy_deg)
-        self._q_sb: Quat = (-q_bs[0], -q_bs[1], -q_bs[2], q_bs[3])
-        self._r_bs = rot_from_quat(q_bs)
+        self._q_sb: Quat = qconj(q_bs)
+        self._r_bs = qto_rot(q_bs)
         self.estimate = Estimate()
         self.counters = EstimatorCounters()
 
