@@ -54,6 +54,7 @@ import numpy as np
 from host_tools import ddp
 from host_tools.model import TailModel
 from onboard.common import so3
+from onboard.common.ballistics import fall_time
 
 REFERENCE_DT = 0.002
 REFERENCE_N = 200
@@ -498,7 +499,7 @@ def touchdown_time(robot: Any, height: float) -> float:
     fall = height - foot_clearance(robot)
     if fall <= 0:
         raise ValueError(f"drop height {height} m is below the landing clearance {foot_clearance(robot):.3f} m")
-    return math.sqrt(2.0 * fall / float(robot.gravity))
+    return fall_time(fall, float(robot.gravity))
 
 
 def landing_length(robot: Any) -> float:

@@ -1,4 +1,4 @@
-"""Release / touch-down detectors on generated 500 Hz IMU traces, and the touch-down prediction."""
+"""Release / touch-down detectors on generated 500 Hz IMU traces."""
 from __future__ import annotations
 
 import math
@@ -9,11 +9,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from onboard.common import so3
+from onboard.common.ballistics import fall_time
 from onboard.core.detectors import (
     ReleaseDetector,
     TouchdownDetector,
-    TouchdownPredictor,
-    ballistic_fall_time,
     vertical_specific_force,
 )
 
@@ -210,7 +209,7 @@ def test_vertical_specific_force_matches_rotation_matrix() -> None:
 def test_full_drop_release_then_touchdown() -> None:
     rng = np.random.default_rng(6)
     t, acc, t_rel = drop_trace(rng, hold_s=0.3, fall_s=0.8)
-    k_td = int((t_rel + ballistic_fall_time(1.0, G)) * RATE)
+    k_td = int((t_rel + fall_time(1.0, G)) * RATE)
     acc[k_td:k_td + 6, 2] += 5.0 * G
     acc[k_td + 6:, 2] += G
     # The tail starts to swing once release is detected (10 samples after it).
@@ -227,24 +226,6 @@ def test_full_drop_release_then_touchdown() -> None:
         if hit is not None:
             events.append(("touchdown", hit))
     assert events == [("release", pytest.approx(t_rel)), ("touchdown", pytest.approx(t[k_td]))]
-
-
-def test_ballistic_fall_time() -> None:
-    assert ballistic_fall_time(1.85, G) == pytest.approx(math.sqrt(2 * 1.85 / G))
-    assert ballistic_fall_time(0.0, G) == 0.0
-    tf = ballistic_fall_time(1.0, G, v_down=2.0)
-    assert 2.0 * tf + 0.5 * G * tf**2 == pytest.approx(1.0)
-    with pytest.raises(ValueError, match="height"):
-        ballistic_fall_time(-1.0, G)
-
-
-def test_predictor_prefers_plan_time_and_counts_down() -> None:
-    p = TouchdownPredictor.for_plan(0.61, 1.85, G)
-    assert p.remaining(0.0) == pytest.approx(0.61)
-    assert p.remaining(0.5) == pytest.approx(0.11)
-    assert p.remaining(0.7) < 0.0
-    for bad in (0.0, -1.0, math.nan, math.inf):
-        assert TouchdownPredictor.for_plan(bad, 1.85, G).touchdown_time == pytest.approx(ballistic_fall_time(1.85, G))
 
 
 @pytest.mark.parametrize("kwargs,match", [

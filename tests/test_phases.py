@@ -141,8 +141,9 @@ def test_release_with_a_real_plan_object() -> None:
     assert s.plan_tail == "3dof" and act.length == LengthMode.FOLLOW_PLAN
 
 
-def test_release_without_touchdown_time_uses_ballistic_fall() -> None:
-    plan = PlanInfo(name="x", tail="2dof", touchdown_time=math.nan, height=1.0)
+@pytest.mark.parametrize("touchdown_time", [math.nan, 0.0, -1.0, math.inf])
+def test_release_without_touchdown_time_uses_ballistic_fall(touchdown_time) -> None:
+    plan = PlanInfo(name="x", tail="2dof", touchdown_time=touchdown_time, height=1.0)
     s, _, _ = tick(armed(), 2.0, free_fall=True, plan=plan)
     assert s.touchdown_time == pytest.approx(math.sqrt(2.0 / 9.81))
 

@@ -1,4 +1,4 @@
-"""Release and touch-down detection from the IMU, and the predicted time to touch-down.
+"""Release and touch-down detection from the IMU.
 
 The accelerometer measures specific force (acceleration minus gravity): about 0 in free fall,
 about 1 g at rest, a spike at ground contact. Release is a run of samples with |a| below a
@@ -131,32 +131,3 @@ class TouchdownDetector:
         if self._run == self.samples:
             return self._run_start
         return None
-
-
-def ballistic_fall_time(height: float, gravity: float = 9.81, v_down: float = 0.0) -> float:
-    """Time to fall `height` metres from a downward speed v_down: h = v t + g t^2 / 2."""
-    if height < 0.0 or not gravity > 0.0:
-        raise ValueError(f"fall needs height >= 0 m and gravity > 0, got height={height}, gravity={gravity}")
-    return (-v_down + math.sqrt(v_down * v_down + 2.0 * gravity * height)) / gravity
-
-
-@dataclass(frozen=True)
-class TouchdownPredictor:
-    """Predicted time to touch-down from the time since release.
-
-    The plan's touchdown_time is the planner's own fall time (it knows the drop height and the
-    landing posture); without it (<= 0 or not finite) the ballistic fall time of `height` is
-    used. Both are measured from release, so the remaining time only needs the elapsed time.
-    """
-
-    touchdown_time: float
-
-    @classmethod
-    def for_plan(cls, touchdown_time: float, height: float, gravity: float = 9.81) -> "TouchdownPredictor":
-        if math.isfinite(touchdown_time) and touchdown_time > 0.0:
-            return cls(touchdown_time)
-        return cls(ballistic_fall_time(height, gravity))
-
-    def remaining(self, elapsed: float) -> float:
-        """Seconds left until touch-down (negative once it is overdue)."""
-        return self.touchdown_time - elapsed

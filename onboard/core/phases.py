@@ -28,6 +28,8 @@ from dataclasses import dataclass, replace
 from enum import IntEnum
 from typing import Any, Callable, NamedTuple
 
+from onboard.common.ballistics import fall_time
+
 
 class Phase(IntEnum):
     IDLE = 0
@@ -387,7 +389,7 @@ def _armed(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tuple[Ev
         if not (math.isfinite(height) and height >= 0.0):
             return _fault(state, inp.t, FaultReason.BAD_LIBRARY,
                           f"plan {plan.name!r} has neither a touchdown_time ({td}) nor a height ({height})")
-        td = math.sqrt(2.0 * height / cfg.gravity)
+        td = fall_time(height, cfg.gravity)
     how = "command" if inp.command == Command.RELEASE else "free fall"
     return _go(state, Phase.FLIGHT, inp.t, EventKind.RELEASE, f"{how}, plan {plan.name}",
                t_release=t_release, touchdown_time=td, plan_name=plan.name, plan_tail=plan.tail)
