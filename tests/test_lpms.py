@@ -27,10 +27,13 @@ WORKED = [
     (lambda: L.get_imu_transmit_data(1), "3A 01 00 1F 00 00 00 20 00 0D 0A"),
     (lambda: L.write_registers(1, save_to_flash=True), "3A 01 00 04 00 00 00 05 00 0D 0A"),
     (
-        lambda: L.set_uart_baudrate(1, 921600, "literal"),
+        lambda: L.encode_u32(1, L.Command.SET_UART_BAUDRATE, L.baud_parameter(921600, "literal")),
         "3A 01 00 82 00 04 00 00 10 0E 00 A5 00 0D 0A",
     ),
-    (lambda: L.set_uart_baudrate(1, 921600, "index"), "3A 01 00 82 00 04 00 07 00 00 00 8E 00 0D 0A"),
+    (
+        lambda: L.encode_u32(1, L.Command.SET_UART_BAUDRATE, L.baud_parameter(921600, "index")),
+        "3A 01 00 82 00 04 00 07 00 00 00 8E 00 0D 0A",
+    ),
 ]
 
 
@@ -87,7 +90,7 @@ def test_no_helper_emits_command_4_or_5():
     helpers = [
         L.goto_command_mode, L.goto_stream_mode, L.get_imu_transmit_data, L.get_stream_freq,
         L.get_degrad_output, L.get_lpbus_data_precision, L.get_uart_baudrate,
-        L.get_sensor_model, L.get_firmware_info, L.get_serial_number, L.get_imu_data,
+        L.get_sensor_model, L.get_firmware_info,
     ]
     for h in helpers:
         cmd = struct.unpack_from("<H", h(1), 3)[0]
@@ -98,8 +101,8 @@ def test_no_helper_emits_command_4_or_5():
     "call",
     [
         lambda: L.set_stream_freq(1, 200),
-        lambda: L.set_uart_baudrate(1, 9600, "literal"),
-        lambda: L.set_uart_baudrate(1, 115200, "hex"),
+        lambda: L.baud_parameter(9600, "literal"),
+        lambda: L.baud_parameter(115200, "hex"),
         lambda: L.encode_frame(70000, 6),
         lambda: L.encode_frame(1, 6, b"x" * 70000),
         lambda: L.encode_u32(1, 34, -1),

@@ -81,7 +81,7 @@ GEAR = LengthGearing(28, 10.0, 0.44, extend_positive=False)
 
 def test_length_worked_numbers():
     assert GEAR.counts_per_motor_turn == 84                  # 3 * 28 poles (protocols 3.9)
-    assert GEAR.output_turns(840) == 1.0                     # 840 counts per worm turn
+    assert GEAR.counts(0.44) == pytest.approx(-840)          # 840 counts per worm turn
     assert GEAR.metres(-840) == pytest.approx(0.44)          # counts fall as the tail extends
     assert GEAR.metres(840) == pytest.approx(-0.44)
     # 14 pole pairs: 40000 ERPM = 2857 motor rpm = 4.76 worm rev/s = 2.10 m/s (retracting)
@@ -102,8 +102,6 @@ def test_length_round_trips(poles, ratio, lpt, ext, counts, erpm):
     g = LengthGearing(poles, ratio, lpt, ext)
     assert g.counts(g.metres(counts)) == pytest.approx(counts, rel=1e-12, abs=1e-9)
     assert g.erpm(g.speed(erpm)) == pytest.approx(erpm, rel=1e-12, abs=1e-9)
-    assert g.counts_from_output_turns(g.output_turns(counts)) == pytest.approx(counts, rel=1e-12,
-                                                                              abs=1e-9)
     # speed is the time derivative of length: ERPM for one minute moves pole_pairs*6... counts
     counts_per_minute = erpm * 6          # 6 tacho counts per electrical revolution
     assert g.metres(counts_per_minute) / 60.0 == pytest.approx(g.speed(erpm), rel=1e-9, abs=1e-12)

@@ -148,15 +148,6 @@ class LengthGearing:
         return cls(vesc.motor_poles, vesc.worm_ratio, vesc.length_per_output_turn,
                    vesc.extend_positive)
 
-    def motor_turns(self, counts: float) -> float:
-        return counts / self.counts_per_motor_turn
-
-    def output_turns(self, counts: float) -> float:
-        return counts / (self.counts_per_motor_turn * self.worm_ratio)
-
-    def counts_from_output_turns(self, turns: float) -> float:
-        return turns * self.counts_per_motor_turn * self.worm_ratio
-
     def metres(self, counts: float) -> float:
         """Length change for a tachometer change (signed: positive = extension)."""
         return counts * self.metres_per_count

@@ -272,10 +272,6 @@ class SerialTransport:
             self._loop.remove_writer(self._fd)
             self._drained.set()
 
-    @property
-    def write_queue_bytes(self) -> int:
-        return len(self._out)
-
     async def drain(self) -> None:
         """Wait until every queued byte has been handed to the kernel."""
         await self._drained.wait()

@@ -191,11 +191,6 @@ def set_degrad_output(sensor_id: int, unit: AngleUnit | int) -> bytes:
     return encode_u32(sensor_id, Command.SET_DEGRAD_OUTPUT, int(AngleUnit(unit)))
 
 
-def set_uart_baudrate(sensor_id: int, baud: int, encoding: str) -> bytes:
-    """SET_UART_BAUDRATE with the literal baud or the BE1 index (protocols.md 1.4, [?])."""
-    return encode_u32(sensor_id, Command.SET_UART_BAUDRATE, baud_parameter(baud, encoding))
-
-
 def get_imu_transmit_data(sensor_id: int = 1) -> bytes:
     return encode_frame(sensor_id, Command.GET_IMU_TRANSMIT_DATA)
 
@@ -222,14 +217,6 @@ def get_sensor_model(sensor_id: int = 1) -> bytes:
 
 def get_firmware_info(sensor_id: int = 1) -> bytes:
     return encode_frame(sensor_id, Command.GET_FIRMWARE_INFO)
-
-
-def get_serial_number(sensor_id: int = 1) -> bytes:
-    return encode_frame(sensor_id, Command.GET_SERIAL_NUMBER)
-
-
-def get_imu_data(sensor_id: int = 1) -> bytes:
-    return encode_frame(sensor_id, Command.GET_IMU_DATA)
 
 
 def write_registers(sensor_id: int, *, save_to_flash: bool = False) -> bytes:
