@@ -15,6 +15,22 @@ from onboard.drivers.ak60.codec import (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_Z
 
 CFG = Path(__file__).resolve().parents[1] / "firmware_cfg"
 CODEC = MitCodec(12.5, 45.0, 15.0, 500.0, 5.0, temperature_offset_c=-40.0)
+SPECIAL_FRAMES = (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO)
+
+
+def _uints(p, v, kp, kd, t):
+    """The five saturated field codes by the firmware's own mapping: the reference the codec's
+    fast packer must equal (p 16 bit; v, kp, kd, t 12 bit)."""
+    return (float_to_uint(p, -CODEC.p_max, CODEC.p_max, 16),
+            float_to_uint(v, -CODEC.v_max, CODEC.v_max, 12),
+            float_to_uint(kp, 0.0, CODEC.kp_max, 12),
+            float_to_uint(kd, 0.0, CODEC.kd_max, 12),
+            float_to_uint(t, -CODEC.t_max, CODEC.t_max, 12))
+
+
+def _is_special(data):
+    return bytes(data) in SPECIAL_FRAMES
+
 
 WORKED = [  # protocols.md 2.4 (constants P +-12.5, V +-45, T +-15, Kp 0-500, Kd 0-5)
     ((0, 0, 5, 1, 0), (32767, 2047, 40, 819, 2047), "7F FF 7F F0 28 33 37 FF"),
@@ -25,7 +41,7 @@ WORKED = [  # protocols.md 2.4 (constants P +-12.5, V +-45, T +-15, Kp 0-500, Kd
 
 @pytest.mark.parametrize("args, uints, hexdata", WORKED)
 def test_worked_commands_byte_exact(args, uints, hexdata):
-    assert CODEC.encode_uints(*args) == uints
+    assert _uints(*args) == uints
     assert CODEC.encode_command(*args) == bytes.fromhex(hexdata)
     assert ak60.encode_command(CODEC, *args) == bytes.fromhex(hexdata)
 
@@ -48,14 +64,13 @@ def test_dlc6_reply_has_no_temperature():
 @pytest.mark.parametrize("n", [0, 1, 5, 7])
 def test_wrong_length_is_not_a_reply(n):
     assert CODEC.decode_reply(bytes(n)) is None
-    assert MitCodec.reply_motor_id(bytes(n)) is None
 
 
 def test_special_frames():
     assert ENTER_MOTOR_MODE.hex() == "fffffffffffffffc"
     assert EXIT_MOTOR_MODE.hex() == "fffffffffffffffd"
     assert SET_ZERO.hex() == "fffffffffffffffe"
-    assert ak60.is_special_frame(SET_ZERO) and not ak60.is_special_frame(bytes(8))
+    assert _is_special(SET_ZERO) and not _is_special(bytes(8))
 
 
 def test_error_names():
@@ -64,21 +79,21 @@ def test_error_names():
 
 
 def test_out_of_range_saturates_never_wraps():
-    top = CODEC.encode_uints(1e9, 1e9, 1e9, 1e9, 14.0)
+    top = _uints(1e9, 1e9, 1e9, 1e9, 14.0)
     assert top[:4] == (65535, 4095, 4095, 4095)
-    assert CODEC.encode_uints(-1e9, -1e9, -5, -5, -1e9) == (0, 0, 0, 0, 0)
-    assert CODEC.encode_uints(math.inf, -math.inf, 0, 0, 0)[:2] == (65535, 0)
+    assert _uints(-1e9, -1e9, -5, -5, -1e9) == (0, 0, 0, 0, 0)
+    assert _uints(math.inf, -math.inf, 0, 0, 0)[:2] == (65535, 0)
     # just past the range must saturate at the extreme code, not wrap to the other end
-    assert CODEC.encode_uints(12.5001, 0, 0, 0, 0)[0] == 65535
-    assert CODEC.encode_uints(0, 0, 0, 0, -15.0001)[4] == 0
+    assert _uints(12.5001, 0, 0, 0, 0)[0] == 65535
+    assert _uints(0, 0, 0, 0, -15.0001)[4] == 0
 
 
 @pytest.mark.parametrize("t_code", [0xFFC, 0xFFD, 0xFFE])
 def test_full_scale_command_never_becomes_a_special_frame(t_code):
     t = uint_to_float(t_code, -15, 15, 12) + 1e-6
-    assert CODEC.encode_uints(99, 99, 999, 99, t)[4] == t_code
+    assert _uints(99, 99, 999, 99, t)[4] == t_code
     data = CODEC.encode_command(99, 99, 999, 99, t)
-    assert not ak60.is_special_frame(data)
+    assert not _is_special(data)
     assert data[:6] == b"\xff" * 6 and data[6] >> 4 == 0xE  # lost one kd code only
 
 
@@ -115,11 +130,11 @@ def test_encoder_equals_reference_mapping(p, v, kp, kd, t):
     """The fast packer and the reference float_to_uint agree bit for bit, and the packing is
     the layout of protocols.md 2.2."""
     data = CODEC.encode_command(p, v, kp, kd, t)
-    u = CODEC.encode_uints(p, v, kp, kd, t)
+    u = _uints(p, v, kp, kd, t)
     word = int.from_bytes(data, "big")
     fields = (word >> 48, (word >> 36) & 0xFFF, (word >> 24) & 0xFFF, (word >> 12) & 0xFFF,
               word & 0xFFF)
-    if not ak60.is_special_frame((
+    if not _is_special((
             (u[0] << 48) | (u[1] << 36) | (u[2] << 24) | (u[3] << 12) | u[4]).to_bytes(8, "big")):
         assert fields == u
 
@@ -137,7 +152,7 @@ def test_torque_encoder_refuses_nan():
 @given(st.floats(-12.5, 12.5), st.floats(-45, 45), st.floats(-15, 15))
 def test_round_trip_within_one_code(p, v, t):
     """Command codes decoded with the reply mapping land within one resolution step below."""
-    u = CODEC.encode_uints(p, v, 0, 0, t)
+    u = _uints(p, v, 0, 0, t)
     assert -1e-12 <= p - uint_to_float(u[0], -12.5, 12.5, 16) <= 25 / 65535 + 1e-12
     assert -1e-12 <= v - uint_to_float(u[1], -45, 45, 12) <= 90 / 4095 + 1e-12
     assert -1e-12 <= t - uint_to_float(u[4], -15, 15, 12) <= 30 / 4095 + 1e-12
@@ -194,7 +209,7 @@ def test_dfki_encoder_agrees(p, v, kp, kd, t):
     ctl, sent = _dfki_controller()
     ctl.send_rad_command(p, v, kp, kd, t)
     ours = CODEC.encode_command(p, v, kp, kd, t)
-    if not ak60.is_special_frame(sent[-1]):   # dfki would send those as special frames
+    if not _is_special(sent[-1]):   # dfki would send those as special frames
         assert sent[-1] == ours
 
 

@@ -18,14 +18,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from onboard.drivers.vesc import codec as vc
-from onboard.drivers.ak60.codec import ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO, MitCodec, float_to_uint
+from onboard.drivers.ak60.codec import ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, MitCodec, float_to_uint
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.transports.can import CanTransport, CanTransportError
 from onboard.config.loading import CanConfig, load_device
 from onboard.drivers.vesc.device import LengthDrive, StallDetector, VescDevice
 
 CFG = Path(__file__).resolve().parents[1] / "firmware_cfg" / "devices"
-AK = dataclasses.replace(load_device("tail_motors", CFG / "ak60_6.yaml"), zero_settle_s=0.05)
+AK = load_device("tail_motors", CFG / "ak60_6.yaml")
 VESC = load_device("vesc", CFG / "vesc.yaml")
 CODEC = MitCodec.from_config(AK)
 _channels = itertools.count()
@@ -83,9 +83,6 @@ class AkSim:
             return
         data = bytes(msg.data)
         self.received.append(data)
-        if data == SET_ZERO:
-            self.position = 0.0
-            return          # silent while zeroing
         if data == ENTER_MOTOR_MODE:
             self.mode = True
         elif data == EXIT_MOTOR_MODE:
@@ -204,7 +201,7 @@ def test_ak_enable_command_reply_disable():
         assert s.position == pytest.approx(1.0, abs=4e-4)
         assert s.velocity == pytest.approx(-2.0, abs=0.03)
         assert s.torque == pytest.approx(0.5, abs=0.01)
-        assert s.temperature_c == 65 - 40 and not dev.fault and not dev.over_temperature
+        assert s.temperature_c == 65 - 40 and not dev.fault
         assert 0 <= dev.age() < 1.0 and dev.answering
         # the other motor's replies are ignored by this device, counted
         dev2 = Ak60Device(transport, AK.motors[1], AK, clock=clock)
@@ -288,41 +285,22 @@ def test_ak_unwraps_across_the_position_range():
     run(main())
 
 
-def test_ak_set_zero_waits_silently_then_restarts_unwrapping():
-    async def main():
-        ch = channel()
-        sim = AkSim(ch, 1)
-        transport, dev = await ak_setup(ch, time.monotonic)
-        sim.position = 20.0
-        assert await dev.enable(timeout=1.0)
-        await dev.set_zero()
-        assert SET_ZERO in sim.received and dev.state is None
-        dev.command(0, 0, 0, 0, 0)
-        assert await dev.wait_reply(1.0)
-        assert dev.state.position == pytest.approx(0.0, abs=1e-3)
-        sim.close()
-        transport.close()
-    run(main())
-
-
-def test_ak_fault_and_over_temperature_flags():
+def test_ak_fault_flags_follow_the_replies():
     async def main():
         ch = channel()
         sim = AkSim(ch, 1, temp_byte=125)          # 85 deg C with the -40 offset
         transport, dev = await ak_setup(ch, time.monotonic)
         assert await dev.enable(timeout=1.0)
-        assert dev.over_temperature and not dev.fault
+        assert dev.state.temperature_c == 85 and not dev.fault
         sim.temp_byte, sim.error = 60, 1
         # a reply can still be in flight from before the change: wait for the new one
-        dev.poll()
+        dev.command(0, 0, 0, 0, 0)
         assert await dev.wait_reply(1.0)
         await until(lambda: dev.fault and dev.fault_name == "over-temperature")
-        assert dev.over_temperature
         sim.error = 5
-        dev.poll()
+        dev.command(0, 0, 0, 0, 0)
         assert await dev.wait_reply(1.0)
         await until(lambda: dev.fault_name == "encoder fault")
-        assert not dev.over_temperature
         sim.close()
         transport.close()
     run(main())

@@ -7,7 +7,6 @@ deterministic: the same run twice gives the same traffic digest."""
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import math
 
 import can
@@ -18,7 +17,7 @@ from hypothesis import strategies as st
 
 from onboard.drivers.lpms import codec as L
 from onboard.drivers.vesc import codec as V
-from onboard.drivers.ak60.codec import MitCodec
+from onboard.drivers.ak60.codec import SET_ZERO, MitCodec
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.config.loading import DEFAULT_CONFIG_DIR, load_device, with_overrides
 from onboard.drivers.lpms.device import LpmsDevice, LpmsDeviceError
@@ -352,25 +351,24 @@ def test_ak_torque_limit_speed_line_and_heating():
     assert m.error == 1                                            # over-temperature
 
 
-def test_ak_set_zero_is_silent_then_reads_zero():
+def test_ak_emulator_set_zero_is_silent_then_reads_zero():
     async def main():
         loop = asyncio.get_running_loop()
-        ak = dataclasses.replace(AK, zero_settle_s=1.2)
         bus, tail, plant = ak_rig()
         plant.q = [0.7, 0.1]
         transport = sim_can_transport(bus, clock=loop.time)
         await transport.start()
-        a = Ak60Device(transport, ak.motors[0], ak, clock=loop.time)
+        a = Ak60Device(transport, AK.motors[0], AK, clock=loop.time)
         driver = asyncio.ensure_future(vl.run_lockstep(plant, [tail], 3.0))
         await asyncio.sleep(0.01)
         a.command(0, 0, 0, 0, 0)
         await a.wait_reply()
         before = a.state.position
-        zeroing = asyncio.ensure_future(a.set_zero())
+        assert transport.send(a.can_id, SET_ZERO, extended=False)
         await asyncio.sleep(0.5)
         a.command(0, 0, 0, 0, 0)                      # inside the silence: no reply
         got = await a.wait_reply(0.2)
-        await zeroing
+        await asyncio.sleep(0.5)                      # past zero_silence_s (1 s)
         a.command(0, 0, 0, 0, 0)
         assert await a.wait_reply()
         driver.cancel()

@@ -19,11 +19,9 @@ from typing import Any, NamedTuple
 ENTER_MOTOR_MODE = b"\xff\xff\xff\xff\xff\xff\xff\xfc"
 EXIT_MOTOR_MODE = b"\xff\xff\xff\xff\xff\xff\xff\xfd"
 SET_ZERO = b"\xff\xff\xff\xff\xff\xff\xff\xfe"
-SPECIAL_FRAMES = (ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, SET_ZERO)
 
 POSITION_BITS = 16
 FIELD_BITS = 12
-REPLY_DLCS = (6, 8)
 
 # CubeMars error byte (TMotorCANControl's table, protocols.md 2.3).
 ERROR_NONE = 0
@@ -116,15 +114,6 @@ class MitCodec:
         return cls(r.p_max, r.v_max, r.t_max, r.kp_max, r.kd_max, ak.temperature_offset_c)
 
     # -- encoding -----------------------------------------------------------------------
-    def encode_uints(self, p: float, v: float, kp: float, kd: float,
-                     t_ff: float) -> tuple[int, int, int, int, int]:
-        """The five saturated field codes (p 16 bit; v, kp, kd, t 12 bit)."""
-        return (float_to_uint(p, -self.p_max, self.p_max, 16),
-                float_to_uint(v, -self.v_max, self.v_max, 12),
-                float_to_uint(kp, 0.0, self.kp_max, 12),
-                float_to_uint(kd, 0.0, self.kd_max, 12),
-                float_to_uint(t_ff, -self.t_max, self.t_max, 12))
-
     def encode_command(self, p: float, v: float, kp: float, kd: float, t_ff: float) -> bytes:
         """8-byte MIT command. Values saturate at the range limits; NaN raises ValueError."""
         if p != p or v != v or kp != kp or kd != kd or t_ff != t_ff:
@@ -177,15 +166,6 @@ class MitCodec:
                         ((raw >> 12) & 0xFFF) * vs / 4095 - vm,
                         (raw & 0xFFF) * ts / 4095 - tm, None, 0)
 
-    @staticmethod
-    def reply_motor_id(data: bytes | bytearray) -> int | None:
-        """The motor ID a reply belongs to, or None if it cannot be a reply."""
-        return data[0] if len(data) in REPLY_DLCS else None
-
-
-def is_special_frame(data: bytes | bytearray) -> bool:
-    """True for enter / exit / set-zero frames."""
-    return bytes(data) in SPECIAL_FRAMES
 
 
 # A command with every field at its top code and t at FFC..FFE is byte-identical to a special

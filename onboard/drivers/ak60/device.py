@@ -1,4 +1,4 @@
-"""One AK60-6 on the CAN bus in MIT mode: enable / zero / disable, commands, latest state.
+"""One AK60-6 on the CAN bus in MIT mode: enable / disable, commands, latest state.
 
 Positions here are raw motor coordinates (output shaft, the motor's own sign and zero) but
 *unwrapped*: the reply's 16-bit field wraps every 2 * p_max (about two output turns), so turns
@@ -21,8 +21,8 @@ from typing import Any, NamedTuple
 
 import can
 
-from onboard.drivers.ak60.codec import (ENTER_MOTOR_MODE, ERROR_NONE, ERROR_OVER_TEMPERATURE,
-                          EXIT_MOTOR_MODE, SET_ZERO, MitCodec, error_name)
+from onboard.drivers.ak60.codec import (ENTER_MOTOR_MODE, ERROR_NONE, EXIT_MOTOR_MODE, MitCodec,
+                                        error_name)
 from onboard.transports.can import CanTransport
 
 MAX_OUTSTANDING = 64
@@ -49,7 +49,6 @@ class AkCounters:
     consecutive_misses: int = 0
     ignored: int = 0             # standard frames addressed to another motor
     malformed: int = 0           # standard frames that cannot be a reply (DLC not 6 / 8)
-    during_zero: int = 0         # replies discarded while the zero was settling
     saturated: int = 0           # commands limited to torque_limit / velocity_limit
     unwrap_turns: int = 0
 
@@ -66,17 +65,14 @@ class Ak60Device:
         self.clock = clock
         self.codec = codec or MitCodec.from_config(ak)
         self.reply_timeout_s: float = ak.reply_timeout_s
-        self.zero_settle_s: float = ak.zero_settle_s
         self.torque_limit: float = min(ak.torque_limit, self.codec.t_max)
         self.velocity_limit: float = min(ak.velocity_limit, self.codec.v_max)
-        self.temperature_limit_c: float = ak.temperature_limit_c
         self.miss_limit = miss_limit
         self.counters = AkCounters()
         self.enabled = False
         self.state: MotorState | None = None
         self._period = 2 * self.codec.p_max * 65536 / 65535  # one wrap = 65536 position codes
         self._outstanding: deque[float] = deque(maxlen=MAX_OUTSTANDING)
-        self._zero_until = -float("inf")
         self._turns = 0
         self._reply_event = asyncio.Event()
         transport.add_handler(self._on_frame, extended=False)
@@ -100,18 +96,6 @@ class Ak60Device:
     @property
     def fault_name(self) -> str:
         return error_name(self.state.error if self.state else ERROR_NONE)
-
-    @property
-    def over_temperature(self) -> bool:
-        s = self.state
-        if s is None:
-            return False
-        return s.error == ERROR_OVER_TEMPERATURE or (
-            s.temperature_c is not None and s.temperature_c >= self.temperature_limit_c)
-
-    @property
-    def zeroing(self) -> bool:
-        return self.clock() < self._zero_until
 
     # ---- commands -------------------------------------------------------------------------
     def command(self, p: float, v: float, kp: float, kd: float, t_ff: float) -> bool:
@@ -137,13 +121,6 @@ class Ak60Device:
         self.counters.commands += 1
         return self._send(data)
 
-    def poll(self) -> bool:
-        """Ask for a state reply without changing the command (the enter frame is idempotent
-        in motor mode). Only while enabled: in rest mode it would enable the motor."""
-        if not self.enabled:
-            raise RuntimeError(f"{self.name}: poll() while disabled would enable the motor")
-        return self._special(ENTER_MOTOR_MODE)
-
     async def enable(self, timeout: float | None = None) -> bool:
         """Enter motor mode without a kick: first a zero-gain command replaces whatever stale
         setpoint the motor holds, then the enter frame. True once the motor answered."""
@@ -159,18 +136,6 @@ class Ak60Device:
         self.enabled = False
         return await self.wait_reply(timeout)
 
-    async def set_zero(self) -> None:
-        """Make the current position the zero. The motor is silent for about a second: wait
-        zero_settle_s, discarding anything that arrives, then restart unwrapping from scratch."""
-        self._special(SET_ZERO)
-        self._outstanding.clear()
-        now = self.clock()
-        self._zero_until = now + self.zero_settle_s
-        await asyncio.sleep(self.zero_settle_s)
-        self._zero_until = -float("inf")
-        self._outstanding.clear()
-        self.state = None
-
     async def wait_reply(self, timeout: float | None = None) -> bool:
         """Wait (event, no polling) for the next reply; timeout defaults to reply_timeout_s."""
         self._reply_event.clear()
@@ -184,8 +149,6 @@ class Ak60Device:
 
     def _special(self, data: bytes) -> bool:
         self.counters.specials += 1
-        if data == SET_ZERO:
-            return self.transport.send(self.can_id, data, extended=False)
         return self._send(data)
 
     def _send(self, data: bytes) -> bool:
@@ -218,9 +181,6 @@ class Ak60Device:
             self.counters.ignored += 1
             return
         now = self.clock()
-        if now < self._zero_until:
-            self.counters.during_zero += 1
-            return
         reply = self.codec.decode_reply(data)
         assert reply is not None
         c = self.counters
