@@ -381,21 +381,6 @@ def test_stale_stream_turns_unhealthy(pty):
     assert not stale.healthy and "no sample" in stale.reason and stale.stale_s > 0.1
 
 
-def test_flash_save_only_with_explicit_confirmation(pty):
-    async def body(dev, resp):
-        await dev.start()
-        with pytest.raises(LpmsDeviceError, match="confirm=True"):
-            await dev.save_to_flash(confirm=False)
-        assert 4 not in resp.received
-        await dev.save_to_flash(confirm=True)
-        await asyncio.sleep(0.1)
-        return resp, dev.state
-
-    resp, state = run(with_device(pty, body=body))
-    assert resp.received.count(4) == 1 and 5 not in resp.received
-    assert state is DeviceState.STREAMING and resp.streaming
-
-
 # --------------------------------------------------------------------------------------------
 # Serial transport
 

@@ -191,21 +191,6 @@ class LpmsDevice:
         self.state = DeviceState.CLOSED
         self._layout = None
 
-    async def save_to_flash(self, *, confirm: bool) -> None:
-        """WRITE_REGISTERS: persist the current settings. Only on an explicit user request."""
-        if confirm is not True:
-            raise LpmsDeviceError("save_to_flash writes the sensor's flash: pass confirm=True")
-        frame = L.write_registers(self.config.sensor_id, save_to_flash=True)
-        streaming = self.state is DeviceState.STREAMING
-        self.state = DeviceState.STARTING
-        await self._command_mode(self.config.startup_timeout_s)
-        try:
-            await self._request(frame, _ACK, "WRITE_REGISTERS")
-        finally:
-            if streaming:
-                self.state = DeviceState.STREAMING
-                await self._request(L.goto_stream_mode(self.config.sensor_id), _ACK, "GOTO_STREAM_MODE")
-
     def health(self) -> LpmsHealth:
         now = self.clock()
         rate = self._rate(now)
@@ -229,10 +214,6 @@ class LpmsDevice:
             transport_errors=getattr(tc, "errors", 0),
             reconnects=self._reconnects,
         )
-
-    @property
-    def layout(self) -> L.PacketLayout | None:
-        return self._layout
 
     # ---- start-up -------------------------------------------------------------------------
 
