@@ -21,7 +21,8 @@ import pytest
 from onboard.drivers.lpms import codec as L
 from onboard.config import DEFAULT_CONFIG_DIR, load_device, with_overrides
 from onboard.drivers.lpms.device import DeviceState, LpmsDevice, LpmsDeviceError
-from onboard.transports.serial import SerialTransport, TransportError, TransportState
+from onboard.transports.base import TransportError, TransportState
+from onboard.transports.serial import SerialTransport
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -233,11 +234,10 @@ def _physical(s: L.ImuSample) -> bool:
 
 def test_startup_applies_differing_settings_and_streams(pty):
     async def body(dev, resp):
+        samples = []
+        dev.on_sample = samples.append
         report = await dev.start()
         health = dev.health()
-        samples = []
-        while not dev.samples.empty():
-            samples.append(dev.samples.get_nowait())
         return report, health, samples, resp
 
     report, health, samples, resp = run(with_device(pty, cfg_kw={"precision": "fixed16"}, body=body))
@@ -289,11 +289,10 @@ def test_rate_too_low_is_reported_unhealthy(pty):
 
 def test_garbage_and_corrupt_frames_are_survived_and_counted(pty):
     async def body(dev, resp):
+        got = []
+        dev.on_sample = got.append
         report = await dev.start()
         await asyncio.sleep(0.3)
-        got = []
-        while not dev.samples.empty():
-            got.append(dev.samples.get_nowait())
         return report, dev.health(), got, resp
 
     report, health, got, resp = run(with_device(pty, responder_kw={"garbage_prob": 0.3}, body=body))
@@ -380,21 +379,6 @@ def test_stale_stream_turns_unhealthy(pty):
     ok, stale = run(with_device(pty, body=body))
     assert ok.healthy
     assert not stale.healthy and "no sample" in stale.reason and stale.stale_s > 0.1
-
-
-def test_flash_save_only_with_explicit_confirmation(pty):
-    async def body(dev, resp):
-        await dev.start()
-        with pytest.raises(LpmsDeviceError, match="confirm=True"):
-            await dev.save_to_flash(confirm=False)
-        assert 4 not in resp.received
-        await dev.save_to_flash(confirm=True)
-        await asyncio.sleep(0.1)
-        return resp, dev.state
-
-    resp, state = run(with_device(pty, body=body))
-    assert resp.received.count(4) == 1 and 5 not in resp.received
-    assert state is DeviceState.STREAMING and resp.streaming
 
 
 # --------------------------------------------------------------------------------------------

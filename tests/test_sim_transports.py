@@ -13,7 +13,8 @@ from onboard.drivers.ak60.device import Ak60Device
 from onboard.transports.can import CanTransport
 from onboard.config import DEFAULT_CONFIG_DIR, load_device, load_onboard, with_overrides
 from onboard.drivers.lpms.device import LpmsDevice
-from onboard.transports.serial import TransportError
+from onboard.transports.base import ByteTransport, TransportError
+from onboard.transports.serial import SerialTransport
 from sim_harness import virtual_loop as vl
 from sim_harness.emulators import EmulatorSet, realtime_ports
 from sim_harness.plant import Plant, StaticPlant
@@ -141,6 +142,13 @@ def test_run_lockstep_refuses_a_normal_loop_and_a_wrong_step():
 
 # ---- SimByteLink --------------------------------------------------------------------------
 
+@pytest.mark.parametrize("transport", [SimByteLink(), SerialTransport("/dev/null", 9600)],
+                         ids=["SimByteLink", "SerialTransport"])
+def test_byte_links_offer_the_whole_byte_transport_interface(transport):
+    members = set(ByteTransport.__annotations__) | {"open", "write", "close"}
+    assert {m for m in members if not hasattr(transport, m)} == set()
+
+
 class Echo:
     """A device that answers every byte string with itself reversed."""
 
@@ -252,7 +260,8 @@ def test_realtime_lpms_and_slcan_over_ptys():
         over = ports.overrides
         rt_cfg = with_overrides(cfg, over)          # the production config, ptys for devices
         imu_cfg = with_overrides(rt_cfg.imu, {"stream_rate_hz": 100, "rate_tolerance": 0.2})
-        dev = LpmsDevice(imu_cfg, loop.time)
+        samples: list = []
+        dev = LpmsDevice(imu_cfg, loop.time, on_sample=samples.append)
         transport = CanTransport.from_config(rt_cfg.can, clock=loop.time, sleep_after_open=0)
         try:
             report = await dev.start()
@@ -264,7 +273,7 @@ def test_realtime_lpms_and_slcan_over_ptys():
             assert motor.command(0.0, 0.0, 5.0, 0.5, 0.0)
             assert await motor.wait_reply(1.0)
             fw = await vesc.fw_version(timeout=1.0)
-            sample = await dev.samples.get()
+            sample = samples[-1]
             return report, dev.health(), motor.state, fw, sample, ports, emus
         finally:
             driver.cancel()

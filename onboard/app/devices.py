@@ -13,8 +13,9 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from onboard.drivers.ak60.device import Ak60Device
-from onboard.drivers.lpms.device import ByteTransport, LpmsDevice, LpmsDeviceError
+from onboard.drivers.lpms.device import LpmsDevice, LpmsDeviceError
 from onboard.drivers.vesc.device import VescDevice
+from onboard.transports.base import ByteTransport
 from onboard.transports.can import CanTransport
 
 log = logging.getLogger("tailrightd")

@@ -64,28 +64,6 @@ def quat_to_rot(q: np.ndarray) -> np.ndarray:
     return r
 
 
-def rot_to_quat(r: np.ndarray) -> np.ndarray:
-    """Quaternion of a rotation matrix (Shepperd's method, stable for every angle)."""
-    r = np.asarray(r, dtype=float)
-    flat = r.reshape(-1, 3, 3)
-    out = np.empty((flat.shape[0], 4))
-    for i, m in enumerate(flat):
-        tr = m[0, 0] + m[1, 1] + m[2, 2]
-        if tr > 0:
-            s = 2.0 * np.sqrt(tr + 1.0)
-            out[i] = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-            out[i] = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-        elif m[1, 1] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-            out[i] = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-        else:
-            s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-            out[i] = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    return quat_normalize(out.reshape(r.shape[:-2] + (4,)))
-
-
 def quat_exp(v: np.ndarray) -> np.ndarray:
     """Quaternion of a rotation vector (axis * angle)."""
     v = np.asarray(v, dtype=float)
@@ -211,3 +189,20 @@ def qlog(q: Sequence[float]) -> tuple[float, float, float]:
 def qconj(q: Sequence[float]) -> Quat:
     """Inverse of a unit quaternion, scalar code."""
     return (-q[0], -q[1], -q[2], q[3])
+
+
+def qfrom_ypr(yaw: float, pitch: float, roll: float) -> Quat:
+    """Intrinsic Z-Y-X Euler angles (rad) to a quaternion, Rz(yaw) Ry(pitch) Rx(roll), scalar code."""
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
+
+
+def qto_rot(q: Sequence[float]) -> tuple[float, ...]:
+    """Row-major 3x3 rotation matrix (body to world) of a unit quaternion, scalar code."""
+    x, y, z, w = q
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))

@@ -33,6 +33,8 @@ from onboard.drivers.ak60.codec import ERROR_NONE, ERROR_OVER_TEMPERATURE, error
 if TYPE_CHECKING:
     from onboard.config import OnboardConfig
 
+from onboard.common.ballistics import fall_time
+
 
 class Phase(IntEnum):
     IDLE = 0
@@ -427,7 +429,7 @@ def _armed(state: State, inp: Inputs, cfg: PhaseConfig) -> tuple[State, tuple[Ev
         if not (math.isfinite(height) and height >= 0.0):
             return _fault(state, inp.t, FaultReason.BAD_LIBRARY,
                           f"plan {plan.name!r} has neither a touchdown_time ({td}) nor a height ({height})")
-        td = math.sqrt(2.0 * height / cfg.gravity)
+        td = fall_time(height, cfg.gravity)
     how = "command" if inp.command == Command.RELEASE else "free fall"
     return _go(state, Phase.FLIGHT, inp.t, EventKind.RELEASE, f"{how}, plan {plan.name}",
                t_release=t_release, touchdown_time=td, plan_name=plan.name, plan_tail=plan.tail)
