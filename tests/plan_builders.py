@@ -11,6 +11,7 @@ from dataclasses import replace
 import numpy as np
 
 from onboard.common import so3
+from onboard.control.tracker import PlanTracker
 from onboard.plans.tlib import TAIL_DIMS, Library, Limits, Plan
 
 A1_LIMITS = Limits(
@@ -91,10 +92,9 @@ def with_plan(library: Library, index: int, **changes) -> Library:
     return replace(library, plans=tuple(plans))
 
 
-def release_tracker(plan: Plan, q_release) -> "PlanTracker":
+def release_tracker(plan: Plan, q_release) -> PlanTracker:
     """The plan's tracker at the heading that maps its start attitude onto q_release (what the
     daemon's plan selection hands the flight)."""
-    from onboard.control.tracker import PlanTracker
     d = float(so3.heading(np.asarray(q_release, dtype=float)) - so3.heading(np.asarray(plan.init_quat, dtype=float)))
     return PlanTracker(plan, heading=(d + np.pi) % (2.0 * np.pi) - np.pi)
 

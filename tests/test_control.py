@@ -393,7 +393,6 @@ def test_law_matches_the_plain_numpy_law(tail: str, grid: str) -> None:
     plan = make_plan(tail=tail)
     plan = nonuniform(plan) if grid == "nonuniform" else plan
     rng = np.random.default_rng(7)
-    diff = Differential([[0.5, 0.5], [0.5, -0.5]], directions=(-1, 1))
     tr = PlanTracker(plan, heading=0.7)
     nq = tr.nq
     times = [-0.1, 0.0, float(plan.t[1]), float(plan.t[57]), float(plan.t[-1]), 0.5,

@@ -31,7 +31,7 @@ def test_drop_through_detectors_phases_tracker_and_log() -> None:
     touchdown = TouchdownDetector.from_config(cfg.detector, G)
     plan = make_plan(tail="2dof")
     ring = LogRing.create(capacity=4096)
-    control_rec, phase_rec = CONTROL.new_record(), PHASE.new_record()
+    phase_rec = PHASE.new_record()
     rng = np.random.default_rng(0)
 
     t_release_true, t_contact = 0.5, 0.5 + 0.58

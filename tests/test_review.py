@@ -20,6 +20,7 @@ import pytest
 
 from onboard.common import so3
 from onboard.config import load_onboard
+from onboard.control.tracker import PlanTracker
 from onboard.core.safety import TailSafety
 from onboard.core.detectors import ReleaseDetector, TouchdownDetector
 from onboard.records.logger import LoggerCore, LoggerSettings, read_log

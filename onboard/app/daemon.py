@@ -21,25 +21,27 @@ import asyncio
 import logging
 import math
 from collections import deque
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from typing import Any, Callable
 
 from onboard.app.devices import DaemonError, Devices, Transports
 from onboard.app.library_manager import LibraryManager
-from onboard.app.loop_stats import DeadlineSchedule, LoopStats, LoopSummary
+from onboard.app.counters import DaemonCounters
+from onboard.app.loop_stats import LoopStats, LoopSummary
+from onboard.app.loops import run_periodic
 from onboard.app.outputs import Outputs
 from onboard.app.pacing import ImuPacer
 from onboard.app.rt import FlightGc
-from onboard.app.status import DaemonStatus, journal_event, status_line, summary_text
+from onboard.app.ports import Link, LogSink, Notifier
+from onboard.app.status import DaemonStatus, daemon_status, journal_event, link_status, status_line, summary_text
 from onboard.app.tick import Decider, TickInputs, TickResult
-from onboard.app.tick_log import LogSink, TickLog
+from onboard.app.tick_log import TickLog
 from onboard.control.setpoints import PoseHold, damp_setpoints
 from onboard.core.detectors import ReleaseDetector, TouchdownDetector
 from onboard.core.estimator import Estimator
 from onboard.core.phases import (ARMED_PHASES, Command, Event, EventKind, FaultReason, Phase, PhaseConfig,
                                  State, failing_checks, is_motor_error, motor_fault, motor_temperature)
-from onboard.core.safety import Limited, TailSafety
+from onboard.core.safety import TailSafety
 from onboard.drivers.legs import LegPort, LegPostures
 from onboard.drivers.transmission import Differential
 from onboard.link.mavlink import LinkStatus
@@ -56,48 +58,9 @@ JOURNAL_PERIOD_S = 60.0      # and written to the journal once a minute
 WATCHDOG_DEFAULT_PERIOD_S = 0.1
 HEALTH_STALE_S = 1.0         # the watchdog also needs a health loop that ran this recently
 
-_LIMIT_NAMES = {f: f.name.lower() for f in Limited if f}
 _EV_ARMED, _EV_RELEASE, _EV_DISARMED, _EV_FAULT = (EventKind.ARMED, EventKind.RELEASE, EventKind.DISARMED,
                                                    EventKind.FAULT)
 _NO_COMMAND, _NO_FAULT = Command.NONE, (FaultReason.NONE, "")
-
-
-class Notifier(Protocol):
-    watchdog_s: float | None
-
-    def ready(self, status: str = "") -> bool: ...
-    def status(self, text: str) -> bool: ...
-    def watchdog(self) -> bool: ...
-    def stopping(self, status: str = "") -> bool: ...
-
-
-class Link(Protocol):
-    """The MAVLink side (onboard.link.mavlink.MavlinkLink): `tick` at the telemetry rate while
-    the control loop runs; commands come back as calls of arm / disarm / release / prepare /
-    library_activated / params_changed."""
-
-    def tick(self, now: float, status: LinkStatus) -> None: ...
-
-
-@dataclass
-class DaemonCounters:
-    ticks: int = 0
-    sample_ticks: int = 0
-    deadline_ticks: int = 0       # guard fired: the IMU sample was missing (a miss)
-    coalesced_samples: int = 0    # samples that arrived before their tick ran (one tick for all)
-    early_samples: int = 0        # samples faster than the control rate (decimated)
-    tick_errors: int = 0
-    motor_errors: int = 0         # ticks that saw a motor error code
-    limited: dict[str, int] = field(default_factory=lambda: {name: 0 for name in _LIMIT_NAMES.values()})
-    command_failures: int = 0     # an MIT/VESC send the transport refused
-    bad_commands: int = 0         # link / operator input refused
-    library_errors: int = 0
-    log_drops: int = 0
-    leg_errors: int = 0
-    link_errors: int = 0
-    loop_errors: int = 0
-    watchdog: int = 0
-    reenables: int = 0
 
 
 def _valid_height(height: Any) -> bool:
@@ -151,8 +114,8 @@ class Daemon:
         self.events: deque[Event] = deque(maxlen=256)
         self._tick_fault = _NO_FAULT
         # health facts refreshed by the health loop
-        self._imu_rate = 0.0
-        self._logger_ok = False
+        self.imu_rate = 0.0
+        self.logger_ok = False
         self._health_last_t = -math.inf
         self._last_watchdog = -math.inf
         self._watchdog_period = WATCHDOG_DEFAULT_PERIOD_S
@@ -222,8 +185,9 @@ class Daemon:
         self.libraries.load_configured(Path(self.cfg.paths.library))
         self._running = True
         self.pacer.start(self._loop)
-        self._tasks = [self._loop.create_task(self._periodic("telemetry", self._telemetry_cycle)),
-                       self._loop.create_task(self._periodic("health", self._health_cycle))]
+        self._tasks = [self._loop.create_task(run_periodic(name, body, self.clock, self.stats[name],
+                                                           lambda: self._running, self.counters))
+                       for name, body in (("telemetry", self._telemetry_cycle), ("health", self._health_cycle))]
         self._next_journal = self.clock() + 10.0     # the first journal summary after 10 s
         self._health_cycle(self.clock())
         self.ready = True
@@ -295,7 +259,7 @@ class Daemon:
             return ("daemon_running",)
         if self.state.phase != Phase.IDLE:
             return ()
-        return self._prearm_failing(self.clock(), refresh=True)
+        return self.prearm_failing(self.clock(), refresh=True)
 
     def disarm(self) -> None:
         self._queue(Command.DISARM)
@@ -401,7 +365,7 @@ class Daemon:
         tick_fault, self._tick_fault = self._tick_fault, _NO_FAULT
         return TickInputs(now, est, fresh, command, (ma, mb), self._motor_fault(ma, mb),
                           self.devices.vesc_reply_t(), vesc.stalled, self.devices.bus_off(),
-                          self._imu_rate, self._logger_ok, tick_fault)
+                          self.imu_rate, self.logger_ok, tick_fault)
 
     def _motor_fault(self, ma: Any, mb: Any) -> tuple[FaultReason, str]:
         errors = (ma is not None and is_motor_error(ma.error)) + (mb is not None and is_motor_error(mb.error))
@@ -415,7 +379,7 @@ class Daemon:
         est = self.estimator.estimate
         ma, mb = self.motors[0].state, self.motors[1].state
         return TickInputs(now, est, False, _NO_COMMAND, (ma, mb), _NO_FAULT, self.devices.vesc_reply_t(),
-                          self.vesc.stalled, self.transports.can.bus_off, self._imu_rate, self._logger_ok,
+                          self.vesc.stalled, self.transports.can.bus_off, self.imu_rate, self.logger_ok,
                           _NO_FAULT)
 
     def _write(self, inputs: TickInputs, result: TickResult) -> None:
@@ -425,7 +389,7 @@ class Daemon:
             self._on_event(ev, result.state, now)
         self.outputs.write(now, result)
         if result.limited:
-            self._count_limits(result.limited)
+            self.counters.count_limits(result.limited)
         if result.reselect:
             self._after_tick(self.decider.refresh_start, inputs.est)
         if self.tick_log is not None:
@@ -465,11 +429,6 @@ class Daemon:
             "library": {"path": str(self.library_path), "plans": str(len(lib.plans) if lib else 0),
                         "robot_hash": lib.robot_hash if lib else "", "created_utc": lib.created_utc if lib else ""}})
 
-    def _count_limits(self, flags: Limited) -> None:
-        for f, name in _LIMIT_NAMES.items():
-            if flags & f:
-                self.counters.limited[name] += 1
-
     def _after_tick(self, fn: Callable[..., None], *args: Any) -> None:
         """Run fn(*args) right after the tick (its outputs are out by then), in call order."""
         if self._loop is not None:
@@ -477,7 +436,7 @@ class Daemon:
         else:
             fn(*args)
 
-    def _prearm_failing(self, now: float, refresh: bool = False) -> tuple[str, ...]:
+    def prearm_failing(self, now: float, refresh: bool = False) -> tuple[str, ...]:
         """The failing pre-arm checks now. refresh=False (status at telemetry rate) keeps the
         start pose last selected while preparing (prepare re-selects it periodically); arm()
         refreshes it just before it queues ARM, so the ARM tick itself does no selection."""
@@ -505,22 +464,6 @@ class Daemon:
                 and now - self.estimator.estimate.t <= self.phase_cfg.imu_silence_s)
 
     # ================================================================ slow loops ==========
-    async def _periodic(self, name: str, body: Callable[[float], None]) -> None:
-        stats = self.stats[name]
-        sched = DeadlineSchedule(self.clock(), stats.period)
-        while self._running:
-            await asyncio.sleep(sched.wait_time(self.clock()))
-            started = self.clock()
-            try:
-                body(started)
-            except Exception as exc:  # noqa: BLE001 - a slow-loop bug must not end the loop
-                self.counters.loop_errors += 1
-                if self.counters.loop_errors <= 10:
-                    log.exception("%s loop failed: %r", name, exc)
-            finished = self.clock()
-            stats.record(sched.deadline, started, finished)
-            stats.record_skipped(sched.advance(finished))
-
     def _telemetry_cycle(self, now: float) -> None:
         if self.link is None:
             return
@@ -536,8 +479,8 @@ class Daemon:
 
     def _health_cycle(self, now: float) -> None:
         self._health_last_t = now
-        self._imu_rate = self.imu.health().rate_hz
-        self._logger_ok = self.tick_log is not None and self.tick_log.alive(now)
+        self.imu_rate = self.imu.health().rate_hz
+        self.logger_ok = self.tick_log is not None and self.tick_log.alive(now)
         self._home_late()
         if self.state.phase == Phase.IDLE:
             self.devices.reenable_silent_motors(now, self.phase_cfg.motor_reply_s * 10, self.counters)
@@ -557,7 +500,7 @@ class Daemon:
         imu = self.imu.parser.counters
         can_c = self.transports.can.counters
         self.tick_log.health(builders.health_values(
-            int(now * 1e9), self._imu_rate, now - self.estimator.estimate.t, tuple(m.age() for m in self.motors),
+            int(now * 1e9), self.imu_rate, now - self.estimator.estimate.t, tuple(m.age() for m in self.motors),
             now - self.devices.vesc_reply_t(), self.transports.can.bus_off,
             tuple(motor_temperature(m.state) for m in self.motors), imu.bad_checksum + imu.resyncs,
             can_c.error_frames + can_c.rx_errors + can_c.tx_failures, self.counters.log_drops))
@@ -573,31 +516,11 @@ class Daemon:
     # ================================================================ status ==============
     def _status_line(self) -> str:
         st = self.state
-        return status_line(st, self._prearm_failing(self.clock()) if st.phase == Phase.IDLE else ())
+        return status_line(st, self.prearm_failing(self.clock()) if st.phase == Phase.IDLE else ())
 
     def link_status(self, now: float) -> LinkStatus:
         """The MAVLink link's view of this tick (onboard.link.mavlink.LinkStatus)."""
-        est = self.estimator.estimate
-        st = self.state
-        failing = self._prearm_failing(now) if st.phase == Phase.IDLE else ()
-        ages = [-math.inf if m.state is None else m.state.t for m in self.motors]
-        return LinkStatus(
-            phase=st.phase.name, phase_number=int(st.phase), armed=st.phase in ARMED_PHASES,
-            fault=st.phase == Phase.FAULT, fault_detail=f"{st.fault.name}: {st.fault_detail}"
-            if st.phase == Phase.FAULT else "", prearm_failures=failing, quat=est.quat, omega=est.omega,
-            tail=(est.pitch, est.yaw, est.length), imu_ok=self.control_healthy,
-            motors_ok=all(now - a <= self.phase_cfg.motor_reply_s for a in ages),
-            logger_ok=self._logger_ok)
+        return link_status(self, now)
 
     def status(self, now: float | None = None) -> DaemonStatus:
-        now = self.clock() if now is None else now
-        est = self.estimator.estimate
-        st = self.state
-        failing = self._prearm_failing(now) if st.phase == Phase.IDLE else ()
-        counters = {k: v for k, v in vars(self.counters).items() if isinstance(v, int)}
-        return DaemonStatus(
-            t=now, phase=st.phase, fault=st.fault, fault_detail=st.fault_detail, plan_name=st.plan_name,
-            library_plans=len(self.library.plans) if self.library else 0, failing_checks=failing,
-            control_healthy=self.control_healthy, quat=est.quat, omega=est.omega,
-            tail_pitch=est.pitch, tail_yaw=est.yaw, tail_length=est.length, imu_rate_hz=self._imu_rate,
-            loops=dict(self.summaries), counters=counters)
+        return daemon_status(self, self.clock() if now is None else now)

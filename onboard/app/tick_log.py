@@ -7,9 +7,10 @@ together at the end of the tick. A full ring or a failing sink is counted, never
 from __future__ import annotations
 
 import logging
-from typing import Any, Protocol, Sequence
+from typing import Any
 
 from onboard.app.loop_stats import LoopSummary
+from onboard.app.ports import LogSink
 from onboard.core.estimator import Estimate
 from onboard.core.phases import Event, EventKind, State
 from onboard.records import builders
@@ -23,16 +24,6 @@ _IMU_TAIL_COMMANDS = (IMU.id, *_TAIL_COMMANDS)
 _IMU_TAIL_COMMANDS_CONTROL = (IMU.id, *_TAIL_COMMANDS_CONTROL)
 _PHASE_ID, _HEALTH_ID, _LOOP_STATS_ID = PHASE.id, HEALTH.id, LOOP_STATS.id
 _EV_FAULT = EventKind.FAULT
-
-
-class LogSink(Protocol):
-    """What the daemon needs of a log sink (records.logger.RingSink: Logger, the harness's)."""
-
-    def write(self, channel: int, values: tuple[Any, ...], publish: bool = True) -> bool: ...
-    def write_many(self, channels: tuple[int, ...], records: Sequence[tuple[Any, ...]]) -> int: ...
-    def alive(self, now_ns: int, max_age_s: float = 0.5) -> bool: ...
-    def begin_session(self, t_ns: int, name: str, metadata: dict[str, dict[str, str]] | None = None) -> int: ...
-    def end_session(self, t_ns: int) -> None: ...
 
 
 class TickLog:

@@ -1,0 +1,33 @@
+"""What the daemon needs of the things around it: the log sink, systemd, the ground link."""
+from __future__ import annotations
+
+from typing import Any, Protocol, Sequence
+
+from onboard.link.mavlink import LinkStatus
+
+
+class LogSink(Protocol):
+    """A log sink of the control process (records.logger.RingSink: Logger, the harness's)."""
+
+    def write(self, channel: int, values: tuple[Any, ...], publish: bool = True) -> bool: ...
+    def write_many(self, channels: tuple[int, ...], records: Sequence[tuple[Any, ...]]) -> int: ...
+    def alive(self, now_ns: int, max_age_s: float = 0.5) -> bool: ...
+    def begin_session(self, t_ns: int, name: str, metadata: dict[str, dict[str, str]] | None = None) -> int: ...
+    def end_session(self, t_ns: int) -> None: ...
+
+
+class Notifier(Protocol):
+    watchdog_s: float | None
+
+    def ready(self, status: str = "") -> bool: ...
+    def status(self, text: str) -> bool: ...
+    def watchdog(self) -> bool: ...
+    def stopping(self, status: str = "") -> bool: ...
+
+
+class Link(Protocol):
+    """The MAVLink side (onboard.link.mavlink.MavlinkLink): `tick` at the telemetry rate while
+    the control loop runs; commands come back as calls of arm / disarm / release / prepare /
+    library_activated / params_changed."""
+
+    def tick(self, now: float, status: LinkStatus) -> None: ...
