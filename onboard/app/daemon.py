@@ -22,7 +22,7 @@ import logging
 import math
 from collections import deque
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 from onboard.app.devices import DaemonError, Devices, Transports
 from onboard.app.library_manager import LibraryManager
@@ -36,8 +36,6 @@ from onboard.app.ports import Link, LogSink, Notifier
 from onboard.app.status import DaemonStatus, daemon_status, journal_event, link_status, status_line, summary_text
 from onboard.app.tick import Decider, TickInputs, TickResult
 from onboard.app.tick_log import TickLog
-from onboard.control.setpoints import PoseHold, damp_setpoints
-from onboard.core.detectors import ReleaseDetector, TouchdownDetector
 from onboard.core.estimator import Estimator
 from onboard.core.phases import (ARMED_PHASES, Command, Event, EventKind, FaultReason, Phase, PhaseConfig,
                                  State, failing_checks, is_motor_error, motor_fault, motor_temperature)
@@ -47,6 +45,9 @@ from onboard.drivers.transmission import Differential
 from onboard.link.mavlink import LinkStatus
 from onboard.plans.tlib import Library
 from onboard.records import builders
+
+if TYPE_CHECKING:
+    from onboard.config import OnboardConfig
 
 __all__ = ["Daemon", "DaemonError", "DaemonStatus", "Transports", "LogSink"]
 
@@ -71,7 +72,7 @@ def _valid_height(height: Any) -> bool:
 class Daemon:
     """The onboard daemon. `await start()`, `await run()` (until `stop()`), commands in between."""
 
-    def __init__(self, cfg: Any, *, clock: Callable[[], float], transports: Transports,
+    def __init__(self, cfg: OnboardConfig, *, clock: Callable[[], float], transports: Transports,
                  legs: LegPort | None = None, notifier: Notifier | None = None,
                  log_sink: LogSink | None = None, link: Link | None = None,
                  session_prefix: str = "tailright", load_in_thread: bool = True) -> None:
@@ -96,13 +97,7 @@ class Daemon:
                               lambda now, deadline, from_sample: self.run_tick(now, deadline, from_sample))
         self.devices = Devices(cfg, clock, transports, self.pacer.on_sample)
         self.imu, self.motors, self.vesc = self.devices.imu, self.devices.motors, self.devices.vesc
-        hold = PoseHold(self.differential, cfg.phases.hold_gains.kp, cfg.phases.hold_gains.kd,
-                        math.radians(cfg.phases.prepare_speed_dps) / cfg.loops.control_hz)
-        self.decider = Decider(self.safety, PhaseConfig.from_onboard(cfg),
-                               ReleaseDetector.from_config(cfg.detector, robot.gravity),
-                               TouchdownDetector.from_config(cfg.detector, robot.gravity),
-                               damp_setpoints(self.differential, cfg.phases.idle_damping), hold,
-                               max(1, round(cfg.phases.prepare_reselect_s * cfg.loops.control_hz)))
+        self.decider = Decider.from_config(cfg, self.safety)
         postures = LegPostures.from_config(robot.legs) if (legs is not None and robot.legs) else None
         self.outputs = Outputs(self.motors, self.vesc, legs, postures, robot.tail.retract_speed,
                                robot.tail.length_range[1], self.counters)
@@ -160,14 +155,6 @@ class Daemon:
     @property
     def last_arm_refusal(self) -> str:
         return self.decider.last_arm_refusal
-
-    @property
-    def release_detector(self) -> ReleaseDetector:
-        return self.decider.release_detector
-
-    @property
-    def touchdown_detector(self) -> TouchdownDetector:
-        return self.decider.touchdown_detector
 
     # ================================================================ life cycle ==========
     async def start(self) -> None:
@@ -307,15 +294,11 @@ class Daemon:
         self._commands.append(command)
         return True
 
-    def params_changed(self, cfg: Any) -> None:
+    def params_changed(self, cfg: OnboardConfig) -> None:
         """Tunables set over the link (detector, phase timing, timeouts; validated by the config):
         applied from the next tick. The link refuses sets while armed."""
         self.cfg = cfg
-        d = self.decider
-        d.phase_cfg = PhaseConfig.from_onboard(cfg)
-        d.release_detector = ReleaseDetector.from_config(cfg.detector, cfg.robot.gravity)
-        d.touchdown_detector = TouchdownDetector.from_config(cfg.detector, cfg.robot.gravity)
-        d.damp = damp_setpoints(self.differential, cfg.phases.idle_damping)
+        self.decider.apply_params(cfg)
         log.info("parameters applied: detector %s, phases %s, timeouts %s", cfg.detector, cfg.phases,
                  cfg.timeouts)
 

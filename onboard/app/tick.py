@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, NamedTuple, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple, Sequence
 
 from onboard.common.so3 import qmul
 from onboard.control.setpoints import PoseHold, SetpointPair, damp_setpoints, torque_setpoint
@@ -25,6 +25,9 @@ from onboard.core.phases import (AIRBORNE_PHASES, ARMED_PHASES, Actions, Command
 from onboard.core.safety import SATURATION, Limited, TailSafety
 from onboard.plans.index import PlanIndex, Selection
 from onboard.records import builders
+
+if TYPE_CHECKING:
+    from onboard.config import OnboardConfig
 
 _IDLE, _ARMED = Phase.IDLE, Phase.ARMED
 _ARM, _RELEASE = Command.ARM, Command.RELEASE
@@ -104,6 +107,24 @@ class Decider:
         self.armed_start: tuple[float, float] | None = None
         self._prepare_ticks = 0
         self.last_arm_refusal = ""
+
+    @classmethod
+    def from_config(cls, cfg: OnboardConfig, safety: TailSafety) -> "Decider":
+        phases, hz = cfg.phases, cfg.loops.control_hz
+        hold = PoseHold(safety.differential, phases.hold_gains.kp, phases.hold_gains.kd,
+                        math.radians(phases.prepare_speed_dps) / hz)
+        return cls(safety, PhaseConfig.from_onboard(cfg),
+                   ReleaseDetector.from_config(cfg.detector, cfg.robot.gravity),
+                   TouchdownDetector.from_config(cfg.detector, cfg.robot.gravity),
+                   damp_setpoints(safety.differential, phases.idle_damping), hold,
+                   max(1, round(phases.prepare_reselect_s * hz)))
+
+    def apply_params(self, cfg: OnboardConfig) -> None:
+        """Tunables set over the link (detector, phase timing, damping): from the next tick."""
+        self.phase_cfg = PhaseConfig.from_onboard(cfg)
+        self.release_detector = ReleaseDetector.from_config(cfg.detector, cfg.robot.gravity)
+        self.touchdown_detector = TouchdownDetector.from_config(cfg.detector, cfg.robot.gravity)
+        self.damp = damp_setpoints(self.safety.differential, cfg.phases.idle_damping)
 
     # ---------------------------------------------------------------- the step -----------
     def decide(self, inp: TickInputs) -> TickResult:
@@ -267,6 +288,3 @@ class Decider:
             self.start_target = self.index.select(est.quat, self.drop_height).start
         except ValueError:
             self.start_target = (math.nan, math.nan)
-
-    def set_damping(self, diff: Any, joint_damping: float) -> None:
-        self.damp = damp_setpoints(diff, joint_damping)
