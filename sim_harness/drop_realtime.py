@@ -199,7 +199,7 @@ class _RealtimeMonitor(DropMonitor):
         legs = self.cfg.robot.legs
         self._postures = None
         if legs is not None and self.world.emulators.legs is not None:
-            from onboard.drivers.legs import LegPostures
+            from onboard.control.leg_postures import LegPostures
             self._postures = LegPostures.from_config(legs)
             self.world.emulators.legs.apply(self._postures.flight)
         self._landed_legs = False

@@ -177,7 +177,7 @@ def test_an_imu_off_rate_is_paced_without_bursts_or_storms(tmp_path, ppm):
 
 
 def test_leg_postures_follow_the_phases(tmp_path):
-    from onboard.drivers.legs import LegPostures
+    from onboard.control.leg_postures import LegPostures
 
     async def body(rig):
         d = rig.daemon

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from onboard.records import schema as logrec
 
 from onboard.common import so3
-from onboard.control.setpoints import MitSetpoint
+from onboard.drivers.ak60.setpoint import MitSetpoint
 from onboard.core.estimator import Estimator
 from onboard.drivers.lpms.codec import ImuSample
 from onboard.app.rt import set_affinity, set_fifo

@@ -4,7 +4,8 @@ from __future__ import annotations
 import pytest
 
 from onboard.config import load_robot
-from onboard.drivers.legs import LegCommand, LegPort, LegPostures, LegsUnavailableError, RobotLegPort, full_posture
+from onboard.control.leg_postures import LegPostures, full_posture
+from onboard.drivers.legs import LegCommand, LegPort, LegsUnavailableError, RobotLegPort
 from onboard.core.phases import LegMode
 
 LEGS = load_robot("a1_tail").legs

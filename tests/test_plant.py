@@ -13,7 +13,7 @@ import pytest
 
 from onboard.common import so3
 from onboard.config import DEFAULT_CONFIG_DIR, load_device, load_robot
-from onboard.drivers.legs import LegPostures
+from onboard.control.leg_postures import LegPostures
 from sim_harness import mjcf, mjsim
 from sim_harness import virtual_loop as vl
 from sim_harness.emulators import LegServos, TailMotorsEmulator, VescEmulator, VescParams

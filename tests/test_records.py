@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import pytest
 
 from onboard.app.loop_stats import LoopSummary
-from onboard.control.setpoints import MitSetpoint
+from onboard.drivers.ak60.setpoint import MitSetpoint
 from onboard.core.phases import EventKind, FaultReason, LengthMode, Phase, TailMode
 from onboard.records import builders
 from onboard.records.schema import (COMMANDS, CONTROL, HEALTH, IMU, LOOP_STATS, PHASE, TAIL_STATE, LogRing,

@@ -40,7 +40,8 @@ from onboard.core.estimator import Estimator
 from onboard.core.phases import (ARMED_PHASES, Command, Event, EventKind, FaultReason, Phase, PhaseConfig,
                                  State, failing_checks, is_motor_error, motor_fault, motor_temperature)
 from onboard.core.safety import TailSafety
-from onboard.drivers.legs import LegPort, LegPostures
+from onboard.control.leg_postures import LegPostures
+from onboard.drivers.legs import LegPort
 from onboard.drivers.transmission import Differential
 from onboard.link.mavlink import LinkStatus
 from onboard.plans.tlib import Library

@@ -10,9 +10,11 @@ import math
 from typing import Any, Sequence
 
 from onboard.app.tick import TickResult
-from onboard.control.setpoints import NO_SETPOINT, SetpointPair
+from onboard.control.setpoints import SetpointPair
+from onboard.drivers.ak60.setpoint import NO_SETPOINT
 from onboard.core.phases import LegMode, LengthMode
-from onboard.drivers.legs import LegPort, LegPostures
+from onboard.control.leg_postures import LegPostures
+from onboard.drivers.legs import LegPort
 
 log = logging.getLogger("tailrightd")
 

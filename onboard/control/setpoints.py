@@ -6,22 +6,9 @@ even when the Pi stops commanding; the tracking law runs on the Pi in pure torqu
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
-
+from onboard.drivers.ak60.setpoint import MitSetpoint
 from onboard.drivers.transmission import Differential
 
-
-class MitSetpoint(NamedTuple):
-    """One AK60-6 MIT command in raw motor coordinates: tau = kp (p - p_m) + kd (v - v_m) + t_ff."""
-
-    p: float
-    v: float
-    kp: float
-    kd: float
-    t_ff: float
-
-
-NO_SETPOINT = MitSetpoint(0.0, 0.0, 0.0, 0.0, 0.0)
 SetpointPair = tuple[MitSetpoint, MitSetpoint]
 
 

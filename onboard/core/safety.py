@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING
 
 from typing import NamedTuple
 
-from onboard.control.setpoints import MitSetpoint
+from onboard.drivers.ak60.setpoint import MitSetpoint
 from onboard.drivers.transmission import Differential
 
 if TYPE_CHECKING:
