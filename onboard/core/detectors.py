@@ -42,6 +42,31 @@ class ReleaseEvent:
     t_detected: float
 
 
+class SampleRun:
+    """A run of consecutive samples that meet a condition: `feed` returns the run's first sample
+    time once, on the sample that makes the run `samples` long (both detectors date an event at
+    the start of its run, not at the sample that completed the count)."""
+
+    __slots__ = ("samples", "_n", "_start")
+
+    def __init__(self, samples: int) -> None:
+        self.samples = samples
+        self._n = 0
+        self._start = 0.0
+
+    def reset(self) -> None:
+        self._n = 0
+
+    def feed(self, t: float, ok: bool) -> float | None:
+        if not ok:
+            self._n = 0
+            return None
+        if self._n == 0:
+            self._start = t
+        self._n += 1
+        return self._start if self._n == self.samples else None
+
+
 class ReleaseDetector:
     """Free fall = `samples` consecutive samples with |a| < accel_g * g.
 
@@ -56,27 +81,19 @@ class ReleaseDetector:
             raise ValueError(f"detector.release_samples must be >= 1, got {samples}")
         self.threshold = accel_g * gravity
         self.samples = samples
-        self._run = 0
-        self._run_start = 0.0
+        self._run = SampleRun(samples)
 
     @classmethod
     def from_config(cls, detector: DetectorConfig, gravity: float) -> "ReleaseDetector":
         return cls(detector.release_accel_g, detector.release_samples, gravity)
 
     def reset(self) -> None:
-        self._run = 0
+        self._run.reset()
 
     def update(self, t: float, acc: Vec3) -> ReleaseEvent | None:
         """Feed one sample; returns the event once, on the sample that completes the run."""
-        if not _norm3(acc) < self.threshold:  # NaN counts as "not free fall"
-            self._run = 0
-            return None
-        if self._run == 0:
-            self._run_start = t
-        self._run += 1
-        if self._run == self.samples:
-            return ReleaseEvent(t_release=self._run_start, t_detected=t)
-        return None
+        start = self._run.feed(t, _norm3(acc) < self.threshold)  # NaN counts as "not free fall"
+        return None if start is None else ReleaseEvent(t_release=start, t_detected=t)
 
 
 class TouchdownDetector:
@@ -99,8 +116,7 @@ class TouchdownDetector:
         self.samples = samples
         self.min_flight_s = min_flight_s
         self._t_release: float | None = None
-        self._run = 0
-        self._run_start = 0.0
+        self._run = SampleRun(samples)
 
     @classmethod
     def from_config(cls, detector: DetectorConfig, gravity: float) -> "TouchdownDetector":
@@ -110,11 +126,11 @@ class TouchdownDetector:
     def arm(self, t_release: float) -> None:
         """Start watching for contact; samples before t_release + min_flight_s are ignored."""
         self._t_release = t_release
-        self._run = 0
+        self._run.reset()
 
     def reset(self) -> None:
         self._t_release = None
-        self._run = 0
+        self._run.reset()
 
     @property
     def armed(self) -> bool:
@@ -123,14 +139,6 @@ class TouchdownDetector:
     def update(self, t: float, quat: Quat, acc: Vec3) -> float | None:
         """Feed one sample; returns the contact time (first sample of the spike) once."""
         if self._t_release is None or t - self._t_release < self.min_flight_s:
-            self._run = 0
+            self._run.reset()
             return None
-        if not abs(vertical_specific_force(quat, acc)) > self.threshold:
-            self._run = 0
-            return None
-        if self._run == 0:
-            self._run_start = t
-        self._run += 1
-        if self._run == self.samples:
-            return self._run_start
-        return None
+        return self._run.feed(t, abs(vertical_specific_force(quat, acc)) > self.threshold)
