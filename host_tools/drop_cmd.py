@@ -9,12 +9,13 @@
 
 The drop plans (or uses the library), uploads the library to the emulated robot over its
 MAVLink link as `tailright upload` does, lets the daemon arm, fall, fly, land and stand, and
-prints the summary (sim_harness.drop.DropSummary); the MCAP log is OUT/flight.mcap with the
+prints the summary (host_tools.drop.DropSummary); the MCAP log is OUT/flight.mcap with the
 ground truth beside it for `tailright review`. Exit status: 0 when the drop met the targets
 (tilt and |yaw error| <= 5 deg at touch-down, detected within 5 ms, standing 1 s later, no
 false events), 1 when it ran but missed one, 2 on bad arguments.
 
-The simulation lives in sim_harness (MuJoCo), imported only when a command runs.
+The drop (host_tools.drop, on sim_harness's MuJoCo plant) is imported only when a command runs:
+`tailright` imports this module to build its parser, and MuJoCo need not load for that.
 """
 from __future__ import annotations
 
@@ -45,7 +46,7 @@ def _positive(text: str) -> float:
 
 
 def _scenario(args: argparse.Namespace) -> Any:
-    from sim_harness.drop import PAPER_SCENARIOS, Scenario, SensorModel
+    from host_tools.drop import PAPER_SCENARIOS, Scenario, SensorModel
 
     if args.scenario:
         base = PAPER_SCENARIOS[args.scenario]
@@ -70,7 +71,7 @@ def _out_dir(args: argparse.Namespace, sc: Any) -> Path:
 
 def run_drop_cmd(args: argparse.Namespace) -> int:
     from onboard.config.loading import ConfigError
-    from sim_harness.drop import run_drop, target_misses
+    from host_tools.drop import run_drop, target_misses
 
     try:
         sc = _scenario(args)
@@ -86,7 +87,7 @@ def run_drop_cmd(args: argparse.Namespace) -> int:
     upload = "copy" if args.no_upload else "link"
     try:
         if args.realtime:
-            from sim_harness.drop_realtime import run_drop_realtime
+            from host_tools.drop_realtime import run_drop_realtime
             result = run_drop_realtime(sc, out, library=args.library, plan_cache=cache)
         else:
             result = run_drop(sc, out, library=args.library, plan_cache=cache, upload=upload)
@@ -110,7 +111,7 @@ def run_drop_cmd(args: argparse.Namespace) -> int:
 def run_sweep_cmd(args: argparse.Namespace) -> int:
     from host_tools.library_build import parse_axis
     from onboard.config.loading import ConfigError
-    from sim_harness.sweep import SweepSpec, format_report, run_sweep
+    from host_tools.sweep import SweepSpec, format_report, run_sweep
 
     try:
         spec = SweepSpec(robot=args.robot, rolls=parse_axis(args.roll, "--roll"),

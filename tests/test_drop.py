@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from tests.drop_fixtures import plan_cache  # noqa: F401 - the shared fixture
-from sim_harness.drop import (PAPER_SCENARIOS, DropSummary, Scenario, count_false_events, run_drop,
+from host_tools.drop import (PAPER_SCENARIOS, DropSummary, Scenario, count_false_events, run_drop,
                               target_misses)
 
 pytestmark = pytest.mark.timeout(180)

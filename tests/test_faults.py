@@ -13,7 +13,7 @@ import pytest
 
 from onboard.records.logger import read_log
 from sim_harness import faults as F
-from sim_harness.drop import PAPER_SCENARIOS, run_drop, target_misses
+from host_tools.drop import PAPER_SCENARIOS, run_drop, target_misses
 from tests.drop_fixtures import plan_cache  # noqa: F401 - the shared fixture
 
 pytestmark = pytest.mark.timeout(180)
@@ -89,7 +89,7 @@ def test_corrupted_serial_bytes_are_refused_by_checksum_and_counted(tmp_path, pl
 
 def test_a_bad_library_file_is_refused_and_arming_with_it(tmp_path, plan_cache):
     good = tmp_path / "good.tlib"
-    from sim_harness.drop import plan_library
+    from host_tools.drop import plan_library
     plan_library(BASE, good, plan_cache)
     data = bytearray(good.read_bytes())
     data[len(data) // 2] ^= 0xFF                               # one flipped byte in the payload

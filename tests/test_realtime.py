@@ -14,8 +14,8 @@ import json
 import pytest
 
 from onboard.records.logger import read_log
-from sim_harness.drop import PAPER_SCENARIOS
-from sim_harness.drop_realtime import control_timing, run_drop_realtime
+from host_tools.drop import PAPER_SCENARIOS
+from host_tools.drop_realtime import control_timing, run_drop_realtime
 from tests.drop_fixtures import plan_cache  # noqa: F401 - the shared fixture
 
 pytestmark = pytest.mark.timeout(120)

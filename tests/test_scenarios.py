@@ -1,5 +1,5 @@
 """The paper's four simulated cases, end to end in lockstep, each with the tail 1.4x heavier in
-the simulated robot than in the plan (sim_harness.drop.PAPER_SCENARIOS).
+the simulated robot than in the plan (host_tools.drop.PAPER_SCENARIOS).
 
 Targets (the issue's): at touch-down tilt <= 5 deg and |yaw error| <= 5 deg (error against
 level at the heading the robot was released at); touch-down detected within 5 ms of the
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import pytest
 
-from sim_harness.drop import PAPER_SCENARIOS, run_drop, target_misses
+from host_tools.drop import PAPER_SCENARIOS, run_drop, target_misses
 from tests.drop_fixtures import plan_cache  # noqa: F401 - the shared fixture
 
 pytestmark = pytest.mark.timeout(180)
@@ -42,7 +42,7 @@ def test_nose_up_drop_beyond_the_zero_pose_reach_lands_level_from_a_start_pose(t
     """1 m, pitch -45 deg, tail 1.4x: from the zero pose the plan itself ends ~20 deg from level;
     the plan starts with the tail lifted, the daemon prepares the tail there, and the drop
     lands level and stands."""
-    from sim_harness.drop import Scenario
+    from host_tools.drop import Scenario
     sc = Scenario("nose-up-45", "a1_tail", (0.0, -45.0, 0.0), 1.0, tail_mass_scale=1.4)
     s = run_drop(sc, tmp_path / sc.name, plan_cache=plan_cache, upload="copy").summary
     armed = [d for _, k, d in s.events if k == "ARMED"]

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from sim_harness.sweep import SweepSpec, format_report, run_sweep
+from host_tools.sweep import SweepSpec, format_report, run_sweep
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -75,7 +75,7 @@ def test_report_text_has_the_table_and_the_worst_drops(tmp_path, library):
 
 
 def test_drops_beyond_the_plans_reach_are_reported_apart():
-    from sim_harness.sweep import SweepReport, SweepRow
+    from host_tools.sweep import SweepReport, SweepRow
 
     spec = SweepSpec(rolls=(0.0,), pitches=(0.0, -45.0), heights=(1.0,))
     a, b = spec.scenarios()

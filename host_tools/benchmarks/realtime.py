@@ -1,6 +1,6 @@
 """Real-time control-loop timing of tailrightd as its own process, through a whole simulated drop.
 
-sim_harness.drop_realtime runs the daemon (`python -m onboard` through the harness launcher that
+host_tools.drop_realtime runs the daemon (`python -m onboard` through the harness launcher that
 records every control cycle) at 500 Hz against the harness's emulated devices on ptys (LPMS on
 a pty, both AK60-6 and the VESC behind an SLCAN adapter), with the MCAP logger process and the
 MAVLink link; the harness uploads the library, prepares, arms over MAVLink, opens the rig, and
@@ -23,8 +23,8 @@ LINGER_S = 10.0
 
 def measure(out_dir: Path | None = None, scenario: str = SCENARIO, linger_s: float = LINGER_S) -> dict[str, Any]:
     """One real-time drop; the control timing over the drop and the time after it (seconds)."""
-    from sim_harness.drop import PAPER_SCENARIOS
-    from sim_harness.drop_realtime import control_timing, run_drop_realtime
+    from host_tools.drop import PAPER_SCENARIOS
+    from host_tools.drop_realtime import control_timing, run_drop_realtime
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(out_dir) if out_dir is not None else Path(tmp) / "rt"

@@ -37,7 +37,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from host_tools.library_build import Progress
-from sim_harness.drop import Scenario, SensorModel, run_drop, target_misses
+from host_tools.drop import Scenario, SensorModel, run_drop, target_misses
 
 
 REACH_DEG = 5.0     # the tilt target: a plan ending farther than this cannot land level

@@ -47,7 +47,7 @@ from typing import Any, Iterator
 import numpy as np
 import yaml
 
-from sim_harness.drop import (RIG_SETTINGS, DropMonitor, DropResult, DropSummary, Scenario, build_world,
+from host_tools.drop import (RIG_SETTINGS, DropMonitor, DropResult, DropSummary, Scenario, build_world,
                               count_false_events, drop_config, label_flown_plan, plan_library)
 
 REPO = Path(__file__).resolve().parents[1]

@@ -12,14 +12,14 @@ What happens, in the order a drop on the real rig happens:
      the next daemon loads the uploaded library from paths.library at start-up.
      `upload="copy"` writes the file to paths.library directly (fault tests of the file itself).
   3. Drop (lockstep, virtual time, deterministic): a fresh daemon starts against the emulators
-     on SimByteLink / SimCanBus; the robot hangs in the rig (drop_rig.HoldRig) at the scenario's
+     on SimByteLink / SimCanBus; the robot hangs in the rig (sim_harness.drop_rig.HoldRig) at the scenario's
      attitude and height with the tail RETRACTED, as it is at power-up (the daemon references
      the length as retracted when the VESC first answers); the harness then does what the
      operator does: prepare (the daemon moves the tail to its plan's start pose and extends it), arm at the drop
      height once the pre-arm checks pass, and opens the rig `hold_s` later. From there nothing
      is scripted: the daemon detects the fall, flies the plan, retracts, detects touch-down and
      stands; the harness only watches the plant.
-  4. Log and summary: the daemon's MCAP session is written by drop_rig.LockstepLogger (the real
+  4. Log and summary: the daemon's MCAP session is written by sim_harness.drop_rig.LockstepLogger (the real
      writer core on the virtual clock, byte-identical for the same seed) to OUT/flight.mcap, the
      ground truth as MCAP metadata "sim" and OUT/sim_ground_truth.json (host_tools.review's
      contract), and a `DropSummary` (touch-down attitude error, detection latency, standing,
@@ -791,22 +791,6 @@ def label_flown_plan(summary: DropSummary, library: Path) -> None:
                 return
 
 
-def demo(out_dir: str | Path = "runs/demo", scenario: str = "a1-exp", plan_cache: str | Path | None = None) -> int:
-    """`make demo`: one paper scenario end to end, the summary on the terminal, the review
-    figures in OUT/review. Returns 0 when the drop met the targets."""
-    from host_tools.review import review
-
-    sc = PAPER_SCENARIOS[scenario]
-    cache = Path(plan_cache) if plan_cache is not None else Path(tempfile.gettempdir()) / "tailright-plans"
-    result = run_drop(sc, out_dir, plan_cache=cache)
-    print(result.summary.format())
-    if result.log_path is not None:
-        rev = review([result.log_path], Path(out_dir) / "review")
-        for p in rev["figures"]:
-            print(f"wrote {p}")
-    return 0 if meets_targets(result.summary) else 1
-
-
 def target_misses(s: DropSummary) -> list[str]:
     """Which of the issue's targets a drop missed (empty: all met)."""
     misses = []
@@ -835,5 +819,5 @@ def meets_targets(s: DropSummary) -> bool:
 
 
 __all__ = ["Scenario", "SensorModel", "PAPER_SCENARIOS", "DropSummary", "DropResult", "run_drop", "label_flown_plan",
-           "plan_library", "upload_over_link", "drop_config", "build_world", "demo", "target_misses",
+           "plan_library", "upload_over_link", "drop_config", "build_world", "target_misses",
            "meets_targets", "count_false_events"]
