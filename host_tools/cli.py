@@ -10,6 +10,8 @@ import importlib
 import sys
 from typing import Any
 
+from onboard.config.loading import ConfigError, load_robot
+
 # Modules that provide subcommands, in the order `tailright --help` lists them.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "host_tools.plan",
@@ -26,7 +28,6 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
 def load_robot_or_say(name: str, prog: str) -> Any:
     """The robot's configuration, or None after printing `tailright <prog>: <what is wrong>` on
     stderr (the subcommand then exits 2: a bad robot name or YAML is the user's to fix)."""
-    from onboard.config.loading import ConfigError, load_robot
     try:
         return load_robot(name)
     except ConfigError as exc:

@@ -37,13 +37,32 @@ import math
 import os
 import shutil
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+import mujoco
 import numpy as np
 
+import host_tools.ddp
+import host_tools.model
+import host_tools.plan
+import host_tools.problem
+from host_tools.plan import TrackingWeights, one_plan_library, solve_flight, tracking_gains
+from host_tools.problem import touchdown_time
+from host_tools.upload import upload_in_own_process
+from onboard.app.daemon import Daemon, Transports
 from onboard.common import so3
+from onboard.config.loading import load_onboard, load_robot, with_overrides
+from onboard.core.phases import EventKind, Phase
+from onboard.link.mavlink import MavlinkLink
+from onboard.plans.tlib import load_library, write_library
+from sim_harness import mjcf, mjsim, virtual_loop
+from sim_harness.drop_rig import HoldRig, LockstepLogger, trunk_tilt
+from sim_harness.emulators import AkMotorParams, EmulatorSet, LpmsImperfections
+from sim_harness.plant import ModelErrors, Plant
+from sim_harness.virtual_loop import run_lockstep, run_realtime
 
 LANDING_TOL_M = 0.005            # "at the landing length" (vesc.length_tolerance)
 STAND_TILT_DEG = 15.0
@@ -70,7 +89,6 @@ class SensorModel:
     jitter_s: float = 0.0
 
     def imperfections(self, seed: int) -> Any:
-        from sim_harness.emulators import LpmsImperfections
         return LpmsImperfections(acc_noise=self.acc_noise, gyro_noise=self.gyro_noise,
                                  quat_noise=self.quat_noise, latency_samples=self.latency_samples,
                                  jitter_s=self.jitter_s, seed=seed)
@@ -99,7 +117,6 @@ class Scenario:
         return "test_platform" if self.robot_config().body.kind == "cuboid" else "a1"
 
     def robot_config(self) -> Any:
-        from onboard.config.loading import load_robot
         return load_robot(self.robot)
 
     def release_quat(self) -> np.ndarray:
@@ -285,10 +302,6 @@ class DropResult:
 # ================================================================== planning ===============
 def plan_cache_key(robot: Any, scenario: Scenario) -> str:
     """Everything a plan depends on: the robot's numbers, the case, and the planner's code."""
-    import host_tools.ddp
-    import host_tools.model
-    import host_tools.plan
-    import host_tools.problem
     h = hashlib.sha256()
     h.update(f"{PLAN_CACHE_VERSION}|{robot.hash()}|{scenario.tail}|{scenario.init_ypr_deg}|{scenario.height!r}|"
              f"{drop_tracking_weights()!r}".encode())
@@ -305,23 +318,18 @@ def drop_tracking_weights() -> Any:
     roll-50 5.84 -> 1.74. Why: with joint weight 10 the LQR prefers leaving a body attitude error
     to moving a retracted (short, light) tail the large angle needed to remove it, so the heavier
     tail's disturbance accumulates into a nose-down error at touch-down."""
-    from host_tools.plan import TrackingWeights
     return TrackingWeights(attitude=100.0, joints=1.0, joint_rates=0.01, omega=5.0)
 
 
 def drop_gains(outcome: Any) -> np.ndarray:
     """The plan's K recomputed with drop_tracking_weights(); the plan's own K when the plan is
     not on its problem's tangent (a 2-DoF record of a plan solved on the 3-DoF model)."""
-    from host_tools.plan import tracking_gains
     K = tracking_gains(outcome.problem, outcome.result.xs, outcome.result.us, drop_tracking_weights())
     return K if K.shape == outcome.plan.K.shape else outcome.plan.K
 
 
 def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -> Path:
     """A one-plan library for the scenario at `out` (from the cache when it holds it)."""
-    from host_tools.plan import one_plan_library, solve_flight
-    from onboard.plans.tlib import write_library
-
     robot = scenario.robot_config()
     out = Path(out)
     cached = None
@@ -350,7 +358,6 @@ def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -
 def drop_config(scenario: Scenario, state_dir: Path, extra: dict[str, Any] | None = None) -> Any:
     """The production onboard config with the scenario's robot and the robot's storage in
     `state_dir` (library, logs, parameters) and the rig's RIG_SETTINGS; nothing else changes."""
-    from onboard.config.loading import load_onboard, with_overrides
     state_dir = Path(state_dir)
     values: dict[str, Any] = {
         "paths.library": str(state_dir / "library" / "active.tlib"),
@@ -389,10 +396,6 @@ class World:
 def build_world(cfg: Any, scenario: Scenario, clock: Callable[[], float], lockstep: bool = True) -> World:
     """The simulated robot hanging in the rig with the tail retracted (power-up state); with
     lockstep=False the emulators are left for realtime_ports (no lockstep transports)."""
-    from sim_harness.drop_rig import HoldRig
-    from sim_harness.emulators import AkMotorParams, EmulatorSet
-    from sim_harness.plant import ModelErrors, Plant
-
     seed = scenario.seed
     emus = EmulatorSet.from_config(
         cfg, imperfections=scenario.sensor.imperfections(seed),
@@ -408,9 +411,6 @@ def build_world(cfg: Any, scenario: Scenario, clock: Callable[[], float], lockst
 def landing_surface_z(plant: Any) -> float:
     """Height of what the robot lands on: the floor (0) or the top of the platform's cushion.
     Drop heights are measured from it, as the planner's touch-down time assumes."""
-    import mujoco
-
-    from sim_harness import mjcf
     m, d = plant.model, plant.data
     g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, mjcf.CUSHION_GEOM)
     if g < 0:
@@ -426,12 +426,6 @@ def upload_over_link(cfg: Any, scenario: Scenario, library: Path, timeout: float
 
 
 async def _upload_stage(cfg: Any, scenario: Scenario, library: Path, timeout: float) -> str:
-    from host_tools.upload import upload_in_own_process
-    from onboard.config.loading import with_overrides
-    from onboard.app.daemon import Daemon, Transports
-    from onboard.link.mavlink import MavlinkLink
-    from sim_harness.virtual_loop import run_realtime
-
     loop = asyncio.get_running_loop()
     cfg = with_overrides(cfg, {"link.url": "udpin:127.0.0.1:0"})
     world = build_world(cfg, scenario, loop.time)
@@ -485,7 +479,6 @@ class DropMonitor:
 
     def __init__(self, scenario: Scenario, world: World, daemon: Any, logger: Any, summary: DropSummary,
                  cfg: Any, linger_s: float = 0.05) -> None:
-        from sim_harness import mjcf, mjsim
         self.scenario, self.world, self.daemon, self.logger, self.s, self.cfg = \
             scenario, world, daemon, logger, summary, cfg
         m = world.plant.model
@@ -523,7 +516,6 @@ class DropMonitor:
 
     def _operator(self, t: float) -> None:
         d = self.daemon
-        from onboard.core.phases import Phase
         if t > self.scenario.arm_timeout_s and self.stage != "armed":
             self.s.arm_refused = self.s.arm_refused or f"not armed within {self.scenario.arm_timeout_s} s: " \
                 + (d.last_arm_refusal or ", ".join(d.status(t).failing_checks) or d.state.phase.name)
@@ -573,7 +565,6 @@ class DropMonitor:
             self._write_truth()
         if s.first_contact_t is not None and s.stand_tilt_deg is None and t >= s.first_contact_t + STAND_AFTER_S:
             q = plant.truth().body_quat
-            from sim_harness.drop_rig import trunk_tilt
             s.stand_tilt_deg = math.degrees(trunk_tilt(q))
             s.stands_after_1s = None if self.cfg.robot.legs is None else (
                 s.stand_tilt_deg <= STAND_TILT_DEG and s.trunk_contact_t is None and self._body_height() > 0.1)
@@ -589,15 +580,12 @@ class DropMonitor:
         self._prev_length = length
 
     def _give_up_after(self) -> float:
-        from host_tools.problem import touchdown_time
         return touchdown_time(self.cfg.robot, self.scenario.height) + 1.0 + STAND_AFTER_S
 
     def _session_over(self) -> bool:
-        from onboard.core.phases import Phase
         return self.daemon is None or self.daemon.state.phase in (Phase.IDLE, Phase.FAULT)
 
     def _root_quat(self) -> np.ndarray:
-        from sim_harness import mjsim
         a = self._root_q
         return mjsim.mj_quat_to_ours(self.world.plant.data.qpos[a + 3:a + 7])
 
@@ -613,7 +601,6 @@ class DropMonitor:
         target = so3.quat_from_heading(float(so3.heading(self.scenario.release_quat())))
         err = so3.quat_mul(so3.quat_conj(target), q)
         s.error_ypr_deg = tuple(math.degrees(float(v)) for v in so3.quat_to_ypr(err))
-        from sim_harness.drop_rig import trunk_tilt
         s.tilt_deg = math.degrees(trunk_tilt(q))
         s.body_rate_dps = math.degrees(float(np.linalg.norm(self._prev_omega)))
         s.length_at_touchdown = self._prev_length
@@ -646,7 +633,6 @@ class DropMonitor:
         """Daemon events (onboard.core.phases.Event) not seen yet into the summary."""
         if len(evs) == self._events_seen:
             return
-        from onboard.core.phases import EventKind
         for ev in evs[self._events_seen:]:
             self.s.events.append((ev.t, ev.kind.name, ev.detail))
             if ev.kind == EventKind.RELEASE and self.s.release_detected_t is None:
@@ -679,10 +665,6 @@ def count_false_events(s: DropSummary) -> int:
 
 
 async def _lockstep_stage(cfg: Any, scenario: Scenario, out_dir: Path, summary: DropSummary) -> DropResult:
-    from onboard.app.daemon import Daemon, Transports
-    from sim_harness.drop_rig import LockstepLogger
-    from sim_harness.virtual_loop import run_lockstep
-
     loop = asyncio.get_running_loop()
     clock = loop.time
     world = build_world(cfg, scenario, clock)
@@ -750,10 +732,6 @@ def _place_log(paths: list[Path], out_dir: Path) -> Path | None:
 def run_drop(scenario: Scenario, out_dir: str | Path, *, library: str | Path | None = None,
              plan_cache: str | Path | None = None, upload: str = "link") -> DropResult:
     """One drop in lockstep (module docstring); everything it writes goes to `out_dir`."""
-    import time
-
-    from sim_harness.virtual_loop import run
-
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -773,7 +751,7 @@ def run_drop(scenario: Scenario, out_dir: str | Path, *, library: str | Path | N
         summary.upload = f"{lib_path.name} copied to paths.library (no link)"
     elif upload != "none":
         raise ValueError(f"upload must be 'link', 'copy' or 'none', got {upload!r}")
-    result = run(_lockstep_stage(cfg, scenario, out_dir, summary))
+    result = virtual_loop.run(_lockstep_stage(cfg, scenario, out_dir, summary))
     label_flown_plan(summary, lib_path)
     summary.wall_s = time.perf_counter() - t0
     (out_dir / "summary.json").write_text(json.dumps(summary.as_dict(), indent=1, allow_nan=False) + "\n")
@@ -783,7 +761,6 @@ def run_drop(scenario: Scenario, out_dir: str | Path, *, library: str | Path | N
 def label_flown_plan(summary: DropSummary, library: Path) -> None:
     """The summary's `tail` is the flown plan's (a library may hold either kind), not the
     scenario's planning default."""
-    from onboard.plans.tlib import load_library
     if summary.plan:
         for plan in load_library(library).plans:
             if plan.name == summary.plan:

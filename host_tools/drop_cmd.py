@@ -20,13 +20,16 @@ The drop (host_tools.drop, on sim_harness's MuJoCo plant) is imported only when 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
 from pathlib import Path
 from typing import Any
 
+from host_tools.library_build import parse_axis
 from host_tools.plan import parse_ypr
+from onboard.config.loading import ConfigError
 
 
 def default_plan_cache() -> Path:
@@ -46,6 +49,7 @@ def _positive(text: str) -> float:
 
 
 def _scenario(args: argparse.Namespace) -> Any:
+    # MuJoCo only when the command runs (module docstring)
     from host_tools.drop import PAPER_SCENARIOS, Scenario, SensorModel
 
     if args.scenario:
@@ -58,7 +62,6 @@ def _scenario(args: argparse.Namespace) -> Any:
             changes[key] = getattr(args, key)
     if args.latency_samples is not None:
         changes["sensor"] = SensorModel(latency_samples=args.latency_samples)
-    import dataclasses
     return dataclasses.replace(base, **changes)
 
 
@@ -70,7 +73,7 @@ def _out_dir(args: argparse.Namespace, sc: Any) -> Path:
 
 
 def run_drop_cmd(args: argparse.Namespace) -> int:
-    from onboard.config.loading import ConfigError
+    # MuJoCo only when the command runs (module docstring)
     from host_tools.drop import run_drop, target_misses
 
     try:
@@ -87,6 +90,7 @@ def run_drop_cmd(args: argparse.Namespace) -> int:
     upload = "copy" if args.no_upload else "link"
     try:
         if args.realtime:
+            # MuJoCo only when the command runs (module docstring)
             from host_tools.drop_realtime import run_drop_realtime
             result = run_drop_realtime(sc, out, library=args.library, plan_cache=cache)
         else:
@@ -109,8 +113,7 @@ def run_drop_cmd(args: argparse.Namespace) -> int:
 
 
 def run_sweep_cmd(args: argparse.Namespace) -> int:
-    from host_tools.library_build import parse_axis
-    from onboard.config.loading import ConfigError
+    # MuJoCo only when the command runs (module docstring)
     from host_tools.sweep import SweepSpec, format_report, run_sweep
 
     try:

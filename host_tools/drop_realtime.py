@@ -46,9 +46,17 @@ from typing import Any, Iterator
 
 import numpy as np
 import yaml
+from pymavlink import mavutil
 
 from host_tools.drop import (RIG_SETTINGS, DropMonitor, DropResult, DropSummary, Scenario, build_world,
                               count_false_events, drop_config, label_flown_plan, plan_library)
+from host_tools.upload import upload_in_own_process
+from onboard.app.rt import set_fifo
+from onboard.config.loading import load_onboard
+from onboard.core.phases import EventKind
+from onboard.drivers.legs import LegPostures
+from sim_harness.emulators import realtime_ports
+from sim_harness.virtual_loop import run_realtime
 
 REPO = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 30.0
@@ -60,7 +68,6 @@ HARNESS_RT_PRIORITY = 45     # the emulated devices: below the daemon, above eve
 @contextlib.contextmanager
 def harness_priority(priority: int = HARNESS_RT_PRIORITY) -> Iterator[str]:
     """The calling (physics) thread on SCHED_FIFO for the block, if permitted; yields what it got."""
-    from onboard.app.rt import set_fifo
     before = os.sched_getscheduler(0), os.sched_getparam(0)
     step = set_fifo(priority)
     try:
@@ -118,12 +125,10 @@ class _GroundStation:
         self.thread = threading.Thread(target=self._run, name="ground-station", daemon=True)
 
     def _run(self) -> None:
-        from onboard.app.rt import set_fifo
         # This thread takes the GIL from the physics thread; preempted by a busy machine while
         # holding it, it would stall the (real-time) physics thread behind it: keep it real-time too.
         set_fifo(HARNESS_RT_PRIORITY - 1)
         try:
-            from host_tools.upload import upload_in_own_process
             r = upload_in_own_process(self.library, f"udpout:127.0.0.1:{self.port}", timeout=60.0)
             self.upload_text = (f"{self.library.name} uploaded over MAVLink FTP to {r.remote_name}: {r.size} bytes, "
                                 f"{r.seconds:.1f} s; robot: {r.robot_message}")
@@ -132,7 +137,6 @@ class _GroundStation:
             self.error = f"{type(exc).__name__}: {exc}"
 
     def _arm(self) -> None:
-        from pymavlink import mavutil
         conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.port}", source_system=255, source_component=190)
         try:
             end = time.monotonic() + ARM_TIMEOUT_S
@@ -172,7 +176,6 @@ class _GroundStation:
     def _prepare(self, conn: Any, target: tuple[int, int]) -> None:
         """MAV_CMD_USER_3 param1 = 1, param2 = the drop height: the tail to its start pose,
         extended, so the pre-arm checks can pass."""
-        from pymavlink import mavutil
         conn.mav.command_long_send(target[0], target[1], mavutil.mavlink.MAV_CMD_USER_3, 0, 1, self.height,
                                    0, 0, 0, 0, 0)
 
@@ -180,7 +183,6 @@ class _GroundStation:
     def _armed_heartbeat(conn: Any, target: tuple[int, int], timeout: float = 2.5) -> bool:
         """ACCEPTED means the pre-arm checks passed when the command came; the next tick decides
         (and may refuse): wait for a HEARTBEAT that says armed."""
-        from pymavlink import mavutil
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.3)
@@ -199,7 +201,6 @@ class _RealtimeMonitor(DropMonitor):
         legs = self.cfg.robot.legs
         self._postures = None
         if legs is not None and self.world.emulators.legs is not None:
-            from onboard.drivers.legs import LegPostures
             self._postures = LegPostures.from_config(legs)
             self.world.emulators.legs.apply(self._postures.flight)
         self._landed_legs = False
@@ -228,10 +229,6 @@ class _RealtimeMonitor(DropMonitor):
 
 async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSummary, linger_s: float,
                until_s: float) -> tuple[DropResult, dict[str, Any]]:
-    from onboard.config.loading import load_onboard
-    from sim_harness.emulators import realtime_ports
-    from sim_harness.virtual_loop import run_realtime
-
     loop = asyncio.get_running_loop()
     state = out_dir / "robot"
     if state.exists():
@@ -296,7 +293,6 @@ class _Ev:
     """A daemon event read back from the process's stats file (onboard.core.phases.Event fields)."""
 
     def __init__(self, t: float, kind: str, detail: str) -> None:
-        from onboard.core.phases import EventKind
         self.t, self.kind, self.detail = float(t), EventKind[kind], detail
 
 

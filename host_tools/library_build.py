@@ -37,6 +37,7 @@ from typing import Any, Callable, TextIO
 
 from host_tools import ddp
 from host_tools import plan as PL
+from host_tools.cli import load_robot_or_say
 from onboard.plans.tlib import LibraryError, Plan, check_plan, Limits, write_library
 
 VIOLATION_TOL = PL.VIOLATION_TOL
@@ -269,8 +270,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from host_tools.cli import load_robot_or_say
-
     robot = load_robot_or_say(args.robot, "library")
     if robot is None:
         return 2

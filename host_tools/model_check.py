@@ -31,6 +31,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from host_tools.cli import load_robot_or_say
+from host_tools.model import TailModel
 from onboard.common import so3
 
 CASES_YPR_DEG: tuple[tuple[float, float, float], ...] = ((15, 25, 35), (40, 40, 30), (0, 30, 30), (0, 0, -50))
@@ -115,6 +117,7 @@ def _angle_between(q1: np.ndarray, q2: np.ndarray) -> float:
 
 
 def _mujoco_rollout_tsrbd(robot: Any, x0: np.ndarray, us: np.ndarray, dt: float) -> np.ndarray:
+    # MuJoCo only when the check runs (module docstring)
     import mujoco
 
     from sim_harness import mjcf, mjsim
@@ -132,8 +135,6 @@ def _mujoco_rollout_tsrbd(robot: Any, x0: np.ndarray, us: np.ndarray, dt: float)
 
 
 def check_crosscheck(robot: Any) -> list[CheckFigure]:
-    from host_tools.model import TailModel
-
     n = int(round(HORIZON / DT))
     us = reference_torques(n, DT)
     figures = []
@@ -162,8 +163,6 @@ def check_crosscheck(robot: Any) -> list[CheckFigure]:
 
 
 def _host_momentum_run(robot: Any, tail: str, dt: float) -> tuple[float, float]:
-    from host_tools.model import TailModel
-
     host = TailModel.from_robot(robot, tail, "rk4")
     n = int(round(HORIZON / dt))
     tau = random_torque_fn()
@@ -176,6 +175,7 @@ def _host_momentum_run(robot: Any, tail: str, dt: float) -> tuple[float, float]:
 def _a1_flight_run(robot: Any, dt: float, seconds: float, observe: Callable[[Any, Any], None]) -> None:
     """Model (b) high in the air (no contact possible), legs on the flight PD, tail at full length,
     smooth random tail torques; `observe(model, data)` at the start and after every step."""
+    # MuJoCo only when the check runs (module docstring)
     import mujoco
 
     from sim_harness import mjcf, mjsim
@@ -201,6 +201,7 @@ def _a1_flight_run(robot: Any, dt: float, seconds: float, observe: Callable[[Any
 
 
 def _mujoco_momentum_run(robot: Any, dt: float) -> tuple[float, float]:
+    # MuJoCo only when the check runs (module docstring)
     from sim_harness import mjsim
 
     h_max, scale = [0.0], [0.0]
@@ -247,8 +248,7 @@ def check_momentum(robot: Any) -> list[CheckFigure]:
 
 
 def check_com_parabola(robot: Any, seconds: float = 0.6) -> list[CheckFigure]:
-    from host_tools.model import TailModel
-
+    # MuJoCo only when the check runs (module docstring)
     from sim_harness import mjsim
 
     g = np.array([0.0, 0.0, -float(robot.gravity)])
@@ -294,8 +294,6 @@ def _pitch_angle(q: np.ndarray) -> float:
 
 
 def check_planar(robot: Any) -> list[CheckFigure]:
-    from host_tools.model import TailModel
-
     at_com = dataclasses.replace(robot, tail=dataclasses.replace(robot.tail, base_position=(0.0, 0.0, 0.0)))
     ratio = planar_ratio(at_com)
     n = int(round(HORIZON / DT))
@@ -356,6 +354,7 @@ class CheckReport:
 def _mass_budget(robot: Any) -> dict[str, Any]:
     if getattr(robot, "legs", None) is None:
         return {}
+    # MuJoCo only when the check runs (module docstring)
     from sim_harness import mjcf
 
     b = mjcf.a1_mass_budget(robot)
@@ -366,6 +365,7 @@ def _mass_budget(robot: Any) -> dict[str, Any]:
 
 def run_checks(robot: Any) -> CheckReport:
     """All figures; figures 2 and 3 simulate model (b), so the robot needs a legs section."""
+    # MuJoCo only when the check runs (module docstring)
     import mujoco
 
     if getattr(robot, "legs", None) is None:
@@ -383,8 +383,6 @@ def _json_default(o: Any) -> Any:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from host_tools.cli import load_robot_or_say
-
     robot = load_robot_or_say(args.robot, "model check")
     if robot is None:
         return 2

@@ -61,12 +61,15 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from importlib.metadata import version
 from typing import Any
 
 import numpy as np
 
 from host_tools import ddp
 from host_tools import problem as P
+from host_tools.cli import load_robot_or_say
 from host_tools.ddp_backward import backward_pass, sweep_data
 from host_tools.model import TailModel
 from onboard.common import so3
@@ -75,8 +78,6 @@ from onboard.plans.tlib import Library, Plan, write_library
 
 def tool_version() -> str:
     try:
-        from importlib.metadata import version
-
         return f"tailright {version('tailright')}"
     except Exception:  # not installed as a distribution (a source checkout)
         return "tailright 0.0.0+source"
@@ -419,8 +420,6 @@ def parse_ypr(text: str) -> tuple[float, float, float]:
 
 
 def one_plan_library(robot: Any, plans: list[Plan], meta: dict[str, Any] | None = None) -> Library:
-    from datetime import datetime, timezone
-
     return Library(plans=tuple(plans), robot_name=robot.name, robot_hash=robot.hash(),
                    created_utc=datetime.now(timezone.utc).isoformat(timespec="seconds"),
                    tool_version=tool_version(), meta=meta or {})
@@ -451,8 +450,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from host_tools.cli import load_robot_or_say
-
     robot = load_robot_or_say(args.robot, "plan")
     if robot is None:
         return 2

@@ -49,6 +49,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from host_tools import ddp
@@ -377,8 +378,6 @@ class SingleStep:
     """
 
     def __init__(self, model: TailModel, dt: float) -> None:
-        import casadi as ca
-
         fn = model.compiler.compile(model.casadi_function("step"))
         ins = [ca.MX.sym(fn.name_in(i), fn.sparsity_in(i)) for i in range(fn.n_in())]
         dense = ca.Function("step1", ins, [ca.densify(o) for o in fn.call(ins)])

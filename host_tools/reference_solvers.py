@@ -156,7 +156,7 @@ class _NodeDerivs:
 
 def crocoddyl_problem(prob: P.TailProblem, penalty: float = PENALTY_WEIGHT):
     """A crocoddyl.ShootingProblem equal to `prob` (constraints as penalties)."""
-    import crocoddyl
+    import crocoddyl  # optional (the bench extra): the IPOPT reference works without it
 
     m = prob.model
 
@@ -314,7 +314,7 @@ class CrocoddylSolver:
         self.penalty, self.max_iter = penalty, max_iter
 
     def solve(self, prob: P.TailProblem) -> SolveReport:
-        import crocoddyl
+        import crocoddyl  # optional, as in crocoddyl_problem
 
         problem, keep = crocoddyl_problem(prob, self.penalty)
         solver = crocoddyl.SolverBoxFDDP(problem)

@@ -33,6 +33,7 @@ import numpy as np
 
 
 from onboard.common import so3
+from onboard.config.loading import load_onboard
 from onboard.records.logger import read_log
 
 GROUND_TRUTH_METADATA = "sim"
@@ -197,8 +198,6 @@ class ReviewLimits:
 
 def review_limits(metadata: dict[str, dict[str, str]]) -> ReviewLimits:
     """The limits the flight ran under: metadata "limits" if logged, else the repo's config."""
-    from onboard.config.loading import load_onboard
-
     cfg = load_onboard()
     tail = cfg.robot.tail
     lo, hi = tail.length_range
@@ -590,6 +589,7 @@ def review(paths: Sequence[str | Path], out_dir: str | Path | None = None) -> di
         logs.append(summarise(f))
     result: dict[str, Any] = {"logs": logs, "errors": errors, "figures": []}
     if out_dir is not None and flights:
+        # matplotlib only when figures are asked for: `tailright` imports this module at start-up
         from host_tools.review_figures import write_report
 
         result["figures"] = [str(p) for p in write_report(flights, logs, Path(out_dir))]

@@ -18,7 +18,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
+from host_tools.review import format_summary
 from onboard.common import so3
+from onboard.config.loading import DEFAULT_CONFIG_DIR, load_onboard
 
 PHASE_COLORS = {"armed": "#dddddd", "flight": "#cfe3ff", "retract": "#ffe2b8", "stance": "#d7f2d0",
                 "fault": "#ffc9c9"}
@@ -252,8 +254,6 @@ def write_html(figures: Sequence[Path], summaries: Sequence[dict[str, Any]], tex
 
 def write_report(flights: Sequence[Any], summaries: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
     """All figures and report.html in out_dir; returns the paths written (the page last)."""
-    from host_tools.review import format_summary
-
     figures = write_figures(flights, summaries, out_dir)
     page = write_html(figures, summaries, [format_summary(s) for s in summaries], out_dir / "report.html")
     return [*figures, page]
@@ -404,6 +404,5 @@ def write_foxglove_layout(path: Path, onboard_cfg: Any) -> Path:
 
 
 if __name__ == "__main__":  # regenerate the committed layout: python -m host_tools.review_figures
-    from onboard.config.loading import DEFAULT_CONFIG_DIR, load_onboard
 
     print(write_foxglove_layout(Path(DEFAULT_CONFIG_DIR) / "foxglove" / "tailright_layout.json", load_onboard()))

@@ -25,6 +25,7 @@ with a one-line progress bar; logs go to OUT/<point>/flight.mcap.
 """
 from __future__ import annotations
 
+import logging
 import math
 import os
 import sys
@@ -36,8 +37,9 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from host_tools.library_build import Progress
 from host_tools.drop import Scenario, SensorModel, run_drop, target_misses
+from host_tools.library_build import Progress
+from onboard.plans.tlib import load_library
 
 
 REACH_DEG = 5.0     # the tilt target: a plan ending farther than this cannot land level
@@ -184,7 +186,6 @@ def _row_dict(r: SweepRow) -> dict[str, Any]:
 
 def _one(scenario: Scenario, library: str, out_dir: str) -> tuple[dict[str, Any], list[str], str]:
     """One drop in a worker: (summary dict, misses, error text)."""
-    import logging
     logging.getLogger("tailrightd").setLevel(logging.ERROR)   # workers share the terminal
     try:
         s = run_drop(scenario, Path(out_dir) / scenario.name, library=library, upload="copy").summary
@@ -225,7 +226,6 @@ def run_sweep(spec: SweepSpec, library: Path, out_dir: Path, *, jobs: int | None
 
 def _plan_errors(library: Path) -> dict[str, float]:
     """Plan name -> its own final attitude error (deg) on the nominal model."""
-    from onboard.plans.tlib import load_library
     return {p.name: float(p.figures.get("final_attitude_error_deg", math.nan))
             for p in load_library(library).plans}
 

@@ -18,10 +18,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import multiprocessing
 import os
 import struct
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -186,8 +188,6 @@ def upload_in_own_process(path: str | os.PathLike[str], url: str, key: bytes | N
     """upload_library in a fresh (spawned) process, as from another machine: pymavlink's FTP
     client polls, and in the process of the link it talks to (a harness, a benchmark) it takes
     the GIL from that side's event loop until replies time out."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
     with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
         return pool.submit(upload_library, path, url, key, timeout).result()
 

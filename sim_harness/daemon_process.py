@@ -19,6 +19,9 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
+from onboard import __main__ as entry
+from onboard.app import daemon as daemon_module
+
 
 class _Recorder:
     """Wraps one LoopStats.record: keeps every cycle, then calls the original."""
@@ -48,8 +51,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if rest[:1] == ["--"]:
         rest = rest[1:]
 
-    from onboard import __main__ as entry
-    from onboard.app import daemon as daemon_module
 
     held: dict[str, Any] = {}
     original_init = daemon_module.Daemon.__init__

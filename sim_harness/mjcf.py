@@ -33,6 +33,7 @@ import mujoco
 import numpy as np
 
 from onboard.common import so3
+from onboard.config.loading import load_robot
 
 KINDS = ("tsrbd", "a1", "test_platform")
 TAILS = ("2dof", "3dof")
@@ -473,7 +474,5 @@ def load_model(robot: Any, kind: str = "tsrbd", tail: str = "2dof", integrator: 
                timestep: float | None = None) -> mujoco.MjModel:
     """Compiled model; `robot` is a RobotConfig or a name/path for onboard.config.loading.load_robot."""
     if isinstance(robot, str):
-        from onboard.config.loading import load_robot
-
         robot = load_robot(robot)
     return mujoco.MjModel.from_xml_string(build_mjcf(robot, kind, tail, integrator, timestep))

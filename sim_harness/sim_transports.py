@@ -20,6 +20,7 @@ Direction and timing (the same rules for both):
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -71,8 +72,6 @@ class Traffic:
         self.entries.append((t, direction, bytes(data)))
 
     def digest(self) -> str:
-        import hashlib
-
         h = hashlib.sha256()
         for t, d, b in self.entries:
             h.update(f"{t!r}|{d}|".encode())

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import can
 
-from host_tools.bench import Figure, per_call_us
+from host_tools.bench import Figure, format_row, per_call_us
 from onboard.drivers.lpms import codec as lpms
 from onboard.drivers.vesc import codec as vesc
 from onboard.drivers.ak60.codec import MitCodec
@@ -122,6 +122,5 @@ def run() -> list[Figure]:
 
 
 if __name__ == "__main__":
-    from host_tools.bench import format_row
     for f in run():
         print(format_row(f))

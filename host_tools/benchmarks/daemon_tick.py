@@ -25,6 +25,8 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import math
+import platform
+import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -33,8 +35,18 @@ from typing import Any, Callable
 
 import numpy as np
 
+from host_tools.bench import Figure
+from onboard.app.daemon import Daemon, Transports
+from onboard.common import so3
 from onboard.config.loading import load_onboard, with_overrides
 from onboard.core.phases import Phase
+from onboard.drivers.vesc import codec as V
+from onboard.plans.tlib import TAIL_DIMS, Library, Plan, write_library
+from onboard.records.schema import LogRing
+from sim_harness import virtual_loop
+from sim_harness.emulators import EmulatorSet
+from sim_harness.emulators.lpms_emu import ImuReading
+from sim_harness.virtual_loop import run_lockstep
 
 TICK_BUDGET_US = 100.0
 BENCH_DROPS = 4
@@ -96,7 +108,6 @@ class ScriptedPlant:
         return (0.0, 0.0, G)
 
     def imu_reading(self) -> Any:
-        from sim_harness.emulators.lpms_emu import ImuReading
         w, x, y, z = self.script.tilt_quat_wxyz
         # specific force in the sensor frame: world (0, 0, f) rotated into the tilted body
         f = self._specific_force()[2]
@@ -138,15 +149,12 @@ def scripted_drop(duration_s: float | None = None, script: DropScript = DropScri
     """Run the daemon through the scripted drop(s) in lockstep; CPU time per tick by phase.
     duration_s defaults to the script's (its last drop back in IDLE); log_sink makes the sink
     (default the lockstep ring sink; anything with its drain / records / digest / close)."""
-    from sim_harness.virtual_loop import run
     duration_s = script.duration_s if duration_s is None else duration_s
     with tempfile.TemporaryDirectory() as tmp:
-        return run(_drop(Path(tmp), duration_s, script, tail, library_path, log_sink or _LockstepLogSink))
+        return virtual_loop.run(_drop(Path(tmp), duration_s, script, tail, library_path, log_sink or _LockstepLogSink))
 
 
 def _library(cfg: Any, path: Path, tail: str, q_wxyz: tuple[float, ...]) -> None:
-    from onboard.common import so3
-    from onboard.plans.tlib import TAIL_DIMS, Library, Plan, write_library
     w, x, y, z = q_wxyz
     n = 200
     dims = TAIL_DIMS[tail]
@@ -176,10 +184,6 @@ def _library(cfg: Any, path: Path, tail: str, q_wxyz: tuple[float, ...]) -> None
 
 async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
                 library_path: Path | None, log_sink: Callable[[], Any]) -> ScenarioResult:
-    from onboard.app.daemon import Daemon, Transports
-    from sim_harness.emulators import EmulatorSet
-    from sim_harness.virtual_loop import run_lockstep
-
     loop = asyncio.get_running_loop()
     clock = loop.clock        # type: ignore[attr-defined]
     cfg = with_overrides(load_onboard(), {
@@ -243,7 +247,6 @@ class _LockstepLogSink:
     process on the wall clock), so it is reported alive."""
 
     def __init__(self) -> None:
-        from onboard.records.schema import LogRing
         self.ring = LogRing.create(8192)
         self.records = 0
         self.digest = hashlib.sha256()       # of every drained (channel, payload), in order
@@ -273,7 +276,6 @@ class _LockstepLogSink:
 
 
 def _count_rpm_frames(vesc: Any) -> list[int]:
-    from onboard.drivers.vesc import codec as V
     count = [0]
     on_frame = vesc.on_frame
 
@@ -323,13 +325,10 @@ def _tracking(res: ScenarioResult) -> np.ndarray:
 
 def _interpreter() -> str:
     """Which Python ran the ticks (the figure depends on the build: Debian's, as on the Pi?)."""
-    import platform
-    import sys
     return f"{platform.python_implementation()} {platform.python_version()} at {sys._base_executable}"
 
 
 def run() -> list[Any]:
-    from host_tools.bench import Figure
     # Four drops: ~1160 tracking ticks, so p99 is a stable figure (the 12th worst, not the 3rd).
     # The 2-DoF plan is the reference figure; a 3-DoF plan also drives the length (a VESC RPM
     # command every tick) and has the larger law.

@@ -44,7 +44,7 @@ def _best_ms(fn) -> float:
 
 def _crocoddyl_ms() -> float:
     try:
-        import crocoddyl
+        import crocoddyl  # optional (the bench extra): the figure is NaN without it
     except ImportError:
         return math.nan
     model = crocoddyl.ActionModelLQR(NDX, NU)

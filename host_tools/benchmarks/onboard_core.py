@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from host_tools.bench import Figure, per_call_us
+from host_tools.bench import Figure, format_row, per_call_us
 from onboard.common import so3
 from onboard.control.tracker import PlanTracker, TailLimits
 from onboard.core.phases import Health, Inputs, PhaseConfig, Phase, State, step
@@ -77,6 +77,5 @@ def run() -> list[Figure]:
 
 
 if __name__ == "__main__":
-    from host_tools.bench import format_row
     for f in run():
         print(format_row(f))

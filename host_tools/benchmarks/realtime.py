@@ -17,15 +17,16 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from host_tools.bench import Figure
+from host_tools.drop import PAPER_SCENARIOS
+from host_tools.drop_realtime import control_timing, run_drop_realtime
+
 SCENARIO = "a1-exp"
 LINGER_S = 10.0
 
 
 def measure(out_dir: Path | None = None, scenario: str = SCENARIO, linger_s: float = LINGER_S) -> dict[str, Any]:
     """One real-time drop; the control timing over the drop and the time after it (seconds)."""
-    from host_tools.drop import PAPER_SCENARIOS
-    from host_tools.drop_realtime import control_timing, run_drop_realtime
-
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(out_dir) if out_dir is not None else Path(tmp) / "rt"
         cache = Path(tempfile.gettempdir()) / "tailright-plans"
@@ -40,8 +41,6 @@ def measure(out_dir: Path | None = None, scenario: str = SCENARIO, linger_s: flo
 
 
 def run() -> list[Any]:
-    from host_tools.bench import Figure
-
     t = measure()
     period_ms = 2.0
     what = "drop + 10 s" if t.get("released") else f"NOT released ({t.get('note')})"

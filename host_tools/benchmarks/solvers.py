@@ -27,7 +27,8 @@ from pathlib import Path
 from host_tools import ddp
 from host_tools import plan as PL
 from host_tools import problem as P
-from host_tools.bench import Figure
+from host_tools.bench import Figure, format_row
+from host_tools.library_build import build_library
 from host_tools.model import TailModel
 from host_tools.reference_solvers import CrocoddylSolver, IpoptSolver, SolveReport, report
 from onboard.config.loading import load_robot
@@ -114,8 +115,6 @@ def reference_figures(repeats: int | None = None) -> list[Figure]:
 
 
 def library_figures() -> list[Figure]:
-    from host_tools.library_build import build_library
-
     robot = load_robot(ROBOT)
     models = PL.Models(robot)
     cold = PL.solve_plan(robot, (0.0, 15.0, 20.0), 1.85, "2dof", models=models)
@@ -154,7 +153,5 @@ def run() -> list[Figure]:
 
 
 if __name__ == "__main__":
-    from host_tools.bench import format_row
-
     for fig in run():
         print(format_row(fig))

@@ -13,6 +13,7 @@ for a daemon in its own process (real-time HIL).
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -22,6 +23,8 @@ from sim_harness.emulators.legs_emu import LegServos
 from sim_harness.emulators.lpms_emu import (ImuReading, LpmsEmulator, LpmsFactory,
                                             LpmsImperfections, resting_reading)
 from sim_harness.emulators.vesc_emu import VescEmulator, VescParams
+from sim_harness.sim_transports import SimByteLink, SimCanBus, sim_can_transport
+from sim_harness.slcan_pty import SlcanPty
 
 __all__ = [
     "Ak60Emulator", "AkMotorParams", "TailMotorsEmulator", "LegServos", "ImuReading",
@@ -41,8 +44,6 @@ class LockstepWiring:
 
     def digest(self) -> str:
         """One hash over all recorded traffic (determinism checks)."""
-        import hashlib
-
         parts = [self.imu.traffic, self.bus.traffic,
                  None if self.vesc_uart is None else self.vesc_uart.traffic]
         return hashlib.sha256("|".join(p.digest() for p in parts if p is not None)
@@ -91,8 +92,6 @@ class EmulatorSet:
                             max_chunk: int | None = None) -> LockstepWiring:
         """Attach every emulator to fresh lockstep transports (the CanTransport is not started:
         the daemon starts it)."""
-        from sim_harness.sim_transports import SimByteLink, SimCanBus, sim_can_transport
-
         imu = SimByteLink(imu_port, imu_baud, record=record, max_chunk=max_chunk)
         imu.attach(self.lpms)
         bus = SimCanBus(record=record)
@@ -140,8 +139,8 @@ class RealtimeWiring:
 
 def realtime_ports(emulators: EmulatorSet, *, can_bitrate: int = 1_000_000) -> RealtimeWiring:
     """Put every emulator of the set on its own pty (LPMS, SLCAN adapter, VESC UART if used)."""
+    # Not at the top: lpms_pty imports this package's lpms_emu, a cycle at import time.
     from sim_harness.lpms_pty import LpmsPty, PtyByteLink
-    from sim_harness.slcan_pty import SlcanPty
 
     lpms = LpmsPty(emulators.lpms)
     adapter = SlcanPty(required_bitrate=can_bitrate)
