@@ -3,8 +3,9 @@
     run_drop(Scenario(robot="a1_tail", init_ypr_deg=(0, 30, 30), height=1.0), "runs/a1-exp")
 
 What happens, in the order a drop on the real rig happens:
-  1. Plan: one flight plan for the scenario (host_tools.plan.solve_plan, cached on disk by
-     everything that determines it), or a library given by the caller (`tailright library`).
+  1. Plan: one flight plan for the scenario, solved and given its tracking gains as a library's
+     plans are (host_tools.plan.solve_flight), cached on disk by everything that determines it;
+     or a library given by the caller (`tailright library`).
   2. Upload (`upload="link"`): the daemon runs IN REAL TIME against the emulated devices with
      its MAVLink link on a UDP port, and host_tools.upload.upload_library puts the library on it
      exactly as `tailright upload` does (MAVLink FTP, CRC32, select-library, validation and the
@@ -30,7 +31,6 @@ Times: the plant starts at virtual time 0 with the loop, so plant time = daemon 
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import hashlib
 import json
 import math
@@ -49,7 +49,7 @@ import host_tools.ddp
 import host_tools.model
 import host_tools.plan
 import host_tools.problem
-from host_tools.plan import TrackingWeights, one_plan_library, solve_flight, tracking_gains
+from host_tools.plan import one_plan_library, solve_flight
 from host_tools.problem import touchdown_time
 from host_tools.upload import upload_in_own_process
 from onboard.app.daemon import Daemon, Transports
@@ -303,29 +303,11 @@ class DropResult:
 def plan_cache_key(robot: Any, scenario: Scenario) -> str:
     """Everything a plan depends on: the robot's numbers, the case, and the planner's code."""
     h = hashlib.sha256()
-    h.update(f"{PLAN_CACHE_VERSION}|{robot.hash()}|{scenario.tail}|{scenario.init_ypr_deg}|{scenario.height!r}|"
-             f"{drop_tracking_weights()!r}".encode())
+    h.update(f"{PLAN_CACHE_VERSION}|{robot.hash()}|{scenario.tail}|{scenario.init_ypr_deg}|{scenario.height!r}"
+             .encode())
     for mod in (host_tools.plan, host_tools.problem, host_tools.ddp, host_tools.model):
         h.update(Path(mod.__file__).read_bytes())
     return h.hexdigest()[:20]
-
-
-def drop_tracking_weights() -> Any:
-    """The tracking-LQR weights the drop's plans carry (host_tools.plan.TrackingWeights).
-
-    Measured on the four paper scenarios in MuJoCo with a 1.4x tail (tilt at touch-down, deg,
-    plan.py's defaults of then, joints 10 -> these): sim-a 3.13 -> 1.55, sim-b 4.96 -> 2.81, a1-exp 2.20 -> 2.08,
-    roll-50 5.84 -> 1.74. Why: with joint weight 10 the LQR prefers leaving a body attitude error
-    to moving a retracted (short, light) tail the large angle needed to remove it, so the heavier
-    tail's disturbance accumulates into a nose-down error at touch-down."""
-    return TrackingWeights(attitude=100.0, joints=1.0, joint_rates=0.01, omega=5.0)
-
-
-def drop_gains(outcome: Any) -> np.ndarray:
-    """The plan's K recomputed with drop_tracking_weights(); the plan's own K when the plan is
-    not on its problem's tangent (a 2-DoF record of a plan solved on the 3-DoF model)."""
-    K = tracking_gains(outcome.problem, outcome.result.xs, outcome.result.us, drop_tracking_weights())
-    return K if K.shape == outcome.plan.K.shape else outcome.plan.K
 
 
 def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -> Path:
@@ -342,8 +324,7 @@ def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -
     if not outcome.converged:
         raise RuntimeError(f"plan for {scenario.name} {scenario.init_ypr_deg} at {scenario.height} m did not "
                            f"converge: {outcome.result.status}")
-    plan = dataclasses.replace(outcome.plan, K=drop_gains(outcome))
-    lib = one_plan_library(robot, [plan], {"command": "drop", "scenario": scenario.name})
+    lib = one_plan_library(robot, [outcome.plan], {"command": "drop", "scenario": scenario.name})
     write_library(out, lib, robot=robot)
     if cached is not None:
         cached.parent.mkdir(parents=True, exist_ok=True)

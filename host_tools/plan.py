@@ -49,7 +49,8 @@ Joints 3 instead of 10: a tail heavier than planned lags its reference while the
 feels the torque whatever the tail's mass, stays nearer its own; a large joint weight then
 spends torque pulling the tail back onto its path and turns the body past level. On the
 70-drop sweep (`tailright sweep --pitch=-45:45:15`, random tail mass 0.7-1.4x) the library's
-success went from 75.7 to 80.0 % (1 and 3 gave the same; the drop's weights below, 68.6 %).
+success went from 75.7 to 80.0 % (1 and 3 gave the same; joints 1 with joint rates 0.01 and body
+rate 5, 68.6 %).
 
 The reference plan keeps the DDP gains (the benchmark reports the solver's).
 """
