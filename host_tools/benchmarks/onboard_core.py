@@ -1,4 +1,4 @@
-"""Cost of one control tick's pure core on this machine: tracking law, phase step, log record.
+"""Cost of one control tick's pure core on this machine: tracking law and limiter chain, phase step.
 
 Each figure is the median / 99th percentile of individually timed calls; the anchor is the
 500 Hz control period (2 ms) the whole tick must fit in, with the drivers and CAN I/O.
@@ -10,9 +10,10 @@ import math
 
 import numpy as np
 
-from host_tools.bench import Figure, per_call_us
+from host_tools.bench import Figure, format_row, per_call_us
 from onboard.common import so3
-from onboard.control.tracker import PlanTracker, TailLimits
+from onboard.control.tracker import PlanTracker
+from onboard.core.safety import TailSafety
 from onboard.core.phases import Health, Inputs, PhaseConfig, Phase, State, step
 from onboard.drivers.transmission import Differential
 from onboard.plans.tlib import TAIL_DIMS, Plan
@@ -40,7 +41,9 @@ def _plan(tail: str, n: int = 200) -> Plan:
 
 def tracker_tick_us(tail: str) -> tuple[float, float]:
     plan = _plan(tail)
-    tr = PlanTracker(plan, TailLimits(), Differential([[0.5, 0.5], [0.5, -0.5]]), heading=0.3)
+    tr = PlanTracker(plan, heading=0.3)
+    safety = TailSafety((9.0, 9.0), (-math.pi, math.pi), (-math.pi, math.pi), -0.5, 9.0,
+                        Differential([[0.5, 0.5], [0.5, -0.5]]))
     nq = tr.nq
     x = tr.reference_state(0.1)
     # plain floats, as the daemon's estimator hands them over (numpy scalars cost ~2x here)
@@ -50,7 +53,8 @@ def tracker_tick_us(tail: str) -> tuple[float, float]:
 
     def tick() -> None:
         s[0] = (s[0] + 0.002) % 0.4
-        tr.update(s[0], q, om, qt, dqt)
+        out = tr.update(s[0], q, om, qt, dqt)
+        safety.tracking(qt[0], qt[1], 0.4, out.tau_pitch, out.tau_yaw, out.length_rate)
     return per_call_us(tick)
 
 
@@ -68,8 +72,8 @@ def run() -> list[Figure]:
     figures = []
     for tail in ("2dof", "3dof"):
         med, p99 = tracker_tick_us(tail)
-        figures.append(Figure(f"control.update {tail} median", med, "us", "500 Hz period", PERIOD_US))
-        figures.append(Figure(f"control.update {tail} p99", p99, "us", "500 Hz period", PERIOD_US))
+        figures.append(Figure(f"tracker update + limiter chain {tail} median", med, "us", "500 Hz period", PERIOD_US))
+        figures.append(Figure(f"tracker update + limiter chain {tail} p99", p99, "us", "500 Hz period", PERIOD_US))
     med, p99 = phase_step_us()
     figures.append(Figure("phases.step (flight, healthy) median", med, "us", "500 Hz period", PERIOD_US))
     figures.append(Figure("phases.step (flight, healthy) p99", p99, "us", "500 Hz period", PERIOD_US))
@@ -77,6 +81,5 @@ def run() -> list[Figure]:
 
 
 if __name__ == "__main__":
-    from host_tools.bench import format_row
     for f in run():
         print(format_row(f))

@@ -12,7 +12,6 @@ import dataclasses
 import logging
 import tempfile
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
