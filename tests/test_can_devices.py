@@ -17,7 +17,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from onboard.drivers.vesc import codec as vc
+from onboard.drivers.vesc.can_frames import CanPacket, can_id, split_can_id
+from onboard.drivers.vesc.comm import (Comm, VescValues, comm_set_current, comm_set_rpm,
+                                       encode_get_values_reply)
+from onboard.drivers.vesc.framing import (CanBufferAssembler, SendMode, UartPacketParser, encode_can_buffer,
+                                          encode_packet)
 from onboard.drivers.ak60.codec import ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, MitCodec, float_to_uint
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.transports.can import CanTransport, CanTransportError
@@ -346,36 +350,36 @@ class VescSim:
         self.stop_tacho = 0
         self.current_limit = 30.0
         self.stuck = False
-        self.asm = vc.CanBufferAssembler()
+        self.asm = CanBufferAssembler()
         self.notifier = can.Notifier(self.bus, [self.on_msg], timeout=0.05)
 
     def on_msg(self, msg: can.Message) -> None:
-        cmd, node = vc.split_can_id(msg.arbitration_id)
+        cmd, node = split_can_id(msg.arbitration_id)
         if not msg.is_extended_id or node != self.id:
             return
-        if cmd in (vc.CanPacket.SET_CURRENT, vc.CanPacket.SET_CURRENT_BRAKE, vc.CanPacket.SET_RPM):
+        if cmd in (CanPacket.SET_CURRENT, CanPacket.SET_CURRENT_BRAKE, CanPacket.SET_RPM):
             value = int.from_bytes(msg.data[:4], "big", signed=True)
             self.setpoints.append((cmd, value))
-            if cmd == vc.CanPacket.SET_RPM:
+            if cmd == CanPacket.SET_RPM:
                 self.erpm = 0.0 if self.stuck else float(value)
             return
         packet = self.asm.feed(cmd, msg.data)
         if packet is None:
             return
-        if packet.payload[0] == vc.Comm.GET_VALUES:
-            reply = vc.encode_get_values_reply(vc.VescValues(
+        if packet.payload[0] == Comm.GET_VALUES:
+            reply = encode_get_values_reply(VescValues(
                 temp_fet=30.0, temp_motor=31.0, avg_motor_current=self.current,
                 avg_input_current=1.0, avg_id=0.0, avg_iq=0.0, duty_now=0.1, rpm=self.erpm,
                 v_in=24.0, amp_hours=0.0, amp_hours_charged=0.0, watt_hours=0.0,
                 watt_hours_charged=0.0, tachometer=self.tacho, tachometer_abs=abs(self.tacho),
                 fault_code=0, pid_pos_now=0.0, controller_id=self.id, temp_mos=(30.0,) * 3,
                 avg_vd=0.0, avg_vq=0.0, status=0))
-        elif packet.payload[0] == vc.Comm.FW_VERSION:
+        elif packet.payload[0] == Comm.FW_VERSION:
             reply = bytes([0, 6, 5]) + b"60_MK6\x00" + bytes(12) + bytes(8) + b"tail\x00"
         else:
             return
-        for arb, data in vc.encode_can_buffer(reply, packet.sender_id, self.id,
-                                              vc.SendMode.IS_REPLY):
+        for arb, data in encode_can_buffer(reply, packet.sender_id, self.id,
+                                              SendMode.IS_REPLY):
             self.bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=True))
 
     def step(self, dt: float) -> None:
@@ -384,11 +388,11 @@ class VescSim:
         if tacho > self.stop_tacho:
             tacho, erpm, current = self.stop_tacho, 0.0, self.current_limit
         self.tacho = tacho
-        self.send(vc.CanPacket.STATUS, struct.pack(">ihh", round(erpm), round(current * 10), 100))
-        self.send(vc.CanPacket.STATUS_5, struct.pack(">ihh", self.tacho, 240, 0))
+        self.send(CanPacket.STATUS, struct.pack(">ihh", round(erpm), round(current * 10), 100))
+        self.send(CanPacket.STATUS_5, struct.pack(">ihh", self.tacho, 240, 0))
 
     def send(self, cmd: int, data: bytes) -> None:
-        self.bus.send(can.Message(arbitration_id=vc.can_id(cmd, self.id), data=data,
+        self.bus.send(can.Message(arbitration_id=can_id(cmd, self.id), data=data,
                                   is_extended_id=True))
 
     def close(self) -> None:
@@ -414,8 +418,8 @@ def test_vesc_can_setpoints_status_and_get_values():
         assert sim.setpoints == [(1, 5000), (3, 40000), (2, 3000)]
         sim.erpm, sim.current, sim.tacho = 3000.0, 5.0, -840
         sim.step(0.0)
-        sim.send(vc.CanPacket.STATUS_4, struct.pack(">hhhh", 355, 401, 25, 0))
-        other = vc.can_id(vc.CanPacket.STATUS, 11)                # another VESC
+        sim.send(CanPacket.STATUS_4, struct.pack(">hhhh", 355, 401, 25, 0))
+        other = can_id(CanPacket.STATUS, 11)                # another VESC
         sim.bus.send(can.Message(arbitration_id=other, data=bytes(8), is_extended_id=True))
         await until(lambda: dev.counters.status_frames == 3 and dev.counters.ignored == 1)
         t = dev.telemetry
@@ -464,7 +468,7 @@ def test_vesc_keepalive_cadence_on_virtual_clock():
             await until(lambda: len(sim.setpoints) == transport.counters.tx_frames)
             times += [clock.t - start] * (len(sim.setpoints) - len(times))
             clock.advance(0.01)
-        assert all(sp == (vc.CanPacket.SET_RPM, 3000) for sp in sim.setpoints)
+        assert all(sp == (CanPacket.SET_RPM, 3000) for sp in sim.setpoints)
         gaps = [b - a for a, b in zip(times, times[1:])]
         assert dev.counters.keepalives == 9
         assert max(gaps) <= VESC.keepalive_period_s + 1e-9 < VESC.command_timeout_s
@@ -500,7 +504,7 @@ def test_vesc_length_loop_converges_and_retracts():
             if dev.at_target:
                 break
         assert dev.length == pytest.approx(0.40, abs=VESC.length_tolerance)
-        assert sim.setpoints[-1] == (vc.CanPacket.SET_RPM, 0)
+        assert sim.setpoints[-1] == (CanPacket.SET_RPM, 0)
         dev.retract(1.0)
         speeds = []
         for _ in range(60):
@@ -546,7 +550,7 @@ def test_vesc_length_mode_releases_when_tachometer_goes_stale():
         dev.set_length_target(0.3)
         clock.advance(0.5)
         dev.tick()
-        await until(lambda: sim.setpoints[-1:] == [(vc.CanPacket.SET_CURRENT, 0)])
+        await until(lambda: sim.setpoints[-1:] == [(CanPacket.SET_CURRENT, 0)])
         assert dev.counters.feedback_lost == 1
         sim.close()
         transport.close()
@@ -567,7 +571,7 @@ def test_vesc_any_frames_never_raise_and_are_accounted(frames, host_frames):
     t = dev.telemetry
     assert abs(t.current) <= 3276.8 and abs(t.temp_fet) <= 3276.8
     for cmd, data in host_frames:          # buffer frames to our host id: no crash
-        transport.dispatch(can.Message(arbitration_id=vc.can_id(cmd, 254), data=data,
+        transport.dispatch(can.Message(arbitration_id=can_id(cmd, 254), data=data,
                                        is_extended_id=True))
     transport.close()
 
@@ -607,14 +611,14 @@ def test_vesc_length_rate_mode_on_the_bus():
         transport, dev = await vesc_setup(ch, clock)
         dev.set_length_rate(0.5)                   # no reference yet: must not move
         await until(lambda: sim.setpoints)
-        assert sim.setpoints[-1] == (vc.CanPacket.SET_RPM, 0)
+        assert sim.setpoints[-1] == (CanPacket.SET_RPM, 0)
         await _wait_step(sim, dev, clock, 0.02)
         dev.set_length_reference(0.40)
         dev.set_length_rate(1.0)
         for _ in range(10):
             await _wait_step(sim, dev, clock, 0.02)
         assert dev.length == pytest.approx(0.49, abs=0.03)
-        assert sim.setpoints[-1] == (vc.CanPacket.SET_RPM, 0)   # held at the end of the stroke
+        assert sim.setpoints[-1] == (CanPacket.SET_RPM, 0)   # held at the end of the stroke
         sim.close()
         transport.close()
     run(main())
@@ -635,7 +639,7 @@ class UartVescSim:
 
     def __init__(self, master_fd: int) -> None:
         self.fd = master_fd
-        self.parser = vc.UartPacketParser()
+        self.parser = UartPacketParser()
         self.setpoints: list[bytes] = []
         self.tacho = 1234
         os.set_blocking(master_fd, False)
@@ -647,12 +651,12 @@ class UartVescSim:
         except BlockingIOError:
             return
         for payload in self.parser.feed(chunk):
-            if payload[0] == vc.Comm.GET_VALUES:
+            if payload[0] == Comm.GET_VALUES:
                 reply = bytearray(74)
                 reply[0] = 4
                 struct.pack_into(">i", reply, 23, -2000)
                 struct.pack_into(">i", reply, 45, self.tacho)
-                os.write(self.fd, b"\x02\x55junk" + vc.encode_packet(bytes(reply)))
+                os.write(self.fd, b"\x02\x55junk" + encode_packet(bytes(reply)))
             else:
                 self.setpoints.append(payload)
 
@@ -673,7 +677,7 @@ def test_vesc_uart_over_pty():
         dev.set_current(2.0)
         dev.set_rpm(3000)
         await until(lambda: len(sim.setpoints) == 2)
-        assert sim.setpoints == [vc.comm_set_current(2.0), vc.comm_set_rpm(3000)]
+        assert sim.setpoints == [comm_set_current(2.0), comm_set_rpm(3000)]
         dev.tick()                                   # first poll
         await until(lambda: dev.telemetry.t_tacho is not None)
         assert dev.telemetry.tachometer == 1234 and dev.telemetry.erpm == -2000
@@ -683,7 +687,7 @@ def test_vesc_uart_over_pty():
         clock.advance(VESC.keepalive_period_s)
         dev.tick()
         await until(lambda: len(sim.setpoints) == 3)
-        assert sim.setpoints[-1] == vc.comm_set_rpm(3000) and dev.counters.keepalives == 1
+        assert sim.setpoints[-1] == comm_set_rpm(3000) and dev.counters.keepalives == 1
         sim.close()
         serial.close()
         os.close(master)

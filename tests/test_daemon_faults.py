@@ -9,7 +9,7 @@ import time
 import can
 import pytest
 
-from onboard.drivers.vesc import codec as vc
+from onboard.drivers.vesc.can_frames import CanPacket
 from onboard.drivers.ak60.codec import MitCodec
 from onboard.records.logger import Logger, LoggerSettings
 from onboard.core.phases import FaultReason, Phase, TailMode
@@ -46,7 +46,7 @@ async def _expect_fault(rig, reason: FaultReason, timeout: float = 3.0) -> None:
     kp, kd, t = _decode(rig, rig.motors[0].received[-1])
     assert kp == 0.0 and kd > 0.0 and abs(t) < 0.01
     # ... and the VESC is told zero current.
-    assert (vc.CanPacket.SET_CURRENT, 0) in rig.vesc_sim.setpoints[-5:]
+    assert (CanPacket.SET_CURRENT, 0) in rig.vesc_sim.setpoints[-5:]
 
 
 def test_imu_silence_faults_and_stops_the_watchdog(tmp_path, logger):

@@ -82,16 +82,16 @@ def test_prepare_arm_release_touchdown_stance_idle_with_log(tmp_path):
 
 
 def test_stop_while_driving_releases_the_vesc_and_exits_motor_mode(tmp_path):
-    from onboard.drivers.vesc import codec as vc
+    from onboard.drivers.vesc.can_frames import CanPacket
     from onboard.drivers.ak60.codec import EXIT_MOTOR_MODE
 
     async def body(rig):
         assert rig.daemon.prepare() == ""   # the VESC drives the tail out
-        await until(lambda: any(c == vc.CanPacket.SET_RPM and v != 0 for c, v in rig.vesc_sim.setpoints))
+        await until(lambda: any(c == CanPacket.SET_RPM and v != 0 for c, v in rig.vesc_sim.setpoints))
         await rig.stop()
         return rig
 
     rig = run(with_rig(tmp_path, body))
-    assert rig.vesc_sim.setpoints[-1] == (vc.CanPacket.SET_CURRENT, 0)
+    assert rig.vesc_sim.setpoints[-1] == (CanPacket.SET_CURRENT, 0)
     for m in rig.motors:
         assert m.received[-1] == EXIT_MOTOR_MODE

@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from onboard.drivers.lpms import codec as L
-from onboard.drivers.vesc import codec as V
+from onboard.drivers.vesc.can_frames import Status5, decode_status
 from onboard.drivers.ak60.codec import SET_ZERO, MitCodec
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.config import DEFAULT_CONFIG_DIR, load_device, with_overrides
@@ -421,7 +421,7 @@ def test_vesc_status_bytes_match_the_protocol_note():
     assert arb == 0x090A and data == bytes.fromhex("00000BB800320064")
     arb5, data5 = encode_status(10, 5, erpm=0, current=0, duty=0, temp_fet=0, temp_motor=0,
                                 current_in=0, pid_pos=0, tachometer=-1234, v_in=24.0)
-    assert V.decode_status(arb5, data5) == V.Status5(10, -1234, 24.0) and len(data5) == 8
+    assert decode_status(arb5, data5) == Status5(10, -1234, 24.0) and len(data5) == 8
 
 
 def vesc_rig(cfg=VESC, params=VescParams(), plant=None):

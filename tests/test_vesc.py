@@ -10,10 +10,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard.drivers.vesc import codec as vesc
-from onboard.drivers.vesc.codec import (CanBufferAssembler, CanPacket, Comm, Status1, Status4, Status5,
-                          UartPacketParser, VescValues, crc16, decode_status, encode_can_buffer,
-                          encode_packet, parse_fw_version, parse_get_values)
+from onboard.drivers.vesc.can_frames import (CanPacket, MAX_EXTENDED_ID, Status1, Status4, Status5, can_id,
+                                             can_set_current, can_set_current_brake, can_set_duty,
+                                             can_set_pos, can_set_rpm, decode_status)
+from onboard.drivers.vesc.comm import (Comm, GET_VALUES_LEN, VescValues, comm_alive, comm_forward_can,
+                                       comm_fw_version, comm_get_values, comm_set_current, comm_set_duty,
+                                       comm_set_pos, comm_set_rpm, encode_get_values_reply, parse_fw_version,
+                                       parse_get_values)
+from onboard.drivers.vesc.framing import (CanBufferAssembler, CanBufferPacket, RX_BUFFER_SIZE, SendMode,
+                                          UART_MAX_PAYLOAD, UartPacketParser, crc16, encode_can_buffer,
+                                          encode_packet)
+from onboard.drivers.vesc.scaled import INT32_MAX, INT32_MIN
 
 H = bytes.fromhex
 
@@ -25,24 +32,24 @@ def test_crc_check_value():
 
 # ---- 2 simple commands -----------------------------------------------------------------
 @pytest.mark.parametrize("frame, arb, data", [
-    (vesc.can_set_current(23, 51.0), 0x0117, "00 00 C7 38"),
-    (vesc.can_set_rpm(10, 3000), 0x030A, "00 00 0B B8"),
-    (vesc.can_set_current_brake(10, 3.0), 0x020A, "00 00 0B B8"),
+    (can_set_current(23, 51.0), 0x0117, "00 00 C7 38"),
+    (can_set_rpm(10, 3000), 0x030A, "00 00 0B B8"),
+    (can_set_current_brake(10, 3.0), 0x020A, "00 00 0B B8"),
 ])
 def test_simple_commands_byte_exact(frame, arb, data):
     assert frame == (arb, H(data))
 
 
 def test_simple_command_scales_and_saturation():
-    assert vesc.can_set_duty(1, 0.1) == (0x0001, struct.pack(">i", 10000))
-    assert vesc.can_set_pos(1, 90.0) == (0x0401, struct.pack(">i", 90_000_000))
-    assert vesc.can_set_current(1, 3.3)[1] == struct.pack(">i", 3300)  # rounds, not 3299
-    assert vesc.can_set_current(1, 1e12)[1] == struct.pack(">i", vesc.INT32_MAX)
-    assert vesc.can_set_rpm(1, -math.inf)[1] == struct.pack(">i", vesc.INT32_MIN)
+    assert can_set_duty(1, 0.1) == (0x0001, struct.pack(">i", 10000))
+    assert can_set_pos(1, 90.0) == (0x0401, struct.pack(">i", 90_000_000))
+    assert can_set_current(1, 3.3)[1] == struct.pack(">i", 3300)  # rounds, not 3299
+    assert can_set_current(1, 1e12)[1] == struct.pack(">i", INT32_MAX)
+    assert can_set_rpm(1, -math.inf)[1] == struct.pack(">i", INT32_MIN)
     with pytest.raises(ValueError, match="NaN"):
-        vesc.can_set_current(1, math.nan)
+        can_set_current(1, math.nan)
     with pytest.raises(ValueError, match="0..255"):
-        vesc.can_id(3, 256)
+        can_id(3, 256)
 
 
 # ---- 3 status --------------------------------------------------------------------------
@@ -51,14 +58,14 @@ def test_status1_worked_example():
 
 
 def test_status4_5_scalings():
-    s4 = decode_status(vesc.can_id(CanPacket.STATUS_4, 10),
+    s4 = decode_status(can_id(CanPacket.STATUS_4, 10),
                        struct.pack(">hhhh", 355, -12, 25, 9000))
     assert s4 == Status4(10, 35.5, -1.2, 2.5, 180.0)
-    s5 = decode_status(vesc.can_id(CanPacket.STATUS_5, 7), struct.pack(">ihh", -84000, 242, 0))
+    s5 = decode_status(can_id(CanPacket.STATUS_5, 7), struct.pack(">ihh", -84000, 242, 0))
     assert s5 == Status5(7, -84000, 24.2)
-    s2 = decode_status(vesc.can_id(CanPacket.STATUS_2, 3), struct.pack(">ii", 12345, 10))
+    s2 = decode_status(can_id(CanPacket.STATUS_2, 3), struct.pack(">ii", 12345, 10))
     assert s2.amp_hours == pytest.approx(1.2345) and s2.amp_hours_charged == pytest.approx(0.001)
-    s6 = decode_status(vesc.can_id(CanPacket.STATUS_6, 3), struct.pack(">hhhh", 3300, 0, -1, 500))
+    s6 = decode_status(can_id(CanPacket.STATUS_6, 3), struct.pack(">hhhh", 3300, 0, -1, 500))
     assert (s6.adc1, s6.adc3, s6.ppm) == (3.3, -0.001, 0.5)
 
 
@@ -67,7 +74,7 @@ def test_short_or_foreign_status_is_none():
     assert decode_status(0x030A, bytes(8)) is None   # SET_RPM is not a status
 
 
-@given(st.integers(0, vesc.MAX_EXTENDED_ID), st.binary(max_size=8))
+@given(st.integers(0, MAX_EXTENDED_ID), st.binary(max_size=8))
 def test_any_extended_frame_decodes_in_range_or_none(arb, data):
     s = decode_status(arb, data)
     if s is None:
@@ -82,7 +89,7 @@ def test_any_extended_frame_decodes_in_range_or_none(arb, data):
 
 # ---- 4 multi-frame buffer --------------------------------------------------------------
 def test_get_values_request_is_one_short_frame():
-    assert encode_can_buffer(vesc.comm_get_values(), 10, 0xFE) == [(0x080A, H("FE 00 04"))]
+    assert encode_can_buffer(comm_get_values(), 10, 0xFE) == [(0x080A, H("FE 00 04"))]
 
 
 def _values(**over) -> VescValues:
@@ -97,9 +104,9 @@ def _values(**over) -> VescValues:
 
 
 def test_get_values_reply_over_can_worked_shape():
-    payload = vesc.encode_get_values_reply(_values())
-    assert len(payload) == vesc.GET_VALUES_LEN == 74
-    frames = encode_can_buffer(payload, 0xFE, 10, vesc.SendMode.IS_REPLY)
+    payload = encode_get_values_reply(_values())
+    assert len(payload) == GET_VALUES_LEN == 74
+    frames = encode_can_buffer(payload, 0xFE, 10, SendMode.IS_REPLY)
     assert [a for a, _ in frames] == [0x05FE] * 11 + [0x07FE]
     assert [d[0] for _, d in frames[:11]] == list(range(0, 71, 7))
     crc = crc16(payload)
@@ -107,7 +114,7 @@ def test_get_values_reply_over_can_worked_shape():
     asm = CanBufferAssembler()
     results = [asm.feed(a >> 8, d) for a, d in frames]
     assert results[:-1] == [None] * 11
-    assert results[-1] == vesc.CanBufferPacket(10, 1, payload)
+    assert results[-1] == CanBufferPacket(10, 1, payload)
     assert parse_get_values(results[-1].payload) == _values()
 
 
@@ -138,7 +145,7 @@ def test_buffer_crc_error_and_lost_frame_counted():
 
 
 @settings(max_examples=80)
-@given(st.binary(min_size=1, max_size=vesc.RX_BUFFER_SIZE), st.integers(0, 255),
+@given(st.binary(min_size=1, max_size=RX_BUFFER_SIZE), st.integers(0, 255),
        st.integers(0, 3))
 def test_buffer_round_trip(payload, sender, mode):
     asm = CanBufferAssembler()
@@ -151,19 +158,19 @@ def test_assembler_never_raises(frames):
     asm = CanBufferAssembler()
     for cmd, data in frames:
         out = asm.feed(cmd, data)
-        assert out is None or len(out.payload) <= vesc.RX_BUFFER_SIZE
+        assert out is None or len(out.payload) <= RX_BUFFER_SIZE
 
 
 # ---- 5 UART framing --------------------------------------------------------------------
 UART_WORKED = [
-    (vesc.comm_get_values(), "02 01 04 40 84 03"),
-    (vesc.comm_fw_version(), "02 01 00 00 00 03"),
-    (vesc.comm_alive(), "02 01 1E F3 FF 03"),
-    (vesc.comm_set_duty(0.1), "02 05 05 00 00 27 10 AE 17 03"),
-    (vesc.comm_set_current(5.0), "02 05 06 00 00 13 88 8B 25 03"),
-    (vesc.comm_set_rpm(3000), "02 05 08 00 00 0B B8 F8 04 03"),
-    (vesc.comm_set_pos(90.0), "02 05 09 05 5D 4A 80 7B 29 03"),
-    (vesc.comm_forward_can(10, vesc.comm_set_current(2.0)), "02 07 22 0A 06 00 00 07 D0 17 78 03"),
+    (comm_get_values(), "02 01 04 40 84 03"),
+    (comm_fw_version(), "02 01 00 00 00 03"),
+    (comm_alive(), "02 01 1E F3 FF 03"),
+    (comm_set_duty(0.1), "02 05 05 00 00 27 10 AE 17 03"),
+    (comm_set_current(5.0), "02 05 06 00 00 13 88 8B 25 03"),
+    (comm_set_rpm(3000), "02 05 08 00 00 0B B8 F8 04 03"),
+    (comm_set_pos(90.0), "02 05 09 05 5D 4A 80 7B 29 03"),
+    (comm_forward_can(10, comm_set_current(2.0)), "02 07 22 0A 06 00 00 07 D0 17 78 03"),
 ]
 
 
@@ -188,12 +195,12 @@ def test_uart_long_header_and_limits():
 
 
 def test_uart_parser_counts_garbage_crc_and_truncation():
-    good = encode_packet(vesc.comm_set_rpm(3000))
+    good = encode_packet(comm_set_rpm(3000))
     bad_crc = bytearray(good)
     bad_crc[4] ^= 0x01
     parser = UartPacketParser()
     out = parser.feed(b"\xff\x55" + bytes(bad_crc) + good + good[:5])
-    assert out == [vesc.comm_set_rpm(3000)]
+    assert out == [comm_set_rpm(3000)]
     c = parser.counters
     assert c.crc_errors == 1 and c.packets == 1
     assert parser.pending == 5
@@ -202,19 +209,19 @@ def test_uart_parser_counts_garbage_crc_and_truncation():
 
 
 def test_uart_bogus_length_does_not_hold_back_the_next_frame():
-    good = encode_packet(vesc.comm_get_values())
+    good = encode_packet(comm_get_values())
     parser = UartPacketParser()
-    assert parser.feed(b"\x02\xf0" + good) == [vesc.comm_get_values()]   # claims 240 bytes
+    assert parser.feed(b"\x02\xf0" + good) == [comm_get_values()]   # claims 240 bytes
     assert parser.counters.abandoned == 1 and parser.counters.bytes_discarded == 2
 
 
 def test_uart_flush_drops_a_dead_candidate():
     parser = UartPacketParser()
     # a 0x03 header claiming 0x0200 bytes, then the first half of a good frame
-    good = encode_packet(vesc.comm_set_rpm(3000))
+    good = encode_packet(comm_set_rpm(3000))
     assert parser.feed(b"\x03\x02\x00" + good[:4]) == []
     assert parser.flush() == 7 and parser.pending == 0
-    assert parser.feed(good) == [vesc.comm_set_rpm(3000)]
+    assert parser.feed(good) == [comm_set_rpm(3000)]
 
 
 def test_uart_byte_by_byte():
@@ -261,7 +268,7 @@ def test_uart_good_frame_found_after_unflushed_garbage(garbage, payload):
 def test_uart_parser_never_raises(data):
     parser = UartPacketParser()
     for p in parser.feed(data):
-        assert 1 <= len(p) <= vesc.UART_MAX_PAYLOAD
+        assert 1 <= len(p) <= UART_MAX_PAYLOAD
 
 
 # ---- 6 replies -------------------------------------------------------------------------
@@ -323,7 +330,7 @@ def test_reply_parsers_fail_only_with_value_error(data):
 @given(st.builds(_values, rpm=st.integers(-2**31, 2**31 - 1).map(float),
                  tachometer=st.integers(-2**31, 2**31 - 1), status=st.integers(0, 3)))
 def test_get_values_round_trip(v):
-    assert parse_get_values(vesc.encode_get_values_reply(v)) == v
+    assert parse_get_values(encode_get_values_reply(v)) == v
 
 
 # ---- cross-check with pyvesc (PyPI pyvesc + pythoncrc): framing, CRC and setters. Its
@@ -337,11 +344,11 @@ def _pyvesc():
 def test_pyvesc_setters_and_requests_agree():
     pyvesc = _pyvesc()
     from pyvesc.messages import getters, setters
-    assert pyvesc.encode(setters.SetCurrent(5000)) == encode_packet(vesc.comm_set_current(5.0))
-    assert pyvesc.encode(setters.SetRPM(3000)) == encode_packet(vesc.comm_set_rpm(3000))
-    assert pyvesc.encode(setters.SetDutyCycle(10000)) == encode_packet(vesc.comm_set_duty(0.1))
-    assert pyvesc.encode(setters.SetPosition(90)) == encode_packet(vesc.comm_set_pos(90.0))
-    assert pyvesc.encode_request(getters.GetValues) == encode_packet(vesc.comm_get_values())
+    assert pyvesc.encode(setters.SetCurrent(5000)) == encode_packet(comm_set_current(5.0))
+    assert pyvesc.encode(setters.SetRPM(3000)) == encode_packet(comm_set_rpm(3000))
+    assert pyvesc.encode(setters.SetDutyCycle(10000)) == encode_packet(comm_set_duty(0.1))
+    assert pyvesc.encode(setters.SetPosition(90)) == encode_packet(comm_set_pos(90.0))
+    assert pyvesc.encode_request(getters.GetValues) == encode_packet(comm_get_values())
 
 
 @settings(max_examples=100)

@@ -16,7 +16,9 @@ import can
 
 from host_tools.bench import Figure, per_call_us
 from onboard.drivers.lpms import codec as lpms
-from onboard.drivers.vesc import codec as vesc
+from onboard.drivers.vesc import can_frames as vesc_can
+from onboard.drivers.vesc.comm import parse_get_values
+from onboard.drivers.vesc.framing import UartPacketParser, encode_packet
 from onboard.drivers.ak60.codec import MitCodec
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.transports.can import CanTransport
@@ -49,7 +51,7 @@ def _codec_tick():
     reply_b = bytes.fromhex("02 7F 00 80 08 01 33 00")
     status_id, status = 0x090A, bytes.fromhex("00 00 0B B8 00 32 00 64")
     decode, encode = codec.decode_reply, codec.encode_command
-    decode_status, set_rpm = vesc.decode_status, vesc.can_set_rpm
+    decode_status, set_rpm = vesc_can.decode_status, vesc_can.can_set_rpm
 
     def tick():
         for frame in parser.feed(imu_frame):
@@ -87,12 +89,12 @@ def _device_tick():
 
 
 def _uart_values():
-    frame = vesc.encode_packet(bytes([4]) + bytes(73))
-    parser = vesc.UartPacketParser()
+    frame = encode_packet(bytes([4]) + bytes(73))
+    parser = UartPacketParser()
 
     def parse():
         for payload in parser.feed(frame):
-            vesc.parse_get_values(payload)
+            parse_get_values(payload)
     return parse
 
 

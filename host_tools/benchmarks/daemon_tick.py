@@ -273,12 +273,12 @@ class _LockstepLogSink:
 
 
 def _count_rpm_frames(vesc: Any) -> list[int]:
-    from onboard.drivers.vesc import codec as V
+    from onboard.drivers.vesc.can_frames import CanPacket, split_can_id
     count = [0]
     on_frame = vesc.on_frame
 
     def counting(msg: Any) -> None:
-        if msg.is_extended_id and V.split_can_id(msg.arbitration_id)[0] == V.CanPacket.SET_RPM:
+        if msg.is_extended_id and split_can_id(msg.arbitration_id)[0] == CanPacket.SET_RPM:
             count[0] += 1
         on_frame(msg)
 

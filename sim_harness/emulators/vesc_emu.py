@@ -31,7 +31,11 @@ from typing import Any
 
 import can
 
-from onboard.drivers.vesc import codec as V
+from onboard.drivers.vesc.can_frames import BROADCAST_ID, CanPacket, can_id, split_can_id
+from onboard.drivers.vesc.comm import Comm, VescValues, encode_get_values_reply
+from onboard.drivers.vesc.framing import (CanBufferAssembler, SendMode, UartPacketParser, encode_can_buffer,
+                                          encode_packet)
+from onboard.drivers.vesc.scaled import INT32_MAX, INT32_MIN
 from onboard.drivers.transmission import LengthGearing
 
 
@@ -73,14 +77,14 @@ def encode_status(vesc_id: int, number: int, *, erpm: float, current: float, dut
                   tachometer: int, v_in: float) -> tuple[int, bytes] | None:
     """One status broadcast (the firmware's comm_can status encoders), or None if unknown."""
     if number == 1:
-        return V.can_id(V.CanPacket.STATUS, vesc_id), struct.pack(
+        return can_id(CanPacket.STATUS, vesc_id), struct.pack(
             ">ihh", _i32(erpm), _i16(current * 10), _i16(duty * 1000))
     if number == 4:
-        return V.can_id(V.CanPacket.STATUS_4, vesc_id), struct.pack(
+        return can_id(CanPacket.STATUS_4, vesc_id), struct.pack(
             ">hhhh", _i16(temp_fet * 10), _i16(temp_motor * 10), _i16(current_in * 10),
             _i16(pid_pos * 50))
     if number == 5:
-        return V.can_id(V.CanPacket.STATUS_5, vesc_id), struct.pack(
+        return can_id(CanPacket.STATUS_5, vesc_id), struct.pack(
             ">ihh", tachometer, _i16(v_in * 10), 0)
     return None
 
@@ -90,7 +94,7 @@ def _i16(x: float) -> int:
 
 
 def _i32(x: float) -> int:
-    return max(V.INT32_MIN, min(V.INT32_MAX, round(x)))
+    return max(INT32_MIN, min(INT32_MAX, round(x)))
 
 
 class VescEmulator:
@@ -111,8 +115,8 @@ class VescEmulator:
         self.emit: Callable[[can.Message], None] | None = None
         self.send: Callable[[bytes], None] | None = None
         self.counters = VescEmuCounters()
-        self.assembler = V.CanBufferAssembler()
-        self.uart = V.UartPacketParser()
+        self.assembler = CanBufferAssembler()
+        self.uart = UartPacketParser()
         self.mode = "release"          # release | current | rpm | brake | duty
         self.setpoint = 0.0
         self.drive_position: float | None = None    # m, the worm nut (None until first look)
@@ -280,31 +284,31 @@ class VescEmulator:
         if not msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame \
                 or self.params.silent:
             return
-        cmd, node = V.split_can_id(msg.arbitration_id)
+        cmd, node = split_can_id(msg.arbitration_id)
         data = bytes(msg.data)
-        if node not in (self.vesc_id, V.BROADCAST_ID):
+        if node not in (self.vesc_id, BROADCAST_ID):
             return
-        if V.CanPacket.FILL_RX_BUFFER <= cmd <= V.CanPacket.PROCESS_SHORT_BUFFER:
+        if CanPacket.FILL_RX_BUFFER <= cmd <= CanPacket.PROCESS_SHORT_BUFFER:
             if node != self.vesc_id:
                 return
             packet = self.assembler.feed(cmd, data)
             if packet is not None:
                 reply = self._comm(packet.payload)
-                if reply is not None and packet.send_mode in (V.SendMode.PROCESS_AND_REPLY,
-                                                              V.SendMode.PROCESS_REPLY_LOCAL):
+                if reply is not None and packet.send_mode in (SendMode.PROCESS_AND_REPLY,
+                                                              SendMode.PROCESS_REPLY_LOCAL):
                     self._can_reply(packet.sender_id, reply)
             return
         if len(data) < 4:
             self.counters.ignored += 1
             return
         value = struct.unpack_from(">i", data)[0]
-        if cmd == V.CanPacket.SET_DUTY:
+        if cmd == CanPacket.SET_DUTY:
             self._set("duty", value / 1e5)
-        elif cmd == V.CanPacket.SET_CURRENT:
+        elif cmd == CanPacket.SET_CURRENT:
             self._set("current", value / 1e3)
-        elif cmd == V.CanPacket.SET_CURRENT_BRAKE:
+        elif cmd == CanPacket.SET_CURRENT_BRAKE:
             self._set("brake", value / 1e3)
-        elif cmd == V.CanPacket.SET_RPM:
+        elif cmd == CanPacket.SET_RPM:
             self._set("rpm", float(value))
         else:
             self.counters.unsupported += 1
@@ -315,7 +319,7 @@ class VescEmulator:
         if self.emit is None:
             return
         self.counters.comm_replies += 1
-        for arb, data in V.encode_can_buffer(payload, target, self.vesc_id, V.SendMode.IS_REPLY):
+        for arb, data in encode_can_buffer(payload, target, self.vesc_id, SendMode.IS_REPLY):
             self.emit(can.Message(arbitration_id=arb, data=data, is_extended_id=True))
 
     # ---- UART ---------------------------------------------------------------------------
@@ -326,7 +330,7 @@ class VescEmulator:
             reply = self._comm(payload)
             if reply is not None and self.send is not None:
                 self.counters.comm_replies += 1
-                self.send(V.encode_packet(reply))
+                self.send(encode_packet(reply))
 
     # ---- COMM ---------------------------------------------------------------------------
     def _set(self, mode: str, value: float) -> None:
@@ -342,20 +346,20 @@ class VescEmulator:
         self.counters.comm_packets += 1
         comm = payload[0]
         body = payload[1:]
-        if comm == V.Comm.FW_VERSION:
+        if comm == Comm.FW_VERSION:
             return self._fw_version()
-        if comm == V.Comm.GET_VALUES:
-            return V.encode_get_values_reply(self.values())
-        if comm == V.Comm.ALIVE:
+        if comm == Comm.GET_VALUES:
+            return encode_get_values_reply(self.values())
+        if comm == Comm.ALIVE:
             self._last_command = self.now()
             return None
-        if comm == V.Comm.FORWARD_CAN and len(body) >= 2:
+        if comm == Comm.FORWARD_CAN and len(body) >= 2:
             if body[0] == self.vesc_id:
                 return self._comm(bytes(body[1:]))
             self.counters.ignored += 1   # no other VESC on this emulated bus
             return None
-        setters = {V.Comm.SET_DUTY: ("duty", 1e5), V.Comm.SET_CURRENT: ("current", 1e3),
-                   V.Comm.SET_CURRENT_BRAKE: ("brake", 1e3), V.Comm.SET_RPM: ("rpm", 1.0)}
+        setters = {Comm.SET_DUTY: ("duty", 1e5), Comm.SET_CURRENT: ("current", 1e3),
+                   Comm.SET_CURRENT_BRAKE: ("brake", 1e3), Comm.SET_RPM: ("rpm", 1.0)}
         if comm in setters and len(body) >= 4:
             mode, scale = setters[comm]
             self._set(mode, struct.unpack_from(">i", body)[0] / scale)
@@ -366,15 +370,15 @@ class VescEmulator:
     def _fw_version(self) -> bytes:
         p = self.params
         uuid = bytes(range(0x10, 0x1C))
-        return (bytes((V.Comm.FW_VERSION, p.fw_version[0], p.fw_version[1]))
+        return (bytes((Comm.FW_VERSION, p.fw_version[0], p.fw_version[1]))
                 + p.hw_name.encode() + b"\x00" + uuid + bytes((0, 0, 0, 1, 0, 0, 0, 0))
                 + p.fw_name.encode() + b"\x00" + (0).to_bytes(4, "big"))
 
-    def values(self) -> V.VescValues:
+    def values(self) -> VescValues:
         p = self.params
         timeout = self.mode == "release" and math.isfinite(self._last_command) and \
             self.now() - self._last_command > self.cfg.command_timeout_s
-        return V.VescValues(
+        return VescValues(
             temp_fet=p.temp_fet_c, temp_motor=p.temp_motor_c,
             avg_motor_current=self.current, avg_input_current=self._input_current(),
             avg_id=0.0, avg_iq=self.current, duty_now=self._duty(), rpm=self.erpm,
