@@ -20,7 +20,8 @@ from typing import Any
 
 import can
 
-from onboard.drivers.lpms import codec as L
+from onboard.drivers.lpms.lpbus import _encode
+from onboard.drivers.lpms.packets import PacketLayout, encode_packet
 from onboard.transports.can import CanTransport
 from onboard.config import load_onboard, with_overrides
 from onboard.app.daemon import Daemon, Transports
@@ -77,12 +78,12 @@ class ImuSim(Responder):
 
     def _packet(self) -> bytes:
         s = self.state
-        layout = L.PacketLayout(s.mask, s.precision, s.unit)
+        layout = PacketLayout(s.mask, s.precision, s.unit)
         zero = (0.0, 0.0, 0.0)
         values = {"acc_raw": self.acc_g, "acc_calibrated": self.acc_g, "gyro_raw": zero,
                   "gyro_bias_calibrated": zero, "gyro_align_calibrated": zero, "angular_velocity": zero,
                   "quaternion": self.quat_wxyz, "euler": zero, "linear_acc": zero, "temperature": (30.0,)}
-        return L._encode(self.sensor_id, 9, L.encode_packet(layout, self.timestamp, values))
+        return _encode(self.sensor_id, 9, encode_packet(layout, self.timestamp, values))
 
 
 class VescStepper:

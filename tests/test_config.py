@@ -108,8 +108,8 @@ def test_real_onboard_loads_and_resolves_relative_references() -> None:
     assert cfg.imu.output_mask == 0x882 and cfg.imu.frame_bytes == 55
 
 
-def test_lpms_field_table_matches_the_lpms_codec() -> None:
-    lpms = pytest.importorskip("onboard.drivers.lpms.codec")
+def test_lpms_field_table_matches_the_lpms_packets() -> None:
+    lpms = pytest.importorskip("onboard.drivers.lpms.packets")
     assert {f.name: (f.bit, f.count) for f in lpms.FIELDS} == C.LPMS_OUTPUT_FIELDS
 
 

@@ -19,7 +19,7 @@ from onboard.records import schema as logrec
 from onboard.common import so3
 from onboard.control.setpoints import MitSetpoint
 from onboard.core.estimator import Estimator
-from onboard.drivers.lpms.codec import ImuSample
+from onboard.drivers.lpms.packets import ImuSample
 from onboard.app.rt import set_affinity, set_fifo
 from onboard.core.safety import Limited, TailSafety
 from onboard.app.sd_notify import SdNotifier, watchdog_interval_s

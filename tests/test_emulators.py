@@ -15,7 +15,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard.drivers.lpms import codec as L
+from onboard.drivers.lpms.commands import (Command, decode_baud_reply, encode_frame, encode_u32,
+                                           get_sensor_model, get_stream_freq, get_uart_baudrate,
+                                           goto_command_mode, reply_text, reply_u32, set_stream_freq,
+                                           write_registers)
+from onboard.drivers.lpms.lpbus import FrameParser
+from onboard.drivers.lpms.packets import AngleUnit, DEG, GRAVITY, PacketLayout, Precision, mask_from_fields
 from onboard.drivers.vesc.can_frames import Status5, decode_status
 from onboard.drivers.ak60.codec import SET_ZERO, MitCodec
 from onboard.drivers.ak60.device import Ak60Device
@@ -108,9 +113,9 @@ def _lpms_start(cfg=IMU, factory=LpmsFactory(), imp=LpmsImperfections(), seconds
 def test_lpms_device_start_up_and_streaming_against_the_emulator_is_deterministic():
     report, health, samples, emu, digest = _lpms_start()
     assert report.model == "LPMS-BE1" and report.firmware.startswith("BE1-")
-    assert report.before.mask == 0x3882 and report.before.unit == L.AngleUnit.DEG
+    assert report.before.mask == 0x3882 and report.before.unit == AngleUnit.DEG
     assert set(report.changed) == {"output_fields", "stream_rate_hz", "units"}
-    assert report.after.mask == L.mask_from_fields(IMU.output_fields)
+    assert report.after.mask == mask_from_fields(IMU.output_fields)
     assert report.rate_ok and report.measured_rate_hz == pytest.approx(500.0, rel=1e-6)
     assert report.timestamp_rate_hz == pytest.approx(500.0, rel=1e-6)
     assert health.healthy and health.checksum_errors == 0 and health.dropped_samples == 0
@@ -124,8 +129,8 @@ def test_lpms_device_start_up_and_streaming_against_the_emulator_is_deterministi
 def test_lpms_device_in_fixed16_reassembles_split_chunks():
     cfg = with_overrides(IMU, {"precision": "fixed16"})
     report, health, samples, emu, _ = _lpms_start(cfg, max_chunk=5, seconds=1.2)
-    assert report.after.precision == L.Precision.FIXED16 and health.healthy
-    assert samples[-1].acc[2] == pytest.approx(9.81, abs=L.GRAVITY / 1000)
+    assert report.after.precision == Precision.FIXED16 and health.healthy
+    assert samples[-1].acc[2] == pytest.approx(9.81, abs=GRAVITY / 1000)
 
 
 def test_lpms_wrong_model_is_refused():
@@ -143,45 +148,45 @@ def _lpms_talk(frames, factory=LpmsFactory(), after=lambda emu: None):
     for f in frames:
         emu.receive(f)
     after(emu)
-    return L.FrameParser().feed(bytes(out)), emu
+    return FrameParser().feed(bytes(out)), emu
 
 
 def test_lpms_emulator_command_rules():
     sid = 1
     frames, emu = _lpms_talk([
-        L.get_stream_freq(sid),                      # stream mode: GETs are refused
+        get_stream_freq(sid),                      # stream mode: GETs are refused
         bytes.fromhex("3A010005000000060" "00D0A"),   # command 5: factory reset, never answered
-        L.goto_command_mode(sid),
-        L.encode_u32(sid, L.Command.SET_STREAM_FREQ, 33),   # not a BE1 rate
-        L.set_stream_freq(sid, 250),
-        L.get_stream_freq(sid),
-        L.get_sensor_model(sid),
-        L.encode_frame(2, L.Command.GET_SENSOR_MODEL),      # another sensor's id: ignored
-        L.get_uart_baudrate(sid),
+        goto_command_mode(sid),
+        encode_u32(sid, Command.SET_STREAM_FREQ, 33),   # not a BE1 rate
+        set_stream_freq(sid, 250),
+        get_stream_freq(sid),
+        get_sensor_model(sid),
+        encode_frame(2, Command.GET_SENSOR_MODEL),      # another sensor's id: ignored
+        get_uart_baudrate(sid),
     ])
     cmds = [f.command for f in frames]
     assert cmds == [1, 0, 1, 0, 35, 20, 131]
-    assert L.reply_u32(frames[4]) == 250
-    assert L.reply_text(frames[5]) == "LPMS-BE1" and len(frames[5].data) == 24
-    assert L.reply_u32(frames[6]) == 921600
+    assert reply_u32(frames[4]) == 250
+    assert reply_text(frames[5]) == "LPMS-BE1" and len(frames[5].data) == 24
+    assert reply_u32(frames[6]) == 921600
     assert emu.counters.factory_reset_refused == 1 and emu.counters.foreign_id == 1
 
 
 def test_lpms_settings_survive_power_cycle_only_when_saved():
     sid = 1
-    _, emu = _lpms_talk([L.goto_command_mode(sid), L.set_stream_freq(sid, 500)])
+    _, emu = _lpms_talk([goto_command_mode(sid), set_stream_freq(sid, 500)])
     emu.power_cycle()
     assert emu.settings.stream_rate_hz == 100 and emu.streaming
-    _, emu = _lpms_talk([L.goto_command_mode(sid), L.set_stream_freq(sid, 500),
-                         L.write_registers(sid, save_to_flash=True)])
+    _, emu = _lpms_talk([goto_command_mode(sid), set_stream_freq(sid, 500),
+                         write_registers(sid, save_to_flash=True)])
     emu.power_cycle()
     assert emu.settings.stream_rate_hz == 500 and emu.counters.flash_writes == 1
 
 
 def test_lpms_index_baud_encoding():
-    frames, _ = _lpms_talk([L.goto_command_mode(1), L.get_uart_baudrate(1)],
+    frames, _ = _lpms_talk([goto_command_mode(1), get_uart_baudrate(1)],
                            LpmsFactory(baud_encoding="index", baud=460800))
-    assert L.decode_baud_reply(L.reply_u32(frames[-1])) == (460800, "index")
+    assert decode_baud_reply(reply_u32(frames[-1])) == (460800, "index")
 
 
 @settings(max_examples=60, deadline=None)
@@ -196,7 +201,7 @@ def test_lpms_packets_decode_to_the_reading(f, w, rv, precision, unit):
     from onboard.common import so3
     q = so3.quat_exp(np.array(rv))
     reading = ImuReading(0.0, tuple(f), tuple(w), (q[3], q[0], q[1], q[2]))
-    mask = L.mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion", "euler",
+    mask = mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion", "euler",
                                "linear_acc", "temperature"])
     emu = LpmsEmulator(LpmsFactory(mask=mask, precision=precision, unit=unit))
     sent = bytearray()
@@ -207,14 +212,14 @@ def test_lpms_packets_decode_to_the_reading(f, w, rv, precision, unit):
             return reading
 
     emu.sense(0.0, P())
-    frame = L.FrameParser().feed(bytes(sent))[0]
-    s = L.PacketLayout(mask, precision, unit).decode(frame.data)
-    fixed = precision == L.Precision.FIXED16
-    acc_tol = L.GRAVITY / 1000 if fixed else 1e-4
-    sat_f = np.clip(f, -16 * L.GRAVITY, 16 * L.GRAVITY)
+    frame = FrameParser().feed(bytes(sent))[0]
+    s = PacketLayout(mask, precision, unit).decode(frame.data)
+    fixed = precision == Precision.FIXED16
+    acc_tol = GRAVITY / 1000 if fixed else 1e-4
+    sat_f = np.clip(f, -16 * GRAVITY, 16 * GRAVITY)
     assert s.acc == pytest.approx(tuple(sat_f), abs=acc_tol)
     if fixed:    # int16 / divisor saturates at 327 (deg/s) or 327 rad/s: inside these ranges
-        gyro_tol = (0.1 * L.DEG) if unit == 0 else 0.01
+        gyro_tol = (0.1 * DEG) if unit == 0 else 0.01
     else:
         gyro_tol = 1e-5
     assert s.gyro == pytest.approx(tuple(w), abs=gyro_tol)
@@ -251,8 +256,8 @@ def test_lpms_latency_delays_samples_by_whole_periods():
             link.on_bytes = lambda b: got.append((asyncio.get_running_loop().time(), b))
             await link.open()
             await vl.run_lockstep(Step(), [emu], 0.2)
-            parser = L.FrameParser()
-            lay = L.PacketLayout(emu.settings.mask, emu.settings.precision, emu.settings.unit)
+            parser = FrameParser()
+            lay = PacketLayout(emu.settings.mask, emu.settings.precision, emu.settings.unit)
             for t, chunk in got:
                 for fr in parser.feed(chunk):
                     if lay.decode(fr.data).acc[2] == 0.0:

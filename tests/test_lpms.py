@@ -9,29 +9,39 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from onboard.drivers.lpms import codec as L
+from onboard.drivers.lpms.commands import (Command, baud_parameter, decode_baud_reply, encode_frame,
+                                           encode_u32, get_degrad_output, get_firmware_info,
+                                           get_imu_transmit_data, get_lpbus_data_precision, get_sensor_model,
+                                           get_stream_freq, get_uart_baudrate, goto_command_mode,
+                                           goto_stream_mode, reply_text, reply_u32, set_degrad_output,
+                                           set_imu_transmit_data, set_lpbus_data_precision, set_stream_freq,
+                                           write_registers)
+from onboard.drivers.lpms.lpbus import Frame, FrameParser, HEADER, LpmsError, OVERHEAD, _encode
+from onboard.drivers.lpms.packets import (AngleUnit, DEG, FIELDS, FIELD_BY_NAME, GRAVITY, ImuSample,
+                                          PacketLayout, PacketRejected, Precision, REJECT_REASONS,
+                                          encode_packet, fields_from_mask, mask_from_fields)
 
 # --------------------------------------------------------------------------------------------
 # Worked frames (lpms/PROTOCOL.md section 2, SET_UART_BAUDRATE in both encodings)
 
 WORKED = [
-    (lambda: L.goto_command_mode(1), "3A 01 00 06 00 00 00 07 00 0D 0A"),
-    (lambda: L.goto_stream_mode(1), "3A 01 00 07 00 00 00 08 00 0D 0A"),
-    (lambda: L.set_stream_freq(1, 100), "3A 01 00 22 00 04 00 64 00 00 00 8B 00 0D 0A"),
-    (lambda: L.set_imu_transmit_data(1, 0x3882), "3A 01 00 1E 00 04 00 82 38 00 00 DD 00 0D 0A"),
+    (lambda: goto_command_mode(1), "3A 01 00 06 00 00 00 07 00 0D 0A"),
+    (lambda: goto_stream_mode(1), "3A 01 00 07 00 00 00 08 00 0D 0A"),
+    (lambda: set_stream_freq(1, 100), "3A 01 00 22 00 04 00 64 00 00 00 8B 00 0D 0A"),
+    (lambda: set_imu_transmit_data(1, 0x3882), "3A 01 00 1E 00 04 00 82 38 00 00 DD 00 0D 0A"),
     (
-        lambda: L.set_lpbus_data_precision(1, L.Precision.FIXED16),
+        lambda: set_lpbus_data_precision(1, Precision.FIXED16),
         "3A 01 00 88 00 04 00 00 00 00 00 8D 00 0D 0A",
     ),
-    (lambda: L.set_degrad_output(1, L.AngleUnit.RAD), "3A 01 00 24 00 04 00 01 00 00 00 2A 00 0D 0A"),
-    (lambda: L.get_imu_transmit_data(1), "3A 01 00 1F 00 00 00 20 00 0D 0A"),
-    (lambda: L.write_registers(1, save_to_flash=True), "3A 01 00 04 00 00 00 05 00 0D 0A"),
+    (lambda: set_degrad_output(1, AngleUnit.RAD), "3A 01 00 24 00 04 00 01 00 00 00 2A 00 0D 0A"),
+    (lambda: get_imu_transmit_data(1), "3A 01 00 1F 00 00 00 20 00 0D 0A"),
+    (lambda: write_registers(1, save_to_flash=True), "3A 01 00 04 00 00 00 05 00 0D 0A"),
     (
-        lambda: L.encode_u32(1, L.Command.SET_UART_BAUDRATE, L.baud_parameter(921600, "literal")),
+        lambda: encode_u32(1, Command.SET_UART_BAUDRATE, baud_parameter(921600, "literal")),
         "3A 01 00 82 00 04 00 00 10 0E 00 A5 00 0D 0A",
     ),
     (
-        lambda: L.encode_u32(1, L.Command.SET_UART_BAUDRATE, L.baud_parameter(921600, "index")),
+        lambda: encode_u32(1, Command.SET_UART_BAUDRATE, baud_parameter(921600, "index")),
         "3A 01 00 82 00 04 00 07 00 00 00 8E 00 0D 0A",
     ),
 ]
@@ -45,20 +55,20 @@ def test_worked_frames_byte_exact(make, expected):
 @pytest.mark.parametrize("make,expected", WORKED)
 def test_worked_frames_parse_back(make, expected):
     raw = bytes.fromhex(expected)
-    frames = L.FrameParser().feed(raw)
+    frames = FrameParser().feed(raw)
     assert len(frames) == 1
     f = frames[0]
-    assert (f.sensor_id, L.HEADER.pack(f.sensor_id, f.command, len(f.data))) == (1, raw[1:7])
+    assert (f.sensor_id, HEADER.pack(f.sensor_id, f.command, len(f.data))) == (1, raw[1:7])
     assert f.data == raw[7:-4]
 
 
 def test_generic_encoder_matches_helpers():
-    assert L.encode_frame(1, L.Command.GOTO_COMMAND_MODE) == L.goto_command_mode(1)
-    assert L.encode_u32(1, L.Command.SET_STREAM_FREQ, 100) == L.set_stream_freq(1, 100)
+    assert encode_frame(1, Command.GOTO_COMMAND_MODE) == goto_command_mode(1)
+    assert encode_u32(1, Command.SET_STREAM_FREQ, 100) == set_stream_freq(1, 100)
 
 
 def test_lrc_is_plain_sum_without_start_byte():
-    raw = L.encode_frame(0x1234, 0x00FF, b"\xff" * 3)
+    raw = encode_frame(0x1234, 0x00FF, b"\xff" * 3)
     body = raw[1:-4]
     assert struct.unpack("<H", raw[-4:-2])[0] == sum(body) & 0xFFFF
 
@@ -69,28 +79,28 @@ def test_lrc_is_plain_sum_without_start_byte():
 
 @pytest.mark.parametrize("data", [b"", b"\x00\x00\x00\x00"])
 def test_encoder_refuses_restore_factory_value(data):
-    with pytest.raises(L.LpmsError, match="RESTORE_FACTORY_VALUE"):
-        L.encode_frame(1, 5, data)
-    with pytest.raises(L.LpmsError, match="RESTORE_FACTORY_VALUE"):
-        L.encode_frame(0, L.Command.RESTORE_FACTORY_VALUE, data)
-    with pytest.raises(L.LpmsError):
-        L.encode_u32(1, 5, 0)
+    with pytest.raises(LpmsError, match="RESTORE_FACTORY_VALUE"):
+        encode_frame(1, 5, data)
+    with pytest.raises(LpmsError, match="RESTORE_FACTORY_VALUE"):
+        encode_frame(0, Command.RESTORE_FACTORY_VALUE, data)
+    with pytest.raises(LpmsError):
+        encode_u32(1, 5, 0)
 
 
 def test_flash_save_needs_explicit_flag():
-    with pytest.raises(L.LpmsError, match="WRITE_REGISTERS"):
-        L.encode_frame(1, 4)
-    with pytest.raises(L.LpmsError, match="save_to_flash"):
-        L.write_registers(1)
-    with pytest.raises(L.LpmsError, match="save_to_flash"):
-        L.write_registers(1, save_to_flash=1)  # truthy is not explicit
+    with pytest.raises(LpmsError, match="WRITE_REGISTERS"):
+        encode_frame(1, 4)
+    with pytest.raises(LpmsError, match="save_to_flash"):
+        write_registers(1)
+    with pytest.raises(LpmsError, match="save_to_flash"):
+        write_registers(1, save_to_flash=1)  # truthy is not explicit
 
 
 def test_no_helper_emits_command_4_or_5():
     helpers = [
-        L.goto_command_mode, L.goto_stream_mode, L.get_imu_transmit_data, L.get_stream_freq,
-        L.get_degrad_output, L.get_lpbus_data_precision, L.get_uart_baudrate,
-        L.get_sensor_model, L.get_firmware_info,
+        goto_command_mode, goto_stream_mode, get_imu_transmit_data, get_stream_freq,
+        get_degrad_output, get_lpbus_data_precision, get_uart_baudrate,
+        get_sensor_model, get_firmware_info,
     ]
     for h in helpers:
         cmd = struct.unpack_from("<H", h(1), 3)[0]
@@ -100,17 +110,17 @@ def test_no_helper_emits_command_4_or_5():
 @pytest.mark.parametrize(
     "call",
     [
-        lambda: L.set_stream_freq(1, 200),
-        lambda: L.baud_parameter(9600, "literal"),
-        lambda: L.baud_parameter(115200, "hex"),
-        lambda: L.encode_frame(70000, 6),
-        lambda: L.encode_frame(1, 6, b"x" * 70000),
-        lambda: L.encode_u32(1, 34, -1),
-        lambda: L.set_imu_transmit_data(1, 1 << 2),
+        lambda: set_stream_freq(1, 200),
+        lambda: baud_parameter(9600, "literal"),
+        lambda: baud_parameter(115200, "hex"),
+        lambda: encode_frame(70000, 6),
+        lambda: encode_frame(1, 6, b"x" * 70000),
+        lambda: encode_u32(1, 34, -1),
+        lambda: set_imu_transmit_data(1, 1 << 2),
     ],
 )
 def test_bad_requests_name_the_problem(call):
-    with pytest.raises(L.LpmsError):
+    with pytest.raises(LpmsError):
         call()
 
 
@@ -119,10 +129,10 @@ def test_bad_requests_name_the_problem(call):
 
 
 def test_mask_0x3882_is_lps_example():
-    assert L.fields_from_mask(0x3882) == (
+    assert fields_from_mask(0x3882) == (
         "acc_calibrated", "gyro_align_calibrated", "quaternion", "euler", "linear_acc",
     )
-    assert L.mask_from_fields(["quaternion", "acc_calibrated", "euler", "linear_acc",
+    assert mask_from_fields(["quaternion", "acc_calibrated", "euler", "linear_acc",
                                "gyro_align_calibrated"]) == 0x3882
 
 
@@ -133,44 +143,44 @@ def test_mask_bits_match_be1_table():
         "linear_acc": 13, "temperature": 16,
     }
     for name, bit in expected.items():
-        assert L.mask_from_fields([name]) == 1 << bit
-        assert L.fields_from_mask(1 << bit) == (name,)
+        assert mask_from_fields([name]) == 1 << bit
+        assert fields_from_mask(1 << bit) == (name,)
 
 
 @pytest.mark.parametrize("bit", [2, 4, 6, 8, 9, 14, 15, 17, 31])
 def test_reserved_bits_refused(bit):
-    with pytest.raises(L.LpmsError, match=f"bits \\[{bit}\\]"):
-        L.fields_from_mask(1 << bit | 0x2)
+    with pytest.raises(LpmsError, match=f"bits \\[{bit}\\]"):
+        fields_from_mask(1 << bit | 0x2)
 
 
 def test_unknown_field_name_lists_allowed():
-    with pytest.raises(L.LpmsError, match="mag_raw.*allowed"):
-        L.mask_from_fields(["mag_raw"])
+    with pytest.raises(LpmsError, match="mag_raw.*allowed"):
+        mask_from_fields(["mag_raw"])
 
 
 def test_reply_decoding():
-    assert L.reply_u32(L.Frame(1, 35, struct.pack("<I", 500))) == 500
-    with pytest.raises(L.LpmsError, match="4 data bytes"):
-        L.reply_u32(L.Frame(1, 35, b"\x01\x02"))
+    assert reply_u32(Frame(1, 35, struct.pack("<I", 500))) == 500
+    with pytest.raises(LpmsError, match="4 data bytes"):
+        reply_u32(Frame(1, 35, b"\x01\x02"))
     text = b"BE2-1.1.2-20210816".ljust(24, b"\x00")
-    assert L.reply_text(L.Frame(1, 21, text)) == "BE2-1.1.2-20210816"
-    assert L.reply_text(L.Frame(1, 20, b"LPMS-BE1\x00\x00junk")) == "LPMS-BE1"
-    with pytest.raises(L.LpmsError, match="at most 24"):
-        L.reply_text(L.Frame(1, 20, b"x" * 25))
+    assert reply_text(Frame(1, 21, text)) == "BE2-1.1.2-20210816"
+    assert reply_text(Frame(1, 20, b"LPMS-BE1\x00\x00junk")) == "LPMS-BE1"
+    with pytest.raises(LpmsError, match="at most 24"):
+        reply_text(Frame(1, 20, b"x" * 25))
 
 
 def test_baud_reply_encodings():
-    assert L.decode_baud_reply(115200) == (115200, "literal")
-    assert L.decode_baud_reply(3) == (115200, "index")
-    assert L.decode_baud_reply(7) == (921600, "index")
-    with pytest.raises(L.LpmsError, match="neither"):
-        L.decode_baud_reply(9600)
+    assert decode_baud_reply(115200) == (115200, "literal")
+    assert decode_baud_reply(3) == (115200, "index")
+    assert decode_baud_reply(7) == (921600, "index")
+    with pytest.raises(LpmsError, match="neither"):
+        decode_baud_reply(9600)
 
 
 # --------------------------------------------------------------------------------------------
 # Data packets, constructed by hand (struct), not with encode_packet
 
-G = L.GRAVITY
+G = GRAVITY
 
 
 def _f32_packet(ts, acc_g, gyro_dps, quat_wxyz):
@@ -178,8 +188,8 @@ def _f32_packet(ts, acc_g, gyro_dps, quat_wxyz):
 
 
 def test_decode_float32_degrees():
-    mask = L.mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion"])
-    layout = L.PacketLayout(mask, L.Precision.FLOAT32, L.AngleUnit.DEG)
+    mask = mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion"])
+    layout = PacketLayout(mask, Precision.FLOAT32, AngleUnit.DEG)
     assert layout.data_len == 4 + 10 * 4
     c, s = math.cos(0.25), math.sin(0.25)
     data = _f32_packet(1234, (0.0, 0.5, -1.0), (90.0, -180.0, 0.0), (c, 0.0, 0.0, s))
@@ -192,8 +202,8 @@ def test_decode_float32_degrees():
 
 
 def test_decode_float32_radians_all_fields():
-    mask = L.mask_from_fields([f.name for f in L.FIELDS])
-    layout = L.PacketLayout(mask, L.Precision.FLOAT32, L.AngleUnit.RAD)
+    mask = mask_from_fields([f.name for f in FIELDS])
+    layout = PacketLayout(mask, Precision.FLOAT32, AngleUnit.RAD)
     vals = [
         0.1, 0.2, 1.0,  # acc raw (g)
         0.0, 0.0, 1.0,  # acc cal
@@ -219,11 +229,11 @@ def test_decode_float32_radians_all_fields():
 
 
 def test_decode_fixed16_degree_divisors():
-    mask = L.mask_from_fields(
+    mask = mask_from_fields(
         ["acc_calibrated", "gyro_align_calibrated", "angular_velocity", "quaternion", "euler",
          "temperature"]
     )
-    layout = L.PacketLayout(mask, L.Precision.FIXED16, L.AngleUnit.DEG)
+    layout = PacketLayout(mask, Precision.FIXED16, AngleUnit.DEG)
     assert layout.data_len == 4 + 2 * (3 + 3 + 3 + 4 + 3 + 1)
     raw = struct.pack(
         "<I3h3h3h4h3hh",
@@ -246,8 +256,8 @@ def test_decode_fixed16_degree_divisors():
 
 
 def test_decode_fixed16_radian_divisors():
-    mask = L.mask_from_fields(["gyro_raw", "angular_velocity", "euler", "quaternion"])
-    layout = L.PacketLayout(mask, L.Precision.FIXED16, L.AngleUnit.RAD)
+    mask = mask_from_fields(["gyro_raw", "angular_velocity", "euler", "quaternion"])
+    layout = PacketLayout(mask, Precision.FIXED16, AngleUnit.RAD)
     raw = struct.pack(
         "<I3h3h4h3h", 7,
         314, -100, 1,  # gyro / 100 rad/s (the BE's gyro is IG1's second gyro)
@@ -276,46 +286,46 @@ def test_decode_fixed16_radian_divisors():
     ],
 )
 def test_implausible_packets_rejected(vals, reason):
-    mask = L.mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion"])
-    layout = L.PacketLayout(mask, L.Precision.FLOAT32, L.AngleUnit.DEG)
-    with pytest.raises(L.PacketRejected) as e:
+    mask = mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion"])
+    layout = PacketLayout(mask, Precision.FLOAT32, AngleUnit.DEG)
+    with pytest.raises(PacketRejected) as e:
         layout.decode(struct.pack("<I10f", 1, *vals))
     assert e.value.reason == reason
 
 
 def test_wrong_length_rejected():
-    layout = L.PacketLayout(0x3882, L.Precision.FLOAT32, L.AngleUnit.DEG)
+    layout = PacketLayout(0x3882, Precision.FLOAT32, AngleUnit.DEG)
     assert layout.data_len == 4 + 4 * (3 + 3 + 4 + 3 + 3)
-    good = L.encode_packet(layout, 1, {
+    good = encode_packet(layout, 1, {
         "acc_calibrated": (0, 0, 1), "gyro_align_calibrated": (0, 0, 0),
         "quaternion": (1, 0, 0, 0), "euler": (0, 0, 0), "linear_acc": (0, 0, 0),
     })
     layout.decode(good)
     for bad in (good[:-1], good + b"\x00", b""):
-        with pytest.raises(L.PacketRejected) as e:
+        with pytest.raises(PacketRejected) as e:
             layout.decode(bad)
         assert e.value.reason == "length"
 
 
 def test_bandwidth_example_sizes():
     """lpms/PROTOCOL.md section 5: acc cal, gyro cal, quat, euler = 67 B (float) / 41 B (fixed) frames."""
-    mask = L.mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion", "euler"])
-    assert L.PacketLayout(mask, L.Precision.FLOAT32, 1).data_len + L.OVERHEAD == 67
-    assert L.PacketLayout(mask, L.Precision.FIXED16, 1).data_len + L.OVERHEAD == 41
+    mask = mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion", "euler"])
+    assert PacketLayout(mask, Precision.FLOAT32, 1).data_len + OVERHEAD == 67
+    assert PacketLayout(mask, Precision.FIXED16, 1).data_len + OVERHEAD == 41
 
 
 # --------------------------------------------------------------------------------------------
 # Stream parser: deterministic cases
 
 
-def _accounted(p: L.FrameParser) -> None:
+def _accounted(p: FrameParser) -> None:
     c = p.counters
     assert c.bytes_fed == c.bytes_in_frames + c.bytes_dropped + p.buffered
 
 
 def test_parser_byte_by_byte_and_garbage():
-    stream = b"\x00\xff\x0d\x0a" + L.goto_command_mode(1) + b"zz" + L.set_stream_freq(1, 500)
-    p = L.FrameParser()
+    stream = b"\x00\xff\x0d\x0a" + goto_command_mode(1) + b"zz" + set_stream_freq(1, 500)
+    p = FrameParser()
     frames = [f for b in stream for f in p.feed(bytes([b]))]
     assert [f.command for f in frames] == [6, 34]
     assert frames[1].data == struct.pack("<I", 500)
@@ -324,19 +334,19 @@ def test_parser_byte_by_byte_and_garbage():
 
 
 def test_parser_bad_checksum_then_good():
-    bad = bytearray(L.set_stream_freq(1, 100))
+    bad = bytearray(set_stream_freq(1, 100))
     bad[8] ^= 0x01
-    p = L.FrameParser()
-    frames = p.feed(bytes(bad) + L.goto_stream_mode(1))
+    p = FrameParser()
+    frames = p.feed(bytes(bad) + goto_stream_mode(1))
     assert [f.command for f in frames] == [7]
     assert p.counters.bad_checksum == 1
     _accounted(p)
 
 
 def test_parser_truncated_frame_then_good():
-    full = L.set_imu_transmit_data(1, 0x3882)
-    p = L.FrameParser()
-    frames = p.feed(full[:9] + L.goto_command_mode(1) + L.goto_stream_mode(1))
+    full = set_imu_transmit_data(1, 0x3882)
+    p = FrameParser()
+    frames = p.feed(full[:9] + goto_command_mode(1) + goto_stream_mode(1))
     assert [f.command for f in frames] == [6, 7]
     assert p.counters.resyncs >= 1
     _accounted(p)
@@ -344,25 +354,25 @@ def test_parser_truncated_frame_then_good():
 
 def test_parser_real_frame_inside_corrupt_one():
     """A header announcing 20 bytes swallows a real frame; the resync must find it."""
-    inner = L.goto_command_mode(1)
+    inner = goto_command_mode(1)
     fake = b"\x3a\x01\x00\x09\x00\x14\x00" + inner + b"\x00" * 13
-    p = L.FrameParser()
+    p = FrameParser()
     frames = p.feed(fake)
     assert [f.command for f in frames] == [6]
     _accounted(p)
 
 
 def test_parser_absurd_length_does_not_wait():
-    p = L.FrameParser(max_data_len=64)
-    frames = p.feed(b"\x3a\x01\x00\x09\x00\xff\x7f" + L.goto_stream_mode(1))
+    p = FrameParser(max_data_len=64)
+    frames = p.feed(b"\x3a\x01\x00\x09\x00\xff\x7f" + goto_stream_mode(1))
     assert [f.command for f in frames] == [7]
     assert p.counters.bad_length == 1
     _accounted(p)
 
 
 def test_parser_partial_frame_waits_and_reset_counts():
-    raw = L.set_stream_freq(1, 100)
-    p = L.FrameParser()
+    raw = set_stream_freq(1, 100)
+    p = FrameParser()
     assert p.feed(raw[:-1]) == []
     assert p.buffered == len(raw) - 1
     _accounted(p)
@@ -376,7 +386,7 @@ def test_parser_partial_frame_waits_and_reset_counts():
 # Property tests
 
 frames_st = st.builds(
-    lambda sid, cmd, data: L._encode(sid, cmd, data),
+    lambda sid, cmd, data: _encode(sid, cmd, data),
     st.integers(0, 0xFFFF),
     st.integers(0, 0xFFFF),
     st.binary(max_size=80),
@@ -410,7 +420,7 @@ def _chunks(data: bytes, cuts: list[int]) -> list[bytes]:
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=600), st.lists(st.integers(0, 10_000), max_size=8))
 def test_any_stream_never_raises_and_counts_every_byte(stream, cuts):
-    p = L.FrameParser(max_data_len=64)
+    p = FrameParser(max_data_len=64)
     for chunk in _chunks(stream, cuts):
         p.feed(chunk)
         _accounted(p)
@@ -423,7 +433,7 @@ def test_any_stream_never_raises_and_counts_every_byte(stream, cuts):
 )
 def test_parser_equals_reference_model(parts, cuts):
     stream = b"".join(parts)
-    p = L.FrameParser(max_data_len=80)
+    p = FrameParser(max_data_len=80)
     got = [(f.sensor_id, f.command, f.data) for c in _chunks(stream, cuts) for f in p.feed(c)]
     # Once the tail cannot hold a complete frame, both agree on everything before it.
     tail = b"\x00" * (80 + 11)
@@ -441,26 +451,26 @@ def test_parser_equals_reference_model(parts, cuts):
     st.lists(st.integers(0, 10_000), max_size=6),
 )
 def test_next_good_frame_after_arbitrary_corruption(garbage, sid, cmd, data, cuts):
-    good = L._encode(sid, cmd, data)
+    good = _encode(sid, cmd, data)
     # A frame with CR LF inside could be the end of a bogus frame that started in the garbage.
     assume(b"\r\n" not in good[:-2])
-    p = L.FrameParser(max_data_len=64)
+    p = FrameParser(max_data_len=64)
     stream = garbage + good + b"\x00" * (64 + 11)
     frames = [f for c in _chunks(stream, cuts) for f in p.feed(c)]
-    assert frames and frames[-1] == L.Frame(sid, cmd, data)
+    assert frames and frames[-1] == Frame(sid, cmd, data)
     _accounted(p)
 
 
 layouts_st = st.builds(
-    L.PacketLayout,
-    st.lists(st.sampled_from([f.name for f in L.FIELDS]), min_size=0, max_size=10).map(
-        L.mask_from_fields),
-    st.sampled_from(list(L.Precision)),
-    st.sampled_from(list(L.AngleUnit)),
+    PacketLayout,
+    st.lists(st.sampled_from([f.name for f in FIELDS]), min_size=0, max_size=10).map(
+        mask_from_fields),
+    st.sampled_from(list(Precision)),
+    st.sampled_from(list(AngleUnit)),
 )
 
 
-def _in_physical_range(s: L.ImuSample) -> bool:
+def _in_physical_range(s: ImuSample) -> bool:
     acc_lim = 17.0 * G * 1.1
     gyro_lim = math.radians(2000) * 1.1
     vecs = [(s.acc, acc_lim), (s.acc_raw, acc_lim), (s.linear_acc, acc_lim),
@@ -483,8 +493,8 @@ def test_decoded_samples_always_physical(layout, data):
     ))
     try:
         smp = layout.decode(blob)
-    except L.PacketRejected as e:
-        assert e.reason in L.REJECT_REASONS
+    except PacketRejected as e:
+        assert e.reason in REJECT_REASONS
         return
     assert _in_physical_range(smp)
 
@@ -497,7 +507,7 @@ finite = st.floats(-0.9, 0.9, allow_nan=False)
 def test_encode_decode_roundtrip(layout, ts, data):
     values = {}
     for name in layout.fields:
-        spec = L.FIELD_BY_NAME[name]
+        spec = FIELD_BY_NAME[name]
         if spec.kind == "quat":
             q = data.draw(st.lists(finite, min_size=4, max_size=4))
             assume(sum(x * x for x in q) > 0.1)
@@ -505,19 +515,19 @@ def test_encode_decode_roundtrip(layout, ts, data):
             values[name] = [x / n for x in q]
         else:
             values[name] = data.draw(st.lists(finite, min_size=spec.count, max_size=spec.count))
-    smp = layout.decode(L.encode_packet(layout, ts, values))
+    smp = layout.decode(encode_packet(layout, ts, values))
     assert smp.timestamp == ts
-    tol = 2e-3 if layout.precision is L.Precision.FIXED16 else 1e-6
+    tol = 2e-3 if layout.precision is Precision.FIXED16 else 1e-6
     if "quaternion" in values:
         w, x, y, z = values["quaternion"]
         assert smp.quat == pytest.approx((x, y, z, w), abs=tol * 2)
     if "acc_calibrated" in values:
         assert smp.acc == pytest.approx([v * G for v in values["acc_calibrated"]], abs=tol * G)
     if "gyro_align_calibrated" in values:
-        scale = 1.0 if layout.unit is L.AngleUnit.RAD else L.DEG
-        step = 0.01 if layout.unit is L.AngleUnit.RAD else 0.1 * L.DEG
+        scale = 1.0 if layout.unit is AngleUnit.RAD else DEG
+        step = 0.01 if layout.unit is AngleUnit.RAD else 0.1 * DEG
         exp = [v * scale for v in values["gyro_align_calibrated"]]
-        prec = step if layout.precision is L.Precision.FIXED16 else 1e-6
+        prec = step if layout.precision is Precision.FIXED16 else 1e-6
         assert smp.gyro == pytest.approx(exp, abs=prec)
 
 
@@ -526,10 +536,10 @@ def test_config_field_table_agrees_with_codec():
     (lpms/PROTOCOL.md section 4)."""
     import onboard.config as config
 
-    assert config.LPMS_OUTPUT_FIELDS == {f.name: (f.bit, f.count) for f in L.FIELDS}
+    assert config.LPMS_OUTPUT_FIELDS == {f.name: (f.bit, f.count) for f in FIELDS}
     cfg = config.load_device("imu", config.DEFAULT_CONFIG_DIR / "devices" / "lpms_be1.yaml")
     for precision in ("float32", "fixed16"):
         c = config.with_overrides(cfg, {"precision": precision})
-        layout = L.PacketLayout(L.mask_from_fields(c.output_fields), L.Precision[precision.upper()], 1)
-        assert c.frame_bytes == layout.data_len + L.OVERHEAD
+        layout = PacketLayout(mask_from_fields(c.output_fields), Precision[precision.upper()], 1)
+        assert c.frame_bytes == layout.data_len + OVERHEAD
         assert c.output_mask == layout.mask

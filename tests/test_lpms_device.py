@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from onboard.drivers.lpms import codec as L
+from onboard.drivers.lpms.lpbus import Frame, FrameParser, _encode
+from onboard.drivers.lpms.packets import GRAVITY, ImuSample, PacketLayout, encode_packet, mask_from_fields
 from onboard.config import DEFAULT_CONFIG_DIR, load_device, with_overrides
 from onboard.drivers.lpms.device import DeviceState, LpmsDevice, LpmsDeviceError
 from onboard.transports.base import TransportError, TransportState
@@ -67,7 +68,7 @@ class Responder:
     packets_sent: int = 0
 
     def __post_init__(self) -> None:
-        self.parser = L.FrameParser()
+        self.parser = FrameParser()
         self.streaming = True  # a real BE1 powers up streaming
         self.timestamp = 0
         self.rng = random.Random(1)
@@ -91,7 +92,7 @@ class Responder:
             self.tx_overflow += 1
 
     def _reply(self, command: int, data: bytes = b"") -> None:
-        self._send(L._encode(self.sensor_id, command, data))
+        self._send(_encode(self.sensor_id, command, data))
 
     def _on_readable(self) -> None:
         try:
@@ -103,7 +104,7 @@ class Responder:
             if not self.silent and frame.sensor_id == self.sensor_id:
                 self._handle(frame)
 
-    def _handle(self, f: L.Frame) -> None:
+    def _handle(self, f: Frame) -> None:
         s = self.state
         c = f.command
         gets = {31: s.mask, 35: s.freq, 37: s.unit, 137: s.precision, 131: s.baud_value}
@@ -136,7 +137,7 @@ class Responder:
 
     def _packet(self) -> bytes:
         s = self.state
-        layout = L.PacketLayout(s.mask, s.precision, s.unit)
+        layout = PacketLayout(s.mask, s.precision, s.unit)
         a = 0.01 * self.timestamp
         deg = 180 / math.pi if s.unit == 0 else 1.0
         values = {
@@ -148,7 +149,7 @@ class Responder:
             "euler": (a % 1.0 * deg, 0.0, 0.0), "linear_acc": (0.0, 0.0, 0.0),
             "temperature": (31.5,),
         }
-        return L._encode(self.sensor_id, 9, L.encode_packet(layout, self.timestamp, values))
+        return _encode(self.sensor_id, 9, encode_packet(layout, self.timestamp, values))
 
     async def _stream(self) -> None:
         loop = asyncio.get_running_loop()
@@ -219,11 +220,11 @@ async def with_device(pty, responder_kw=None, cfg_kw=None, dev_kw=None, body=Non
         responder.stop()
 
 
-def _physical(s: L.ImuSample) -> bool:
+def _physical(s: ImuSample) -> bool:
     q = s.quat
     return (
         q is not None and math.isclose(math.hypot(*q), 1.0, rel_tol=1e-9)
-        and all(abs(v) < 20 * L.GRAVITY for v in s.acc)
+        and all(abs(v) < 20 * GRAVITY for v in s.acc)
         and all(abs(v) < math.radians(2200) for v in s.gyro)
     )
 
@@ -244,7 +245,7 @@ def test_startup_applies_differing_settings_and_streams(pty):
     assert report.model == "LPMS-BE1" and report.firmware == "BE1-1.0.4-20200101"
     assert report.before.mask == 0x3882 and report.before.stream_rate_hz == 50
     assert set(report.changed) == {"output_fields", "stream_rate_hz", "units", "precision"}
-    want = L.mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion"])
+    want = mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion"])
     assert (resp.state.mask, resp.state.freq, resp.state.unit, resp.state.precision) == (want, 100, 1, 0)
     assert (report.after.mask, report.after.stream_rate_hz) == (want, 100)
     assert any("115200" in w and "not changed" in w for w in report.warnings)  # no baud change
@@ -255,13 +256,13 @@ def test_startup_applies_differing_settings_and_streams(pty):
     assert len(samples) > 20 and all(_physical(s) for s in samples)
     s = samples[-1]
     assert s.gyro == pytest.approx((0.1, -0.2, 0.05), abs=0.01)  # rad/s, fixed16 rad divisors
-    assert s.acc[2] == pytest.approx(L.GRAVITY, rel=1e-3)
+    assert s.acc[2] == pytest.approx(GRAVITY, rel=1e-3)
     assert s.t <= time.monotonic()
     assert health.rejected_samples == 0 and health.dropped_samples == 0
 
 
 def test_startup_with_matching_settings_changes_nothing(pty):
-    mask = L.mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion"])
+    mask = mask_from_fields(["acc_calibrated", "gyro_align_calibrated", "quaternion"])
     st = SensorState(mask=mask, freq=100, unit=1, precision=1, baud_value=7)
     report, dev, resp = run(with_device(pty, responder_kw={"state": st}, cfg_kw={"baud_encoding": "index"}))
     assert report.changed == ()

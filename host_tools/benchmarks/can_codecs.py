@@ -15,7 +15,10 @@ from pathlib import Path
 import can
 
 from host_tools.bench import Figure, per_call_us
-from onboard.drivers.lpms import codec as lpms
+from onboard.drivers.lpms.commands import Command, encode_frame
+from onboard.drivers.lpms.lpbus import FrameParser
+from onboard.drivers.lpms.packets import FIELD_BY_NAME, AngleUnit, PacketLayout, Precision
+from onboard.drivers.lpms.packets import encode_packet as encode_imu_packet
 from onboard.drivers.vesc import can_frames as vesc_can
 from onboard.drivers.vesc.comm import parse_get_values
 from onboard.drivers.vesc.framing import UartPacketParser, encode_packet
@@ -31,20 +34,20 @@ CFG = Path(__file__).resolve().parents[2] / "firmware_cfg" / "devices"
 
 
 
-def _imu_frame(imu) -> tuple[bytes, lpms.PacketLayout]:
+def _imu_frame(imu) -> tuple[bytes, PacketLayout]:
     """One streamed frame as the configured sensor sends it (level, at rest)."""
-    layout = lpms.PacketLayout(imu.output_mask, lpms.Precision.FLOAT32 if imu.precision == "float32"
-                               else lpms.Precision.FIXED16, lpms.AngleUnit.RAD)
+    layout = PacketLayout(imu.output_mask, Precision.FLOAT32 if imu.precision == "float32"
+                               else Precision.FIXED16, AngleUnit.RAD)
     values = {"acc_calibrated": (0.0, 0.0, -1.0), "gyro_align_calibrated": (0.01, -0.02, 0.03),
               "quaternion": (1.0, 0.0, 0.0, 0.0)}
-    data = lpms.encode_packet(layout, 1234, {n: values.get(n, (0.0,) * lpms.FIELD_BY_NAME[n].count)
+    data = encode_imu_packet(layout, 1234, {n: values.get(n, (0.0,) * FIELD_BY_NAME[n].count)
                                              for n in layout.fields})
-    return lpms.encode_frame(imu.sensor_id, lpms.Command.GET_IMU_DATA, data), layout
+    return encode_frame(imu.sensor_id, Command.GET_IMU_DATA, data), layout
 
 
 def _codec_tick():
     imu_frame, layout = _imu_frame(load_device("imu", CFG / "lpms_be1.yaml"))
-    parser = lpms.FrameParser()
+    parser = FrameParser()
     ak = load_device("tail_motors", CFG / "ak60_6.yaml")
     codec = MitCodec.from_config(ak)
     reply_a = bytes.fromhex("01 80 00 7F F8 01 32 00")

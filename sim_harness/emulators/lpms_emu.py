@@ -8,7 +8,7 @@ Behaves like the device where the driver and the controller can tell:
     SET/GET other than the mode switches are NACKed in stream mode (a driver must switch
     first); RESTORE_FACTORY_VALUE (5) is ignored and counted, never obeyed;
   * streams command-9 packets on its own sample clock (n / rate, optional ppm drift) with the
-    configured fields, precision and angle unit, encoded with onboard.drivers.lpms.codec.encode_packet;
+    configured fields, precision and angle unit, encoded with onboard.drivers.lpms.packets.encode_packet;
   * readings in sensor units (g, rad/s or deg/s, quaternion w,x,y,z) from the plant's
     accelerometer (specific force), gyro and frame quaternion; saturated at the set ranges.
 
@@ -28,7 +28,11 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from onboard.drivers.lpms import codec as L
+from onboard.drivers.lpms.commands import (BAUD_INDEX, BAUD_LITERAL, Command, STREAM_RATES_HZ, TEXT_REPLY_LEN,
+                                           baud_parameter)
+from onboard.drivers.lpms.lpbus import Frame, FrameParser, _encode
+from onboard.drivers.lpms.packets import (AngleUnit, DEG, GRAVITY, KNOWN_MASK, PacketLayout, Precision,
+                                          encode_packet, fields_from_mask)
 from onboard.common import so3
 
 ACC_RANGES_G = (2, 4, 8, 16)
@@ -63,8 +67,8 @@ class LpmsFactory:
 
     mask: int = 0x3882
     stream_rate_hz: int = 100
-    unit: int = int(L.AngleUnit.DEG)
-    precision: int = int(L.Precision.FLOAT32)
+    unit: int = int(AngleUnit.DEG)
+    precision: int = int(Precision.FLOAT32)
     sensor_id: int = 1
     baud: int = 921600
     baud_encoding: str = "literal"   # how this unit's firmware encodes SET/GET_UART_BAUDRATE
@@ -146,7 +150,7 @@ class LpmsEmulator:
     def __init__(self, factory: LpmsFactory | None = None,
                  imperfections: LpmsImperfections | None = None) -> None:
         factory = factory or LpmsFactory()
-        L.fields_from_mask(factory.mask)
+        fields_from_mask(factory.mask)
         self.factory = factory
         self.imp = imperfections or LpmsImperfections()  # a fresh one: tests mutate faults on it
         self.flash = _settings_from(factory)
@@ -155,8 +159,8 @@ class LpmsEmulator:
         self.send: Callable[[bytes], None] | None = None
         self.counters = LpmsEmuCounters()
         self.rng = np.random.default_rng(self.imp.seed)
-        self.parser = L.FrameParser()
-        self._layout: L.PacketLayout | None = None
+        self.parser = FrameParser()
+        self._layout: PacketLayout | None = None
         self._ts_offset = 0
         self._n = 0                       # index of the next sample on the sensor clock
         self._rate_epoch = 0.0            # sensor time at which sample 0 of this rate was due
@@ -245,8 +249,8 @@ class LpmsEmulator:
         s = self.settings
         layout = self._layout
         assert layout is not None
-        data = L.encode_packet(layout, ts, self._values(r))
-        frame = bytearray(L._encode(s.sensor_id, L.Command.GET_IMU_DATA, data))
+        data = encode_packet(layout, ts, self._values(r))
+        frame = bytearray(_encode(s.sensor_id, Command.GET_IMU_DATA, data))
         if self.imp.corrupt_prob and self.rng.random() < self.imp.corrupt_prob:
             i = int(self.rng.integers(0, len(frame)))
             frame[i] ^= int(self.rng.integers(1, 256))
@@ -273,11 +277,11 @@ class LpmsEmulator:
         norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         sign = -1.0 if qw < 0 else 1.0      # one sign, like so3.quat_normalize
         qw, qx, qy, qz = (sign * v / norm for v in (qw, qx, qy, qz))
-        acc_lim = s.acc_range_g * L.GRAVITY
-        gyro_lim = s.gyro_range_dps * L.DEG
-        ang = 1.0 if s.unit == L.AngleUnit.RAD else 1.0 / L.DEG
+        acc_lim = s.acc_range_g * GRAVITY
+        gyro_lim = s.gyro_range_dps * DEG
+        ang = 1.0 if s.unit == AngleUnit.RAD else 1.0 / DEG
         f = [min(max(v, -acc_lim), acc_lim) for v in f]
-        acc_g = tuple(v / L.GRAVITY for v in f)
+        acc_g = tuple(v / GRAVITY for v in f)
         gyro = tuple(min(max(v, -gyro_lim), gyro_lim) * ang for v in w)
         out: dict[str, tuple[float, ...]] = {
             "acc_raw": acc_g, "acc_calibrated": acc_g, "gyro_raw": gyro,
@@ -290,12 +294,12 @@ class LpmsEmulator:
             lin = np.asarray(f) + rot.T @ np.asarray(r.gravity, dtype=float)
             yaw, pitch, roll = (float(a) for a in so3.quat_to_ypr(q))
             out["euler"] = (roll * ang, pitch * ang, yaw * ang)
-            out["linear_acc"] = tuple(float(v) / L.GRAVITY for v in lin)
+            out["linear_acc"] = tuple(float(v) / GRAVITY for v in lin)
         return out
 
     def _rebuild(self) -> None:
         s = self.settings
-        self._layout = L.PacketLayout(s.mask, s.precision, s.unit)
+        self._layout = PacketLayout(s.mask, s.precision, s.unit)
         self._needs_rotation = bool({"euler", "linear_acc"} & set(self._layout.fields))
 
     def _transmit(self, data: bytes) -> None:
@@ -318,58 +322,58 @@ class LpmsEmulator:
             self._handle(frame)
 
     def _reply(self, command: int, data: bytes = b"") -> None:
-        self._transmit(L._encode(self.settings.sensor_id, command, data))
+        self._transmit(_encode(self.settings.sensor_id, command, data))
 
     def _ack(self) -> None:
         self.counters.acks += 1
-        self._reply(L.Command.REPLY_ACK)
+        self._reply(Command.REPLY_ACK)
 
     def _nack(self) -> None:
         self.counters.nacks += 1
-        self._reply(L.Command.REPLY_NACK)
+        self._reply(Command.REPLY_NACK)
 
-    def _handle(self, f: L.Frame) -> None:
+    def _handle(self, f: Frame) -> None:
         cmd = f.command
-        if cmd == L.Command.RESTORE_FACTORY_VALUE:
+        if cmd == Command.RESTORE_FACTORY_VALUE:
             self.counters.factory_reset_refused += 1  # never obeyed, never answered
             return
-        if cmd == L.Command.GOTO_COMMAND_MODE:
+        if cmd == Command.GOTO_COMMAND_MODE:
             self.streaming = False
             self._pending.clear()
             self._ack()
             return
-        if cmd == L.Command.GOTO_STREAM_MODE:
+        if cmd == Command.GOTO_STREAM_MODE:
             self.streaming = True
             self._ack()
             return
         if self.streaming:
             self._nack()
             return
-        if cmd == L.Command.WRITE_REGISTERS:
+        if cmd == Command.WRITE_REGISTERS:
             self.flash = replace(self.settings)
             self.counters.flash_writes += 1
             self._ack()
-        elif cmd == L.Command.GET_IMU_DATA:
+        elif cmd == Command.GET_IMU_DATA:
             reading = self._reading or resting_reading(self._now)
             self._transmit(self._packet(self._ticks(self._n), reading))
         elif cmd in _TEXT_GETS:
             self._reply(cmd, _text(getattr(self.factory, _TEXT_GETS[cmd])))
         elif cmd in _U32_GETS:
             self._reply(cmd, struct.pack("<I", self._get_u32(cmd)))
-        elif cmd == L.Command.GET_GYR_THRESHOLD:
+        elif cmd == Command.GET_GYR_THRESHOLD:
             self._reply(cmd, struct.pack("<f", self.settings.gyro_threshold))
         elif cmd in _SETS:
             self._set(cmd, f.data)
-        elif cmd in (L.Command.RESET_ORIENTATION_OFFSET, L.Command.START_GYR_CALIBRATION):
+        elif cmd in (Command.RESET_ORIENTATION_OFFSET, Command.START_GYR_CALIBRATION):
             self._ack()
         else:
             self._nack()
 
     def _get_u32(self, cmd: int) -> int:
         s = self.settings
-        if cmd == L.Command.GET_UART_BAUDRATE:
-            return L.baud_parameter(s.baud, self.factory.baud_encoding)
-        if cmd == L.Command.GET_SENSOR_STATUS:
+        if cmd == Command.GET_UART_BAUDRATE:
+            return baud_parameter(s.baud, self.factory.baud_encoding)
+        if cmd == Command.GET_SENSOR_STATUS:
             return 0
         return int(getattr(s, _U32_GETS[cmd]))
 
@@ -380,65 +384,65 @@ class LpmsEmulator:
         value = struct.unpack("<I", data)[0]
         s = self.settings
         ok = True
-        if cmd == L.Command.SET_IMU_TRANSMIT_DATA:
-            ok = (value & ~L.KNOWN_MASK) == 0
+        if cmd == Command.SET_IMU_TRANSMIT_DATA:
+            ok = (value & ~KNOWN_MASK) == 0
             if ok:
                 s.mask = value
-        elif cmd == L.Command.SET_STREAM_FREQ:
-            ok = value in L.STREAM_RATES_HZ
+        elif cmd == Command.SET_STREAM_FREQ:
+            ok = value in STREAM_RATES_HZ
             if ok:
                 s.stream_rate_hz = value
                 self._restart_clock(self._now)
-        elif cmd == L.Command.SET_DEGRAD_OUTPUT:
+        elif cmd == Command.SET_DEGRAD_OUTPUT:
             ok = value in (0, 1)
             if ok:
                 s.unit = value
-        elif cmd == L.Command.SET_LPBUS_DATA_PRECISION:
+        elif cmd == Command.SET_LPBUS_DATA_PRECISION:
             ok = value in (0, 1)
             if ok:
                 s.precision = value
-        elif cmd == L.Command.SET_ACC_RANGE:
+        elif cmd == Command.SET_ACC_RANGE:
             ok = value in ACC_RANGES_G
             if ok:
                 s.acc_range_g = value
-        elif cmd == L.Command.SET_GYR_RANGE:
+        elif cmd == Command.SET_GYR_RANGE:
             ok = value in GYRO_RANGES_DPS
             if ok:
                 s.gyro_range_dps = value
-        elif cmd == L.Command.SET_FILTER_MODE:
+        elif cmd == Command.SET_FILTER_MODE:
             ok = value in FILTER_MODES
             if ok:
                 s.filter_mode = value
-        elif cmd == L.Command.SET_ENABLE_GYR_AUTOCALIBRATION:
+        elif cmd == Command.SET_ENABLE_GYR_AUTOCALIBRATION:
             ok = value in (0, 1)
             if ok:
                 s.gyro_autocalibration = value
-        elif cmd == L.Command.SET_GYR_THRESHOLD:
+        elif cmd == Command.SET_GYR_THRESHOLD:
             s.gyro_threshold = struct.unpack("<f", data)[0]
-        elif cmd == L.Command.SET_UART_FORMAT:
+        elif cmd == Command.SET_UART_FORMAT:
             ok = value == 0  # ASCII output is not emulated: refuse it rather than pretend
-        elif cmd == L.Command.SET_UART_BAUDRATE:
+        elif cmd == Command.SET_UART_BAUDRATE:
             ok = self._set_baud(value)
-        elif cmd == L.Command.SET_TIMESTAMP:
+        elif cmd == Command.SET_TIMESTAMP:
             self._ts_offset = (self._ts_offset + value - self._ticks(self._n)) & 0xFFFFFFFF
-        elif cmd == L.Command.SET_ORIENTATION_OFFSET:
+        elif cmd == Command.SET_ORIENTATION_OFFSET:
             ok = value in (0, 1, 2)
-        elif cmd == L.Command.SET_IMU_ID:
+        elif cmd == Command.SET_IMU_ID:
             ok = 0 <= value <= 0xFFFF
         if not ok:
             self._nack()
             return
         self._ack()
-        if cmd == L.Command.SET_IMU_ID:
+        if cmd == Command.SET_IMU_ID:
             s.sensor_id = value  # the ACK still comes from the old id
         self._rebuild()
 
     def _set_baud(self, value: int) -> bool:
         try:
             if self.factory.baud_encoding == "index":
-                baud = L.BAUD_INDEX[value]
+                baud = BAUD_INDEX[value]
             else:
-                baud = value if value in L.BAUD_LITERAL else -1
+                baud = value if value in BAUD_LITERAL else -1
         except IndexError:
             return False
         if baud < 0:
@@ -448,34 +452,34 @@ class LpmsEmulator:
 
 
 _TEXT_GETS = {
-    L.Command.GET_SENSOR_MODEL: "model",
-    L.Command.GET_FIRMWARE_INFO: "firmware",
-    L.Command.GET_SERIAL_NUMBER: "serial_number",
-    L.Command.GET_FILTER_VERSION: "filter_version",
+    Command.GET_SENSOR_MODEL: "model",
+    Command.GET_FIRMWARE_INFO: "firmware",
+    Command.GET_SERIAL_NUMBER: "serial_number",
+    Command.GET_FILTER_VERSION: "filter_version",
 }
 _U32_GETS = {
-    L.Command.GET_SENSOR_STATUS: "",
-    L.Command.GET_IMU_TRANSMIT_DATA: "mask",
-    L.Command.GET_IMU_ID: "sensor_id",
-    L.Command.GET_STREAM_FREQ: "stream_rate_hz",
-    L.Command.GET_DEGRAD_OUTPUT: "unit",
-    L.Command.GET_ACC_RANGE: "acc_range_g",
-    L.Command.GET_GYR_RANGE: "gyro_range_dps",
-    L.Command.GET_ENABLE_GYR_AUTOCALIBRATION: "gyro_autocalibration",
-    L.Command.GET_FILTER_MODE: "filter_mode",
-    L.Command.GET_UART_BAUDRATE: "",
-    L.Command.GET_UART_FORMAT: "uart_format",
-    L.Command.GET_LPBUS_DATA_PRECISION: "precision",
+    Command.GET_SENSOR_STATUS: "",
+    Command.GET_IMU_TRANSMIT_DATA: "mask",
+    Command.GET_IMU_ID: "sensor_id",
+    Command.GET_STREAM_FREQ: "stream_rate_hz",
+    Command.GET_DEGRAD_OUTPUT: "unit",
+    Command.GET_ACC_RANGE: "acc_range_g",
+    Command.GET_GYR_RANGE: "gyro_range_dps",
+    Command.GET_ENABLE_GYR_AUTOCALIBRATION: "gyro_autocalibration",
+    Command.GET_FILTER_MODE: "filter_mode",
+    Command.GET_UART_BAUDRATE: "",
+    Command.GET_UART_FORMAT: "uart_format",
+    Command.GET_LPBUS_DATA_PRECISION: "precision",
 }
 _SETS = frozenset({
-    L.Command.SET_IMU_TRANSMIT_DATA, L.Command.SET_IMU_ID, L.Command.SET_STREAM_FREQ,
-    L.Command.SET_DEGRAD_OUTPUT, L.Command.SET_ORIENTATION_OFFSET, L.Command.SET_ACC_RANGE,
-    L.Command.SET_GYR_RANGE, L.Command.SET_ENABLE_GYR_AUTOCALIBRATION, L.Command.SET_GYR_THRESHOLD,
-    L.Command.SET_FILTER_MODE, L.Command.SET_UART_BAUDRATE, L.Command.SET_UART_FORMAT,
-    L.Command.SET_LPBUS_DATA_PRECISION, L.Command.SET_TIMESTAMP,
+    Command.SET_IMU_TRANSMIT_DATA, Command.SET_IMU_ID, Command.SET_STREAM_FREQ,
+    Command.SET_DEGRAD_OUTPUT, Command.SET_ORIENTATION_OFFSET, Command.SET_ACC_RANGE,
+    Command.SET_GYR_RANGE, Command.SET_ENABLE_GYR_AUTOCALIBRATION, Command.SET_GYR_THRESHOLD,
+    Command.SET_FILTER_MODE, Command.SET_UART_BAUDRATE, Command.SET_UART_FORMAT,
+    Command.SET_LPBUS_DATA_PRECISION, Command.SET_TIMESTAMP,
 })
 
 
 def _text(value: str) -> bytes:
-    raw = value.encode("ascii")[:L.TEXT_REPLY_LEN]
-    return raw + b"\x00" * (L.TEXT_REPLY_LEN - len(raw))
+    raw = value.encode("ascii")[:TEXT_REPLY_LEN]
+    return raw + b"\x00" * (TEXT_REPLY_LEN - len(raw))

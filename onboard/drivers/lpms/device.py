@@ -21,7 +21,15 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Protocol
 
-from onboard.drivers.lpms import codec as L
+from onboard.drivers.lpms.commands import (Command, STREAM_RATES_HZ, TEXT_REPLY_LEN, decode_baud_reply,
+                                           get_degrad_output, get_firmware_info, get_imu_transmit_data,
+                                           get_lpbus_data_precision, get_sensor_model, get_stream_freq,
+                                           get_uart_baudrate, goto_command_mode, goto_stream_mode, reply_text,
+                                           reply_u32, set_degrad_output, set_imu_transmit_data,
+                                           set_lpbus_data_precision, set_stream_freq)
+from onboard.drivers.lpms.lpbus import Frame, FrameParser, LpmsError
+from onboard.drivers.lpms.packets import (AngleUnit, ImuSample, PacketLayout, PacketRejected, Precision,
+                                          REJECT_REASONS, SampleLimits, mask_from_fields)
 from onboard.transports.base import ByteTransport, TransportState
 from onboard.transports.serial import SerialTransport
 
@@ -52,8 +60,8 @@ class DeviceState(str, Enum):
     FAILED = "failed"
 
 
-PRECISION_NAMES = {"float32": L.Precision.FLOAT32, "fixed16": L.Precision.FIXED16}
-UNIT_NAMES = {"rad": L.AngleUnit.RAD, "deg": L.AngleUnit.DEG}
+PRECISION_NAMES = {"float32": Precision.FLOAT32, "fixed16": Precision.FIXED16}
+UNIT_NAMES = {"rad": AngleUnit.RAD, "deg": AngleUnit.DEG}
 
 
 @dataclass(frozen=True)
@@ -62,8 +70,8 @@ class SensorSettings:
 
     mask: int
     stream_rate_hz: int
-    unit: L.AngleUnit
-    precision: L.Precision
+    unit: AngleUnit
+    precision: Precision
     baud_value: int  # raw GET_UART_BAUDRATE reply: a literal baud or an index
 
 
@@ -105,14 +113,14 @@ class LpmsHealth:
 @dataclass
 class _Pending:
     expect: frozenset[int]
-    future: asyncio.Future[L.Frame]
+    future: asyncio.Future[Frame]
 
 
 @dataclass
 class _Stats:
     samples: int = 0
     dropped: int = 0
-    rejected: dict[str, int] = field(default_factory=lambda: {r: 0 for r in L.REJECT_REASONS})
+    rejected: dict[str, int] = field(default_factory=lambda: {r: 0 for r in REJECT_REASONS})
     foreign_frames: int = 0
     unexpected_frames: int = 0
     ignored_packets: int = 0  # data packets before the layout is known (command-mode switch)
@@ -132,12 +140,12 @@ class LpmsDevice:
         clock: Callable[[], float],
         *,
         transport: ByteTransport | None = None,
-        on_sample: Callable[[L.ImuSample], None] | None = None,
+        on_sample: Callable[[ImuSample], None] | None = None,
         command_timeout_s: float = 0.5,
         command_retries: int = 3,
         rate_window_s: float = 1.0,
         stale_limit_s: float | None = None,
-        limits: L.SampleLimits = L.SampleLimits(),
+        limits: SampleLimits = SampleLimits(),
     ) -> None:
         _check_config(config)
         self.config = config
@@ -152,12 +160,12 @@ class LpmsDevice:
         self.rate_window_s = max(rate_window_s, 10.0 / config.stream_rate_hz)
         self.stale_limit_s = stale_limit_s or max(0.05, 5.0 / config.stream_rate_hz)
         self.limits = limits
-        self.parser = L.FrameParser()
+        self.parser = FrameParser()
         self.state = DeviceState.CLOSED
         self.failure = ""
         self.report: StartupReport | None = None
         self.stats = _Stats()
-        self._layout: L.PacketLayout | None = None
+        self._layout: PacketLayout | None = None
         self._pending: _Pending | None = None
         self._lock = asyncio.Lock()
         self._window: deque[tuple[float, int]] = deque()
@@ -225,7 +233,7 @@ class LpmsDevice:
         self.parser.reset()
         attempts = await self._command_mode(cfg.startup_timeout_s)
         firmware = await self._detect_family()
-        model = await self._read_text(L.get_sensor_model(sid), L.Command.GET_SENSOR_MODEL)
+        model = await self._read_text(get_sensor_model(sid), Command.GET_SENSOR_MODEL)
         if not model.upper().startswith("LPMS-BE"):
             raise LpmsDeviceError(
                 f"sensor on {cfg.port} reports model {model!r} (firmware {firmware!r}); this driver "
@@ -237,12 +245,12 @@ class LpmsDevice:
         after = await self._read_settings() if changed else before
         self._confirm(after)
         warnings = self._baud_warnings(after.baud_value)
-        self._layout = L.PacketLayout(after.mask, after.precision, after.unit, self.limits)
+        self._layout = PacketLayout(after.mask, after.precision, after.unit, self.limits)
         # the longest legal frame bounds how long a corrupt length field can stall the stream
-        self.parser.max_data_len = max(self._layout.data_len, L.TEXT_REPLY_LEN, 4)
+        self.parser.max_data_len = max(self._layout.data_len, TEXT_REPLY_LEN, 4)
         self._reset_stream_stats()
         self.state = DeviceState.STREAMING
-        await self._request(L.goto_stream_mode(sid), _ACK, "GOTO_STREAM_MODE")
+        await self._request(goto_stream_mode(sid), _ACK, "GOTO_STREAM_MODE")
         rate, ts_rate = await self._measure_rate()
         rate_ok = self._rate_ok(rate)
         return StartupReport(
@@ -255,7 +263,7 @@ class LpmsDevice:
         """GOTO_COMMAND_MODE until ACKed; stream packets and ACKs interleave, so retry."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + budget_s
-        frame = L.goto_command_mode(self.config.sensor_id)
+        frame = goto_command_mode(self.config.sensor_id)
         attempts = 0
         while True:
             remaining = deadline - loop.time()
@@ -290,7 +298,7 @@ class LpmsDevice:
 
     async def _detect_family(self) -> str:
         sid = self.config.sensor_id
-        reply = await self._request(L.get_firmware_info(sid), _reply_or_nack(21), "command 21")
+        reply = await self._request(get_firmware_info(sid), _reply_or_nack(21), "command 21")
         _raise_on_nack(reply, "command 21 (GET_FIRMWARE_INFO)")
         if len(reply.data) == 4:
             raise LpmsDeviceError(
@@ -298,27 +306,27 @@ class LpmsDevice:
                 "unit (GET_IMU_ID). This driver speaks the IG1-style set only; legacy IDs differ "
                 "(4/5 are GET_CONFIG/GET_STATUS there), so refusing to continue"
             )
-        return L.reply_text(reply)
+        return reply_text(reply)
 
     async def _read_text(self, frame: bytes, cmd: int) -> str:
-        reply = await self._request(frame, _reply_or_nack(cmd), L.Command(cmd).name)
-        _raise_on_nack(reply, L.Command(cmd).name)
-        return L.reply_text(reply)
+        reply = await self._request(frame, _reply_or_nack(cmd), Command(cmd).name)
+        _raise_on_nack(reply, Command(cmd).name)
+        return reply_text(reply)
 
     async def _read_u32(self, frame: bytes, cmd: int) -> int:
-        reply = await self._request(frame, _reply_or_nack(cmd), L.Command(cmd).name)
-        _raise_on_nack(reply, L.Command(cmd).name)
-        return L.reply_u32(reply)
+        reply = await self._request(frame, _reply_or_nack(cmd), Command(cmd).name)
+        _raise_on_nack(reply, Command(cmd).name)
+        return reply_u32(reply)
 
     async def _read_settings(self) -> SensorSettings:
         sid = self.config.sensor_id
-        mask = await self._read_u32(L.get_imu_transmit_data(sid), L.Command.GET_IMU_TRANSMIT_DATA)
-        rate = await self._read_u32(L.get_stream_freq(sid), L.Command.GET_STREAM_FREQ)
-        unit = await self._read_u32(L.get_degrad_output(sid), L.Command.GET_DEGRAD_OUTPUT)
-        prec = await self._read_u32(L.get_lpbus_data_precision(sid), L.Command.GET_LPBUS_DATA_PRECISION)
-        baud = await self._read_u32(L.get_uart_baudrate(sid), L.Command.GET_UART_BAUDRATE)
+        mask = await self._read_u32(get_imu_transmit_data(sid), Command.GET_IMU_TRANSMIT_DATA)
+        rate = await self._read_u32(get_stream_freq(sid), Command.GET_STREAM_FREQ)
+        unit = await self._read_u32(get_degrad_output(sid), Command.GET_DEGRAD_OUTPUT)
+        prec = await self._read_u32(get_lpbus_data_precision(sid), Command.GET_LPBUS_DATA_PRECISION)
+        baud = await self._read_u32(get_uart_baudrate(sid), Command.GET_UART_BAUDRATE)
         try:
-            return SensorSettings(mask, rate, L.AngleUnit(unit), L.Precision(prec), baud)
+            return SensorSettings(mask, rate, AngleUnit(unit), Precision(prec), baud)
         except ValueError as exc:
             raise LpmsDeviceError(
                 f"sensor reports DEGRAD_OUTPUT={unit} (allowed 0, 1) / LPBUS_DATA_PRECISION={prec} "
@@ -328,7 +336,7 @@ class LpmsDevice:
     def _wanted(self) -> SensorSettings:
         cfg = self.config
         return SensorSettings(
-            mask=L.mask_from_fields(cfg.output_fields),
+            mask=mask_from_fields(cfg.output_fields),
             stream_rate_hz=cfg.stream_rate_hz,
             unit=UNIT_NAMES[cfg.units],
             precision=PRECISION_NAMES[cfg.precision],
@@ -339,12 +347,12 @@ class LpmsDevice:
         sid = self.config.sensor_id
         want = self._wanted()
         steps = (
-            ("output_fields", have.mask != want.mask, L.set_imu_transmit_data(sid, want.mask)),
+            ("output_fields", have.mask != want.mask, set_imu_transmit_data(sid, want.mask)),
             ("stream_rate_hz", have.stream_rate_hz != want.stream_rate_hz,
-             L.set_stream_freq(sid, want.stream_rate_hz)),
-            ("units", have.unit != want.unit, L.set_degrad_output(sid, want.unit)),
+             set_stream_freq(sid, want.stream_rate_hz)),
+            ("units", have.unit != want.unit, set_degrad_output(sid, want.unit)),
             ("precision", have.precision != want.precision,
-             L.set_lpbus_data_precision(sid, want.precision)),
+             set_lpbus_data_precision(sid, want.precision)),
         )
         changed = []
         for name, differs, frame in steps:
@@ -374,8 +382,8 @@ class LpmsDevice:
     def _baud_warnings(self, value: int) -> tuple[str, ...]:
         cfg = self.config
         try:
-            baud, encoding = L.decode_baud_reply(value)
-        except L.LpmsError as exc:
+            baud, encoding = decode_baud_reply(value)
+        except LpmsError as exc:
             return (str(exc),)
         out = []
         if baud != cfg.baud:
@@ -426,7 +434,7 @@ class LpmsDevice:
         timeout: float | None = None,
         retries: int | None = None,
         quiet: bool = False,
-    ) -> L.Frame:
+    ) -> Frame:
         """Send and wait for a reply whose command is in `expect`; all commands are idempotent.
 
         `quiet` lets the caller handle a timeout itself (asyncio.TimeoutError) instead of the
@@ -437,7 +445,7 @@ class LpmsDevice:
         loop = asyncio.get_running_loop()
         async with self._lock:
             for _ in range(retries):
-                fut: asyncio.Future[L.Frame] = loop.create_future()
+                fut: asyncio.Future[Frame] = loop.create_future()
                 self._pending = _Pending(expect, fut)
                 try:
                     self.transport.write(frame)
@@ -459,11 +467,11 @@ class LpmsDevice:
         for frame in self.parser.feed(chunk):
             self._on_frame(frame, t)
 
-    def _on_frame(self, frame: L.Frame, t: float) -> None:
+    def _on_frame(self, frame: Frame, t: float) -> None:
         if frame.sensor_id != self.config.sensor_id:
             self.stats.foreign_frames += 1
             return
-        if frame.command == L.Command.GET_IMU_DATA:
+        if frame.command == Command.GET_IMU_DATA:
             self._on_packet(frame.data, t)
             return
         pending = self._pending
@@ -479,14 +487,14 @@ class LpmsDevice:
             return
         try:
             sample = layout.decode(data, t)
-        except L.PacketRejected as exc:
+        except PacketRejected as exc:
             self.stats.rejected[exc.reason] += 1
             return
         self._account(sample)
         if self.on_sample is not None:
             self.on_sample(sample)
 
-    def _account(self, s: L.ImuSample) -> None:
+    def _account(self, s: ImuSample) -> None:
         self.stats.samples += 1
         self._last_t = s.t
         self._window.append((s.t, s.timestamp))
@@ -558,22 +566,22 @@ class LpmsDevice:
             self.state = DeviceState.STARTING
             self.report = await self._startup()
             self.failure = ""
-        except (LpmsDeviceError, L.LpmsError, OSError) as exc:
+        except (LpmsDeviceError, LpmsError, OSError) as exc:
             self.state = DeviceState.FAILED
             self.failure = f"restart after reconnect failed: {exc}"
         finally:
             self._restart_task = None
 
 
-_ACK = frozenset({L.Command.REPLY_ACK, L.Command.REPLY_NACK})
+_ACK = frozenset({Command.REPLY_ACK, Command.REPLY_NACK})
 
 
 def _reply_or_nack(cmd: int) -> frozenset[int]:
-    return frozenset({cmd, L.Command.REPLY_NACK})
+    return frozenset({cmd, Command.REPLY_NACK})
 
 
-def _raise_on_nack(reply: L.Frame, what: str) -> None:
-    if reply.command == L.Command.REPLY_NACK:
+def _raise_on_nack(reply: Frame, what: str) -> None:
+    if reply.command == Command.REPLY_NACK:
         raise LpmsDeviceError(f"LPMS refused {what} (NACK)")
 
 
@@ -586,12 +594,12 @@ def _timestamp_rate(times: list[tuple[float, int]]) -> float:
 
 def _check_config(cfg: LpmsSettings) -> None:
     """Settings the driver cannot encode fail here, before a byte is sent."""
-    L.mask_from_fields(cfg.output_fields)
-    if cfg.stream_rate_hz not in L.STREAM_RATES_HZ:
-        raise L.LpmsError(f"stream_rate_hz {cfg.stream_rate_hz} not in {L.STREAM_RATES_HZ}")
+    mask_from_fields(cfg.output_fields)
+    if cfg.stream_rate_hz not in STREAM_RATES_HZ:
+        raise LpmsError(f"stream_rate_hz {cfg.stream_rate_hz} not in {STREAM_RATES_HZ}")
     if cfg.precision not in PRECISION_NAMES:
-        raise L.LpmsError(f"precision {cfg.precision!r} not in {sorted(PRECISION_NAMES)}")
+        raise LpmsError(f"precision {cfg.precision!r} not in {sorted(PRECISION_NAMES)}")
     if cfg.units not in UNIT_NAMES:
-        raise L.LpmsError(f"units {cfg.units!r} not in {sorted(UNIT_NAMES)}")
+        raise LpmsError(f"units {cfg.units!r} not in {sorted(UNIT_NAMES)}")
     if cfg.baud_encoding not in ("auto", "literal", "index"):
-        raise L.LpmsError(f"baud_encoding {cfg.baud_encoding!r} not in auto, literal, index")
+        raise LpmsError(f"baud_encoding {cfg.baud_encoding!r} not in auto, literal, index")
