@@ -25,7 +25,8 @@ from onboard.drivers.vesc.can_frames import Status5, decode_status
 from onboard.drivers.ak60.codec import SET_ZERO, MitCodec
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.config import DEFAULT_CONFIG_DIR, load_device, with_overrides
-from onboard.drivers.lpms.device import LpmsDevice, LpmsDeviceError
+from onboard.drivers.lpms.device import LpmsDevice
+from onboard.drivers.lpms.handshake import LpmsDeviceError
 from onboard.drivers.vesc.device import VescDevice
 from sim_harness import virtual_loop as vl
 from sim_harness.emulators import (AkMotorParams, LegServos, LpmsEmulator, LpmsFactory,

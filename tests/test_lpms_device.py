@@ -21,7 +21,8 @@ import pytest
 from onboard.drivers.lpms.lpbus import Frame, FrameParser, _encode
 from onboard.drivers.lpms.packets import GRAVITY, ImuSample, PacketLayout, encode_packet, mask_from_fields
 from onboard.config import DEFAULT_CONFIG_DIR, load_device, with_overrides
-from onboard.drivers.lpms.device import DeviceState, LpmsDevice, LpmsDeviceError
+from onboard.drivers.lpms.device import DeviceState, LpmsDevice
+from onboard.drivers.lpms.handshake import LpmsDeviceError
 from onboard.transports.base import TransportError, TransportState
 from onboard.transports.serial import SerialTransport
 
