@@ -20,7 +20,7 @@ from onboard.drivers.lpms.commands import (Command, decode_baud_reply, encode_fr
                                            goto_command_mode, reply_text, reply_u32, set_stream_freq,
                                            write_registers)
 from onboard.drivers.lpms.lpbus import FrameParser
-from onboard.drivers.lpms.packets import AngleUnit, DEG, GRAVITY, PacketLayout, Precision, mask_from_fields
+from onboard.drivers.lpms.packets import DEG, GRAVITY, AngleUnit, PacketLayout, Precision, mask_from_fields
 from onboard.drivers.vesc.can_frames import Status5, decode_status
 from onboard.drivers.ak60.codec import SET_ZERO, MitCodec
 from onboard.drivers.ak60.device import Ak60Device

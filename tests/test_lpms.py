@@ -16,10 +16,10 @@ from onboard.drivers.lpms.commands import (Command, baud_parameter, decode_baud_
                                            goto_stream_mode, reply_text, reply_u32, set_degrad_output,
                                            set_imu_transmit_data, set_lpbus_data_precision, set_stream_freq,
                                            write_registers)
-from onboard.drivers.lpms.lpbus import Frame, FrameParser, HEADER, LpmsError, OVERHEAD, _encode
-from onboard.drivers.lpms.packets import (AngleUnit, DEG, FIELDS, FIELD_BY_NAME, GRAVITY, ImuSample,
-                                          PacketLayout, PacketRejected, Precision, REJECT_REASONS,
-                                          encode_packet, fields_from_mask, mask_from_fields)
+from onboard.drivers.lpms.lpbus import HEADER, OVERHEAD, Frame, FrameParser, LpmsError, _encode
+from onboard.drivers.lpms.packets import (DEG, FIELDS, FIELD_BY_NAME, GRAVITY, REJECT_REASONS, AngleUnit,
+                                          ImuSample, PacketLayout, PacketRejected, Precision, encode_packet,
+                                          fields_from_mask, mask_from_fields)
 
 # --------------------------------------------------------------------------------------------
 # Worked frames (lpms/PROTOCOL.md section 2, SET_UART_BAUDRATE in both encodings)

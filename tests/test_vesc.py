@@ -10,16 +10,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard.drivers.vesc.can_frames import (CanPacket, MAX_EXTENDED_ID, Status1, Status4, Status5, can_id,
+from onboard.drivers.vesc.can_frames import (MAX_EXTENDED_ID, CanPacket, Status1, Status4, Status5, can_id,
                                              can_set_current, can_set_current_brake, can_set_duty,
                                              can_set_pos, can_set_rpm, decode_status)
-from onboard.drivers.vesc.comm import (Comm, GET_VALUES_LEN, VescValues, comm_alive, comm_forward_can,
+from onboard.drivers.vesc.comm import (GET_VALUES_LEN, Comm, VescValues, comm_alive, comm_forward_can,
                                        comm_fw_version, comm_get_values, comm_set_current, comm_set_duty,
                                        comm_set_pos, comm_set_rpm, encode_get_values_reply, parse_fw_version,
                                        parse_get_values)
-from onboard.drivers.vesc.framing import (CanBufferAssembler, CanBufferPacket, RX_BUFFER_SIZE, SendMode,
-                                          UART_MAX_PAYLOAD, UartPacketParser, crc16, encode_can_buffer,
-                                          encode_packet)
+from onboard.drivers.vesc.framing import (RX_BUFFER_SIZE, UART_MAX_PAYLOAD, CanBufferAssembler,
+                                          CanBufferPacket, SendMode, UartPacketParser, crc16,
+                                          encode_can_buffer, encode_packet)
 from onboard.drivers.vesc.scaled import INT32_MAX, INT32_MIN
 
 H = bytes.fromhex

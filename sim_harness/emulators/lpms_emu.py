@@ -28,10 +28,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from onboard.drivers.lpms.commands import (BAUD_INDEX, BAUD_LITERAL, Command, STREAM_RATES_HZ, TEXT_REPLY_LEN,
+from onboard.drivers.lpms.commands import (BAUD_INDEX, BAUD_LITERAL, STREAM_RATES_HZ, TEXT_REPLY_LEN, Command,
                                            baud_parameter)
 from onboard.drivers.lpms.lpbus import Frame, FrameParser, _encode
-from onboard.drivers.lpms.packets import (AngleUnit, DEG, GRAVITY, KNOWN_MASK, PacketLayout, Precision,
+from onboard.drivers.lpms.packets import (DEG, GRAVITY, KNOWN_MASK, AngleUnit, PacketLayout, Precision,
                                           encode_packet, fields_from_mask)
 from onboard.common import so3
 

@@ -22,7 +22,7 @@ from onboard.drivers.lpms.commands import TEXT_REPLY_LEN, Command, get_sensor_mo
 from onboard.drivers.lpms.handshake import (ACK_REPLIES, LpmsDeviceError, LpmsSettings, StartupHandshake,
                                             StartupReport, check_config)
 from onboard.drivers.lpms.lpbus import Frame, FrameParser, LpmsError
-from onboard.drivers.lpms.packets import ImuSample, PacketLayout, PacketRejected, REJECT_REASONS, SampleLimits
+from onboard.drivers.lpms.packets import REJECT_REASONS, ImuSample, PacketLayout, PacketRejected, SampleLimits
 from onboard.transports.base import ByteTransport, TransportState
 from onboard.transports.serial import SerialTransport
 
