@@ -37,7 +37,9 @@ from typing import Any, Callable, TextIO
 
 from host_tools import ddp
 from host_tools import plan as PL
-from onboard.plans.tlib import LibraryError, Plan, check_plan, Limits, write_library
+from onboard.plans.records import LibraryError, Plan
+from onboard.plans.tlib import write_library
+from onboard.plans.validation import Limits, check_plan
 
 VIOLATION_TOL = PL.VIOLATION_TOL
 WARM_MAX_ITER = 150  # a warm start that needs more is worse than the point's own cold start

@@ -1,4 +1,4 @@
-"""One plan: solve a reorientation problem and make it an `onboard.plans.tlib.Plan`; `tailright plan`.
+"""One plan: solve a reorientation problem and make it an `onboard.plans.records.Plan`; `tailright plan`.
 
     tailright plan --robot a1_tail --init-ypr 15,25,35 [--height 1.85] [--tail 2dof|3dof]
                    [--reference] [--compare-retraction] [--json] [-o sim-a.tlib]
@@ -30,7 +30,7 @@ at 1 m the 2-DoF plan also loses the retraction window's time for swinging.
 
 Gains. The DDP's own gains are the LQR of the PLANNING cost, whose input weight (1e-3) is
 tiny against the terminal weights: near touch-down they become dead-beat (up to 3e4 N m/rad
-for the short 3-DoF tail, beyond tlib's GAIN_BOUND) and, with a 1.4x heavier tail in the
+for the short 3-DoF tail, beyond onboard.plans.validation.GAIN_BOUND) and, with a 1.4x heavier tail in the
 model, left the 3-DoF body turning at 1 rad/s at touch-down. Flight plans therefore carry the
 gains of a time-varying LQR on the plan's own linearisation with TRACKING weights (`TrackingWeights`:
 attitude 300, body rate 1, joints 3, joint rates 0.1, torque 0.01, length rate 1 per node,
@@ -59,7 +59,8 @@ from host_tools import problem as P
 from host_tools.ddp_backward import backward_pass, sweep_data
 from host_tools.model import TailModel
 from onboard.common import so3
-from onboard.plans.tlib import Library, Plan, write_library
+from onboard.plans.records import Library, Plan
+from onboard.plans.tlib import write_library
 
 
 def tool_version() -> str:

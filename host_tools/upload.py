@@ -34,7 +34,8 @@ from onboard.link.ftp import FtpError, FtpPacket, Op, mavlink_crc32, parse_packe
 from onboard.link.commands import SELECT_LIBRARY, split_crc  # noqa: E402
 from onboard.link.library_slots import MAX_SLOT, slot_name  # noqa: E402
 from onboard.link.signing import load_key  # noqa: E402
-from onboard.plans.tlib import LibraryError, decode_library  # noqa: E402
+from onboard.plans.records import LibraryError  # noqa: E402
+from onboard.plans.tlib import decode_library  # noqa: E402
 
 GCS_SYSTEM, GCS_COMPONENT = 255, mavutil.mavlink.MAV_COMP_ID_MISSIONPLANNER
 WRITE_BLOCK = 239        # the FTP maximum: three times fewer round trips than pymavlink's default 80

@@ -27,7 +27,8 @@ from onboard.config import load_onboard, with_overrides
 from onboard.app.daemon import Daemon, Transports
 from onboard.app.sd_notify import SdNotifier
 from onboard.transports.serial import SerialTransport
-from onboard.plans.tlib import Library, Plan, write_library
+from onboard.plans.records import Library, Plan
+from onboard.plans.tlib import write_library
 from tests.plan_builders import make_plan
 from tests.test_can_devices import AkSim, VescSim, channel
 from tests.test_lpms_device import Pty, Responder

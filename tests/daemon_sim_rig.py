@@ -17,7 +17,7 @@ from host_tools.benchmarks.daemon_tick import DropScript, ScriptedPlant, _Lockst
 from onboard.config import load_onboard, with_overrides
 from onboard.app.daemon import Daemon, Transports
 from onboard.app.sd_notify import SdNotifier
-from onboard.plans.tlib import Plan
+from onboard.plans.records import Plan
 from sim_harness import virtual_loop as vl
 from sim_harness.emulators import AkMotorParams, EmulatorSet, LpmsImperfections, VescParams
 from tests.daemon_rig import NotifySocket, write_test_library

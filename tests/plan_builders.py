@@ -12,7 +12,8 @@ import numpy as np
 
 from onboard.common import so3
 from onboard.control.tracker import PlanTracker
-from onboard.plans.tlib import TAIL_DIMS, Library, Limits, Plan
+from onboard.plans.records import TAIL_DIMS, Library, Plan
+from onboard.plans.validation import Limits
 
 A1_LIMITS = Limits(
     torque_limit=(9.0, 9.0),

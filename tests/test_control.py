@@ -13,7 +13,7 @@ from onboard.control.setpoints import damp_setpoints, hold_setpoints, torque_set
 from onboard.control.tracker import PlanTracker, right_jacobian_inv, state_difference, state_integrate
 from onboard.core.safety import SATURATION, TailSafety
 from onboard.drivers.transmission import Differential
-from onboard.plans.tlib import Plan
+from onboard.plans.records import Plan
 from tests.plan_builders import control_record_values, make_plan, release_tracker
 
 DIFF = Differential([[0.5, 0.5], [0.5, -0.5]])

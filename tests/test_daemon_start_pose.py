@@ -13,7 +13,8 @@ import pytest
 from onboard.common import so3
 from onboard.control.setpoints import hold_setpoints
 from onboard.core.phases import Phase
-from onboard.plans.tlib import Library, LibraryError, write_library
+from onboard.plans.records import Library, LibraryError
+from onboard.plans.tlib import write_library
 from sim_harness import virtual_loop as vl
 from tests.daemon_sim_rig import SimRig
 from tests.plan_builders import make_plan

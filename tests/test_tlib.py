@@ -13,8 +13,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from onboard.plans import tlib
-from onboard.plans.tlib import LibraryError, Limits, decode_library, encode_library, load_library, write_library
+from onboard.plans.records import TAIL_DIMS, LibraryError, Plan
+from onboard.plans.tlib import decode_library, encode_library, load_library, write_library
+from onboard.plans.validation import GAIN_BOUND, Limits
 from tests.plan_builders import A1_LIMITS, make_library, make_plan, with_plan
 
 SMALL = make_library([make_plan("a", "2dof", n=3), make_plan("b", "3dof", (0.2, -0.3, 0.4), n=2)])
@@ -99,7 +100,7 @@ unit_quat = st.tuples(*[st.floats(-1, 1)] * 4).filter(lambda v: np.linalg.norm(v
 @st.composite
 def random_plan(draw, name: str):
     tail = draw(st.sampled_from(["2dof", "3dof"]))
-    dims = tlib.TAIL_DIMS[tail]
+    dims = TAIL_DIMS[tail]
     n = draw(st.integers(1, 4))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     steps = rng.uniform(1e-4, 0.01, n)
@@ -110,10 +111,10 @@ def random_plan(draw, name: str):
     length = rng.uniform(-5, 5, n + 1)
     if tail == "3dof":
         xs[:, 9] = length
-    return tlib.Plan(
+    return Plan(
         name=name, tail=tail, init_quat=xs[0, 3:7].copy(), height=draw(st.floats(1e-3, 100)),
         t=t, xs=xs, us=rng.normal(0.0, 100.0, (n, dims.nu)),
-        K=rng.uniform(-tlib.GAIN_BOUND, tlib.GAIN_BOUND, (n, dims.nu, dims.ndx)), length=length,
+        K=rng.uniform(-GAIN_BOUND, GAIN_BOUND, (n, dims.nu, dims.ndx)), length=length,
         retract_start=float(t[-1] / 2), touchdown_time=float(t[-1] + 0.5),
         figures=draw(st.dictionaries(st.text(min_size=1, max_size=8), st.floats(allow_nan=False, allow_infinity=False),
                                      max_size=3)),
@@ -221,7 +222,7 @@ def test_any_header_change_is_refused_or_harmless(path, value):
     except LibraryError:
         return
     # Accepted: then it must be a complete, valid library (only free-form fields can change).
-    tlib.encode_library(back, limits=A1_LIMITS)
+    encode_library(back, limits=A1_LIMITS)
 
 
 # --- hand-crafted bad files --------------------------------------------------------------------

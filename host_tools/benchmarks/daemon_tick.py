@@ -146,7 +146,8 @@ def scripted_drop(duration_s: float | None = None, script: DropScript = DropScri
 
 def _library(cfg: Any, path: Path, tail: str, q_wxyz: tuple[float, ...]) -> None:
     from onboard.common import so3
-    from onboard.plans.tlib import TAIL_DIMS, Library, Plan, write_library
+    from onboard.plans.records import TAIL_DIMS, Library, Plan
+    from onboard.plans.tlib import write_library
     w, x, y, z = q_wxyz
     n = 200
     dims = TAIL_DIMS[tail]

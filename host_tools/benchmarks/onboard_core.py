@@ -15,7 +15,7 @@ from onboard.common import so3
 from onboard.control.tracker import PlanTracker, TailLimits
 from onboard.core.phases import Health, Inputs, PhaseConfig, Phase, State, step
 from onboard.drivers.transmission import Differential
-from onboard.plans.tlib import TAIL_DIMS, Plan
+from onboard.plans.records import TAIL_DIMS, Plan
 
 PERIOD_US = 2000.0
 

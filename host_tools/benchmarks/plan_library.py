@@ -15,7 +15,9 @@ import numpy as np
 from host_tools.bench import Figure
 from onboard.common import so3
 from onboard.plans.index import PlanIndex
-from onboard.plans.tlib import TAIL_DIMS, Library, Limits, Plan, load_library, write_library
+from onboard.plans.records import TAIL_DIMS, Library, Plan
+from onboard.plans.tlib import load_library, write_library
+from onboard.plans.validation import Limits
 
 LIMITS = Limits(torque_limit=(9.0, 9.0), length_range=(0.12, 0.49), retract_speed=2.0)
 

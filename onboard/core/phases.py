@@ -167,7 +167,7 @@ class Health(NamedTuple):
 
 @dataclass(frozen=True)
 class PlanInfo:
-    """What the phases need of a plan (a tlib.Plan has these attributes too)."""
+    """What the phases need of a plan (a records.Plan has these attributes too)."""
 
     name: str
     tail: str
@@ -185,7 +185,7 @@ class Inputs(NamedTuple):
     release_t: float | None = None   # its release time (first free-fall sample); None: t
     touchdown: bool = False          # the touch-down detector fired this tick
     attitude_error: float = math.inf  # rad, body to the plan's (heading-rotated) target
-    plan: Any = None                 # the plan the daemon selected (tlib.Plan or PlanInfo)
+    plan: Any = None                 # the plan the daemon selected (records.Plan or PlanInfo)
     fault: FaultReason = FaultReason.NONE
     fault_detail: str = ""
 

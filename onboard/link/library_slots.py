@@ -21,7 +21,8 @@ from typing import TYPE_CHECKING
 
 from onboard.common.atomic_file import write_atomic
 from onboard.link.ftp import mavlink_crc32
-from onboard.plans.tlib import Library, LibraryError, decode_library
+from onboard.plans.records import Library, LibraryError
+from onboard.plans.tlib import decode_library
 
 if TYPE_CHECKING:
     from onboard.config import RobotConfig

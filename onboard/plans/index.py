@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from onboard.common import so3
-from onboard.plans.tlib import Library, Plan
+from onboard.plans.records import Library, Plan
 
 TIE_TOL_RAD = 1e-6  # plans this close in distance count as equally near (height, then order decides)
 START_MATCH_RAD = 1e-3  # plans whose start poses differ by less start from the same pose
