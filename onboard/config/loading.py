@@ -19,10 +19,11 @@ from typing import Any, TypeVar
 import yaml
 
 from onboard.config.schema import ConfigError, Section, coerce_section, spec
-from onboard.config.sections import (
-    AkConfig, CanConfig, DetectorConfig, DifferentialConfig, LinkConfig, LoopsConfig, LpmsConfig, OnboardConfig,
-    PathsConfig, PhasesConfig, RobotConfig, TimeoutsConfig, VescConfig,
+from onboard.config.daemon import (
+    CanConfig, DetectorConfig, LinkConfig, LoopsConfig, OnboardConfig, PathsConfig, PhasesConfig, TimeoutsConfig,
 )
+from onboard.config.devices import AkConfig, DifferentialConfig, LpmsConfig, VescConfig
+from onboard.config.robot import RobotConfig
 
 __all__ = [
     "CONFIG_DIR_ENV", "DEFAULT_CONFIG_DIR", "DEVICE_KINDS", "config_dir", "load_robot", "load_device",

@@ -4,7 +4,8 @@ Why so strict: the daemon acts on these numbers (torque ranges, CAN ids, loop ra
 value must stop it at start-up with ONE message naming the file, the key path, the value and what
 is allowed -- never surface in flight as a silently scaled torque or a starved control loop.
 
-How: every section dataclass (`onboard.config.sections`) mirrors its YAML mapping key for key.
+How: every section dataclass (`onboard.config.robot`, `.devices`, `.daemon`) mirrors its YAML
+mapping key for key.
 Each field declares its type by its annotation and its allowed values with `spec(...)`; one
 generic validator (`Section.__post_init__`) coerces and checks them, then runs the class's
 cross-field `_invariants`. Validation runs on every construction, so `dataclasses.replace` and
