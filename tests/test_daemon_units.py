@@ -14,12 +14,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard.records import schema as logrec
 
 from onboard.common import so3
 from onboard.drivers.ak60.setpoint import MitSetpoint
 from onboard.core.estimator import Estimator
-from onboard.drivers.lpms.codec import ImuSample
+from onboard.drivers.lpms.packets import ImuSample
 from onboard.app.rt import set_affinity, set_fifo
 from onboard.core.safety import Limited, TailSafety
 from onboard.app.sd_notify import SdNotifier, watchdog_interval_s

@@ -16,7 +16,6 @@ from typing import Any
 import pytest
 from mcap.writer import CompressionType, Writer
 
-from onboard.records.logger import read_log
 from onboard.records.logger import LoggerCore, LoggerSettings, read_log
 from onboard.records.schema import CHANNELS, IMU, SESSION, SESSION_END, SESSION_START, LogRing, json_schema
 from tests.test_review import generate_drop

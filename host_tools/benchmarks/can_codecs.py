@@ -15,8 +15,13 @@ from pathlib import Path
 import can
 
 from host_tools.bench import Figure, format_row, per_call_us
-from onboard.drivers.lpms import codec as lpms
-from onboard.drivers.vesc import codec as vesc
+from onboard.drivers.lpms.commands import Command, encode_frame
+from onboard.drivers.lpms.lpbus import FrameParser
+from onboard.drivers.lpms.packets import FIELD_BY_NAME, AngleUnit, PacketLayout, Precision
+from onboard.drivers.lpms.packets import encode_packet as encode_imu_packet
+from onboard.drivers.vesc import can_frames as vesc_can
+from onboard.drivers.vesc.comm import parse_get_values
+from onboard.drivers.vesc.framing import UartPacketParser, encode_packet
 from onboard.drivers.ak60.codec import MitCodec
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.transports.can import CanTransport
@@ -29,27 +34,27 @@ CFG = Path(__file__).resolve().parents[2] / "firmware_cfg" / "devices"
 
 
 
-def _imu_frame(imu) -> tuple[bytes, lpms.PacketLayout]:
+def _imu_frame(imu) -> tuple[bytes, PacketLayout]:
     """One streamed frame as the configured sensor sends it (level, at rest)."""
-    layout = lpms.PacketLayout(imu.output_mask, lpms.Precision.FLOAT32 if imu.precision == "float32"
-                               else lpms.Precision.FIXED16, lpms.AngleUnit.RAD)
+    layout = PacketLayout(imu.output_mask, Precision.FLOAT32 if imu.precision == "float32"
+                               else Precision.FIXED16, AngleUnit.RAD)
     values = {"acc_calibrated": (0.0, 0.0, -1.0), "gyro_align_calibrated": (0.01, -0.02, 0.03),
               "quaternion": (1.0, 0.0, 0.0, 0.0)}
-    data = lpms.encode_packet(layout, 1234, {n: values.get(n, (0.0,) * lpms.FIELD_BY_NAME[n].count)
+    data = encode_imu_packet(layout, 1234, {n: values.get(n, (0.0,) * FIELD_BY_NAME[n].count)
                                              for n in layout.fields})
-    return lpms.encode_frame(imu.sensor_id, lpms.Command.GET_IMU_DATA, data), layout
+    return encode_frame(imu.sensor_id, Command.GET_IMU_DATA, data), layout
 
 
 def _codec_tick():
     imu_frame, layout = _imu_frame(load_device("imu", CFG / "lpms_be1.yaml"))
-    parser = lpms.FrameParser()
+    parser = FrameParser()
     ak = load_device("tail_motors", CFG / "ak60_6.yaml")
     codec = MitCodec.from_config(ak)
     reply_a = bytes.fromhex("01 80 00 7F F8 01 32 00")
     reply_b = bytes.fromhex("02 7F 00 80 08 01 33 00")
     status_id, status = 0x090A, bytes.fromhex("00 00 0B B8 00 32 00 64")
     decode, encode = codec.decode_reply, codec.encode_command
-    decode_status, set_rpm = vesc.decode_status, vesc.can_set_rpm
+    decode_status, set_rpm = vesc_can.decode_status, vesc_can.can_set_rpm
 
     def tick():
         for frame in parser.feed(imu_frame):
@@ -87,12 +92,12 @@ def _device_tick():
 
 
 def _uart_values():
-    frame = vesc.encode_packet(bytes([4]) + bytes(73))
-    parser = vesc.UartPacketParser()
+    frame = encode_packet(bytes([4]) + bytes(73))
+    parser = UartPacketParser()
 
     def parse():
         for payload in parser.feed(frame):
-            vesc.parse_get_values(payload)
+            parse_get_values(payload)
     return parse
 
 

@@ -40,8 +40,9 @@ from onboard.app.daemon import Daemon, Transports
 from onboard.common import so3
 from onboard.config import load_onboard, with_overrides
 from onboard.core.phases import Phase
-from onboard.drivers.vesc import codec as V
-from onboard.plans.tlib import TAIL_DIMS, Library, Plan, write_library
+from onboard.drivers.vesc.can_frames import CanPacket, split_can_id
+from onboard.plans.records import TAIL_DIMS, Library, Plan
+from onboard.plans.tlib import write_library
 from onboard.records.schema import LogRing
 from sim_harness import virtual_loop
 from sim_harness.emulators import EmulatorSet
@@ -280,7 +281,7 @@ def _count_rpm_frames(vesc: Any) -> list[int]:
     on_frame = vesc.on_frame
 
     def counting(msg: Any) -> None:
-        if msg.is_extended_id and V.split_can_id(msg.arbitration_id)[0] == V.CanPacket.SET_RPM:
+        if msg.is_extended_id and split_can_id(msg.arbitration_id)[0] == CanPacket.SET_RPM:
             count[0] += 1
         on_frame(msg)
 

@@ -16,7 +16,7 @@ from onboard.control.tracker import PlanTracker
 from onboard.core.safety import TailSafety
 from onboard.core.phases import Health, Inputs, PhaseConfig, Phase, State, step
 from onboard.drivers.transmission import Differential
-from onboard.plans.tlib import TAIL_DIMS, Plan
+from onboard.plans.records import TAIL_DIMS, Plan
 
 PERIOD_US = 2000.0
 

@@ -8,7 +8,7 @@ velocity parts as derivatives, and the knot-to-knot slopes of everything interpo
 few cubics and lerps, a handful of scalar quaternion products and one (nu x ndx) mat-vec, all
 in Python floats: on a Pi one numpy call on a small array costs more than that arithmetic.
 
-Conventions (the plan's, `onboard/plans/tlib.py`):
+Conventions (the plan's, `onboard/plans/records.py`):
   x  = (p, quat xyzw, q_t, dp world, omega body, dq_t)
   dx = (dp, dtheta, dq_t, ddp, domega, ddq_t), dtheta body frame: R = R_ref Exp(dtheta),
        so dtheta = log(q_ref^-1 (x) q). u = u_ref + K dx (the DDP's sign: K acts on x - x_ref).
