@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import random
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 
 class Fault:
@@ -53,7 +53,13 @@ class ImuDropout(Fault):
 
 @dataclass
 class CanFrameLoss(Fault):
-    """Frames lost on the wire: to the host (receive path) and to the devices (send path)."""
+    """Frames lost on the wire: to the host (receive path) and to the devices (send path).
+
+    Each receiver draws for each arbitration id from a stream of its own, seeded by (seed,
+    receiver, id): whether the n-th frame with an id reaches a receiver does not depend on how
+    many frames other ids carried, so a change in one device's traffic (the VESC's set-point
+    cadence, say) leaves the losses of the others where they were.
+    """
 
     probability: float = 0.05
     seed: int = 0
@@ -62,26 +68,41 @@ class CanFrameLoss(Fault):
     frames: int = 0
 
     def install(self, world: Any, cfg: Any) -> None:
-        rng = random.Random(self.seed)
         wiring = world.wiring
         deliver = wiring.can.dispatch
+        host = self._streams("host")
 
         def to_host(frame: Any) -> None:
             self.frames += 1
-            if rng.random() < self.probability:
+            if host(frame).random() < self.probability:
                 self.lost_to_host += 1
                 return
             deliver(frame)
 
         wiring.bus.connect(to_host)
         emus = world.emulators
-        for node in [*emus.tail.motors, *([emus.vesc] if emus.vesc is not None else [])]:
-            node.on_frame = self._lossy(node.on_frame, rng)
+        nodes = [(f"motor{i}", m) for i, m in enumerate(emus.tail.motors)]
+        if emus.vesc is not None:
+            nodes.append(("vesc", emus.vesc))
+        for name, node in nodes:
+            node.on_frame = self._lossy(node.on_frame, self._streams(name))
 
-    def _lossy(self, on_frame: Any, rng: random.Random) -> Any:
+    def _streams(self, receiver: str) -> Callable[[Any], random.Random]:
+        """The receiver's stream for a frame's (extended, arbitration id), made on first use."""
+        streams: dict[tuple[bool, int], random.Random] = {}
+
+        def stream(frame: Any) -> random.Random:
+            key = (bool(frame.is_extended_id), int(frame.arbitration_id))
+            rng = streams.get(key)
+            if rng is None:
+                rng = streams[key] = random.Random(f"{self.seed}/{receiver}/{int(key[0])}/{key[1]:x}")
+            return rng
+        return stream
+
+    def _lossy(self, on_frame: Any, stream: Callable[[Any], random.Random]) -> Any:
         def receive(msg: Any) -> None:
             self.frames += 1
-            if rng.random() < self.probability:
+            if stream(msg).random() < self.probability:
                 self.lost_to_devices += 1
                 return
             on_frame(msg)
