@@ -1,0 +1,88 @@
+"""The VESC's latest status, in the drive's units: what the driver parses, what the length
+controller and the daemon read.
+
+The tachometer is relative (the VESC's single-turn "position" is useless on a sensorless
+Antigravity), so the length needs a reference: `set_length_reference(length)` says where the
+tail is now (homing puts it on the retracted stop). `length` is then kept from the last
+tachometer: the control tick reads it several times, the tachometer changes at the status rate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from onboard.drivers.transmission import LengthGearing
+from onboard.drivers.vesc import codec
+
+
+@dataclass(slots=True)
+class VescTelemetry:
+    """Latest values; each group carries the clock time it was received (None = never) and a
+    sequence number that counts receipts (a new sample is a new number, whatever the clock)."""
+
+    gearing: LengthGearing
+    erpm: float = 0.0
+    current: float = 0.0          # A, motor current
+    duty: float = 0.0
+    speed: float = 0.0            # m/s from the ERPM (+ = extending)
+    t_motion: float | None = None
+    motion_seq: int = 0
+    tachometer: int = 0
+    v_in: float = 0.0
+    t_tacho: float | None = None
+    tacho_seq: int = 0
+    length: float | None = None   # m; None until referenced and a tachometer arrived
+    temp_fet: float = 0.0
+    temp_motor: float = 0.0
+    current_in: float = 0.0
+    t_temps: float | None = None
+    fault_code: int = 0
+    values: codec.VescValues | None = None   # last full GET_VALUES reply
+    last_reply: float = -math.inf  # the newest status or GET_VALUES receipt (-inf = never)
+    _ref_length: float | None = field(default=None, repr=False)
+    _ref_tacho: int = field(default=0, repr=False)
+
+    @property
+    def referenced(self) -> bool:
+        return self._ref_length is not None
+
+    def set_length_reference(self, length: float) -> None:
+        """The tail is at `length` now (homing: on the retracted stop)."""
+        if self.t_tacho is None:
+            raise RuntimeError("no tachometer reading yet: enable CAN status 5 (or poll "
+                               "GET_VALUES) before referencing the length")
+        self._ref_length = float(length)
+        self._ref_tacho = int(self.tachometer)
+        self._update_length()
+
+    # ---- receipts (the driver's parse) ---------------------------------------------------
+    def on_motion(self, now: float, erpm: float, current: float, duty: float) -> None:
+        self.erpm, self.current, self.duty, self.t_motion = erpm, current, duty, now
+        self.speed = erpm * self.gearing.mps_per_erpm
+        self.motion_seq += 1
+        self.last_reply = now
+
+    def on_tacho(self, now: float, tachometer: int, v_in: float) -> None:
+        self.tachometer, self.v_in, self.t_tacho = tachometer, v_in, now
+        self.tacho_seq += 1
+        self.last_reply = now
+        self._update_length()
+
+    def on_temps(self, now: float, temp_fet: float, temp_motor: float, current_in: float) -> None:
+        self.temp_fet, self.temp_motor, self.current_in, self.t_temps = (
+            temp_fet, temp_motor, current_in, now)
+        self.last_reply = now
+
+    def on_values(self, now: float, v: codec.VescValues) -> None:
+        """A GET_VALUES reply: every group at once."""
+        self.values = v
+        self.fault_code = v.fault_code
+        self.on_temps(now, v.temp_fet, v.temp_motor, v.avg_input_current)
+        self.on_tacho(now, v.tachometer, v.v_in)
+        self.on_motion(now, v.rpm, v.avg_motor_current, v.duty_now)
+
+    def _update_length(self) -> None:
+        ref = self._ref_length
+        if ref is not None and self.t_tacho is not None:
+            self.length = ref + self.gearing.metres(self.tachometer - self._ref_tacho)
