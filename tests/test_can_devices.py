@@ -22,7 +22,9 @@ from onboard.drivers.ak60.codec import ENTER_MOTOR_MODE, EXIT_MOTOR_MODE, MitCod
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.transports.can import CanTransport, CanTransportError
 from onboard.config import CanConfig, load_device
-from onboard.drivers.vesc.device import LengthDrive, StallDetector, VescDevice
+from onboard.control.length import LengthController
+from onboard.drivers.vesc.device import VescDevice
+from onboard.drivers.vesc.setpoint import Setpoint, SetpointKind
 
 CFG = Path(__file__).resolve().parents[1] / "firmware_cfg" / "devices"
 AK = load_device("tail_motors", CFG / "ak60_6.yaml")
@@ -474,80 +476,78 @@ def test_vesc_keepalive_cadence_on_virtual_clock():
     run(main())
 
 
-async def _wait_step(sim: VescSim, dev: VescDevice, clock: Clock, dt: float) -> None:
-    n_sp = len(sim.setpoints)
-    clock.advance(dt)
-    sim.step(dt)
-    await until(lambda: dev.telemetry.t_tacho == clock.t)
-    if dev._mode != "direct":
-        await until(lambda: len(sim.setpoints) > n_sp)
+def _controller() -> LengthController:
+    return LengthController.from_config(VESC, (0.12, 0.49), status_timeout_s=0.2)
+
+
+def _step(dev: VescDevice, ctl: LengthController, clock: Clock) -> None:
+    """What the daemon's tick does: step the controller, send its set-point, keep alive."""
+    setpoint = ctl.update(clock(), dev.telemetry)
+    if setpoint is not None:
+        dev.send(setpoint)
     dev.tick()
 
 
-def test_vesc_length_loop_converges_and_retracts():
+async def _wait_step(sim: VescSim, dev: VescDevice, ctl: LengthController, clock: Clock,
+                     dt: float) -> None:
+    """A status, then a tick."""
+    clock.advance(dt)
+    sim.step(dt)
+    await until(lambda: dev.telemetry.t_tacho == clock.t)
+    _step(dev, ctl, clock)
+    await until(lambda: len(sim.setpoints) == dev.counters.commands + dev.counters.keepalives)
+
+
+def test_vesc_length_loop_converges_and_retracts_over_the_bus():
     async def main():
         ch = channel()
         sim = VescSim(ch)
         clock = Clock()
         transport, dev = await vesc_setup(ch, clock)
-        await _wait_step(sim, dev, clock, 0.02)
+        ctl = _controller()
+        await _wait_step(sim, dev, ctl, clock, 0.02)
         dev.set_length_reference(0.12)
-        dev.set_length_target(0.40)
+        ctl.hold(0.40)
+        _step(dev, ctl, clock)
         await until(lambda: sim.setpoints)
         assert sim.setpoints[-1][1] == -VESC.erpm_limit   # extending = negative counts here
         for _ in range(60):
-            await _wait_step(sim, dev, clock, 0.02)
-            if dev.at_target:
+            await _wait_step(sim, dev, ctl, clock, 0.02)
+            if ctl.at_target(dev.telemetry):
                 break
         assert dev.length == pytest.approx(0.40, abs=VESC.length_tolerance)
         assert sim.setpoints[-1] == (vc.CanPacket.SET_RPM, 0)
-        dev.retract(1.0)
+        ctl.retract(1.0)
         speeds = []
         for _ in range(60):
-            await _wait_step(sim, dev, clock, 0.02)
+            await _wait_step(sim, dev, ctl, clock, 0.02)
             speeds.append(dev.length_speed)
-            if dev.at_target:
+            if ctl.at_target(dev.telemetry):
                 break
         assert dev.length == pytest.approx(0.12, abs=VESC.length_tolerance)
         assert min(speeds) == pytest.approx(-1.0, rel=0.02)    # retracting at the asked speed
-        assert not dev.stalled
+        assert not ctl.stalled
         sim.close()
         transport.close()
     run(main())
 
 
-def test_vesc_retraction_stall_detected():
+def test_vesc_retraction_stall_detected_over_the_bus():
     async def main():
         ch = channel()
         sim = VescSim(ch)
         clock = Clock()
         transport, dev = await vesc_setup(ch, clock)
-        await _wait_step(sim, dev, clock, 0.01)
+        ctl = _controller()
+        await _wait_step(sim, dev, ctl, clock, 0.01)
         dev.set_length_reference(0.45)
         sim.stuck, sim.current = True, 0.97 * VESC.current_limit   # centrifugal load wins
-        dev.retract(2.0)
+        ctl.retract(2.0)
+        _step(dev, ctl, clock)
         for k in range(6):
-            await _wait_step(sim, dev, clock, 0.01)
-            assert dev.stalled == (k >= 3), k        # 30 ms of high current, no motion
-        assert dev.stall.events == 1
-        sim.close()
-        transport.close()
-    run(main())
-
-
-def test_vesc_length_mode_releases_when_tachometer_goes_stale():
-    async def main():
-        ch = channel()
-        sim = VescSim(ch)
-        clock = Clock()
-        transport, dev = await vesc_setup(ch, clock)
-        await _wait_step(sim, dev, clock, 0.01)
-        dev.set_length_reference(0.12)
-        dev.set_length_target(0.3)
-        clock.advance(0.5)
-        dev.tick()
-        await until(lambda: sim.setpoints[-1:] == [(vc.CanPacket.SET_CURRENT, 0)])
-        assert dev.counters.feedback_lost == 1
+            await _wait_step(sim, dev, ctl, clock, 0.01)
+            assert ctl.stalled == (k >= 3), k        # 30 ms of high current, no motion
+        assert ctl.stall.events == 1
         sim.close()
         transport.close()
     run(main())
@@ -572,61 +572,17 @@ def test_vesc_any_frames_never_raise_and_are_accounted(frames, host_frames):
     transport.close()
 
 
-# ---- pure length / stall pieces ------------------------------------------------------------
-def test_length_drive_p_loop_limits():
-    drive = LengthDrive.from_config(VESC, (0.12, 0.49))
-    drive.reference(0.12, 0)
-    assert drive.length(0) == 0.12
-    assert drive.erpm_for(0.30, 0.30) == 0.0                        # inside tolerance
-    assert drive.erpm_for(0.49, 0.12) == -VESC.erpm_limit           # saturated
-    assert drive.erpm_for(5.0, 0.48) == drive.erpm_for(0.49, 0.48)  # target clamped to stroke
-    small = drive.erpm_for(0.13, 0.12)
-    assert drive.speed(small) == pytest.approx(VESC.length_kp * 0.01)
-    assert drive.speed(drive.erpm_for(0.12, 0.4, max_speed=2.0)) == pytest.approx(-2.0)
-    with pytest.raises(RuntimeError, match="reference"):
-        LengthDrive.from_config(VESC, (0.12, 0.49)).length(0)
-
-
-def test_length_rate_stops_at_the_stroke_ends():
-    drive = LengthDrive.from_config(VESC, (0.12, 0.49))
-    assert drive.speed(drive.erpm_for_rate(0.5, 0.3)) == pytest.approx(0.5)
-    assert drive.erpm_for_rate(0.5, 0.49) == 0.0 and drive.erpm_for_rate(-0.5, 0.12) == 0.0
-    assert drive.erpm_for_rate(-0.5, 0.49) != 0.0
-    assert abs(drive.erpm_for_rate(100.0, 0.3)) == VESC.erpm_limit
-    # braked toward the end it moves to: at most kp times the room left
-    assert drive.speed(drive.erpm_for_rate(1.0, 0.47)) == pytest.approx(VESC.length_kp * 0.02)
-    assert drive.speed(drive.erpm_for_rate(-1.0, 0.14)) == pytest.approx(-VESC.length_kp * 0.02)
-    assert drive.speed(drive.erpm_for_rate(-1.0, 0.47)) == pytest.approx(-1.0)
-
-
-def test_vesc_length_rate_mode_on_the_bus():
-    async def main():
-        ch = channel()
-        sim = VescSim(ch)
-        clock = Clock()
-        transport, dev = await vesc_setup(ch, clock)
-        dev.set_length_rate(0.5)                   # no reference yet: must not move
-        await until(lambda: sim.setpoints)
-        assert sim.setpoints[-1] == (vc.CanPacket.SET_RPM, 0)
-        await _wait_step(sim, dev, clock, 0.02)
-        dev.set_length_reference(0.40)
-        dev.set_length_rate(1.0)
-        for _ in range(10):
-            await _wait_step(sim, dev, clock, 0.02)
-        assert dev.length == pytest.approx(0.49, abs=0.03)
-        assert sim.setpoints[-1] == (vc.CanPacket.SET_RPM, 0)   # held at the end of the stroke
-        sim.close()
-        transport.close()
-    run(main())
-
-
-def test_stall_detector_needs_sustained_condition():
-    s = StallDetector(30.0, 0.95, 0.05, 0.03)
-    assert not s.update(0.00, 29.0, 0.0)
-    assert not s.update(0.02, -29.0, 0.01)
-    assert s.update(0.03, 29.0, 0.0)
-    assert not s.update(0.04, 29.0, 0.2)                           # moving again
-    assert not s.update(0.05, 10.0, 0.0) and s.events == 1
+def test_vesc_send_limits_and_keeps_the_setpoint_alive():
+    transport = _bare_transport()
+    dev = VescDevice(VESC, clock=time.monotonic, can_transport=transport)
+    dev.send(Setpoint(SetpointKind.RPM, -1e9))
+    assert dev.setpoint == Setpoint(SetpointKind.RPM, -VESC.erpm_limit)
+    dev.send(Setpoint(SetpointKind.BRAKE, -5.0))
+    assert dev.setpoint == Setpoint(SetpointKind.BRAKE, 5.0)
+    with pytest.raises(ValueError, match="NaN"):
+        dev.send(Setpoint(SetpointKind.CURRENT, math.nan))
+    assert dev.counters.commands == 2
+    transport.close()
 
 
 # ---- VESC over UART (real pty) --------------------------------------------------------------

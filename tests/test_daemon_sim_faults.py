@@ -114,13 +114,13 @@ def test_a_3dof_plan_extending_at_full_length_does_not_drive_into_the_stop(tmp_p
     async def body(rig):
         d = rig.daemon
         await rig.armed()
-        homing_stalls = d.vesc.stall.events          # homing finds the retracted stop by a stall
+        homing_stalls = d.length_control.stall.events          # homing finds the retracted stop by a stall
         assert d.release() == ""
         await rig.wait(lambda: d.state.phase == Phase.FLIGHT, 0.1, lambda: d.state)
         t = rig.loop.time()
         await rig.wait(lambda: rig.loop.time() > t + 0.25, 1.0)
         assert d.state.phase == Phase.FLIGHT and d.state.fault == FaultReason.NONE, d.state
-        assert d.vesc.stall.events == homing_stalls
+        assert d.length_control.stall.events == homing_stalls
         assert rig.emus.vesc.current == 0.0          # the drive rests on the worm, not the stop
     sim_run(tmp_path, body, tail="3dof", plans=plans)
 

@@ -21,6 +21,7 @@ from onboard.drivers.ak60.codec import SET_ZERO, MitCodec
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.config import DEFAULT_CONFIG_DIR, load_device, with_overrides
 from onboard.drivers.lpms.device import LpmsDevice, LpmsDeviceError
+from onboard.control.length import LengthController
 from onboard.drivers.vesc.device import VescDevice
 from sim_harness import virtual_loop as vl
 from sim_harness.emulators import (AkMotorParams, LegServos, LpmsEmulator, LpmsFactory,
@@ -424,6 +425,18 @@ def test_vesc_status_bytes_match_the_protocol_note():
     assert V.decode_status(arb5, data5) == V.Status5(10, -1234, 24.0) and len(data5) == 8
 
 
+def _length_tick(dev: VescDevice, ctl: LengthController) -> None:
+    """The daemon's tick for the tail length: step the controller, send its set-point."""
+    setpoint = ctl.update(dev.clock(), dev.telemetry)
+    if setpoint is not None:
+        dev.send(setpoint)
+    dev.tick()
+
+
+def _controller(cfg=VESC) -> LengthController:
+    return LengthController.from_config(cfg, (0.12, 0.49), status_timeout_s=0.2)
+
+
 def vesc_rig(cfg=VESC, params=VescParams(), plant=None):
     bus = SimCanBus(record=True)
     emu = VescEmulator(cfg, params)
@@ -444,12 +457,13 @@ def test_vesc_device_over_can_status_comm_and_length_loop():
         fw = await dev.fw_version()
         values = await dev.request_values()
         dev.set_length_reference(0.49)
-        dev.retract(2.0)
+        ctl = _controller()
+        ctl.retract(2.0)
         for _ in range(150):
-            dev.tick()
+            _length_tick(dev, ctl)
             await asyncio.sleep(0.005)
-        result = (rate, fw, values, dev.length, dev.at_target, plant.length, emu.tachometer,
-                  dev.stalled)
+        result = (rate, fw, values, dev.length, ctl.at_target(dev.telemetry), plant.length,
+                  emu.tachometer, ctl.stalled)
         driver.cancel()
         transport.close()
         return result, bus.traffic.digest()
@@ -490,9 +504,10 @@ def test_vesc_drive_accelerates_the_slide_no_faster_than_its_force_allows():
         driver = asyncio.ensure_future(vl.run_lockstep(plant, [emu], 1.0))
         await asyncio.sleep(0.05)                   # status frames: the tachometer is known
         dev.set_length_reference(0.49)
-        dev.retract(2.0)
+        ctl = _controller()
+        ctl.retract(2.0)
         for _ in range(60):
-            dev.tick()
+            _length_tick(dev, ctl)
             await asyncio.sleep(0.002)
         driver.cancel()
         transport.close()
@@ -515,11 +530,12 @@ def test_vesc_stall_under_load_and_timeout_release():
         driver = asyncio.ensure_future(vl.run_lockstep(plant, [emu], 5.0))
         await asyncio.sleep(0.05)
         dev.set_length_reference(0.49)
-        dev.retract(2.0)
+        ctl = _controller()
+        ctl.retract(2.0)
         for _ in range(40):
-            dev.tick()
+            _length_tick(dev, ctl)
             await asyncio.sleep(0.005)
-        stalled = (dev.stalled, plant.length, dev.telemetry.current, emu.stalled)
+        stalled = (ctl.stalled, plant.length, dev.telemetry.current, emu.stalled)
         plant.load = 0.0
         dev.set_rpm(20000)                    # load gone: retracts (positive ERPM, counts up)
         await asyncio.sleep(0.05)
@@ -553,9 +569,10 @@ def test_vesc_device_over_uart_link():
             dev.tick()
             await asyncio.sleep(0.02)
         dev.set_length_reference(0.49)
-        dev.set_length_target(0.3)
+        ctl = _controller(cfg)
+        ctl.hold(0.3)
         for _ in range(100):
-            dev.tick()
+            _length_tick(dev, ctl)
             await asyncio.sleep(0.01)
         driver.cancel()
         return fw, dev.length, plant.length, dev.parser.counters, link.traffic.digest()

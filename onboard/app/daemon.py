@@ -99,9 +99,10 @@ class Daemon:
         self.devices = Devices(cfg, clock, transports, self.pacer.on_sample)
         self.imu, self.motors, self.vesc = self.devices.imu, self.devices.motors, self.devices.vesc
         self.decider = Decider.from_config(cfg, self.safety)
+        self.length_control = self.devices.length_control
         postures = LegPostures.from_config(robot.legs) if (legs is not None and robot.legs) else None
-        self.outputs = Outputs(self.motors, self.vesc, legs, postures, robot.tail.retract_speed,
-                               robot.tail.length_range[1], self.counters)
+        self.outputs = Outputs(self.motors, self.vesc, self.length_control, legs, postures,
+                               robot.tail.retract_speed, robot.tail.length_range[1], self.counters)
         self.tick_log = TickLog(log_sink, session_prefix, self.counters) if log_sink is not None else None
         self._gc = FlightGc()
         self.libraries = LibraryManager(robot, self.safety, self.decider, self._gc, self.counters,
@@ -127,7 +128,7 @@ class Daemon:
         self._stopped: asyncio.Event | None = None
         self._stop_requested = False
         self._tasks: list[asyncio.Task[None]] = []
-        self._homing: asyncio.Task[None] | None = None
+        self._homing_late = False
         self.ready = False
         self.started_at = math.nan
         self.ready_at = math.nan
@@ -203,8 +204,6 @@ class Daemon:
             self.notifier.stopping(f"stopping in {self.state.phase.name}")
         self._running = False
         self.pacer.stop()
-        if self._homing is not None:
-            self._homing.cancel()
         for task in self._tasks:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
@@ -216,19 +215,21 @@ class Daemon:
         log.info("stopped: tail limp, VESC released")
 
     def _home_late(self) -> None:
-        """A VESC that answered only after start-up gets its homing run (IDLE, not preparing)."""
-        if (self.vesc.drive.referenced or self.vesc.telemetry.t_tacho is None or self._homing is not None
+        """A VESC that answered only after start-up (or a homing that gave up) gets its homing
+        (IDLE, not preparing): a request to the length controller, which the tick steps; this
+        health-rate check also reports how it ended."""
+        ctl = self.length_control
+        if ctl.homing_running:
+            return
+        if self._homing_late:
+            self._homing_late = False
+            if ctl.homed:
+                log.info("tail homed on its retracted stop (VESC answered late)")
+        if (self.vesc.telemetry.referenced or self.vesc.telemetry.t_tacho is None
                 or self.state.phase != Phase.IDLE or self.state.preparing):
             return
-
-        async def run() -> None:
-            try:
-                if await self.devices.home_length():
-                    log.info("tail homed on its retracted stop (VESC answered late)")
-            finally:
-                self._homing = None
-
-        self._homing = asyncio.get_running_loop().create_task(run())
+        self._homing_late = True
+        ctl.home()
 
     # ================================================================ commands ============
     def arm(self, height: float | None = None) -> tuple[str, ...]:
@@ -343,12 +344,12 @@ class Daemon:
         est = self.estimator.estimate
         fresh = self.estimator.update_imu(self.pacer.take_sample()) if from_sample else False
         ma, mb = self.motors[0].state, self.motors[1].state
-        vesc = self.vesc
-        self.estimator.update_tail(ma, mb, vesc.length, vesc.length_speed)
+        tele = self.vesc.telemetry
+        self.estimator.update_tail(ma, mb, tele.length, tele.speed)
         command = self._commands.popleft() if self._commands else _NO_COMMAND
         tick_fault, self._tick_fault = self._tick_fault, _NO_FAULT
         return TickInputs(now, est, fresh, command, (ma, mb), self._motor_fault(ma, mb),
-                          self.devices.vesc_reply_t(), vesc.stalled, self.devices.bus_off(),
+                          tele.last_reply, self.length_control.stall.stalled, self.devices.bus_off(),
                           self.imu_rate, self.logger_ok, tick_fault)
 
     def _motor_fault(self, ma: Any, mb: Any) -> tuple[FaultReason, str]:
@@ -363,7 +364,7 @@ class Daemon:
         est = self.estimator.estimate
         ma, mb = self.motors[0].state, self.motors[1].state
         return TickInputs(now, est, False, _NO_COMMAND, (ma, mb), _NO_FAULT, self.devices.vesc_reply_t(),
-                          self.vesc.stalled, self.transports.can.bus_off, self.imu_rate, self.logger_ok,
+                          self.length_control.stalled, self.transports.can.bus_off, self.imu_rate, self.logger_ok,
                           _NO_FAULT)
 
     def _write(self, inputs: TickInputs, result: TickResult) -> None:

@@ -1,5 +1,9 @@
 """The daemon's devices: bring-up in order, homing of the tail length, re-enabling, shutdown.
 
+The tail length controller (control.length) lives here beside the VESC it commands: start-up
+homing steps it before the tick runs, the tick's write step (app.outputs) steps it afterwards,
+so there is one law, one stall detector and one homing state whoever drives the length.
+
 Each start-up problem is logged with what it usually means; a device that does not answer
 leaves the daemon running with arming refused (its pre-arm check fails), except the IMU,
 without which nothing can be checked (DaemonError).
@@ -10,13 +14,17 @@ import asyncio
 import logging
 import math
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
+from onboard.control.length import LengthController
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.drivers.lpms.device import LpmsDevice, LpmsDeviceError
 from onboard.drivers.vesc.device import VescDevice
 from onboard.transports.base import ByteTransport
 from onboard.transports.can import CanTransport
+
+if TYPE_CHECKING:
+    from onboard.config import OnboardConfig
 
 log = logging.getLogger("tailrightd")
 
@@ -41,7 +49,7 @@ class Transports:
 class Devices:
     """The IMU, the two tail motors and the length drive on their transports."""
 
-    def __init__(self, cfg: Any, clock: Callable[[], float], transports: Transports,
+    def __init__(self, cfg: OnboardConfig, clock: Callable[[], float], transports: Transports,
                  on_sample: Callable[[Any], None]) -> None:
         self.cfg = cfg
         self.clock = clock
@@ -52,8 +60,9 @@ class Devices:
         uart = cfg.vesc.transport == "uart"
         self.vesc = VescDevice(cfg.vesc, clock=clock, can_transport=None if uart else transports.can,
                                serial=transports.vesc_uart if uart else None,
-                               length_range=cfg.robot.tail.length_range,
                                status_timeout_s=cfg.timeouts.vesc_reply_s)
+        self.length_control = LengthController.from_config(
+            cfg.vesc, cfg.robot.tail.length_range, status_timeout_s=cfg.timeouts.vesc_reply_s)
         self._last_reenable = -math.inf
         self._bus_off_events = 0
 
@@ -105,31 +114,24 @@ class Devices:
     async def home_length(self) -> bool:
         """Retract onto the end stop and reference the length there: the tachometer is relative
         and the self-locking worm keeps whatever length the tail had when power went off (a
-        restart mid-drop, a hand-pulled tail), so 'retracted at power-up' cannot be assumed."""
-        vesc, cfg = self.vesc, self.cfg.vesc
-        vesc.home()
-        loop = asyncio.get_running_loop()
-        end = loop.time() + cfg.homing_timeout_s
-        while loop.time() < end:
-            vesc.tick(self.clock())
-            if vesc.stalled:
-                vesc.release()
-                vesc.set_length_reference(self.cfg.robot.tail.length_range[0])
-                vesc.stall.reset()
-                return True
+        restart mid-drop, a hand-pulled tail), so 'retracted at power-up' cannot be assumed.
+        Start-up only (the tick is not running yet): steps the length controller every 5 ms
+        until homing ends, so READY means the length is known (or homing gave up)."""
+        vesc, ctl = self.vesc, self.length_control
+        ctl.home()
+        while True:
+            setpoint = ctl.update(self.clock(), vesc.telemetry)
+            if setpoint is not None:
+                vesc.send(setpoint)
+            if not ctl.homing_running:
+                return ctl.homed
             await asyncio.sleep(0.005)
-        vesc.release()
-        return False
+            vesc.tick(self.clock())
 
     # ---------------------------------------------------------------- while running ------
     def vesc_reply_t(self) -> float:
         """The newest VESC status of any kind (-inf before the first)."""
-        tele = self.vesc.telemetry
-        newest = -math.inf
-        for x in (tele.t_motion, tele.t_tacho, tele.t_temps):
-            if x is not None and x > newest:
-                newest = x
-        return newest
+        return self.vesc.telemetry.last_reply
 
     def bus_off(self) -> bool:
         """Bus-off now, or an episode since the last call (the transport clears its flag as soon
