@@ -21,7 +21,11 @@ from typing import TYPE_CHECKING
 
 import can
 
-from onboard.drivers.vesc import codec
+from onboard.drivers.vesc.can_frames import (STATUS_COMMANDS, CanPacket, Status1, Status4, Status5, can_set_current,
+                                             can_set_current_brake, can_set_rpm, decode_status, split_can_id)
+from onboard.drivers.vesc.comm import (Comm, FwVersion, VescValues, comm_fw_version, comm_get_values, comm_set_current,
+                                       comm_set_current_brake, comm_set_rpm, parse_fw_version, parse_get_values)
+from onboard.drivers.vesc.framing import CanBufferAssembler, UartPacketParser, encode_can_buffer, encode_packet
 from onboard.drivers.vesc.setpoint import RELEASE, Setpoint, SetpointKind
 from onboard.drivers.vesc.telemetry import VescTelemetry
 from onboard.transports.base import ByteTransport
@@ -46,9 +50,9 @@ class VescCounters:
 
 
 _ENCODERS = {
-    SetpointKind.CURRENT: (codec.can_set_current, codec.comm_set_current),
-    SetpointKind.RPM: (codec.can_set_rpm, codec.comm_set_rpm),
-    SetpointKind.BRAKE: (codec.can_set_current_brake, codec.comm_set_current_brake),
+    SetpointKind.CURRENT: (can_set_current, comm_set_current),
+    SetpointKind.RPM: (can_set_rpm, comm_set_rpm),
+    SetpointKind.BRAKE: (can_set_current_brake, comm_set_current_brake),
 }
 _CURRENT, _RPM, _BRAKE = SetpointKind.CURRENT, SetpointKind.RPM, SetpointKind.BRAKE
 
@@ -80,12 +84,12 @@ class VescDevice:
                 self._own_serial = True
             assert self._serial is not None
             self._serial.on_bytes = self._on_bytes
-            self.parser = codec.UartPacketParser()
+            self.parser = UartPacketParser()
         else:
             if can_transport is None:
                 raise ValueError("vesc.transport is 'can' but no CAN transport was given")
             can_transport.add_handler(self._on_frame, extended=True)
-            self.assembler = codec.CanBufferAssembler()
+            self.assembler = CanBufferAssembler()
         self._setpoint: Setpoint | None = None
         self._last_send = -float("inf")
         self._last_poll = -float("inf")
@@ -178,21 +182,21 @@ class VescDevice:
             self._last_poll = now
             self._poll_outstanding = True
             self.counters.polls += 1
-            self._request(codec.comm_get_values())
+            self._request(comm_get_values())
         if self.uart and self.parser.pending and now - self._last_rx > self.poll_period_s:
             self.parser.flush()          # a silence: the partial frame will never complete
 
     # ---- requests -------------------------------------------------------------------------
-    async def request_values(self, timeout: float = 0.2) -> codec.VescValues | None:
-        payload = await self._ask(codec.comm_get_values(), codec.Comm.GET_VALUES, timeout)
+    async def request_values(self, timeout: float = 0.2) -> VescValues | None:
+        payload = await self._ask(comm_get_values(), Comm.GET_VALUES, timeout)
         return None if payload is None else self.telemetry.values
 
-    async def fw_version(self, timeout: float = 0.5) -> codec.FwVersion | None:
-        payload = await self._ask(codec.comm_fw_version(), codec.Comm.FW_VERSION, timeout)
+    async def fw_version(self, timeout: float = 0.5) -> FwVersion | None:
+        payload = await self._ask(comm_fw_version(), Comm.FW_VERSION, timeout)
         if payload is None:
             return None
         try:
-            return codec.parse_fw_version(payload)
+            return parse_fw_version(payload)
         except ValueError:
             self.counters.malformed += 1
             return None
@@ -214,7 +218,7 @@ class VescDevice:
         if self.uart:
             return self._write_packet(payload)
         ok = True
-        for arb, data in codec.encode_can_buffer(payload, self.vesc_id, self.host_id):
+        for arb, data in encode_can_buffer(payload, self.vesc_id, self.host_id):
             ok = self._send_can(arb, data) and ok
         return ok
 
@@ -229,7 +233,7 @@ class VescDevice:
     def _write_packet(self, payload: bytes) -> bool:
         assert self._serial is not None
         try:
-            self._serial.write(codec.encode_packet(payload))
+            self._serial.write(encode_packet(payload))
         except (OSError, ConnectionError) as exc:   # closed / reconnecting port
             self.counters.send_failures += 1
             self._last_error = exc
@@ -242,7 +246,7 @@ class VescDevice:
             self._on_payload(payload)
 
     def _on_frame(self, msg: can.Message) -> None:
-        cmd, node = codec.split_can_id(msg.arbitration_id)
+        cmd, node = split_can_id(msg.arbitration_id)
         if node == self.host_id and CAN_BUFFER_FIRST <= cmd <= CAN_BUFFER_LAST:
             packet = self.assembler.feed(cmd, msg.data)
             if packet is not None:
@@ -251,28 +255,28 @@ class VescDevice:
                 else:
                     self.counters.ignored += 1
             return
-        if node != self.vesc_id or cmd not in codec.STATUS_COMMANDS:
+        if node != self.vesc_id or cmd not in STATUS_COMMANDS:
             self.counters.ignored += 1
             return
-        status = codec.decode_status(msg.arbitration_id, msg.data)
+        status = decode_status(msg.arbitration_id, msg.data)
         if status is None:
             self.counters.malformed += 1
             return
         self.counters.status_frames += 1
         now = self.clock()
         t = self.telemetry
-        if isinstance(status, codec.Status1):
+        if isinstance(status, Status1):
             t.on_motion(now, status.erpm, status.current, status.duty)
-        elif isinstance(status, codec.Status5):
+        elif isinstance(status, Status5):
             t.on_tacho(now, status.tachometer, status.v_in)
-        elif isinstance(status, codec.Status4):
+        elif isinstance(status, Status4):
             t.on_temps(now, status.temp_fet, status.temp_motor, status.current_in)
 
     def _on_payload(self, payload: bytes) -> None:
         comm = payload[0]
-        if comm == codec.Comm.GET_VALUES:
+        if comm == Comm.GET_VALUES:
             try:
-                v = codec.parse_get_values(payload)
+                v = parse_get_values(payload)
             except ValueError:
                 self.counters.malformed += 1
                 return
@@ -283,13 +287,13 @@ class VescDevice:
             if not fut.done():
                 fut.set_result(payload)
 
-    def _apply_values(self, v: codec.VescValues) -> None:
+    def _apply_values(self, v: VescValues) -> None:
         self.telemetry.on_values(self.clock(), v)
 
 
 _TIME_EPS = 1e-6   # 100.05 - 100.0 < 0.05 in binary: a period must not slip by a whole tick
-CAN_BUFFER_FIRST = codec.CanPacket.FILL_RX_BUFFER
-CAN_BUFFER_LAST = codec.CanPacket.PROCESS_SHORT_BUFFER
+CAN_BUFFER_FIRST = CanPacket.FILL_RX_BUFFER
+CAN_BUFFER_LAST = CanPacket.PROCESS_SHORT_BUFFER
 
 
 def _clamp(x: float, limit: float) -> float:

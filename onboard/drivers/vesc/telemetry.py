@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 from onboard.drivers.transmission import LengthGearing
-from onboard.drivers.vesc import codec
+from onboard.drivers.vesc.comm import VescValues
 
 
 @dataclass(slots=True)
@@ -38,7 +38,7 @@ class VescTelemetry:
     current_in: float = 0.0
     t_temps: float | None = None
     fault_code: int = 0
-    values: codec.VescValues | None = None   # last full GET_VALUES reply
+    values: VescValues | None = None   # last full GET_VALUES reply
     last_reply: float = -math.inf  # the newest status or GET_VALUES receipt (-inf = never)
     _ref_length: float | None = field(default=None, repr=False)
     _ref_tacho: int = field(default=0, repr=False)
@@ -74,7 +74,7 @@ class VescTelemetry:
             temp_fet, temp_motor, current_in, now)
         self.last_reply = now
 
-    def on_values(self, now: float, v: codec.VescValues) -> None:
+    def on_values(self, now: float, v: VescValues) -> None:
         """A GET_VALUES reply: every group at once."""
         self.values = v
         self.fault_code = v.fault_code
