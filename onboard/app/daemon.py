@@ -98,11 +98,10 @@ class Daemon:
                               lambda now, deadline, from_sample: self.run_tick(now, deadline, from_sample))
         self.devices = Devices(cfg, clock, transports, self.pacer.on_sample)
         self.imu, self.motors, self.vesc = self.devices.imu, self.devices.motors, self.devices.vesc
-        self.decider = Decider.from_config(cfg, self.safety)
         self.length_control = self.devices.length_control
+        self.decider = Decider.from_config(cfg, self.safety, self.length_control)
         postures = LegPostures.from_config(robot.legs) if (legs is not None and robot.legs) else None
-        self.outputs = Outputs(self.motors, self.vesc, self.length_control, legs, postures,
-                               robot.tail.retract_speed, robot.tail.length_range[1], self.counters)
+        self.outputs = Outputs(self.motors, self.vesc, legs, postures, self.counters)
         self.tick_log = TickLog(log_sink, session_prefix, self.counters) if log_sink is not None else None
         self._gc = FlightGc()
         self.libraries = LibraryManager(robot, self.safety, self.decider, self._gc, self.counters,
@@ -332,6 +331,7 @@ class Daemon:
             if c.tick_errors <= 10 or c.tick_errors % 1000 == 0:
                 log.exception("control tick %d failed (%d so far)", c.ticks, c.tick_errors)
             self.outputs.safe(self.decider.damp)
+            self.decider.length.stopped()
         finished = self.clock()
         self.stats["control"].record(deadline, now, finished)
         self._last_tick_ok = ok
@@ -349,7 +349,7 @@ class Daemon:
         command = self._commands.popleft() if self._commands else _NO_COMMAND
         tick_fault, self._tick_fault = self._tick_fault, _NO_FAULT
         return TickInputs(now, est, fresh, command, (ma, mb), self._motor_fault(ma, mb),
-                          tele.last_reply, self.length_control.stall.stalled, self.devices.bus_off(),
+                          tele, self.length_control.stall.stalled, self.devices.bus_off(),
                           self.imu_rate, self.logger_ok, tick_fault)
 
     def _motor_fault(self, ma: Any, mb: Any) -> tuple[FaultReason, str]:
@@ -363,7 +363,7 @@ class Daemon:
         """The inputs as they stand between ticks (commands and status), with nothing consumed."""
         est = self.estimator.estimate
         ma, mb = self.motors[0].state, self.motors[1].state
-        return TickInputs(now, est, False, _NO_COMMAND, (ma, mb), _NO_FAULT, self.devices.vesc_reply_t(),
+        return TickInputs(now, est, False, _NO_COMMAND, (ma, mb), _NO_FAULT, self.vesc.telemetry,
                           self.length_control.stalled, self.transports.can.bus_off, self.imu_rate, self.logger_ok,
                           _NO_FAULT)
 
@@ -380,7 +380,7 @@ class Daemon:
         if self.tick_log is not None:
             actions = result.actions
             self.tick_log.tick(now, inputs.est, inputs.fresh, int(actions.tail), int(actions.length),
-                               self.outputs.setpoints, self.outputs.length_rate_cmd,
+                               self.outputs.setpoints, result.length_rate_cmd,
                                self.vesc.telemetry.current, result.control)
 
     def _on_event(self, ev: Event, state: State, now: float) -> None:

@@ -19,10 +19,13 @@ from onboard.control.setpoints import PoseHold, SetpointPair, damp_setpoints, to
 from onboard.control.tracker import ControlOutput, PlanTracker
 from onboard.core.detectors import ReleaseDetector, TouchdownDetector
 from onboard.core.estimator import Estimate
+from onboard.control.length import LengthController
 from onboard.core.phases import (AIRBORNE_PHASES, ARMED_PHASES, Actions, Command, Event, EventKind,
-                                 FaultReason, Health, Inputs, Phase, PhaseConfig, State, TailMode,
+                                 FaultReason, Health, Inputs, LengthMode, Phase, PhaseConfig, State, TailMode,
                                  actions_for, motor_temperature, step)
 from onboard.core.safety import SATURATION, Limited, TailSafety
+from onboard.drivers.vesc.setpoint import Setpoint
+from onboard.drivers.vesc.telemetry import VescTelemetry
 from onboard.plans.index import PlanIndex, Selection
 from onboard.records import builders
 
@@ -33,6 +36,7 @@ _IDLE, _ARMED = Phase.IDLE, Phase.ARMED
 _ARM, _RELEASE = Command.ARM, Command.RELEASE
 _NO_FAULT = (FaultReason.NONE, "")
 _TRACK, _HOLD_START = TailMode.TRACK, TailMode.HOLD_START
+_STOP, _RETRACT, _FOLLOW_PLAN, _EXTEND = LengthMode.STOP, LengthMode.RETRACT, LengthMode.FOLLOW_PLAN, LengthMode.EXTEND
 _EV_ARMED, _EV_RELEASE, _EV_ARM_REFUSED = EventKind.ARMED, EventKind.RELEASE, EventKind.ARM_REFUSED
 _EV_DISARMED, _EV_FAULT = EventKind.DISARMED, EventKind.FAULT
 # Stands in for the health facts where the phase machine does not read them (IDLE, FAULT
@@ -49,7 +53,7 @@ class TickInputs(NamedTuple):
     command: Command
     motor_states: tuple[Any, Any]    # drivers.ak60.device.MotorState or None
     motor_fault: tuple[FaultReason, str]  # a motor's own error code, as a fault (or none)
-    vesc_reply_t: float              # the newest VESC status (-inf: none yet)
+    vesc: VescTelemetry              # the length drive's status (changes only between ticks)
     length_stalled: bool
     bus_off: bool
     imu_rate_hz: float
@@ -65,7 +69,8 @@ class TickResult(NamedTuple):
     actions: Actions
     setpoints: SetpointPair
     torque_only: bool                # pure torque mode: the tracking law's set points
-    length_rate: float               # m/s, the limited planned rate (0 when not tracking)
+    vesc_setpoint: Setpoint | None   # the length controller's set point (None: nothing new)
+    length_rate_cmd: float           # m/s, as the COMMANDS record reports it
     control: tuple[Any, ...] | None  # the CONTROL record's values while tracking
     limited: Limited
     reselect: bool                   # re-select the start pose right after the tick (prepare)
@@ -81,13 +86,54 @@ class Flight:
     t_release: float
 
 
+class LengthStep:
+    """The phase's length action as requests to the length controller (a mode once, a planned
+    rate every tick), then the controller's step, whose set point the write step sends."""
+
+    def __init__(self, control: LengthController, retract_speed: float, full_length: float) -> None:
+        self.control = control
+        self.retract_speed = retract_speed
+        self.full_length = full_length
+        self._applied: LengthMode | None = None
+
+    def step(self, now: float, mode: LengthMode, rate: float, tele: VescTelemetry) -> tuple[Setpoint | None, float]:
+        """(the set point to send or None, the length-rate command the log reports)."""
+        ctl = self.control
+        if mode != self._applied:
+            self._applied = mode
+            if mode == _STOP:
+                ctl.stop()
+            elif mode == _RETRACT:
+                ctl.retract(self.retract_speed)
+            elif mode == _EXTEND:
+                ctl.hold(self.full_length)
+        if mode == _FOLLOW_PLAN:
+            if math.isfinite(rate) and tele.length is not None:
+                rate_cmd = rate
+                ctl.follow(rate)
+            else:
+                rate_cmd = 0.0
+                ctl.stop()
+        elif mode == _STOP:
+            rate_cmd = 0.0
+        else:
+            rate_cmd = tele.speed
+        return ctl.update(now, tele), rate_cmd
+
+    def stopped(self) -> None:
+        """The drive was released outside the step (a failed tick): the controller follows."""
+        self.control.stop()
+        self._applied = _STOP
+
+
 class Decider:
     """The decide step and the state it keeps across ticks."""
 
     def __init__(self, safety: TailSafety, phase_cfg: PhaseConfig, release: ReleaseDetector,
                  touchdown: TouchdownDetector, damp: SetpointPair, hold: PoseHold,
-                 reselect_ticks: int) -> None:
+                 reselect_ticks: int, length: LengthStep) -> None:
         self.safety = safety
+        self.length = length
         self.phase_cfg = phase_cfg
         self.release_detector = release
         self.touchdown_detector = touchdown
@@ -109,7 +155,7 @@ class Decider:
         self.last_arm_refusal = ""
 
     @classmethod
-    def from_config(cls, cfg: OnboardConfig, safety: TailSafety) -> "Decider":
+    def from_config(cls, cfg: OnboardConfig, safety: TailSafety, length_control: LengthController) -> "Decider":
         phases, hz = cfg.phases, cfg.loops.control_hz
         hold = PoseHold(safety.differential, phases.hold_gains.kp, phases.hold_gains.kd,
                         math.radians(phases.prepare_speed_dps) / hz)
@@ -117,7 +163,8 @@ class Decider:
                    ReleaseDetector.from_config(cfg.detector, cfg.robot.gravity),
                    TouchdownDetector.from_config(cfg.detector, cfg.robot.gravity),
                    damp_setpoints(safety.differential, phases.idle_damping), hold,
-                   max(1, round(phases.prepare_reselect_s * hz)))
+                   max(1, round(phases.prepare_reselect_s * hz)),
+                   LengthStep(length_control, cfg.robot.tail.retract_speed, cfg.robot.tail.length_range[1]))
 
     def apply_params(self, cfg: OnboardConfig) -> None:
         """Tunables set over the link (detector, phase timing, damping): from the next tick."""
@@ -171,7 +218,7 @@ class Decider:
             est.t, inp.imu_rate_hz,
             (-math.inf if sa is None else sa.t, -math.inf if sb is None else sb.t),
             (motor_temperature(sa), motor_temperature(sb)),
-            inp.vesc_reply_t, inp.bus_off, inp.length_stalled, self.index is not None, inp.logger_ok,
+            inp.vesc.last_reply, inp.bus_off, inp.length_stalled, self.index is not None, inp.logger_ok,
             est.pitch, est.yaw, est.length, self.start_target[0], self.start_target[1])
 
     def _select_plan(self, est: Estimate) -> tuple[Any, tuple[FaultReason, str] | None]:
@@ -233,7 +280,9 @@ class Decider:
         if tail_mode == _TRACK and flight is not None:
             return self._track(inp, events, actions, flight, q_plan, attitude_error)
         setpoints, limited = self._mit_limited(inp, self.hold.setpoints if tail_mode == _HOLD_START else self.damp)
-        return TickResult(self.state, events, actions, setpoints, False, 0.0, None, limited, reselect)
+        vesc_setpoint, rate_cmd = self.length.step(inp.now, actions.length, 0.0, inp.vesc)
+        return TickResult(self.state, events, actions, setpoints, False, vesc_setpoint, rate_cmd, None, limited,
+                          reselect)
 
     def _track(self, inp: TickInputs, events: tuple[Event, ...], actions: Actions, f: Flight,
                q_plan: Any, attitude_error: float) -> TickResult:
@@ -249,8 +298,9 @@ class Decider:
         cmd = self.safety.tracking(est.pitch, est.yaw, est.length, out.tau_pitch, out.tau_yaw, out.length_rate)
         control = self._control_values(inp, f, out, cmd.tau_pitch, cmd.tau_yaw, cmd.length_rate,
                                        attitude_error, bool(cmd.limited & SATURATION))
+        vesc_setpoint, rate_cmd = self.length.step(now, actions.length, cmd.length_rate, inp.vesc)
         return TickResult(self.state, events, actions, (torque_setpoint(cmd.motor_a), torque_setpoint(cmd.motor_b)),
-                          True, cmd.length_rate, control, cmd.limited, False)
+                          True, vesc_setpoint, rate_cmd, control, cmd.limited, False)
 
     @staticmethod
     def _control_values(inp: TickInputs, f: Flight, out: ControlOutput, tau_p: float, tau_y: float,
