@@ -124,7 +124,7 @@ class Scenario:
         return so3.quat_normalize(so3.quat_from_ypr(y, p, r))
 
 
-#: The paper's four simulated cases (reorientation_problem.md), each flown with a 1.4x tail.
+#: The paper's four simulated cases ([PAPER] in firmware_cfg/robots/SOURCES.md), each flown with a 1.4x tail.
 PAPER_SCENARIOS: dict[str, Scenario] = {
     "sim-a": Scenario("sim-a", "a1_tail", (15.0, 25.0, 35.0), 1.85, tail_mass_scale=1.4),
     "sim-b": Scenario("sim-b", "a1_tail", (40.0, 40.0, 30.0), 1.85, tail_mass_scale=1.4),

@@ -32,7 +32,8 @@ from onboard.records import builders
 if TYPE_CHECKING:
     from onboard.config import OnboardConfig
 
-_IDLE, _ARMED = Phase.IDLE, Phase.ARMED
+_IDLE, _ARMED, _FAULT = Phase.IDLE, Phase.ARMED, Phase.FAULT
+_NO_REASON = FaultReason.NONE
 _ARM, _RELEASE = Command.ARM, Command.RELEASE
 _NO_FAULT = (FaultReason.NONE, "")
 _TRACK, _HOLD_START = TailMode.TRACK, TailMode.HOLD_START
@@ -180,8 +181,8 @@ class Decider:
         health = self.health(inp) if phase in ARMED_PHASES or command == _ARM else _IDLE_HEALTH
         free_fall, release_t, touchdown = self._detect(inp, phase)
         plan, fault = None, inp.tick_fault
-        if fault[0] == FaultReason.NONE:
-            fault = inp.motor_fault if phase != Phase.FAULT else _NO_FAULT
+        if fault[0] == _NO_REASON:
+            fault = inp.motor_fault if phase != _FAULT else _NO_FAULT
         if phase == _ARMED and (free_fall or command == _RELEASE):
             plan, selection_fault = self._select_plan(est)
             fault = selection_fault or fault

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import asyncio
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Awaitable, Callable, Protocol
 
 from onboard.drivers.lpms.commands import (STREAM_RATES_HZ, Command, decode_baud_reply, get_degrad_output,
                                            get_firmware_info, get_imu_transmit_data, get_lpbus_data_precision,
@@ -71,7 +71,6 @@ class StartupReport:
     rate_ok: bool
 
 
-
 class StartupHandshake:
     """The start-up steps of LpmsDevice, which provides config, parser, stats and _request."""
 
@@ -80,9 +79,8 @@ class StartupHandshake:
     stats: Any
     command_timeout_s: float
 
-    async def _request(self, frame: bytes, expect: frozenset[int], what: str, *, timeout: float | None = None,
-                       retries: int | None = None, quiet: bool = False) -> Frame:
-        raise NotImplementedError
+    # LpmsDevice._request(frame, expect, what, *, timeout=None, retries=None, quiet=False) -> Frame
+    _request: Callable[..., Awaitable[Frame]]
 
     async def _command_mode(self, budget_s: float) -> int:
         """GOTO_COMMAND_MODE until ACKed; stream packets and ACKs interleave, so retry."""
