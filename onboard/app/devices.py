@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Callable
 
+from onboard.app.counters import DaemonCounters
 from onboard.control.length import LengthController
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.drivers.lpms.device import LpmsDevice, LpmsDeviceError
@@ -143,7 +144,7 @@ class Devices:
             return True
         return can_transport.bus_off
 
-    def reenable_silent_motors(self, now: float, silent_after_s: float, counters: Any) -> None:
+    def reenable_silent_motors(self, now: float, silent_after_s: float, counters: DaemonCounters) -> None:
         """Re-enable motors silent for `silent_after_s` (power cycled into rest mode), at most
         once per REENABLE_PERIOD_S; the caller does it in IDLE only."""
         if now - self._last_reenable < REENABLE_PERIOD_S:

@@ -9,15 +9,20 @@ from __future__ import annotations
 import asyncio
 import logging
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Callable
 
+from onboard.app.counters import DaemonCounters
 from onboard.app.rt import FlightGc
 from onboard.app.tick import Decider
 from onboard.control.tracker import PlanTracker
 from onboard.core.phases import ARMED_PHASES
 from onboard.core.safety import TailSafety
 from onboard.plans.index import PlanIndex
-from onboard.plans.tlib import Library, LibraryError, load_library
+from onboard.plans.records import Library, LibraryError
+from onboard.plans.tlib import load_library
+
+if TYPE_CHECKING:
+    from onboard.config import RobotConfig
 
 log = logging.getLogger("tailrightd")
 
@@ -38,7 +43,7 @@ def warm_up(tracker: PlanTracker) -> None:
 class LibraryManager:
     """The installed library (`library`, `path`) and the daemon's ways to change it."""
 
-    def __init__(self, robot: Any, safety: TailSafety, decider: Decider, gc: FlightGc, counters: Any,
+    def __init__(self, robot: RobotConfig, safety: TailSafety, decider: Decider, gc: FlightGc, counters: DaemonCounters,
                  load_in_thread: bool, loop: Callable[[], asyncio.AbstractEventLoop | None]) -> None:
         self.robot = robot
         self.safety = safety

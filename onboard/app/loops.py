@@ -3,15 +3,16 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from typing import Any, Callable
+from typing import Callable
 
+from onboard.app.counters import DaemonCounters
 from onboard.app.loop_stats import DeadlineSchedule, LoopStats
 
 log = logging.getLogger("tailrightd")
 
 
 async def run_periodic(name: str, body: Callable[[float], None], clock: Callable[[], float], stats: LoopStats,
-                       running: Callable[[], bool], counters: Any) -> None:
+                       running: Callable[[], bool], counters: DaemonCounters) -> None:
     """Run body(now) every stats.period until running() is False; missed cycles are skipped
     and counted, a body that raises is logged (ten times) and counted, never ends the loop."""
     sched = DeadlineSchedule(clock(), stats.period)

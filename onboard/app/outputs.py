@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 from typing import TYPE_CHECKING, Any, Sequence
 
+from onboard.app.counters import DaemonCounters
 from onboard.app.tick import TickResult
 from onboard.control.setpoints import SetpointPair
 from onboard.drivers.ak60.setpoint import NO_SETPOINT
@@ -25,7 +26,7 @@ class Outputs:
     """What was last sent (the log's COMMANDS record reads it) and the leg mode applied."""
 
     def __init__(self, motors: Sequence[Any], vesc: VescDevice, legs: LegPort | None,
-                 postures: LegPostures | None, counters: Any) -> None:
+                 postures: LegPostures | None, counters: DaemonCounters) -> None:
         self.motors = tuple(motors)
         self.vesc = vesc
         self.legs = legs

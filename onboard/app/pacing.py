@@ -12,6 +12,7 @@ import asyncio
 import math
 from typing import Any, Callable
 
+from onboard.app.counters import DaemonCounters
 from onboard.app.loop_stats import LoopStats
 
 
@@ -19,7 +20,7 @@ class ImuPacer:
     """Calls `run_tick(now, deadline, from_sample)` once per control period."""
 
     def __init__(self, clock: Callable[[], float], period: float, slack: float, decimation: int,
-                 stats: LoopStats, counters: Any, run_tick: Callable[[float, float, bool], None]) -> None:
+                 stats: LoopStats, counters: DaemonCounters, run_tick: Callable[[float, float, bool], None]) -> None:
         self.clock = clock
         self.period = period
         self.slack = slack

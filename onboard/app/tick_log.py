@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 from typing import Any
 
+from onboard.app.counters import DaemonCounters
 from onboard.app.loop_stats import LoopSummary
 from onboard.app.ports import LogSink
 from onboard.core.estimator import Estimate
@@ -29,7 +30,7 @@ _EV_FAULT = EventKind.FAULT
 class TickLog:
     """Records into the sink; counters.log_drops counts what the sink refused."""
 
-    def __init__(self, sink: LogSink, session_prefix: str, counters: Any) -> None:
+    def __init__(self, sink: LogSink, session_prefix: str, counters: DaemonCounters) -> None:
         self.sink = sink
         self.session_prefix = session_prefix
         self.counters = counters
