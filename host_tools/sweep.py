@@ -25,6 +25,7 @@ with a one-line progress bar; logs go to OUT/<point>/flight.mcap.
 """
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import os
@@ -191,6 +192,12 @@ def _one(scenario: Scenario, library: str, out_dir: str) -> tuple[dict[str, Any]
         s = run_drop(scenario, Path(out_dir) / scenario.name, library=library, upload="copy").summary
     except Exception as exc:  # noqa: BLE001 - one broken drop is a failed row, not a failed sweep
         return {}, [], f"{type(exc).__name__}: {exc}"
+    finally:
+        # The daemon freezes what is alive when it installs a library (app.rt.FlightGc.settle),
+        # which in a worker includes the drop's rig: cyclic garbage a long-lived process must
+        # get back, or each drop keeps its world (~130 MB) until the pool ends.
+        gc.unfreeze()
+        gc.collect()
     misses = [m for m in target_misses(s) if "detection latency" not in m]
     return s.as_dict(), misses, ""
 
