@@ -318,7 +318,8 @@ class Daemon:
         """One control tick; never raises (a failure is a fault with its reason, and safe outputs)."""
         c = self.counters
         c.ticks += 1
-        self.pacer.ticked(now)
+        pacer = self.pacer
+        pacer.last_tick_start, pacer.samples_since_tick = now, 0
         ok = False
         try:
             inputs = self._read(now, from_sample)
@@ -342,7 +343,11 @@ class Daemon:
     def _read(self, now: float, from_sample: bool) -> TickInputs:
         """Read: the sample, the motor and VESC states, the command, the health facts."""
         est = self.estimator.estimate
-        fresh = self.estimator.update_imu(self.pacer.take_sample()) if from_sample else False
+        fresh = False
+        if from_sample:
+            pacer = self.pacer
+            pacer.new_sample = False
+            fresh = self.estimator.update_imu(pacer.sample)
         ma, mb = self.motors[0].state, self.motors[1].state
         tele = self.vesc.telemetry
         self.estimator.update_tail(ma, mb, tele.length, tele.speed)
@@ -353,6 +358,8 @@ class Daemon:
                           self.imu_rate, self.logger_ok, tick_fault)
 
     def _motor_fault(self, ma: Any, mb: Any) -> tuple[FaultReason, str]:
+        if (ma is None or not ma.error) and (mb is None or not mb.error):
+            return _NO_FAULT        # no error code at all: the rule's calls are not needed
         errors = (ma is not None and is_motor_error(ma.error)) + (mb is not None and is_motor_error(mb.error))
         if not errors:
             return _NO_FAULT

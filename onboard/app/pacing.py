@@ -17,7 +17,8 @@ from onboard.app.loop_stats import LoopStats
 
 
 class ImuPacer:
-    """Calls `run_tick(now, deadline, from_sample)` once per control period."""
+    """Calls `run_tick(now, deadline, from_sample)` once per control period. The tick takes
+    `sample` (clearing `new_sample`) and sets `last_tick_start` and `samples_since_tick`."""
 
     def __init__(self, clock: Callable[[], float], period: float, slack: float, decimation: int,
                  stats: LoopStats, counters: DaemonCounters, run_tick: Callable[[float, float, bool], None]) -> None:
@@ -49,11 +50,6 @@ class ImuPacer:
         if self._guard is not None:
             self._guard.cancel()
             self._guard = None
-
-    def take_sample(self) -> Any:
-        """The sample a sample tick runs on (the newest that arrived)."""
-        self.new_sample = False
-        return self.sample
 
     def on_sample(self, sample: Any) -> None:
         """LpmsDevice callback (in the loop): keep the newest sample, schedule one tick."""
@@ -101,11 +97,6 @@ class ImuPacer:
             self.counters.deadline_ticks += 1
         self.run_tick(now, deadline, held)
         self._arm_guard()
-
-    def ticked(self, now: float) -> None:
-        """A tick started at `now` (the daemon's run_tick, paced here or called directly)."""
-        self.last_tick_start = now
-        self.samples_since_tick = 0
 
     def _count_skipped(self, now: float) -> None:
         """Whole periods that passed since the last tick without one (a blocked loop)."""

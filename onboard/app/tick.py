@@ -43,6 +43,7 @@ _EV_DISARMED, _EV_FAULT = EventKind.DISARMED, EventKind.FAULT
 # Stands in for the health facts where the phase machine does not read them (IDLE, FAULT
 # without an ARM command): building them costs more than the rest of an idle tick's decisions.
 _IDLE_HEALTH = Health()
+_NOTHING_DETECTED: tuple[bool, float | None, bool] = (False, None, False)
 
 
 class TickInputs(NamedTuple):
@@ -179,7 +180,7 @@ class Decider:
         est, now, command = inp.est, inp.now, inp.command
         phase = self.state.phase
         health = self.health(inp) if phase in ARMED_PHASES or command == _ARM else _IDLE_HEALTH
-        free_fall, release_t, touchdown = self._detect(inp, phase)
+        free_fall, release_t, touchdown = self._detect(inp, phase) if inp.fresh else _NOTHING_DETECTED
         plan, fault = None, inp.tick_fault
         if fault[0] == _NO_REASON:
             fault = inp.motor_fault if phase != _FAULT else _NO_FAULT
@@ -200,8 +201,7 @@ class Decider:
         return self._outputs(inp, events, actions, q_plan, attitude_error)
 
     def _detect(self, inp: TickInputs, phase: Phase) -> tuple[bool, float | None, bool]:
-        if not inp.fresh:
-            return False, None, False
+        """The detectors on a fresh sample: (free fall, its release time, touch-down)."""
         est = inp.est
         if phase == _ARMED:
             ev = self.release_detector.update(est.t, est.acc)
