@@ -493,7 +493,7 @@ class Daemon:
         can_c = self.transports.can.counters
         self.tick_log.health(builders.health_values(
             int(now * 1e9), self.imu_rate, now - self.estimator.estimate.t, tuple(m.age() for m in self.motors),
-            now - self.devices.vesc_reply_t(), self.transports.can.bus_off,
+            now - self.vesc.telemetry.last_reply, self.transports.can.bus_off,
             tuple(motor_temperature(m.state) for m in self.motors), imu.bad_checksum + imu.resyncs,
             can_c.error_frames + can_c.rx_errors + can_c.tx_failures, self.counters.log_drops))
 

@@ -130,10 +130,6 @@ class Devices:
             vesc.tick(self.clock())
 
     # ---------------------------------------------------------------- while running ------
-    def vesc_reply_t(self) -> float:
-        """The newest VESC status of any kind (-inf before the first)."""
-        return self.vesc.telemetry.last_reply
-
     def bus_off(self) -> bool:
         """Bus-off now, or an episode since the last call (the transport clears its flag as soon
         as a frame gets through again, which can be before the tick looks)."""
