@@ -5,6 +5,7 @@ devices:
   tail_motors: devices/ak60_6.yaml
   differential: devices/differential.yaml
   vesc: devices/vesc.yaml
+  leg_link: devices/a1_lowlevel.yaml
 can:
   interface: socketcan             # socketcan | slcan | virtual | serial
   channel: can0

@@ -20,6 +20,7 @@ MODULES: tuple[str, ...] = (
     "host_tools.benchmarks.ddp",
     "host_tools.benchmarks.solvers",
     "host_tools.benchmarks.can_codecs",
+    "host_tools.benchmarks.a1_legs",
     "host_tools.benchmarks.plan_library",
     "host_tools.benchmarks.onboard_core",
     "host_tools.benchmarks.daemon_tick",

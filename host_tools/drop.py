@@ -52,7 +52,7 @@ import host_tools.problem
 from host_tools.plan import one_plan_library, solve_flight
 from host_tools.problem import touchdown_time
 from host_tools.upload import upload_in_own_process
-from onboard.app.daemon import Daemon, Transports
+from onboard.app.daemon import Daemon
 from onboard.common import so3
 from onboard.config import load_onboard, load_robot, with_overrides
 from onboard.core.phases import EventKind, Phase
@@ -60,7 +60,7 @@ from onboard.link.mavlink import MavlinkLink
 from onboard.plans.tlib import load_library, write_library
 from sim_harness import mjcf, mjsim, virtual_loop
 from sim_harness.drop_rig import HoldRig, LockstepLogger, trunk_tilt
-from sim_harness.emulators import AkMotorParams, EmulatorSet, LpmsImperfections
+from sim_harness.emulators import AkMotorParams, EmulatorSet, LegImperfections, LpmsImperfections
 from sim_harness.plant import ModelErrors, Plant
 from sim_harness.virtual_loop import run_lockstep, run_realtime
 
@@ -87,11 +87,21 @@ class SensorModel:
     quat_noise: float = 0.002        # rad (~0.1 deg)
     latency_samples: int = 0         # samples of delay beyond the wire time (SimByteLink models that)
     jitter_s: float = 0.0
+    # the A1 leg board's state frames (no published figures: encoder-class joint noise, a few
+    # counts on the foot sensors, a sub-millisecond Ethernet hop)
+    leg_q_noise: float = 2e-4        # rad
+    leg_dq_noise: float = 0.02       # rad/s
+    foot_force_noise: float = 2.0    # raw counts (1 count per N, leg_link.foot_force_per_newton)
+    leg_latency_s: float = 2e-4
 
     def imperfections(self, seed: int) -> Any:
         return LpmsImperfections(acc_noise=self.acc_noise, gyro_noise=self.gyro_noise,
                                  quat_noise=self.quat_noise, latency_samples=self.latency_samples,
                                  jitter_s=self.jitter_s, seed=seed)
+
+    def leg_imperfections(self, seed: int) -> Any:
+        return LegImperfections(q_noise=self.leg_q_noise, dq_noise=self.leg_dq_noise,
+                                foot_force_noise=self.foot_force_noise, latency_s=self.leg_latency_s, seed=seed)
 
 
 @dataclass(frozen=True)
@@ -380,7 +390,8 @@ def build_world(cfg: Any, scenario: Scenario, clock: Callable[[], float], lockst
     seed = scenario.seed
     emus = EmulatorSet.from_config(
         cfg, imperfections=scenario.sensor.imperfections(seed),
-        ak_params=(AkMotorParams(seed=2 * seed + 1), AkMotorParams(seed=2 * seed + 2)), clock=clock)
+        ak_params=(AkMotorParams(seed=2 * seed + 1), AkMotorParams(seed=2 * seed + 2)), clock=clock,
+        leg_imperfections=scenario.sensor.leg_imperfections(seed))
     wiring = emus.lockstep_transports(clock, imu_port=cfg.imu.port, imu_baud=cfg.imu.baud) if lockstep else None
     errors = ModelErrors(tail_mass_scale=scenario.tail_mass_scale, inertia_scale=scenario.inertia_scale)
     plant = Plant(cfg.robot, scenario.plant_kind, "3dof", errors=errors)
@@ -410,9 +421,7 @@ async def _upload_stage(cfg: Any, scenario: Scenario, library: Path, timeout: fl
     loop = asyncio.get_running_loop()
     cfg = with_overrides(cfg, {"link.url": "udpin:127.0.0.1:0"})
     world = build_world(cfg, scenario, loop.time)
-    daemon = Daemon(cfg, clock=loop.time, transports=Transports(world.wiring.imu, world.wiring.can,
-                                                                world.wiring.vesc_uart),
-                    legs=world.emulators.legs, log_sink=None)
+    daemon = Daemon(cfg, clock=loop.time, transports=world.wiring.daemon_transports(), log_sink=None)
     link = MavlinkLink(cfg, daemon)
     await link.open()
     daemon.link = link
@@ -652,9 +661,8 @@ async def _lockstep_stage(cfg: Any, scenario: Scenario, out_dir: Path, summary: 
     for fault in scenario.faults:
         fault.install(world, cfg)
     logger = LockstepLogger(Path(cfg.paths.log_dir), clock)
-    daemon = Daemon(cfg, clock=clock, transports=Transports(world.wiring.imu, world.wiring.can,
-                                                            world.wiring.vesc_uart),
-                    legs=world.emulators.legs, log_sink=logger, session_prefix="flight", load_in_thread=False)
+    daemon = Daemon(cfg, clock=clock, transports=world.wiring.daemon_transports(), log_sink=logger,
+                    session_prefix="flight", load_in_thread=False)
     monitor = DropMonitor(scenario, world, daemon, logger, summary, cfg)
     runner = loop.create_task(daemon.run())
     limit = scenario.arm_timeout_s + monitor._give_up_after() + 5.0
@@ -686,6 +694,8 @@ def _device_counters(daemon: Any) -> dict[str, dict[str, Any]]:
     out = {f"motor {m.name}": dict(vars(m.counters)) for m in daemon.motors}
     out["imu parser"] = dict(vars(daemon.imu.parser.counters))
     out["can"] = dict(vars(daemon.transports.can.counters))
+    if daemon.legs is not None:
+        out["legs"] = dict(vars(daemon.legs.counters)) | {"peak_power_w": round(daemon.legs.guard.peak_power_w, 1)}
     return out
 
 

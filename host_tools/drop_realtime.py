@@ -6,17 +6,16 @@ without the hardware).
 The daemon runs the production configuration (firmware_cfg copied into OUT/robot/cfg) except
 the device addresses and the robot's storage: the LPMS on a pseudo-terminal, the CAN bus
 through python-can's `slcan` interface on another (the harness's SLCAN adapter emulator, with
-both AK60-6 and the VESC behind it), the MAVLink link on a UDP port of localhost, its own MCAP
-logger process. It is started as `python -m sim_harness.daemon_process -- --config ...`, which
+both AK60-6 and the VESC behind it), the A1 leg board on a loopback UDP port (the daemon's
+production UdpTransport, bound and connected as on the robot, a free port per run), the MAVLink
+link on a UDP port of localhost, its own MCAP logger process. It is started as `python -m sim_harness.daemon_process -- --config ...`, which
 is `python -m onboard` plus a record of every control cycle's timing for the benchmark.
 
 The harness side is the same world as in lockstep (MuJoCo plant in the rig, the emulators)
 driven by virtual_loop.run_realtime at 1 kHz on the wall clock; the operator is a ground station
 on MAVLink: `tailright upload`'s upload_library (in its own process, as from another machine),
 then prepare (MAV_CMD_USER_3), then ARM commands until the pre-arm checks pass, then the rig
-opens. `--without-legs` is passed (the robot build
-has no A1 leg driver); the harness plays the A1's own controller: flight posture in the air,
-landing posture and stance gains from the first foot contact (its foot sensors).
+opens. The daemon commands the legs itself (flight posture, landing PD) over the leg link.
 
 Times: the daemon and the harness both read CLOCK_MONOTONIC, so the daemon's event times and
 the harness's ground truth are on one clock.
@@ -54,7 +53,6 @@ from host_tools.upload import upload_in_own_process
 from onboard.app.rt import set_fifo
 from onboard.config import load_onboard
 from onboard.core.phases import EventKind
-from onboard.control.leg_postures import LegPostures
 from sim_harness.emulators import realtime_ports
 from sim_harness.virtual_loop import run_realtime
 
@@ -83,8 +81,10 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def write_config(scenario: Scenario, state: Path, imu_port: str, can_port: str, link_port: int) -> Path:
-    """firmware_cfg copied to state/cfg with this run's addresses, storage and rig settings."""
+def write_config(scenario: Scenario, state: Path, imu_port: str, can_port: str, link_port: int,
+                 legs_port: int | None = None) -> Path:
+    """firmware_cfg copied to state/cfg with this run's addresses, storage and rig settings
+    (the leg link to 127.0.0.1:legs_port when given)."""
     cfg_dir = state / "cfg"
     if cfg_dir.exists():
         shutil.rmtree(cfg_dir)
@@ -108,6 +108,11 @@ def write_config(scenario: Scenario, state: Path, imu_port: str, can_port: str, 
     idoc = yaml.safe_load(imu.read_text())
     idoc["port"] = imu_port
     imu.write_text(yaml.safe_dump(idoc))
+    if legs_port is not None:
+        legs = cfg_dir / "devices" / "a1_lowlevel.yaml"
+        ldoc = yaml.safe_load(legs.read_text())
+        ldoc.update(robot_ip="127.0.0.1", robot_port=legs_port, local_ip="127.0.0.1", local_port=0)
+        legs.write_text(yaml.safe_dump(ldoc))
     for d in ("library", "logs"):
         (state / d).mkdir(parents=True, exist_ok=True)
     return onboard
@@ -193,23 +198,14 @@ class _GroundStation:
 
 
 class _RealtimeMonitor(DropMonitor):
-    """DropMonitor with a remote operator and the A1's own leg controller."""
+    """DropMonitor with a remote operator (the daemon is another process)."""
 
     def __init__(self, *a: Any, station: _GroundStation, proc: Any, **kw: Any) -> None:
         super().__init__(*a, **kw)
         self.station, self.proc = station, proc
-        legs = self.cfg.robot.legs
-        self._postures = None
-        if legs is not None and self.world.emulators.legs is not None:
-            self._postures = LegPostures.from_config(legs)
-            self.world.emulators.legs.apply(self._postures.flight)
-        self._landed_legs = False
 
     def on_step(self, k: int, t: float) -> None:
         super().on_step(k, t)
-        if self._postures is not None and not self._landed_legs and self.world.plant.first_contact_time is not None:
-            self._landed_legs = True
-            self.world.emulators.legs.apply(self._postures.landing)
         if self.proc.returncode is not None and not self.finished:
             self.s.arm_refused = self.s.arm_refused or f"daemon exited with {self.proc.returncode}"
             self.finished = True
@@ -236,7 +232,8 @@ async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSu
     world = build_world(drop_config(scenario, state), scenario, time.monotonic, lockstep=False)
     ports = realtime_ports(world.emulators)
     port = free_udp_port()
-    config = write_config(scenario, state, ports.lpms.slave_path, ports.can.slave_path, port)
+    config = write_config(scenario, state, ports.lpms.slave_path, ports.can.slave_path, port,
+                          None if ports.legs is None else ports.legs.port)
     cfg = load_onboard(config)
     shutil.copyfile(library, state / "upload.tlib")
     ports.start()
@@ -246,7 +243,8 @@ async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSu
     err = open(state / "daemon.stderr", "wb")
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "sim_harness.daemon_process", "--stats-out", str(stats_path), "--",
-        "--config", str(config), "--without-legs", "--rt-priority", str(DAEMON_RT_PRIORITY), "--no-mlock",
+        "--config", str(config), *(("--without-legs",) if ports.legs is None else ()),
+        "--rt-priority", str(DAEMON_RT_PRIORITY), "--no-mlock",
         "--log-level", "INFO",
         env=env, stderr=err)
     station = _GroundStation(state / "upload.tlib", port, scenario.height)

@@ -18,13 +18,12 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal, Sequence
+from typing import TYPE_CHECKING, Sequence
 
 if TYPE_CHECKING:
     # imported where used at run time: `--check` and `--help` must not pay for the daemon stack
     from onboard.app.daemon import Daemon
     from onboard.config import OnboardConfig
-    from onboard.drivers.legs import RobotLegPort
     from onboard.link.mavlink import MavlinkLink
     from onboard.records.logger import Logger
 
@@ -46,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pin the control thread to this CPU (repeatable; default: as systemd's CPUAffinity)")
     p.add_argument("--no-mlock", action="store_true", help="do not lock the daemon's memory")
     p.add_argument("--without-legs", action="store_true",
-                   help="run the tail only and leave the legs to the A1's own controller")
+                   help="run the tail only: no leg link (the test platform, or the A1's own controller)")
     p.add_argument("--no-logger", action="store_true",
                    help="no MCAP logger process (bench use: arming is refused with logger_running)")
     p.add_argument("--no-link", action="store_true", help="no MAVLink link (link.url is not opened)")
@@ -72,33 +71,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{cfg.source}: ok (robot {cfg.robot.name}, IMU {cfg.imu.port}, CAN {cfg.can.interface} "
               f"{cfg.can.channel}, VESC over {cfg.vesc.transport})")
         return EXIT_OK
-    legs = _legs(cfg, args.without_legs)
-    if legs is False:
-        return EXIT_CONFIG
     try:
-        return asyncio.run(_serve(cfg, args, legs or None))
+        return asyncio.run(_serve(cfg, args))
     except KeyboardInterrupt:  # a second Ctrl-C during shutdown
         return EXIT_FAILURE
 
 
-def _legs(cfg: OnboardConfig, without: bool) -> RobotLegPort | Literal[False] | None:
-    """The leg port, None without legs, False if the robot has legs this build cannot drive."""
-    if cfg.robot.legs is None or without:
-        return None
-    from onboard.drivers.legs import LegsUnavailableError, RobotLegPort
-    try:
-        return RobotLegPort()
-    except LegsUnavailableError as exc:
-        log.error("%s; or start with --without-legs to run the tail alone", exc)
-        return False
-
-
-async def _serve(cfg: OnboardConfig, args: argparse.Namespace, legs: RobotLegPort | None) -> int:
+async def _serve(cfg: OnboardConfig, args: argparse.Namespace) -> int:
     from onboard.transports.can import CanTransport, CanTransportError
     from onboard.app.daemon import Daemon, DaemonError, Transports
     from onboard.app.rt import configure_control_thread
     from onboard.app.sd_notify import SdNotifier
     from onboard.transports.serial import SerialTransport
+    from onboard.transports.udp import UdpTransport
 
     clock = time.monotonic
     notifier = SdNotifier.from_environment()
@@ -111,9 +96,12 @@ async def _serve(cfg: OnboardConfig, args: argparse.Namespace, legs: RobotLegPor
             log.error("%s", exc)
             return EXIT_FAILURE
         vesc_uart = SerialTransport(cfg.vesc.uart_port, cfg.vesc.uart_baud) if cfg.vesc.transport == "uart" else None
+        link_cfg = cfg.leg_link
+        legs = None if cfg.robot.legs is None or args.without_legs else UdpTransport(
+            (link_cfg.local_ip, link_cfg.local_port), (link_cfg.robot_ip, link_cfg.robot_port))
         transports = Transports(imu=SerialTransport(cfg.imu.port, cfg.imu.baud), can=can_transport,
-                                vesc_uart=vesc_uart)
-        daemon = Daemon(cfg, clock=clock, transports=transports, legs=legs, notifier=notifier,
+                                vesc_uart=vesc_uart, legs=legs)
+        daemon = Daemon(cfg, clock=clock, transports=transports, notifier=notifier,
                         log_sink=logger, session_prefix=time.strftime("tailright-%Y%m%d-%H%M%S"))
         if not args.no_link:
             link = await _open_link(cfg, daemon)

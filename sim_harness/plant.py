@@ -10,7 +10,7 @@ physics. Per step (`step()`), in this order:
     MJCF's stiff split servo ("tail_length" kp on the nut position, "tail_length_rate" kv on
     the nut speed, so a moving nut is followed without lag); their summed actuator force is
     the force the worm transmits (`length_force`);
-  * the leg torques set by the leg servo emulator (MJCF motors, +-33.5 N m);
+  * the leg torques set by the A1 leg emulator (MJCF motors, +-33.5 N m);
   * mj_step; ground truth: first contact and trunk-ground contact.
 
 Timing convention: MuJoCo computes sensors and contacts in the forward pass at the START of
@@ -277,12 +277,20 @@ class Plant:
         lo, hi = self.length_range
         self._drive = (min(max(float(position), lo), hi), float(velocity))
 
-    # ---- legs (for the leg servos) -------------------------------------------------------
+    # ---- legs (for the A1 leg emulator) -------------------------------------------------------
     def leg_state(self) -> tuple[np.ndarray, np.ndarray]:
         if not self.has_legs:
             raise PlantError(f"the {self.kind} model has no legs")
         d = self.data
         return d.qpos[self._leg_q].copy(), d.qvel[self._leg_v].copy()
+
+    def foot_forces(self) -> np.ndarray:
+        """Normal contact force (N) on each foot, FR, FL, RR, RL: the feet's MuJoCo touch
+        sensors (computed at the step's start, like the IMU)."""
+        if not self.has_legs:
+            raise PlantError(f"the {self.kind} model has no legs")
+        sd = self.data.sensordata
+        return np.array([sd[self._touch[leg]] for leg in ("FR", "FL", "RR", "RL")])
 
     def set_leg_torques(self, tau: Any) -> None:
         if not self.has_legs:

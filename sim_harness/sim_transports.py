@@ -221,6 +221,87 @@ _GARBLE = bytes((b * 167 + 89) % 256 if (b * 167 + 89) % 256 not in (0x3A, 0x02,
                 else 0xFF for b in range(256))
 
 
+# ------------------------------------------------------------------------------- datagrams
+
+
+@dataclass
+class DatagramCounters:
+    sent: int = 0               # host -> device
+    received: int = 0           # device -> host, delivered
+    dropped_in: int = 0         # device sent while the host side was closed
+    send_errors: int = 0
+
+
+class DatagramPeer(Protocol):
+    """An emulator behind a datagram link: gets each datagram, answers through `send`."""
+
+    send: Callable[[bytes], None] | None
+
+    def receive(self, data: bytes) -> None: ...
+
+
+class SimDatagramLink:
+    """A UDP socket pair in lockstep: host side onboard.transports.udp.DatagramTransport, device
+    side `attach(peer)`. Datagrams keep their boundaries and both directions are delivered on the
+    loop, never inside the send (a sendto returns before the far end has the datagram): host ->
+    device with call_soon, device -> host `latency_s` later (call_soon when 0). The order of
+    datagrams is kept in each direction."""
+
+    def __init__(self, address: str = "sim:udp", *, latency_s: float = 0.0, record: bool = False) -> None:
+        if not latency_s >= 0:
+            raise ValueError(f"latency_s must be >= 0, got {latency_s!r}")
+        self.address = address
+        self.latency_s = latency_s
+        self.on_datagram: Callable[[bytes], None] | None = None
+        self.counters = DatagramCounters()
+        self.traffic: Traffic | None = Traffic() if record else None
+        self.peer: DatagramPeer | None = None
+        self.is_open = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    def attach(self, peer: DatagramPeer) -> None:
+        self.peer = peer
+        peer.send = self.to_host
+
+    async def open(self) -> None:
+        self._loop = _loop()
+        self.is_open = True
+
+    def send(self, data: bytes) -> bool:
+        if not self.is_open:
+            self.counters.send_errors += 1
+            return False
+        self.counters.sent += 1
+        if self.traffic is not None and self._loop is not None:
+            self.traffic.add(self._loop.time(), "out", data)
+        if self.peer is not None and self._loop is not None:
+            self._loop.call_soon(self.peer.receive, bytes(data))
+        return True
+
+    def close(self) -> None:
+        self.is_open = False
+
+    def to_host(self, data: bytes) -> None:
+        loop = self._loop
+        if not self.is_open or loop is None:
+            self.counters.dropped_in += 1
+            return
+        if self.latency_s:
+            loop.call_at(loop.time() + self.latency_s, self._deliver, bytes(data))
+        else:
+            loop.call_soon(self._deliver, bytes(data))
+
+    def _deliver(self, data: bytes) -> None:
+        if not self.is_open:
+            self.counters.dropped_in += 1
+            return
+        self.counters.received += 1
+        if self.traffic is not None and self._loop is not None:
+            self.traffic.add(self._loop.time(), "in", data)
+        if self.on_datagram is not None:
+            self.on_datagram(data)
+
+
 # ------------------------------------------------------------------------------------- CAN
 
 

@@ -15,7 +15,7 @@ from typing import Any
 
 from host_tools.benchmarks.daemon_tick import DropScript, ScriptedPlant, _LockstepLogSink
 from onboard.config import load_onboard, with_overrides
-from onboard.app.daemon import Daemon, Transports
+from onboard.app.daemon import Daemon
 from onboard.app.sd_notify import SdNotifier
 from onboard.plans.records import Plan
 from sim_harness import virtual_loop as vl
@@ -49,19 +49,16 @@ class SimRig:
         self.emus = EmulatorSet.from_config(self.cfg, clock=clock, imperfections=LpmsImperfections(),
                                             vesc_params=VescParams(),
                                             ak_params=(AkMotorParams(seed=1), AkMotorParams(seed=2)))
-        # The scripted plant has no legs: the servos are the daemon's LegPort, not a SimDevice.
-        legs = self.emus.legs if self.with_legs else None
-        self.emus.legs = None
+        if not self.with_legs:
+            self.emus.legs = None       # the daemon then has no leg link (as with --without-legs)
         self.emus.lpms.imp.silent = self.silent_imu
         self.emus.lpms.imp.clock_ppm = self.imu_clock_ppm
         self.wiring = self.emus.lockstep_transports(clock, imu_port=self.cfg.imu.port,
                                                     imu_baud=self.cfg.imu.baud)
         self.sink = _LockstepLogSink()
-        self.daemon = Daemon(self.cfg, clock=clock,
-                             transports=Transports(self.wiring.imu, self.wiring.can, self.wiring.vesc_uart),
-                             notifier=SdNotifier(str(self.notify.path)), log_sink=self.sink,
-                             legs=legs, load_in_thread=False)
-        self.legs = legs
+        self.daemon = Daemon(self.cfg, clock=clock, transports=self.wiring.daemon_transports(),
+                             notifier=SdNotifier(str(self.notify.path)), log_sink=self.sink, load_in_thread=False)
+        self.legs = self.emus.legs
         self.driver = loop.create_task(vl.run_lockstep(self.plant, self.emus.devices, 120.0,
                                                        on_step=self._on_step))
         self.runner = loop.create_task(self.daemon.run())

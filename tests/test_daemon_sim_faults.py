@@ -2,7 +2,10 @@
 every failure the emulators can produce -> FAULT with its reason and the safe action."""
 from __future__ import annotations
 
+import asyncio
+
 import can
+import numpy as np
 import pytest
 
 from onboard.core.phases import FaultReason, Phase, TailMode
@@ -176,21 +179,43 @@ def test_an_imu_off_rate_is_paced_without_bursts_or_storms(tmp_path, ppm):
     sim_run(tmp_path, body, imu_clock_ppm=ppm)
 
 
-def test_leg_postures_follow_the_phases(tmp_path):
+def test_leg_frames_carry_the_phases_postures(tmp_path):
+    """What the A1 board receives: limp in IDLE, the flight posture and gains while armed and in
+    flight, the landing PD from RETRACT on, kept through a fault in the air."""
     from onboard.control.leg_postures import LegPostures
+    from onboard.drivers.a1.codec import POS_STOP_F
+    from onboard.drivers.a1.device import wire_order
+
+    def last(rig):
+        return rig.legs.received[-1][1]
 
     async def body(rig):
         d = rig.daemon
+        rig.legs.record = True
+        await asyncio.sleep(0.01)
         postures = LegPostures.from_config(rig.cfg.robot.legs)
-        assert rig.legs.target is None                      # IDLE: passive, nothing commanded
+        perm = wire_order(rig.cfg.robot.legs.order)
+        flight_q = np.array(postures.flight.posture, dtype=np.float32)[perm]
+        landing_q = np.array(postures.landing.posture, dtype=np.float32)[perm]
+        f = last(rig)
+        assert (f.q == POS_STOP_F).all() and (f.kp == 0).all() and (f.kd == rig.cfg.leg_link.limp_kd).all()
         await rig.armed()
-        await rig.wait(lambda: rig.legs.target is not None, 0.1)
-        assert list(rig.legs.target) == list(postures.flight.posture)
-        assert (rig.legs.kp, rig.legs.kd) == (postures.flight.kp, postures.flight.kd)
+        await rig.wait(lambda: (last(rig).kp == postures.flight.kp).all(), 0.1)
+        f = last(rig)
+        assert np.array_equal(f.q, flight_q) and (f.kd == postures.flight.kd).all() and (f.tau == 0).all()
         assert d.release() == ""
+        await rig.wait(lambda: d.state.phase == Phase.FLIGHT, 0.1)
+        await asyncio.sleep(0.01)
+        assert np.array_equal(last(rig).q, flight_q)
         await rig.wait(lambda: d.state.phase == Phase.RETRACT, 1.0)
-        assert (rig.legs.kp, rig.legs.kd) == (postures.landing.kp, postures.landing.kd)   # compliant
+        t_retract = d.events[-1].t
+        landing = [(t, c) for t, c in rig.legs.received if t >= t_retract]
+        # the frame sent in the RETRACT tick already carries the landing PD
+        assert np.array_equal(landing[0][1].q, landing_q)
+        assert (landing[0][1].kp == postures.landing.kp).all() and (landing[0][1].kd == postures.landing.kd).all()
+        assert all(np.array_equal(c.q, flight_q) for t, c in rig.legs.received if t < t_retract and (c.kp > 0).all())
         rig.emus.lpms.imp.silent = True                     # a fault in the air keeps them compliant
         await rig.wait(lambda: d.state.phase == Phase.FAULT, 0.2)
-        assert (rig.legs.kp, rig.legs.kd) == (postures.landing.kp, postures.landing.kd)
+        await asyncio.sleep(0.01)
+        assert np.array_equal(last(rig).q, landing_q) and (last(rig).kp == postures.landing.kp).all()
     sim_run(tmp_path, body, legs=True)

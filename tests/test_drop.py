@@ -102,14 +102,14 @@ def test_target_misses_name_what_was_missed():
 def test_the_rig_holds_the_robot_at_one_g_and_lets_it_fall():
     from onboard.config import load_onboard
     from sim_harness.drop_rig import HoldRig
-    from sim_harness.emulators import LegServos
+    from sim_harness.emulators import A1LegsEmulator
     from sim_harness.plant import Plant
 
     cfg = load_onboard()
     plant = Plant(cfg.robot, "a1", "3dof")
     q0 = Scenario(init_ypr_deg=(10.0, 30.0, -20.0)).release_quat()
     plant.reset(height=1.2, quat=q0, length=0.12)
-    rig, legs = HoldRig(plant), LegServos()
+    rig, legs = HoldRig(plant), A1LegsEmulator(cfg.leg_link, 33.5)     # no command: passive
     start = plant.truth().body_position.copy()
     for k in range(1500):
         if 100 <= k <= 470:                        # the tail extends at 1 m/s while held

@@ -30,7 +30,7 @@ from onboard.drivers.lpms.device import LpmsDevice
 from onboard.drivers.lpms.handshake import LpmsDeviceError
 from onboard.drivers.vesc.device import VescDevice
 from sim_harness import virtual_loop as vl
-from sim_harness.emulators import (AkMotorParams, LegServos, LpmsEmulator, LpmsFactory,
+from sim_harness.emulators import (AkMotorParams, LpmsEmulator, LpmsFactory,
                                    LpmsImperfections, TailMotorsEmulator, VescEmulator,
                                    VescParams)
 from sim_harness.emulators.ak60_emu import Ak60Emulator, decode_command, encode_reply
@@ -611,40 +611,6 @@ def test_emulators_survive_any_frames_and_bytes(frames, blob):
     assert all(isinstance(o, (bytes, can.Message)) for o in out)
 
 
-# ---- legs ------------------------------------------------------------------------------------
-
-class LegPlant:
-    def __init__(self):
-        self.q = np.zeros(12)
-        self.dq = np.zeros(12)
-        self.tau = None
-
-    def leg_state(self):
-        return self.q, self.dq
-
-    def set_leg_torques(self, tau):
-        self.tau = np.asarray(tau)
-
-
-def test_leg_servos_pd_limit_and_bad_commands():
-    legs = LegServos(33.5)
-    plant = LegPlant()
-    legs.actuate(plant)
-    assert not plant.tau.any()                      # passive before the first command
-    legs.set_gains(60.0, 2.0)
-    legs.set_posture([0.0, 0.5, -1.8] * 4)
-    plant.dq[:] = 1.0
-    legs.actuate(plant)
-    assert plant.tau[1] == pytest.approx(60 * 0.5 - 2.0)
-    assert plant.tau[2] == pytest.approx(-33.5)     # 60 * -1.8 - 2 = -110: limited
-    for bad in ([0.0] * 11, [math.nan] * 12):
-        with pytest.raises(ValueError):
-            legs.set_posture(bad)
-    with pytest.raises(ValueError):
-        legs.set_gains(-1.0, 0.0)
-    assert legs.target[1] == 0.5                    # the bad commands changed nothing
-
-
 # ---- LPMS link faults ------------------------------------------------------------------------
 
 def test_lpms_baud_mismatch_is_diagnosed():
@@ -679,7 +645,7 @@ def test_lpms_device_reconfigures_after_unplug_and_power_loss():
 def test_daemon_starts_against_the_emulator_set_in_lockstep_deterministically():
     """The seam check: the unchanged onboard Daemon on EmulatorSet.lockstep_transports()."""
     from onboard.config import load_onboard
-    from onboard.app.daemon import Daemon, Transports
+    from onboard.app.daemon import Daemon
     from sim_harness.emulators import EmulatorSet
     from sim_harness.plant import Plant
 
@@ -691,8 +657,7 @@ def test_daemon_starts_against_the_emulator_set_in_lockstep_deterministically():
         wiring = emus.lockstep_transports(loop.time)
         plant = Plant(cfg.robot)
         plant.reset(height=20.0, length=cfg.robot.tail.length_range[0])
-        daemon = Daemon(cfg, clock=loop.time, legs=emus.legs,
-                        transports=Transports(wiring.imu, wiring.can, wiring.vesc_uart))
+        daemon = Daemon(cfg, clock=loop.time, transports=wiring.daemon_transports())
         driver = asyncio.ensure_future(vl.run_lockstep(plant, emus.devices, 3.0))
         await daemon.start()
         ready_at = loop.time()

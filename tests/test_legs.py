@@ -1,25 +1,13 @@
-"""Leg postures from the robot YAML, the port contract and the robot backend's refusal."""
+"""Leg postures from the robot YAML (the A1 leg link is tests/test_a1_legs.py)."""
 from __future__ import annotations
 
 import pytest
 
 from onboard.config import load_robot
 from onboard.control.leg_postures import LegPostures, full_posture
-from onboard.drivers.legs import LegCommand, LegPort, LegsUnavailableError, RobotLegPort
 from onboard.core.phases import LegMode
 
 LEGS = load_robot("a1_tail").legs
-
-
-class RecordingPort(LegPort):
-    def __init__(self) -> None:
-        self.calls: list[tuple] = []
-
-    def set_posture(self, q) -> None:
-        self.calls.append(("posture", tuple(q)))
-
-    def set_gains(self, kp: float, kd: float) -> None:
-        self.calls.append(("gains", kp, kd))
 
 
 def test_postures_from_config() -> None:
@@ -46,14 +34,3 @@ def test_posture_outside_range_names_the_key(posture, key) -> None:
     # The config loader already refuses such YAML; full_posture checks again for other callers.
     with pytest.raises(ValueError, match=key):
         full_posture(LEGS, posture)
-
-
-def test_apply_sets_gains_before_posture() -> None:
-    port = RecordingPort()
-    port.apply(LegCommand((0.0,) * 12, 40.0, 1.5))
-    assert port.calls == [("gains", 40.0, 1.5), ("posture", (0.0,) * 12)]
-
-
-def test_robot_backend_says_what_is_missing() -> None:
-    with pytest.raises(LegsUnavailableError, match="unitree_legged_sdk"):
-        RobotLegPort()

@@ -31,7 +31,7 @@ from tests.plan_builders import make_plan
 CFG = PhaseConfig.from_onboard(load_onboard())
 PLAN_2 = PlanInfo(name="p2", tail="2dof", touchdown_time=0.61, height=1.85)
 PLAN_3 = PlanInfo(name="p3", tail="3dof", touchdown_time=0.61, height=1.85)
-CHECK_NAMES = ("imu_fresh_at_rate", "motors_answering", "vesc_answering", "library_valid",
+CHECK_NAMES = ("imu_fresh_at_rate", "motors_answering", "vesc_answering", "legs_answering", "library_valid",
                "logger_running", "tail_at_start_pose", "tail_at_full_length")
 
 
@@ -77,6 +77,9 @@ def test_prearm_check_names_are_the_contract() -> None:
     ("motors_answering", dict(motor_last_reply_t=(1.0, 0.5))),
     ("motors_answering", dict(motor_last_reply_t=())),
     ("vesc_answering", dict(vesc_last_reply_t=0.0)),
+    ("legs_answering", dict(legs_last_t=-math.inf)),         # a leg link that never answered
+    ("legs_answering", dict(legs_last_t=0.9)),
+    ("legs_answering", dict(legs_fault="leg power protection: ...")),
     ("library_valid", dict(library_valid=False)),
     ("logger_running", dict(logger_running=False)),
     ("tail_at_start_pose", dict(tail_pitch=0.2)),
@@ -239,6 +242,8 @@ def test_no_touchdown_long_after_prediction_faults() -> None:
     (dict(bus_off=True), FaultReason.BUS_OFF),
     (dict(retract_stalled=True), FaultReason.RETRACT_STALL),
     (dict(motor_temp_c=(50.0, 85.0)), FaultReason.OVER_TEMPERATURE),
+    (dict(legs_last_t=9.9), FaultReason.LEG_TIMEOUT),
+    (dict(legs_fault="leg power protection: 3100 W"), FaultReason.LEG_PROTECTION),
 ])
 @pytest.mark.parametrize("phase", [Phase.ARMED, Phase.FLIGHT, Phase.RETRACT, Phase.STANCE])
 def test_every_health_fault_latches_from_every_armed_phase(health, reason, phase) -> None:

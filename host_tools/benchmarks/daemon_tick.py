@@ -2,10 +2,11 @@
 
 The REAL daemon (onboard.app.daemon.Daemon, production config: 500 Hz) runs in the harness's
 virtual-time loop against the harness's device emulators (LPMS-BE1 on a SimByteLink, two
-AK60-6 and the VESC on a SimCanBus), wrapped around a small scripted plant instead of MuJoCo:
+AK60-6 and the VESC on a SimCanBus, the A1 leg board on a SimDatagramLink), wrapped around a
+small scripted plant instead of MuJoCo:
 the robot rests tilted on a rig, the tail joints integrate the motor torques on a point-mass
 inertia, the slide follows the worm nut; at `drop_at` the accelerometer reads free fall, at
-touch-down a 3 g spike. So the daemon goes through its whole life, through its own code paths
+touch-down a 3 g spike and the feet loaded (the legs hold their posture). So the daemon goes through its whole life, through its own code paths
 and detectors: start-up handshake, prepare (hold and extend), arm, free-fall release, plan
 tracking (FLIGHT, RETRACT), touch-down, stance, back to IDLE. The benchmark repeats the drop
 (`DropScript.drops`: back on the rig, prepared and armed again) so that its p99 over the
@@ -36,7 +37,7 @@ from typing import Any, Callable
 import numpy as np
 
 from host_tools.bench import Figure
-from onboard.app.daemon import Daemon, Transports
+from onboard.app.daemon import Daemon
 from onboard.common import so3
 from onboard.config import load_onboard, with_overrides
 from onboard.core.phases import Phase
@@ -130,6 +131,23 @@ class ScriptedPlant:
     def set_length_drive(self, position: float, velocity: float) -> None:
         self.length, self.dlength = position, velocity
 
+    # legs: held in the flight posture whatever the board applies; the feet carry the body
+    # (30 N each at 1 g) from the first touch-down on, none while it hangs or falls
+    def leg_state(self) -> tuple[np.ndarray, np.ndarray]:
+        return _LEG_POSTURE, _LEG_REST
+
+    def set_leg_torques(self, tau: Any) -> None:
+        pass
+
+    def foot_forces(self) -> np.ndarray:
+        f = self._specific_force()[2]
+        landed = self.time - self.script.drop_at >= self.script.fall_s
+        return np.full(4, 30.0 * f / G if landed else 0.0)
+
+
+_LEG_POSTURE = np.tile([0.0, 1.1, -2.2], 4)
+_LEG_REST = np.zeros(12)
+
 
 @dataclass
 class ScenarioResult:
@@ -194,11 +212,9 @@ async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
         _library(cfg, Path(cfg.paths.library), tail, script.tilt_quat_wxyz)
     plant = ScriptedPlant(script, cfg.robot.tail.length_range)
     emus = EmulatorSet.from_config(cfg, clock=clock)
-    emus.legs = None          # the scripted plant has no legs (the daemon runs without a LegPort)
     wiring = emus.lockstep_transports(clock, imu_port=cfg.imu.port, imu_baud=cfg.imu.baud)
     sink = log_sink()
-    daemon = Daemon(cfg, clock=clock, transports=Transports(wiring.imu, wiring.can, wiring.vesc_uart),
-                    log_sink=sink, load_in_thread=False)
+    daemon = Daemon(cfg, clock=clock, transports=wiring.daemon_transports(), log_sink=sink, load_in_thread=False)
     result = ScenarioResult()
     _time_ticks(daemon, result, wiring.bus)
     rpm_frames = _count_rpm_frames(emus.vesc)
@@ -294,7 +310,8 @@ def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
 
     The lockstep bus's send hands each frame to the emulators synchronously and schedules its
     delivery: its time is taken separately (result.send_us, per frame) and subtracted, so the
-    figure is the daemon's own code; on the robot a send is one socketcan write instead.
+    figure is the daemon's own code; on the robot a send is one socketcan write instead. (The
+    leg link's datagrams reach the emulated board after the send, outside the tick.)
     """
     clock = time.thread_time_ns
     inside = [0]

@@ -34,14 +34,13 @@ from onboard.app.pacing import ImuPacer
 from onboard.app.rt import FlightGc
 from onboard.app.ports import Link, LogSink, Notifier
 from onboard.app.status import DaemonStatus, daemon_status, journal_event, link_status, status_line, summary_text
-from onboard.app.tick import Decider, TickInputs, TickResult
+from onboard.app.tick import NO_LEG_LINK, Decider, TickInputs, TickResult
 from onboard.app.tick_log import TickLog
 from onboard.core.estimator import Estimator
 from onboard.core.phases import (ARMED_PHASES, Command, Event, EventKind, FaultReason, Phase, PhaseConfig,
                                  State, failing_checks, is_motor_error, motor_fault, motor_temperature)
 from onboard.core.safety import TailSafety
 from onboard.control.leg_postures import LegPostures
-from onboard.drivers.legs import LegPort
 from onboard.drivers.transmission import Differential
 from onboard.link.mavlink import LinkStatus
 from onboard.plans.tlib import Library
@@ -63,6 +62,7 @@ HEALTH_STALE_S = 1.0         # the watchdog also needs a health loop that ran th
 _EV_ARMED, _EV_RELEASE, _EV_DISARMED, _EV_FAULT = (EventKind.ARMED, EventKind.RELEASE, EventKind.DISARMED,
                                                    EventKind.FAULT)
 _NO_COMMAND, _NO_FAULT = Command.NONE, (FaultReason.NONE, "")
+_NO_LEGS = NO_LEG_LINK
 
 
 def _valid_height(height: Any) -> bool:
@@ -74,13 +74,12 @@ class Daemon:
     """The onboard daemon. `await start()`, `await run()` (until `stop()`), commands in between."""
 
     def __init__(self, cfg: OnboardConfig, *, clock: Callable[[], float], transports: Transports,
-                 legs: LegPort | None = None, notifier: Notifier | None = None,
+                 notifier: Notifier | None = None,
                  log_sink: LogSink | None = None, link: Link | None = None,
                  session_prefix: str = "tailright", load_in_thread: bool = True) -> None:
         self.cfg = cfg
         self.clock = clock
         self.transports = transports
-        self.legs = legs
         self.notifier = notifier
         self.link = link
         self.counters = DaemonCounters()
@@ -100,8 +99,9 @@ class Daemon:
         self.imu, self.motors, self.vesc = self.devices.imu, self.devices.motors, self.devices.vesc
         self.length_control = self.devices.length_control
         self.decider = Decider.from_config(cfg, self.safety, self.length_control)
-        postures = LegPostures.from_config(robot.legs) if (legs is not None and robot.legs) else None
-        self.outputs = Outputs(self.motors, self.vesc, legs, postures, self.counters)
+        self.legs = self.devices.legs
+        postures = LegPostures.from_config(robot.legs) if (self.legs is not None and robot.legs) else None
+        self.outputs = Outputs(self.motors, self.vesc, self.legs, postures, self.counters)
         self.tick_log = TickLog(log_sink, session_prefix, self.counters) if log_sink is not None else None
         self._gc = FlightGc()
         self.libraries = LibraryManager(robot, self.safety, self.decider, self._gc, self.counters,
@@ -353,9 +353,11 @@ class Daemon:
         self.estimator.update_tail(ma, mb, tele.length, tele.speed)
         command = self._commands.popleft() if self._commands else _NO_COMMAND
         tick_fault, self._tick_fault = self._tick_fault, _NO_FAULT
+        legs = self.legs
         return TickInputs(now, est, fresh, command, (ma, mb), self._motor_fault(ma, mb),
                           tele, self.length_control.stall.stalled, self.devices.bus_off(),
-                          self.imu_rate, self.logger_ok, tick_fault)
+                          self.imu_rate, self.logger_ok, tick_fault,
+                          _NO_LEGS if legs is None else legs.reading, "" if legs is None else legs.fault)
 
     def _motor_fault(self, ma: Any, mb: Any) -> tuple[FaultReason, str]:
         if (ma is None or not ma.error) and (mb is None or not mb.error):
@@ -370,9 +372,10 @@ class Daemon:
         """The inputs as they stand between ticks (commands and status), with nothing consumed."""
         est = self.estimator.estimate
         ma, mb = self.motors[0].state, self.motors[1].state
+        legs = self.legs
         return TickInputs(now, est, False, _NO_COMMAND, (ma, mb), _NO_FAULT, self.vesc.telemetry,
                           self.length_control.stalled, self.transports.can.bus_off, self.imu_rate, self.logger_ok,
-                          _NO_FAULT)
+                          _NO_FAULT, _NO_LEGS if legs is None else legs.reading, "" if legs is None else legs.fault)
 
     def _write(self, inputs: TickInputs, result: TickResult) -> None:
         """Write: the events' effects outside the decision, the commands, the log records."""
@@ -404,6 +407,8 @@ class Daemon:
         elif kind == _EV_ARMED:
             self._after_tick(self._gc.armed)     # a full collection: milliseconds
         elif kind == _EV_DISARMED:
+            if self.legs is not None:
+                self.legs.reset()            # a leg protection trip holds until the operator disarms
             self._after_tick(self._gc.grounded)  # the first allocations after it collect
             if self.tick_log is not None:
                 self.tick_log.end_session(now)

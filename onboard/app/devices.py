@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 from onboard.app.counters import DaemonCounters
 from onboard.control.length import LengthController
+from onboard.drivers.a1.device import A1Legs
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.drivers.lpms.device import LpmsDevice, LpmsDeviceError
 from onboard.drivers.vesc.device import VescDevice
@@ -45,10 +46,11 @@ class Transports:
     imu: ByteTransport
     can: CanTransport
     vesc_uart: Any = None      # ByteTransport when vesc.transport == uart
+    legs: Any = None           # DatagramTransport to the A1's leg board; None: no leg link
 
 
 class Devices:
-    """The IMU, the two tail motors and the length drive on their transports."""
+    """The IMU, the two tail motors, the length drive and the A1's legs on their transports."""
 
     def __init__(self, cfg: OnboardConfig, clock: Callable[[], float], transports: Transports,
                  on_sample: Callable[[Any], None]) -> None:
@@ -64,6 +66,10 @@ class Devices:
                                status_timeout_s=cfg.timeouts.vesc_reply_s)
         self.length_control = LengthController.from_config(
             cfg.vesc, cfg.robot.tail.length_range, status_timeout_s=cfg.timeouts.vesc_reply_s)
+        self.legs: A1Legs | None = None
+        if transports.legs is not None and cfg.robot.legs is not None:
+            self.legs = A1Legs(cfg.leg_link, cfg.robot.legs, clock, transports.legs)
+            self.legs.set_command_divider(cfg.loops.control_hz)
         self._last_reenable = -math.inf
         self._bus_off_events = 0
 
@@ -92,6 +98,26 @@ class Devices:
                             "check its power and the CAN wiring; arming stays refused until it answers",
                             motor.name, motor.can_id, MOTOR_ENABLE_TIMEOUT_S)
         await self._start_vesc()
+        await self._start_legs()
+
+    async def _start_legs(self) -> None:
+        legs = self.legs
+        if legs is None:
+            return
+        link = self.cfg.leg_link
+        try:
+            ok = await legs.start()
+        except (OSError, ValueError) as exc:
+            log.warning("legs (%s): %s; arming stays refused", legs.transport.address, exc)
+            return
+        if ok:
+            log.info("legs answering on %s (%d valid state frames)", legs.transport.address, legs.counters.states)
+        else:
+            c = legs.counters
+            log.warning("legs (%s) sent %d valid state frames within %.1f s (need %d; refused: %d CRC, %d size, "
+                        "%d levelFlag): check the cable, the addresses and that the A1 is in low-level mode; "
+                        "arming stays refused until they answer", legs.transport.address, c.states,
+                        link.startup_timeout_s, link.startup_frames, c.crc_errors, c.wrong_size, c.wrong_level_flag)
 
     async def _start_vesc(self) -> None:
         self.vesc.release()   # a defined set point (zero current) that the keep-alive repeats
@@ -171,6 +197,13 @@ class Devices:
             await self.imu.stop()
         except Exception as exc:  # noqa: BLE001
             log.warning("IMU: stop failed: %r", exc)
+        if self.legs is not None:
+            try:
+                self.legs.apply(None)          # limp and damped, then the socket closes
+                self.legs.tick(self.clock())
+            except Exception as exc:  # noqa: BLE001
+                log.warning("legs: limp command failed: %r", exc)
+            self.legs.close()
         if self.transports.vesc_uart is not None:
             self.transports.vesc_uart.close()
         self.transports.can.close()

@@ -1,7 +1,8 @@
 """The write step of the tick: a TickResult to the motors, the length drive and the legs.
 
 Set points arrive decided and limited (app.tick, core.safety); this module only sends them,
-applies a leg-mode change once, and counts what the transports refused.
+applies a leg-mode change once (the leg link then repeats it every tick), and counts what the
+transports refused.
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from onboard.control.setpoints import SetpointPair
 from onboard.drivers.ak60.setpoint import NO_SETPOINT
 from onboard.core.phases import LegMode
 from onboard.control.leg_postures import LegPostures
-from onboard.drivers.legs import LegPort
+from onboard.drivers.a1.device import A1Legs
 
 if TYPE_CHECKING:
     from onboard.drivers.vesc.device import VescDevice
@@ -25,7 +26,7 @@ log = logging.getLogger("tailrightd")
 class Outputs:
     """What was last sent (the log's COMMANDS record reads it) and the leg mode applied."""
 
-    def __init__(self, motors: Sequence[Any], vesc: VescDevice, legs: LegPort | None,
+    def __init__(self, motors: Sequence[Any], vesc: VescDevice, legs: A1Legs | None,
                  postures: LegPostures | None, counters: DaemonCounters) -> None:
         self.motors = tuple(motors)
         self.vesc = vesc
@@ -43,7 +44,11 @@ class Outputs:
         if result.vesc_setpoint is not None and not self.vesc.send(result.vesc_setpoint):
             self.counters.command_failures += 1
         self.vesc.tick(now)
-        self._legs(result.actions.legs)
+        legs = self.legs
+        if legs is not None:
+            if result.actions.legs != self._legs_applied:
+                self._legs(result.actions.legs)
+            legs.tick(now)
 
     def send_motors(self, sps: SetpointPair) -> None:
         self.setpoints = sps
@@ -63,9 +68,9 @@ class Outputs:
             self.counters.command_failures += 1
 
     def _legs(self, mode: LegMode) -> None:
-        if mode == self._legs_applied or self.legs is None or self.postures is None:
-            return
         self._legs_applied = mode
+        if self.legs is None or self.postures is None:
+            return
         cmd = self.postures.for_mode(mode)
         if cmd is None:
             return

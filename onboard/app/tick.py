@@ -44,6 +44,8 @@ _EV_DISARMED, _EV_FAULT = EventKind.DISARMED, EventKind.FAULT
 # without an ARM command): building them costs more than the rest of an idle tick's decisions.
 _IDLE_HEALTH = Health()
 _NOTHING_DETECTED: tuple[bool, float | None, bool] = (False, None, False)
+#: TickInputs.legs when the daemon has no leg link (the test platform, --without-legs).
+NO_LEG_LINK = ("no leg link",)
 
 
 class TickInputs(NamedTuple):
@@ -61,6 +63,15 @@ class TickInputs(NamedTuple):
     imu_rate_hz: float
     logger_ok: bool
     tick_fault: tuple[FaultReason, str]   # the previous tick raised
+    legs: Any = None                 # drivers.a1.device.LegReading, None before the first; NO_LEG_LINK without legs
+    legs_fault: str = ""             # the leg link's latched protection trip
+
+
+def _legs_t(reading: Any) -> float:
+    """When the newest leg state arrived: +inf without a leg link (never stale), -inf before one."""
+    if reading is None:
+        return -math.inf
+    return math.inf if reading is NO_LEG_LINK else reading.t
 
 
 class TickResult(NamedTuple):
@@ -220,7 +231,8 @@ class Decider:
             (-math.inf if sa is None else sa.t, -math.inf if sb is None else sb.t),
             (motor_temperature(sa), motor_temperature(sb)),
             inp.vesc.last_reply, inp.bus_off, inp.length_stalled, self.index is not None, inp.logger_ok,
-            est.pitch, est.yaw, est.length, self.start_target[0], self.start_target[1])
+            est.pitch, est.yaw, est.length, self.start_target[0], self.start_target[1],
+            _legs_t(inp.legs), inp.legs_fault)
 
     def _select_plan(self, est: Estimate) -> tuple[Any, tuple[FaultReason, str] | None]:
         if self.index is None:

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from onboard.config.devices import AkConfig, DifferentialConfig, LpmsConfig, VescConfig
+from onboard.config.devices import A1LinkConfig, AkConfig, DifferentialConfig, LpmsConfig, VescConfig
 from onboard.config.robot import RobotConfig
 from onboard.config.schema import Section, spec
 
@@ -124,6 +124,7 @@ class OnboardConfig(Section):
     tail_motors: AkConfig
     differential: DifferentialConfig
     vesc: VescConfig
+    leg_link: A1LinkConfig
     can: CanConfig
     loops: LoopsConfig
     detector: DetectorConfig
@@ -139,6 +140,7 @@ class OnboardConfig(Section):
         yield from self._imu_invariants()
         yield from self._tail_invariants()
         yield from self._hold_invariants()
+        yield from self._leg_invariants()
 
     def _rate_invariants(self) -> Iterator[tuple[str, Any, str]]:
         control, stream = self.loops.control_hz, self.imu.stream_rate_hz
@@ -202,3 +204,9 @@ class OnboardConfig(Section):
                 yield (f"phases.hold_gains.{name}", getattr(gains, name),
                        f"needs {motor:g} {unit} per motor through the differential, "
                        f"above tail_motors.mit_ranges.{name}_max = {limit:g}")
+
+    def _leg_invariants(self) -> Iterator[tuple[str, Any, str]]:
+        link, legs = self.leg_link, self.robot.legs
+        if legs is not None and link.torque_limit > legs.torque_limit:
+            yield ("leg_link.torque_limit", link.torque_limit,
+                   f"above the robot's legs.torque_limit = {legs.torque_limit:g} N m")

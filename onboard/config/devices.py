@@ -18,6 +18,7 @@ from onboard.config.schema import Section, Vec2, Vec3, spec
 __all__ = [
     "LPMS_OUTPUT_FIELDS", "LPMS_BAUDS", "LPMS_STREAM_RATES", "VESC_CAN_BITRATES",
     "LpmsConfig", "AkConfig", "AkMotorConfig", "MitRanges", "DifferentialConfig", "VescConfig",
+    "A1LinkConfig", "A1_REPLY_PATTERNS", "A1_COMMAND_LOSS",
 ]
 
 #: LPMS-BE1 SET_IMU_TRANSMIT_DATA fields (onboard/drivers/lpms/PROTOCOL.md section 4): name -> (bit, number of values).
@@ -180,3 +181,41 @@ class VescConfig(Section):
         if self.keepalive_period_s >= self.command_timeout_s:
             yield ("keepalive_period_s", self.keepalive_period_s,
                    f"not below command_timeout_s = {self.command_timeout_s:g} (the VESC would time out between keep-alives)")
+
+
+A1_REPLY_PATTERNS = ("per_command", "stream")
+A1_COMMAND_LOSS = ("hold", "brake", "passive")
+
+
+@dataclass(frozen=True)
+class A1LinkConfig(Section):
+    """The A1 low-level leg link (UDP to the leg controller board; onboard/drivers/a1/PROTOCOL.md)
+    and the Pi's own protection before every command. The robot's joint ranges, postures and
+    gains stay in the robot file. `reply_pattern`, `command_loss_*` and `foot_force_per_newton`
+    describe what the ROBOT does where the SDK does not say (the harness's emulator follows them;
+    README "A1 legs" lists what to check on a real robot)."""
+
+    robot_ip: str = spec(nonempty=True)
+    robot_port: int = spec(ge=1, le=65535)
+    local_ip: str = spec(nonempty=True)
+    local_port: int = spec(ge=0, le=65535)      # 0: any free port (harness); the SDK binds 8080
+    rate_hz: float = spec(gt=0)                 # commands per second: every n-th control tick, n = control / rate (>= 1)
+    reply_timeout_s: float = spec(gt=0)         # no valid state frame this long: LEG_TIMEOUT
+    startup_timeout_s: float = spec(gt=0)
+    startup_frames: int = spec(ge=1)            # valid state frames before the legs count as healthy
+    position_margin: float = spec(ge=0, lt=0.5)  # rad inside the joint ranges (SDK PositionProtect 0.087)
+    position_protect: bool = spec()             # measured q beyond range - margin trips the legs
+    torque_limit: float = spec(gt=0, le=127.99)  # N m feed-forward bound (A1 joints 33.5)
+    power_limit_w: float = spec(gt=0)           # sum |tauEst dq| of the 12 joints (SDK PowerProtect)
+    power_count: int = spec(ge=1, le=10)        # consecutive-ish frames above it before the trip (SDK 5)
+    limp_kd: float = spec(ge=0)                 # N m s/rad: PASSIVE and after a trip (no stiffness)
+    reply_pattern: str = spec(choices=A1_REPLY_PATTERNS)   # robot: one state per command, or a stream
+    stream_rate_hz: float = spec(gt=0)          # robot: state frames per second when streaming
+    command_loss_s: float = spec(gt=0)          # robot: no command this long -> command_loss_action
+    command_loss_action: str = spec(choices=A1_COMMAND_LOSS)
+    foot_force_per_newton: float = spec(gt=0)   # robot: raw footForce counts per N (undocumented)
+
+    def _invariants(self) -> Iterator[tuple[str, Any, str]]:
+        if self.reply_timeout_s <= 1.0 / self.rate_hz:
+            yield ("reply_timeout_s", self.reply_timeout_s,
+                   f"not longer than one command period 1/{self.rate_hz:g} s (every reply gap would time out)")

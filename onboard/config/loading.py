@@ -22,7 +22,7 @@ from onboard.config.schema import ConfigError, Section, coerce_section, spec
 from onboard.config.daemon import (
     CanConfig, DetectorConfig, LinkConfig, LoopsConfig, OnboardConfig, PathsConfig, PhasesConfig, TimeoutsConfig,
 )
-from onboard.config.devices import AkConfig, DifferentialConfig, LpmsConfig, VescConfig
+from onboard.config.devices import A1LinkConfig, AkConfig, DifferentialConfig, LpmsConfig, VescConfig
 from onboard.config.robot import RobotConfig
 
 __all__ = [
@@ -53,6 +53,7 @@ class _DeviceFiles(Section):
     tail_motors: str = spec(nonempty=True)
     differential: str = spec(nonempty=True)
     vesc: str = spec(nonempty=True)
+    leg_link: str = spec(nonempty=True)
 
 
 @dataclass(frozen=True)
@@ -141,11 +142,12 @@ def load_robot(name_or_path: str | os.PathLike[str]) -> RobotConfig:
 
 DEVICE_KINDS: dict[str, type] = {
     "imu": LpmsConfig, "tail_motors": AkConfig, "differential": DifferentialConfig, "vesc": VescConfig,
+    "leg_link": A1LinkConfig,
 }
 
 
 def load_device(kind: str, path: str | os.PathLike[str]) -> Any:  # the DEVICE_KINDS class of `kind`
-    """Load one device file: kind "imu" | "tail_motors" | "differential" | "vesc"."""
+    """Load one device file: kind "imu" | "tail_motors" | "differential" | "vesc" | "leg_link"."""
     if kind not in DEVICE_KINDS:
         raise ConfigError(f"unknown device kind (allowed: {', '.join(DEVICE_KINDS)})", value=kind)
     return _load_file(DEVICE_KINDS[kind], Path(path))

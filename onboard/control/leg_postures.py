@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
 
 from onboard.core.phases import LegMode
-from onboard.drivers.legs import LegCommand
+from onboard.drivers.a1.device import LegCommand
 
 if TYPE_CHECKING:
     from onboard.config import LegsConfig

@@ -70,6 +70,8 @@ class FaultReason(IntEnum):
     NO_PLAN = 8
     NO_TOUCHDOWN = 9
     DEVICE_ERROR = 10  # a driver reported an error of its own (the detail names it)
+    LEG_TIMEOUT = 11   # no valid A1 leg state frame within leg_link.reply_timeout_s
+    LEG_PROTECTION = 12  # the leg link's power / position protection tripped (legs limp, damped)
 
 
 class EventKind(IntEnum):
@@ -163,6 +165,8 @@ class Health(NamedTuple):
     tail_length: float = math.nan
     start_pitch: float = 0.0   # rad: the start pose of the plan the attitude selects now
     start_yaw: float = 0.0
+    legs_last_t: float = math.inf   # newest valid leg state frame; +inf: no leg link
+    legs_fault: str = ""            # the leg link's protection trip
 
 
 @dataclass(frozen=True)
@@ -215,6 +219,7 @@ class PhaseConfig:
     imu_silence_s: float = 0.02
     motor_reply_s: float = 0.01
     vesc_reply_s: float = 0.2
+    legs_reply_s: float = 0.02
     imu_min_rate_hz: float = 450.0
     temperature_limit_c: float = 80.0
     full_length: float = 0.49
@@ -239,6 +244,7 @@ class PhaseConfig:
             imu_silence_s=cfg.timeouts.imu_silence_s,
             motor_reply_s=cfg.timeouts.motor_reply_s,
             vesc_reply_s=cfg.timeouts.vesc_reply_s,
+            legs_reply_s=cfg.leg_link.reply_timeout_s,
             imu_min_rate_hz=cfg.imu.stream_rate_hz * (1.0 - cfg.imu.rate_tolerance),
             temperature_limit_c=cfg.tail_motors.temperature_limit_c,
             full_length=hi,
@@ -274,6 +280,10 @@ def vesc_answering(h: Health, t: float, cfg: PhaseConfig) -> bool:
     return t - h.vesc_last_reply_t <= cfg.vesc_reply_s
 
 
+def legs_answering(h: Health, t: float, cfg: PhaseConfig) -> bool:
+    return t - h.legs_last_t <= cfg.legs_reply_s and not h.legs_fault
+
+
 def library_valid(h: Health, t: float, cfg: PhaseConfig) -> bool:
     return h.library_valid
 
@@ -294,7 +304,7 @@ def tail_at_full_length(h: Health, t: float, cfg: PhaseConfig) -> bool:
 
 
 PREARM_CHECKS: tuple[Callable[[Health, float, PhaseConfig], bool], ...] = (
-    imu_fresh_at_rate, motors_answering, vesc_answering, library_valid, logger_running,
+    imu_fresh_at_rate, motors_answering, vesc_answering, legs_answering, library_valid, logger_running,
     tail_at_start_pose, tail_at_full_length,
 )
 
@@ -316,6 +326,11 @@ def health_fault(h: Health, t: float, cfg: PhaseConfig) -> tuple[FaultReason, st
     if not t - h.vesc_last_reply_t <= cfg.vesc_reply_s:
         return (FaultReason.VESC_TIMEOUT,
                 f"VESC silent for {t - h.vesc_last_reply_t:.4f} s (limit {cfg.vesc_reply_s} s)")
+    if not t - h.legs_last_t <= cfg.legs_reply_s:
+        return (FaultReason.LEG_TIMEOUT,
+                f"A1 legs sent no valid state for {t - h.legs_last_t:.4f} s (limit {cfg.legs_reply_s} s)")
+    if h.legs_fault:
+        return FaultReason.LEG_PROTECTION, h.legs_fault
     for i, temp in enumerate(h.motor_temp_c):
         if temp > cfg.temperature_limit_c:
             return (FaultReason.OVER_TEMPERATURE,

@@ -19,15 +19,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sim_harness.emulators.ak60_emu import Ak60Emulator, AkMotorParams, TailMotorsEmulator
-from sim_harness.emulators.legs_emu import LegServos
+from sim_harness.emulators.a1_legs_emu import A1LegsEmulator, LegImperfections
 from sim_harness.emulators.lpms_emu import (ImuReading, LpmsEmulator, LpmsFactory,
                                             LpmsImperfections, resting_reading)
 from sim_harness.emulators.vesc_emu import VescEmulator, VescParams
-from sim_harness.sim_transports import SimByteLink, SimCanBus, sim_can_transport
+from sim_harness.sim_transports import SimByteLink, SimCanBus, SimDatagramLink, sim_can_transport
 from sim_harness.slcan_pty import SlcanPty
 
 __all__ = [
-    "Ak60Emulator", "AkMotorParams", "TailMotorsEmulator", "LegServos", "ImuReading",
+    "Ak60Emulator", "AkMotorParams", "TailMotorsEmulator", "A1LegsEmulator", "LegImperfections", "ImuReading",
     "LpmsEmulator", "LpmsFactory", "LpmsImperfections", "resting_reading", "VescEmulator",
     "VescParams", "EmulatorSet", "LockstepWiring", "RealtimeWiring", "realtime_ports",
 ]
@@ -41,11 +41,18 @@ class LockstepWiring:
     can: Any                      # CanTransport on a SimCanBus
     vesc_uart: Any | None         # SimByteLink when vesc.transport == uart
     bus: Any                      # the SimCanBus (traffic, fault injection)
+    legs: Any | None = None       # SimDatagramLink to the A1 leg emulator
+
+    def daemon_transports(self) -> Any:
+        """The daemon's Transports on these links (onboard.app.devices.Transports)."""
+        from onboard.app.devices import Transports
+        return Transports(self.imu, self.can, self.vesc_uart, self.legs)
 
     def digest(self) -> str:
         """One hash over all recorded traffic (determinism checks)."""
         parts = [self.imu.traffic, self.bus.traffic,
-                 None if self.vesc_uart is None else self.vesc_uart.traffic]
+                 None if self.vesc_uart is None else self.vesc_uart.traffic,
+                 None if self.legs is None else self.legs.traffic]
         return hashlib.sha256("|".join(p.digest() for p in parts if p is not None)
                               .encode()).hexdigest()
 
@@ -57,7 +64,7 @@ class EmulatorSet:
     lpms: LpmsEmulator
     tail: TailMotorsEmulator
     vesc: VescEmulator | None
-    legs: LegServos | None
+    legs: A1LegsEmulator | None
     vesc_uart: bool = False
     extra: list[Any] = field(default_factory=list)
 
@@ -66,7 +73,8 @@ class EmulatorSet:
                     imperfections: LpmsImperfections | None = None,
                     ak_params: tuple[AkMotorParams, AkMotorParams] | None = None,
                     vesc_params: VescParams | None = None, with_length: bool = True,
-                    clock: Callable[[], float] | None = None) -> "EmulatorSet":
+                    clock: Callable[[], float] | None = None,
+                    leg_imperfections: LegImperfections | None = None) -> "EmulatorSet":
         """From an OnboardConfig. The LPMS powers up with factory settings (so the daemon's
         start-up really configures it) unless `lpms_factory` says otherwise; its sensor id and
         line baud follow the config."""
@@ -77,7 +85,8 @@ class EmulatorSet:
             tail=TailMotorsEmulator.from_config(cfg.tail_motors, cfg.differential, ak_params,
                                                 clock=clock),
             vesc=VescEmulator(cfg.vesc, vesc_params or VescParams(), clock=clock) if with_length else None,
-            legs=LegServos.from_config(legs) if legs is not None else None,
+            legs=None if legs is None else A1LegsEmulator(cfg.leg_link, legs.torque_limit, leg_imperfections,
+                                                          clock=clock),
             vesc_uart=cfg.vesc.transport == "uart",
         )
 
@@ -103,7 +112,13 @@ class EmulatorSet:
                 vesc_link.attach(self.vesc)
             else:
                 bus.attach(self.vesc)
-        return LockstepWiring(imu, sim_can_transport(bus, clock=clock), vesc_link, bus)
+        legs_link = None
+        if self.legs is not None:
+            link = self.legs.link
+            legs_link = SimDatagramLink(f"sim:udp {link.robot_ip}:{link.robot_port}",
+                                        latency_s=self.legs.imp.latency_s, record=record)
+            legs_link.attach(self.legs)
+        return LockstepWiring(imu, sim_can_transport(bus, clock=clock), vesc_link, bus, legs_link)
 
 
 @dataclass
@@ -116,6 +131,7 @@ class RealtimeWiring:
     lpms: Any                     # sim_harness.lpms_pty.LpmsPty
     can: Any                      # sim_harness.slcan_pty.SlcanPty
     vesc_uart: Any | None         # sim_harness.lpms_pty.PtyByteLink
+    legs: Any | None = None       # sim_harness.udp_peer.UdpPeer (the A1 leg board on the loopback)
 
     @property
     def overrides(self) -> dict[str, Any]:
@@ -123,22 +139,27 @@ class RealtimeWiring:
                                "can.channel": self.can.slave_path}
         if self.vesc_uart is not None:
             out["vesc.uart_port"] = self.vesc_uart.slave_path
+        if self.legs is not None:
+            out.update({"leg_link.robot_ip": self.legs.host, "leg_link.robot_port": self.legs.port,
+                        "leg_link.local_ip": "127.0.0.1", "leg_link.local_port": 0})
         return out
+
+    def _ports(self) -> tuple[Any, ...]:
+        return tuple(p for p in (self.lpms, self.can, self.vesc_uart, self.legs) if p is not None)
 
     def start(self) -> None:
         """Serve in the running loop (drive the emulators with virtual_loop.run_realtime)."""
-        for port in (self.lpms, self.can, self.vesc_uart):
-            if port is not None:
-                port.start()
+        for port in self._ports():
+            port.start()
 
     def close(self) -> None:
-        for port in (self.lpms, self.can, self.vesc_uart):
-            if port is not None:
-                port.close()
+        for port in self._ports():
+            port.close()
 
 
-def realtime_ports(emulators: EmulatorSet, *, can_bitrate: int = 1_000_000) -> RealtimeWiring:
-    """Put every emulator of the set on its own pty (LPMS, SLCAN adapter, VESC UART if used)."""
+def realtime_ports(emulators: EmulatorSet, *, can_bitrate: int = 1_000_000, legs_port: int = 0) -> RealtimeWiring:
+    """Put every emulator of the set on its own pty (LPMS, SLCAN adapter, VESC UART if used) and
+    the A1 legs on a loopback UDP port (`legs_port`; 0: a free one)."""
     # Not at the top: lpms_pty imports this package's lpms_emu, a cycle at import time.
     from sim_harness.lpms_pty import LpmsPty, PtyByteLink
 
@@ -151,4 +172,8 @@ def realtime_ports(emulators: EmulatorSet, *, can_bitrate: int = 1_000_000) -> R
             vesc_link = PtyByteLink(emulators.vesc)
         else:
             adapter.attach(emulators.vesc)
-    return RealtimeWiring(lpms, adapter, vesc_link)
+    legs = None
+    if emulators.legs is not None:
+        from sim_harness.udp_peer import UdpPeer
+        legs = UdpPeer(emulators.legs, legs_port, latency_s=emulators.legs.imp.latency_s)
+    return RealtimeWiring(lpms, adapter, vesc_link, legs)
