@@ -21,6 +21,12 @@ detector:
   touchdown_accel_g: 2.5           # vertical-acceleration spike: A1 feet give 5-10 g 2-4 ms after contact;
   touchdown_samples: 1             # worst in flight: 2.15 g over a 70-drop sweep (fast swings, retraction start)
   touchdown_min_flight_s: 0.15
+  # With the A1 leg link touch-down is two of three cues within touchdown_window_s: the spike
+  # above, a foot force above touchdown_foot_force, a calf flexing faster than touchdown_flex_rate.
+  touchdown_foot_force: 40.0       # raw counts (~40 N at leg_link.foot_force_per_newton 1); flight noise ~6
+  touchdown_flex_rate: 1.5         # rad/s; in flight the calves never flex faster than 0.1 rad/s
+  touchdown_window_s: 0.006
+  touchdown_accel_alone_g: 6.0     # alone: a landing the feet do not feel (trunk, tail)
 phases:
   retract_tolerance_deg: 4.0
   retract_lead_s: 0.05             # start retracting this much before retraction would end too late
@@ -31,6 +37,10 @@ phases:
   hold_gains:                      # joint PD while the tail holds a pose (~3 deg sag at full length)
     kp: 150.0                      # N m/rad
     kd: 6.0                        # N m s/rad
+  park_gains:                      # STANCE: the tail parked where the retraction ended (inside the range,
+    kp: 20.0                       # out of the cone) on the motors' PD, soft enough to give at the impact,
+    kd: 2.0                        # damped enough not to swing; scaled down where it would exceed tail.torque_limit
+  park_margin_deg: 10.0
 timeouts:
   imu_silence_s: 0.02
   motor_reply_s: 0.01

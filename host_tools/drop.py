@@ -164,6 +164,7 @@ class DropSummary:
     first_contact_t: float | None = None       # daemon clock, plant's first contact
     first_contact: str | None = None           # which foot / "body"
     touchdown_detected_t: float | None = None  # daemon clock, TOUCHDOWN event
+    touchdown_cues: dict[str, float] = field(default_factory=dict)   # daemon clock, each cue first seen
     error_ypr_deg: tuple[float, float, float] | None = None   # at first contact, vs level at the release heading
     tilt_deg: float | None = None
     body_rate_dps: float | None = None         # |omega| at first contact
@@ -178,6 +179,8 @@ class DropSummary:
     events: list[tuple[float, str, str]] = field(default_factory=list)   # (t, kind, detail)
     faults: list[str] = field(default_factory=list)
     false_events: int = 0
+    tail_after_touchdown: str = ""             # from the log: "" not checked, "ok", or what went wrong
+    leg_peak_power_w: float | None = None      # the leg guard's peak sum |tauEst dq| (None: no leg link)
     loops: dict[str, dict[str, float]] = field(default_factory=dict)
     counters: dict[str, int] = field(default_factory=dict)
     log: str = ""
@@ -192,6 +195,13 @@ class DropSummary:
         if self.first_contact_t is None or self.touchdown_detected_t is None:
             return None
         return (self.touchdown_detected_t - self.first_contact_t) * 1e3
+
+    @property
+    def cue_latency_ms(self) -> dict[str, float]:
+        """Each touch-down cue (accel, force, flex, accel_alone) first seen, ms after first contact."""
+        if self.first_contact_t is None:
+            return {}
+        return {k: round((t - self.first_contact_t) * 1e3, 2) for k, t in sorted(self.touchdown_cues.items())}
 
     @property
     def release_latency_ms(self) -> float | None:
@@ -214,7 +224,7 @@ class DropSummary:
     def as_dict(self) -> dict[str, Any]:
         td = {"error_ypr_deg": _rl(self.error_ypr_deg, 3), "tilt_deg": _r(self.tilt_deg, 3),
               "time_s": _r(self.touchdown_time_s, 4), "detection_latency_ms": _r(self.detection_latency_ms, 2),
-              "first_contact": self.first_contact, "body_rate_dps": _r(self.body_rate_dps, 2),
+              "cue_latency_ms": self.cue_latency_ms, "first_contact": self.first_contact, "body_rate_dps": _r(self.body_rate_dps, 2),
               "length_m": _r(self.length_at_touchdown, 4)}
         return {
             "scenario": self.scenario, "robot": self.robot, "init_ypr_deg": list(self.init_ypr_deg),
@@ -232,6 +242,7 @@ class DropSummary:
             "events": [{"t_s": _r(t - (self.release_t or 0.0), 4), "kind": k, "detail": d}
                        for t, k, d in self.events],
             "faults": list(self.faults), "false_events": self.false_events,
+            "tail_after_touchdown": self.tail_after_touchdown, "leg_peak_power_w": _r(self.leg_peak_power_w, 1),
             "loops": self.loops, "counters": self.counters, "log": self.log, "upload": self.upload, "scheduling": self.scheduling,
             "wall_s": _r(self.wall_s, 2), "virtual_s": _r(self.virtual_s, 3),
         }
@@ -256,8 +267,9 @@ class DropSummary:
                          f"{e[2]:+.2f}] deg, tilt {self.tilt_deg:.2f} deg, body rate {self.body_rate_dps:.1f} deg/s")
         else:
             lines.append("  touch-down   no ground contact")
+        cues = ", ".join(f"{k} {v:+.1f}" for k, v in self.cue_latency_ms.items())
         lines.append(f"  detection    touch-down detected {_fmt(self.detection_latency_ms, ' ms', 1)} after "
-                     f"the first contact")
+                     f"the first contact" + (f" (cues, ms: {cues})" if cues else ""))
         if self.stands_after_1s is None:
             lines.append(f"  1 s later    no legs (platform on its cushion), tilt {_fmt(self.stand_tilt_deg, ' deg', 1)}")
         else:
@@ -280,6 +292,8 @@ class DropSummary:
         if self.faults:
             lines.append("  faults       " + "; ".join(self.faults))
         lines.append(f"  false events {self.false_events}")
+        if self.tail_after_touchdown:
+            lines.append(f"  tail landed  {self.tail_after_touchdown} (range and cone, touch-down to the end, from the log)")
         lines.append(f"  log          {self.log}")
         lines.append(f"  run          {self.virtual_s:.2f} s simulated in {self.wall_s:.1f} s")
         return "\n".join(lines)
@@ -549,6 +563,10 @@ class DropMonitor:
             s.retract_end_s = rel
         if s.first_contact_t is None and plant.first_contact_time is not None:
             self._touchdown(plant)
+        if self.daemon is not None:
+            cues = self.daemon.decider.touchdown_detector.first
+            if cues and len(cues) != len(s.touchdown_cues):
+                s.touchdown_cues = dict(cues)
         if s.trunk_contact_t is None and plant.trunk_contact_time is not None:
             s.trunk_contact_t = plant.trunk_contact_time + self.t_offset
         if s.first_contact_t is not None and not self._truth_written and s.touchdown_detected_t is not None:
@@ -680,9 +698,13 @@ async def _lockstep_stage(cfg: Any, scenario: Scenario, out_dir: Path, summary: 
     summary.false_events = count_false_events(summary)
     summary.loops = {name: _loop_dict(st.summary()) for name, st in daemon.stats.items()}
     summary.counters = {k: v for k, v in vars(daemon.counters).items() if isinstance(v, int)}
+    if daemon.legs is not None:
+        summary.leg_peak_power_w = daemon.legs.guard.peak_power_w
     summary.torque_limit_nm = tuple(float(x) for x in cfg.robot.tail.torque_limit)
     log_path = _place_log(logger.paths, out_dir)
     summary.log = str(log_path) if log_path else ""
+    if log_path is not None and summary.touchdown_detected_t is not None:
+        summary.tail_after_touchdown = tail_after_touchdown(log_path, cfg.robot)
     if summary.release_t is not None:
         (out_dir / "sim_ground_truth.json").write_text(json.dumps(
             {k: v for k, v in monitor.ground_truth().items()}, indent=1) + "\n")
@@ -759,6 +781,37 @@ def label_flown_plan(summary: DropSummary, library: Path) -> None:
                 return
 
 
+def tail_after_touchdown(log: Path, robot: Any) -> str:
+    """From the log's /tail_state: did the tail stay within its joint ranges and out of the cone
+    from the TOUCHDOWN event to the end of the session? "ok" or the worst violation."""
+    from host_tools.review import load_flight   # not at the top: review imports matplotlib lazily
+    f = load_flight(log)
+    td = f.first_event("touchdown")
+    st = f.channel("/tail_state")
+    if td is None or st["t"].size == 0:
+        return "no touch-down or no tail state in the log"
+    keep = st["t"] >= td.t
+    p, y = st["pitch_rad"][keep], st["yaw_rad"][keep]
+    if p.size == 0:
+        return "no tail state after touch-down"
+    tail = robot.tail
+    (p0, p1), (y0, y1) = tail.pitch_range, tail.yaw_range
+    problems = []
+    if p.min() < p0 or p.max() > p1:
+        problems.append(f"pitch {math.degrees(p.min()):.1f}..{math.degrees(p.max()):.1f} deg outside "
+                        f"{list(tail.pitch_range_deg)}")
+    if y.min() < y0 or y.max() > y1:
+        problems.append(f"yaw {math.degrees(y.min()):.1f}..{math.degrees(y.max()):.1f} deg outside "
+                        f"{list(tail.yaw_range_deg)}")
+    c = np.cos(p) * np.cos(y)
+    if c.min() < tail.cone_min_cos:
+        problems.append(f"cos(pitch) cos(yaw) down to {c.min():.3f} < cone_min_cos {tail.cone_min_cos}")
+    if problems:
+        return "; ".join(problems)
+    return (f"ok (pitch {math.degrees(p.min()):+.0f}..{math.degrees(p.max()):+.0f}, "
+            f"yaw {math.degrees(y.min()):+.0f}..{math.degrees(y.max()):+.0f} deg)")
+
+
 def target_misses(s: DropSummary) -> list[str]:
     """Which of the issue's targets a drop missed (empty: all met)."""
     misses = []
@@ -788,4 +841,4 @@ def meets_targets(s: DropSummary) -> bool:
 
 __all__ = ["Scenario", "SensorModel", "PAPER_SCENARIOS", "DropSummary", "DropResult", "run_drop", "label_flown_plan",
            "plan_library", "upload_over_link", "drop_config", "build_world", "target_misses",
-           "meets_targets", "count_false_events"]
+           "meets_targets", "count_false_events", "tail_after_touchdown"]

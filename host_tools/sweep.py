@@ -6,7 +6,8 @@ errors from a generator seeded by (base seed, point, k), so a sweep is reproduci
 drops are printed with their draws):
   * heading: uniform in [-180, 180) deg (plans are heading-free; the daemon rotates them),
   * tail mass 0.7 .. 1.4 x the configured one, body inertia 0.8 .. 1.2 x,
-  * IMU noise 0.5 .. 2 x the SensorModel defaults, latency 0 or 1 samples, jitter 0 .. 0.3 ms.
+  * IMU noise 0.5 .. 2 x the SensorModel defaults, latency 0 or 1 samples, jitter 0 .. 0.3 ms,
+  * A1 leg board noise (joints, foot forces) 0.5 .. 2 x the defaults, reply latency 0.05 .. 1 ms.
 A drop succeeds when it landed safely: released, touch-down tilt <= 5 deg and |yaw error| <=
 5 deg, standing 1 s later (A1), no false release/touch-down, no fault. Touch-down detection
 within 5 ms is reported separately (with a sample of latency it cannot always be met).
@@ -25,6 +26,7 @@ with a one-line progress bar; logs go to OUT/<point>/flight.mcap.
 """
 from __future__ import annotations
 
+import dataclasses
 import gc
 import logging
 import math
@@ -58,6 +60,7 @@ class SweepSpec:
     tail_mass_range: tuple[float, float] = (0.7, 1.4)
     inertia_range: tuple[float, float] = (0.8, 1.2)
     noise_range: tuple[float, float] = (0.5, 2.0)
+    leg_latency_range: tuple[float, float] = (5e-5, 1e-3)    # s, the leg board's replies
 
     def __post_init__(self) -> None:
         if self.seeds < 1:
@@ -84,10 +87,18 @@ class SweepSpec:
                              quat_noise=base.quat_noise * noise, latency_samples=int(rng.integers(0, 2)),
                              jitter_s=float(rng.uniform(0.0, 3e-4)))
         name = f"h{h:g}_p{p:+g}_r{r:+g}_k{k}"
+        tail_mass = round(float(rng.uniform(*self.tail_mass_range)), 3)
+        inertia = round(float(rng.uniform(*self.inertia_range)), 3)
+        seed = int(rng.integers(0, 2**31))
+        # the leg board's noise and link latency: drawn after everything above, so the IMU and
+        # model draws of a grid point are those of sweeps before the leg link existed
+        leg_noise = float(rng.uniform(*self.noise_range))
+        sensor = dataclasses.replace(sensor, leg_q_noise=base.leg_q_noise * leg_noise,
+                                     leg_dq_noise=base.leg_dq_noise * leg_noise,
+                                     foot_force_noise=base.foot_force_noise * leg_noise,
+                                     leg_latency_s=float(rng.uniform(*self.leg_latency_range)))
         return Scenario(name=name, robot=self.robot, init_ypr_deg=(round(yaw, 2), p, r), height=h, tail=self.tail,
-                        tail_mass_scale=round(float(rng.uniform(*self.tail_mass_range)), 3),
-                        inertia_scale=round(float(rng.uniform(*self.inertia_range)), 3),
-                        seed=int(rng.integers(0, 2**31)), sensor=sensor)
+                        tail_mass_scale=tail_mass, inertia_scale=inertia, seed=seed, sensor=sensor)
 
 
 @dataclass
@@ -132,21 +143,40 @@ class SweepReport:
         rows = self.reachable_rows
         return sum(r.ok for r in rows) / len(rows) if rows else 0.0
 
+    def tail_safe_rate(self) -> float:
+        """Drops whose log shows the tail within its range and out of the cone after touch-down."""
+        ok = [r for r in self.rows if r.summary and str(r.summary.get("tail_after_touchdown", "")).startswith("ok")]
+        return len(ok) / len(self.rows) if self.rows else 0.0
+
+    def cue_rates(self) -> dict[str, float]:
+        """Per touch-down cue: the share of drops in which it came within 5 ms of first contact."""
+        out: dict[str, float] = {}
+        for cue in ("accel", "force", "flex"):
+            lat = [r.summary.get("touchdown", {}).get("cue_latency_ms", {}).get(cue) for r in self.rows if r.summary]
+            out[cue] = sum(1 for x in lat if x is not None and x <= 5.0) / len(self.rows) if self.rows else 0.0
+        return out
+
+    def false_touchdowns(self) -> int:
+        return sum(int(r.summary.get("false_events", 0)) for r in self.rows if r.summary)
+
     def detection_rate(self) -> float:
         lat = [r.summary.get("touchdown", {}).get("detection_latency_ms") for r in self.rows if r.summary]
         good = [x for x in lat if x is not None and 0.0 <= x <= 5.0]
         return len(good) / len(self.rows) if self.rows else 0.0
 
     def table(self) -> dict[str, dict[str, float]]:
-        """Success rate per (height, pitch) row and roll column."""
+        """Success rate per (height, pitch) row and roll column, and the row's share of drops whose
+        tail stayed within its range and out of the cone after touch-down ("tail safe")."""
         out: dict[str, dict[str, float]] = {}
         for h in self.spec.heights:
             for p in self.spec.pitches:
                 line = {}
+                in_row = [x for x in self.rows if x.scenario.height == h and x.scenario.init_ypr_deg[1] == p]
                 for r in self.spec.rolls:
-                    rows = [x for x in self.rows if x.scenario.height == h and x.scenario.init_ypr_deg[1] == p
-                            and x.scenario.init_ypr_deg[2] == r]
+                    rows = [x for x in in_row if x.scenario.init_ypr_deg[2] == r]
                     line[f"{r:+g}"] = sum(x.ok for x in rows) / len(rows) if rows else math.nan
+                safe = [str(x.summary.get("tail_after_touchdown", "")).startswith("ok") for x in in_row if x.summary]
+                line["tail safe"] = sum(safe) / len(in_row) if in_row else math.nan
                 out[f"h {h:g} m, pitch {p:+g}"] = line
         return out
 
@@ -168,6 +198,9 @@ class SweepReport:
                 "reachable_success_rate": round(self.reachable_success_rate, 4),
                 "reachable_drops": len(self.reachable_rows),
                 "detection_within_5ms_rate": round(self.detection_rate(), 4),
+                "cue_within_5ms_rate": {k: round(v, 4) for k, v in self.cue_rates().items()},
+                "false_touchdown_events": self.false_touchdowns(),
+                "tail_safe_after_touchdown_rate": round(self.tail_safe_rate(), 4),
                 "drops": len(self.rows), "wall_s": round(self.wall_s, 1), "table": self.table(),
                 "worst": [_row_dict(r) for r in self.worst()],
                 "rows": [_row_dict(r) for r in self.rows]}
@@ -180,6 +213,9 @@ def _row_dict(r: SweepRow) -> dict[str, Any]:
             "tail_mass_scale": sc.tail_mass_scale, "inertia_scale": sc.inertia_scale, "seed": sc.seed,
             "latency_samples": sc.sensor.latency_samples, "tilt_deg": td.get("tilt_deg"),
             "error_ypr_deg": td.get("error_ypr_deg"), "detection_latency_ms": td.get("detection_latency_ms"),
+            "cue_latency_ms": td.get("cue_latency_ms"),
+            "tail_after_touchdown": r.summary.get("tail_after_touchdown") if r.summary else None,
+            "leg_peak_power_w": r.summary.get("leg_peak_power_w") if r.summary else None,
             "stands_after_1s": r.summary.get("stands_after_1s") if r.summary else None,
             "plan_error_deg": None if math.isnan(r.plan_error_deg) else round(r.plan_error_deg, 2),
             "reachable": r.reachable, "misses": r.misses, "error": r.error, "log": r.summary.get("log") if r.summary else None}
@@ -246,11 +282,16 @@ def format_report(rep: SweepReport) -> str:
              f"{n_reach} drops, success {100 * rep.reachable_success_rate:.1f} %; beyond reach: "
              f"{len(rep.rows) - n_reach} drops"]
     rolls = [f"{r:+g}" for r in rep.spec.rolls]
-    lines.append(f"  success rate by roll (deg) {'':>6}" + "".join(f"{r:>8}" for r in rolls))
+    cues = ", ".join(f"{k} {100 * v:.1f} %" for k, v in rep.cue_rates().items())
+    lines.append(f"  touch-down cues within 5 ms: {cues}; false touch-down/release events "
+                 f"{rep.false_touchdowns()}; tail within range and out of the cone after touch-down (log) "
+                 f"{100 * rep.tail_safe_rate():.1f} %")
+    cols = [*rolls, "tail safe"]
+    lines.append(f"  success rate by roll (deg) {'':>6}" + "".join(f"{r:>8}" for r in rolls) + "  tail safe")
     reach = rep.plan_reach()
     for label, line in rep.table().items():
         lines.append(f"  {label:<33}" + "".join(f"{100 * line[r]:7.0f}%" if not math.isnan(line[r]) else f"{'-':>8}"
-                                                 for r in rolls) + f"   plans end <= {reach[label]:.1f} deg")
+                                                 for r in cols) + f"   plans end <= {reach[label]:.1f} deg")
     lines.append("  worst drops:")
     for r in rep.worst():
         sc = r.scenario

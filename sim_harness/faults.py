@@ -6,6 +6,10 @@ happens on the robot, so the daemon meets it through its own drivers:
   MotorSilent       one AK60-6 stops answering (its driver hangs; it still hears the bus)
   RetractStall      the worm drive's force limit drops below the tail's centrifugal load
   SerialCorruption  bytes of LPMS packets are flipped on the UART
+  LegFrameLoss      A1 leg link datagrams lost, both directions, with a probability
+  LegCrcCorruption  a bit of A1 state frames flipped (the driver must refuse them by CRC)
+  LegRepliesStopped the A1 leg board stops answering (a cable, a board crash)
+  LegMotorFrozen    one leg motor's state stops changing in the replies (a stuck encoder)
 (A bad library file is not a device fault: see tests/test_faults.py, which writes one.)
 
 A fault has three hooks the drop calls: `install(world, cfg)` before the daemon starts,
@@ -146,4 +150,66 @@ class SerialCorruption(Fault):
         lpms.imp = dataclasses.replace(lpms.imp, corrupt_prob=self.packet_probability)
 
 
-__all__ = ["Fault", "ImuDropout", "CanFrameLoss", "MotorSilent", "RetractStall", "SerialCorruption"]
+def _legs(monitor_or_world: Any) -> Any:
+    world = getattr(monitor_or_world, "world", monitor_or_world)
+    legs = world.emulators.legs
+    if legs is None:
+        raise ValueError("this fault needs the A1 leg emulator (a robot with legs)")
+    return legs
+
+
+@dataclass
+class LegFrameLoss(Fault):
+    probability: float = 0.05
+    seed: int = 0
+
+    def install(self, world: Any, cfg: Any) -> None:
+        legs = _legs(world)
+        legs.imp = dataclasses.replace(legs.imp, loss_prob=self.probability)
+        legs.reseed(self.seed)
+
+
+@dataclass
+class LegCrcCorruption(Fault):
+    probability: float = 0.05
+    seed: int = 0
+
+    def install(self, world: Any, cfg: Any) -> None:
+        legs = _legs(world)
+        legs.imp = dataclasses.replace(legs.imp, corrupt_prob=self.probability)
+        legs.reseed(self.seed)
+
+
+@dataclass
+class LegRepliesStopped(Fault):
+    after_s: float = 0.1
+    _at: float | None = field(default=None, init=False)
+
+    def on_release(self, monitor: Any, t: float) -> None:
+        self._at = t + self.after_s
+
+    def on_step(self, monitor: Any, t: float) -> None:
+        if self._at is not None and t >= self._at:
+            legs = _legs(monitor)
+            if not legs.imp.replies_stopped:
+                legs.imp = dataclasses.replace(legs.imp, replies_stopped=True)
+
+
+@dataclass
+class LegMotorFrozen(Fault):
+    motor: int = 2            # FR calf
+    after_s: float = 0.1
+    _at: float | None = field(default=None, init=False)
+
+    def on_release(self, monitor: Any, t: float) -> None:
+        self._at = t + self.after_s
+
+    def on_step(self, monitor: Any, t: float) -> None:
+        if self._at is not None and t >= self._at:
+            legs = _legs(monitor)
+            if legs.imp.frozen_motor is None:
+                legs.imp = dataclasses.replace(legs.imp, frozen_motor=self.motor)
+
+
+__all__ = ["Fault", "ImuDropout", "CanFrameLoss", "MotorSilent", "RetractStall", "SerialCorruption",
+           "LegFrameLoss", "LegCrcCorruption", "LegRepliesStopped", "LegMotorFrozen"]

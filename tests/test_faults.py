@@ -113,3 +113,58 @@ def test_a_library_for_another_robot_is_refused_by_the_robot_over_the_link(tmp_p
     with pytest.raises(UploadError, match="robot refused the library") as err:
         run_drop(sc, tmp_path / "run", library=other, upload="link")
     assert "hash" in str(err.value)
+
+
+# ---- the A1 leg link ---------------------------------------------------------------------------
+
+class _Recorded:
+    """Mixin: the fault also records what the leg board received (the legs' safe outputs)."""
+
+    def install(self, world, cfg):
+        super().install(world, cfg)
+        self.board = world.emulators.legs
+        self.board.record = True
+
+
+@dataclasses.dataclass
+class RecordedRepliesStopped(_Recorded, F.LegRepliesStopped):
+    pass
+
+
+def test_leg_replies_stopping_mid_flight_is_a_leg_timeout_fault(tmp_path, plan_cache):
+    from onboard.config import load_robot
+    from onboard.control.leg_postures import LegPostures
+
+    fault = RecordedRepliesStopped(after_s=0.1)
+    r = drop_with(fault, tmp_path, plan_cache)
+    assert_airborne_fault(r, "LEG_TIMEOUT")
+    assert "A1 legs sent no valid state" in r.summary.faults[0]
+    t_fault = next(t for t, k, _ in r.summary.events if k == "FAULT")
+    assert 0.0 < t_fault - fault._at <= 0.025                 # the 20 ms reply timeout (+ a tick)
+    landing = LegPostures.from_config(load_robot("a1_tail").legs).landing
+    after = [c for t, c in fault.board.received if t_fault + 0.003 < t < t_fault + 0.5]   # (then the shutdown's limp frame)
+    assert len(after) > 200 and all((c.kp == landing.kp).all() and (c.kd == landing.kd).all() for c in after)
+    assert r.device_counters["legs"]["stale_ticks"] > 5
+
+
+def test_lost_leg_frames_are_tolerated_and_counted(tmp_path, plan_cache):
+    fault = F.LegFrameLoss(probability=0.05, seed=2)
+    r = drop_with(fault, tmp_path, plan_cache)
+    legs = r.device_counters["legs"]
+    assert legs["commands"] - legs["states"] > 60              # ~10 % of the exchanges lost one way or the other
+    assert target_misses(r.summary) == [], r.summary.format()
+    assert r.summary.detection_latency_ms is not None and r.summary.faults == []
+
+
+def test_corrupted_leg_frames_are_refused_by_crc_and_counted(tmp_path, plan_cache):
+    r = drop_with(F.LegCrcCorruption(probability=0.05, seed=3), tmp_path, plan_cache)
+    legs = r.device_counters["legs"]
+    assert legs["crc_errors"] > 30 and legs["wrong_size"] == 0
+    assert target_misses(r.summary) == [], r.summary.format()
+
+
+def test_a_frozen_leg_motor_state_does_not_fake_or_hide_the_touchdown(tmp_path, plan_cache):
+    r = drop_with(F.LegMotorFrozen(motor=2, after_s=0.1), tmp_path, plan_cache)
+    s = r.summary
+    assert target_misses(s) == [], s.format()
+    assert s.false_events == 0 and 0.0 <= s.detection_latency_ms <= 5.0

@@ -211,7 +211,7 @@ def test_touchdown_from_flight_and_from_retract() -> None:
     s = flying()
     s1, ev, act = tick(s, 2.3, touchdown=True)
     assert s1.phase == Phase.STANCE and "before retraction" in ev[0].detail
-    assert (act.tail, act.length, act.legs) == (TailMode.DAMP, LengthMode.STOP, LegMode.LANDING)
+    assert (act.tail, act.length, act.legs) == (TailMode.PARK, LengthMode.STOP, LegMode.LANDING)
     r, _, _ = tick(s, 2.2, attitude_error=0.0)
     assert r.phase == Phase.RETRACT
     s2, ev, _ = tick(r, 2.5, touchdown=True)

@@ -59,7 +59,11 @@ def test_small_sweep_runs_in_parallel_and_reports(tmp_path, library, capsys):
         assert Path(row["log"]).is_file()
         assert row["ok"] == (row["misses"] == [])
     assert set(report["table"]) == {"h 1 m, pitch +0"}
-    assert set(report["table"]["h 1 m, pitch +0"]) == {"-30", "+30"}
+    assert set(report["table"]["h 1 m, pitch +0"]) == {"-30", "+30", "tail safe"}
+    for row in report["rows"]:       # checked from the log: in range and out of the cone after touch-down
+        assert row["tail_after_touchdown"].startswith("ok"), row
+    assert report["table"]["h 1 m, pitch +0"]["tail safe"] == 1.0 == report["tail_safe_after_touchdown_rate"]
+    assert report["false_touchdown_events"] == 0 and set(report["cue_within_5ms_rate"]) == {"accel", "force", "flex"}
     assert report["success_rate"] == sum(r["ok"] for r in report["rows"]) / 2
     for row in report["rows"]:       # the library's plans carry their own final error
         assert row["plan_error_deg"] is not None and row["reachable"] == (row["plan_error_deg"] <= 5.0)

@@ -98,7 +98,7 @@ class Daemon:
         self.devices = Devices(cfg, clock, transports, self.pacer.on_sample)
         self.imu, self.motors, self.vesc = self.devices.imu, self.devices.motors, self.devices.vesc
         self.length_control = self.devices.length_control
-        self.decider = Decider.from_config(cfg, self.safety, self.length_control)
+        self.decider = Decider.from_config(cfg, self.safety, self.length_control, legs=self.devices.legs is not None)
         self.legs = self.devices.legs
         postures = LegPostures.from_config(robot.legs) if (self.legs is not None and robot.legs) else None
         self.outputs = Outputs(self.motors, self.vesc, self.legs, postures, self.counters)

@@ -32,14 +32,14 @@ from onboard.records import builders
 if TYPE_CHECKING:
     from onboard.config import OnboardConfig
 
-_IDLE, _ARMED, _FAULT = Phase.IDLE, Phase.ARMED, Phase.FAULT
+_IDLE, _ARMED, _FAULT, _STANCE = Phase.IDLE, Phase.ARMED, Phase.FAULT, Phase.STANCE
 _NO_REASON = FaultReason.NONE
 _ARM, _RELEASE = Command.ARM, Command.RELEASE
 _NO_FAULT = (FaultReason.NONE, "")
-_TRACK, _HOLD_START = TailMode.TRACK, TailMode.HOLD_START
+_TRACK, _HOLD_START, _PARK = TailMode.TRACK, TailMode.HOLD_START, TailMode.PARK
 _STOP, _RETRACT, _FOLLOW_PLAN, _EXTEND = LengthMode.STOP, LengthMode.RETRACT, LengthMode.FOLLOW_PLAN, LengthMode.EXTEND
 _EV_ARMED, _EV_RELEASE, _EV_ARM_REFUSED = EventKind.ARMED, EventKind.RELEASE, EventKind.ARM_REFUSED
-_EV_DISARMED, _EV_FAULT = EventKind.DISARMED, EventKind.FAULT
+_EV_DISARMED, _EV_FAULT, _EV_TOUCHDOWN = EventKind.DISARMED, EventKind.FAULT, EventKind.TOUCHDOWN
 # Stands in for the health facts where the phase machine does not read them (IDLE, FAULT
 # without an ARM command): building them costs more than the rest of an idle tick's decisions.
 _IDLE_HEALTH = Health()
@@ -144,7 +144,10 @@ class Decider:
 
     def __init__(self, safety: TailSafety, phase_cfg: PhaseConfig, release: ReleaseDetector,
                  touchdown: TouchdownDetector, damp: SetpointPair, hold: PoseHold,
-                 reselect_ticks: int, length: LengthStep) -> None:
+                 reselect_ticks: int, length: LengthStep, park: PoseHold, park_margin: float) -> None:
+        self._legs_seen: Any = None      # the leg reading the touch-down detector saw last
+        self.park = park                 # STANCE: the pose the tail is parked at (set at touch-down)
+        self.park_margin = park_margin
         self.safety = safety
         self.length = length
         self.phase_cfg = phase_cfg
@@ -168,22 +171,27 @@ class Decider:
         self.last_arm_refusal = ""
 
     @classmethod
-    def from_config(cls, cfg: OnboardConfig, safety: TailSafety, length_control: LengthController) -> "Decider":
+    def from_config(cls, cfg: OnboardConfig, safety: TailSafety, length_control: LengthController,
+                    legs: bool = False) -> "Decider":
+        """`legs`: the daemon has a leg link (touch-down fuses the legs' cues with the IMU's)."""
         phases, hz = cfg.phases, cfg.loops.control_hz
         hold = PoseHold(safety.differential, phases.hold_gains.kp, phases.hold_gains.kd,
                         math.radians(phases.prepare_speed_dps) / hz)
         return cls(safety, PhaseConfig.from_onboard(cfg),
                    ReleaseDetector.from_config(cfg.detector, cfg.robot.gravity),
-                   TouchdownDetector.from_config(cfg.detector, cfg.robot.gravity),
+                   TouchdownDetector.from_config(cfg.detector, cfg.robot.gravity, legs),
                    damp_setpoints(safety.differential, phases.idle_damping), hold,
                    max(1, round(phases.prepare_reselect_s * hz)),
-                   LengthStep(length_control, cfg.robot.tail.retract_speed, cfg.robot.tail.length_range[1]))
+                   LengthStep(length_control, cfg.robot.tail.retract_speed, cfg.robot.tail.length_range[1]),
+                   PoseHold(safety.differential, phases.park_gains.kp, phases.park_gains.kd, 0.0),
+                   math.radians(phases.park_margin_deg))
 
     def apply_params(self, cfg: OnboardConfig) -> None:
         """Tunables set over the link (detector, phase timing, damping): from the next tick."""
         self.phase_cfg = PhaseConfig.from_onboard(cfg)
         self.release_detector = ReleaseDetector.from_config(cfg.detector, cfg.robot.gravity)
-        self.touchdown_detector = TouchdownDetector.from_config(cfg.detector, cfg.robot.gravity)
+        self.touchdown_detector = TouchdownDetector.from_config(cfg.detector, cfg.robot.gravity,
+                                                                self.touchdown_detector.fused)
         self.damp = damp_setpoints(self.safety.differential, cfg.phases.idle_damping)
 
     # ---------------------------------------------------------------- the step -----------
@@ -208,7 +216,7 @@ class Decider:
             self.phase_cfg)
         self.actions = actions
         if events:
-            events = self._on_events(events)
+            events = self._on_events(events, est)
         return self._outputs(inp, events, actions, q_plan, attitude_error)
 
     def _detect(self, inp: TickInputs, phase: Phase) -> tuple[bool, float | None, bool]:
@@ -218,8 +226,14 @@ class Decider:
             ev = self.release_detector.update(est.t, est.acc)
             if ev is not None:
                 return True, ev.t_release, False
-        elif phase in AIRBORNE_PHASES:
-            return False, None, self.touchdown_detector.update(est.t, est.quat, est.acc) is not None
+        elif phase in AIRBORNE_PHASES or phase == _STANCE:   # STANCE: the cues' times after the event
+            td = self.touchdown_detector
+            hit = td.update(est.t, est.quat, est.acc)
+            legs = inp.legs
+            if legs is not self._legs_seen and legs is not None and legs is not NO_LEG_LINK:
+                self._legs_seen = legs
+                hit = td.legs(legs.t, legs.foot_force_max, legs.calf_dq_min) or hit
+            return False, None, hit is not None and phase != _STANCE
         return False, None, False
 
     def health(self, inp: TickInputs) -> Health:
@@ -245,7 +259,7 @@ class Decider:
         return sel.plan, None
 
     # ---------------------------------------------------------------- events -------------
-    def _on_events(self, events: Sequence[Event]) -> tuple[Event, ...]:
+    def _on_events(self, events: Sequence[Event], est: Estimate) -> tuple[Event, ...]:
         """What each event changes in the flight and the detectors; the ARMED event's detail
         names the pose held."""
         out = []
@@ -268,6 +282,11 @@ class Decider:
                 self.touchdown_detector.reset()
             elif kind == _EV_FAULT:
                 self.touchdown_detector.reset()
+            elif kind == _EV_TOUCHDOWN:
+                pose = self.safety.park_pose(est.pitch, est.yaw, self.park_margin)
+                self.park.set(pose)
+                ev = ev._replace(detail=f"{ev.detail}; tail parked at pitch {math.degrees(pose[0]):+.1f}, "
+                                        f"yaw {math.degrees(pose[1]):+.1f} deg")
             out.append(ev)
         return tuple(out)
 
@@ -292,7 +311,10 @@ class Decider:
         flight = self.flight
         if tail_mode == _TRACK and flight is not None:
             return self._track(inp, events, actions, flight, q_plan, attitude_error)
-        setpoints, limited = self._mit_limited(inp, self.hold.setpoints if tail_mode == _HOLD_START else self.damp)
+        if tail_mode == _PARK:
+            setpoints, limited = self._parked(inp)
+        else:
+            setpoints, limited = self._mit_limited(inp, self.hold.setpoints if tail_mode == _HOLD_START else self.damp)
         vesc_setpoint, rate_cmd = self.length.step(inp.now, actions.length, 0.0, inp.vesc)
         return TickResult(self.state, events, actions, setpoints, False, vesc_setpoint, rate_cmd, None, limited,
                           reselect)
@@ -323,6 +345,15 @@ class Decider:
         return builders.control_values(int(inp.now * 1e9), inp.now - f.t_release, qmul(f.rz, tr.q_ref), dx,
                                        u_ref, u, (tau_p, tau_y, rate), out.attitude_error, target_error,
                                        saturated)
+
+    def _parked(self, inp: TickInputs) -> tuple[SetpointPair, Limited]:
+        """The park pose's PD within the joint torque limit, then the motors' own limit."""
+        sa, sb = inp.motor_states
+        sps, flags = self.park.setpoints, Limited.NONE
+        if sa is not None and sb is not None:
+            sps, flags = self.safety.within_joint_torque(sps, (sa.position, sa.velocity, sb.position, sb.velocity))
+        setpoints, limited = self._mit_limited(inp, sps)
+        return setpoints, limited | flags
 
     def _mit_limited(self, inp: TickInputs, sps: SetpointPair) -> tuple[SetpointPair, Limited]:
         sa, sb = inp.motor_states

@@ -50,13 +50,24 @@ class LoopsConfig(Section):
 
 @dataclass(frozen=True)
 class DetectorConfig(Section):
-    """Release (free fall: |a| well below 1 g) and touch-down (spike above 1 g) detection."""
+    """Release (free fall: |a| well below 1 g) and touch-down (a spike above 1 g; with the legs,
+    fused with foot force and calf flexion) detection."""
 
     release_accel_g: float = spec(gt=0, lt=1)
     release_samples: int = spec(ge=1)
     touchdown_accel_g: float = spec(gt=1)
     touchdown_samples: int = spec(ge=1)
     touchdown_min_flight_s: float = spec(ge=0)
+    # with a leg link, touch-down is two cues of three (accel, foot force, calf flexion) within the window
+    touchdown_foot_force: float = spec(gt=0)       # raw foot-force counts (leg_link.foot_force_per_newton)
+    touchdown_flex_rate: float = spec(gt=0)        # rad/s of calf flexion
+    touchdown_window_s: float = spec(gt=0, le=0.05)
+    touchdown_accel_alone_g: float = spec(gt=1)    # a spike this large counts alone (contact not on the feet)
+
+    def _invariants(self) -> Iterator[tuple[str, Any, str]]:
+        if self.touchdown_accel_alone_g < self.touchdown_accel_g:
+            yield ("touchdown_accel_alone_g", self.touchdown_accel_alone_g,
+                   f"below touchdown_accel_g = {self.touchdown_accel_g:g} (allowed: >= it)")
 
 
 @dataclass(frozen=True)
@@ -80,6 +91,8 @@ class PhasesConfig(Section):
     # The start pose follows the attitude while preparing; re-selecting it costs an index lookup.
     prepare_reselect_s: float = spec(gt=0, le=1)
     hold_gains: HoldGainsConfig = spec()
+    park_gains: HoldGainsConfig = spec()         # STANCE: the tail parked where the retraction left it
+    park_margin_deg: float = spec(ge=0, le=45)   # the park pose stays this far inside the range and the cone
 
 
 @dataclass(frozen=True)
@@ -197,13 +210,15 @@ class OnboardConfig(Section):
         # The motors see the joint gain times diag(G^T G) (onboard.control.tracker); beyond the
         # MIT range the encoder would clamp it, a silently softer hold.
         spread = float(np.diag(self.differential.matrix.T @ self.differential.matrix).max())
-        ranges, gains = self.tail_motors.mit_ranges, self.phases.hold_gains
-        for name, limit, unit in (("kp", ranges.kp_max, "N m/rad"), ("kd", ranges.kd_max, "N m s/rad")):
-            motor = getattr(gains, name) * spread
-            if motor > limit * (1 + 1e-9):
-                yield (f"phases.hold_gains.{name}", getattr(gains, name),
-                       f"needs {motor:g} {unit} per motor through the differential, "
-                       f"above tail_motors.mit_ranges.{name}_max = {limit:g}")
+        ranges = self.tail_motors.mit_ranges
+        for key in ("hold_gains", "park_gains"):
+            gains = getattr(self.phases, key)
+            for name, limit, unit in (("kp", ranges.kp_max, "N m/rad"), ("kd", ranges.kd_max, "N m s/rad")):
+                motor = getattr(gains, name) * spread
+                if motor > limit * (1 + 1e-9):
+                    yield (f"phases.{key}.{name}", getattr(gains, name),
+                           f"needs {motor:g} {unit} per motor through the differential, "
+                           f"above tail_motors.mit_ranges.{name}_max = {limit:g}")
 
     def _leg_invariants(self) -> Iterator[tuple[str, Any, str]]:
         link, legs = self.leg_link, self.robot.legs

@@ -1,4 +1,4 @@
-"""Release and touch-down detection from the IMU.
+"""Release detection from the IMU; touch-down from the IMU and the A1's legs.
 
 The accelerometer measures specific force (acceleration minus gravity): about 0 in free fall,
 about 1 g at rest, a spike at ground contact. Release is a run of samples with |a| below a
@@ -57,6 +57,15 @@ class SampleRun:
     def reset(self) -> None:
         self._n = 0
 
+    @property
+    def complete(self) -> bool:
+        """The run is (at least) `samples` long: the condition holds now."""
+        return self._n >= self.samples
+
+    @property
+    def start(self) -> float:
+        return self._start
+
     def feed(self, t: float, ok: bool) -> float | None:
         if not ok:
             self._n = 0
@@ -97,15 +106,24 @@ class ReleaseDetector:
 
 
 class TouchdownDetector:
-    """Contact = `samples` consecutive samples with |vertical specific force| > accel_g * g,
-    counted only from `min_flight_s` after release.
+    """Touch-down from everything the robot feels, counted only from `min_flight_s` after release.
 
-    The absolute value makes the detector indifferent to the accelerometer's sign convention
-    (some IMUs report +1 g up at rest, some -1 g); in free fall the vertical component is near
-    zero either way, and the tail's reaction forces on the body stay well below 1 g.
+    Three cues, each dated when it was last seen:
+      * accel: `samples` consecutive IMU samples with |vertical specific force| > accel_g * g
+        (the absolute value makes it indifferent to the accelerometer's sign convention);
+      * force: a foot-force reading above `foot_force` (raw counts of the A1's foot sensors);
+      * flex:  a calf flexing faster than `flex_rate` rad/s (the leg giving way against its PD).
+    With a leg link (`fused`) contact is two cues within `window_s` of each other, so one noisy
+    sensor (a foot-force glitch, a swinging leg, an IMU spike from the tail) never makes an event
+    alone; only a spike above `accel_alone_g` counts by itself (a landing on the trunk or the
+    tail, which the feet do not feel). Without a leg link (the test platform) the accel cue alone
+    decides, as before. The first time each cue was seen is kept in `first` (the harness shows
+    per-cue latencies): after the event the detector goes on recording them for `window_s`.
     """
 
-    def __init__(self, accel_g: float, samples: int, min_flight_s: float, gravity: float = 9.81) -> None:
+    def __init__(self, accel_g: float, samples: int, min_flight_s: float, gravity: float = 9.81, *,
+                 foot_force: float = 40.0, flex_rate: float = 1.5, window_s: float = 0.006,
+                 accel_alone_g: float = 6.0, fused: bool = False) -> None:
         if not accel_g > 0.0:
             raise ValueError(f"detector.touchdown_accel_g must be > 0, got {accel_g}")
         if samples < 1:
@@ -113,32 +131,84 @@ class TouchdownDetector:
         if min_flight_s < 0.0:
             raise ValueError(f"detector.touchdown_min_flight_s must be >= 0 s, got {min_flight_s}")
         self.threshold = accel_g * gravity
+        self.alone = accel_alone_g * gravity
         self.samples = samples
         self.min_flight_s = min_flight_s
+        self.foot_force, self.flex_rate, self.window_s = foot_force, flex_rate, window_s
+        self.fused = fused
         self._t_release: float | None = None
         self._run = SampleRun(samples)
+        self.first: dict[str, float] = {}
+        self.fired: float | None = None
+        self._t_accel = self._t_force = self._t_flex = -math.inf
 
     @classmethod
-    def from_config(cls, detector: DetectorConfig, gravity: float) -> "TouchdownDetector":
-        return cls(detector.touchdown_accel_g, detector.touchdown_samples,
-                   detector.touchdown_min_flight_s, gravity)
+    def from_config(cls, detector: DetectorConfig, gravity: float, fused: bool = False) -> "TouchdownDetector":
+        return cls(detector.touchdown_accel_g, detector.touchdown_samples, detector.touchdown_min_flight_s,
+                   gravity, foot_force=detector.touchdown_foot_force, flex_rate=detector.touchdown_flex_rate,
+                   window_s=detector.touchdown_window_s, accel_alone_g=detector.touchdown_accel_alone_g,
+                   fused=fused)
 
     def arm(self, t_release: float) -> None:
         """Start watching for contact; samples before t_release + min_flight_s are ignored."""
+        self.reset()
         self._t_release = t_release
-        self._run.reset()
 
     def reset(self) -> None:
         self._t_release = None
         self._run.reset()
+        self.first = {}
+        self.fired = None
+        self._t_accel = self._t_force = self._t_flex = -math.inf
 
     @property
     def armed(self) -> bool:
         return self._t_release is not None
 
+    def _watching(self, t: float) -> bool:
+        tr = self._t_release
+        if tr is None or t - tr < self.min_flight_s:
+            return False
+        fired = self.fired
+        return fired is None or t - fired <= self.window_s
+
     def update(self, t: float, quat: Quat, acc: Vec3) -> float | None:
-        """Feed one sample; returns the contact time (first sample of the spike) once."""
-        if self._t_release is None or t - self._t_release < self.min_flight_s:
+        """One IMU sample; returns the contact time once (accel only: the spike's first sample)."""
+        if not self._watching(t):
             self._run.reset()
             return None
-        return self._run.feed(t, abs(vertical_specific_force(quat, acc)) > self.threshold)
+        az = abs(vertical_specific_force(quat, acc))
+        run = self._run
+        start = run.feed(t, az > self.threshold)
+        if run.complete:
+            self._t_accel = t
+            self.first.setdefault("accel", run.start)
+        if not self.fused:
+            return self._fire(start) if start is not None else None
+        if az > self.alone:
+            self.first.setdefault("accel_alone", t)
+            return self._fire(t)
+        return self._vote(t)
+
+    def legs(self, t: float, foot_force_max: float, calf_dq_min: float) -> float | None:
+        """One leg state frame (its arrival time, the largest foot force, the fastest calf)."""
+        if not self._watching(t):
+            return None
+        if foot_force_max > self.foot_force:
+            self._t_force = t
+            self.first.setdefault("force", t)
+        if calf_dq_min < -self.flex_rate:
+            self._t_flex = t
+            self.first.setdefault("flex", t)
+        return self._vote(t) if self.fused else None
+
+    def _vote(self, t: float) -> float | None:
+        w = self.window_s
+        cues = (t - self._t_accel <= w) + (t - self._t_force <= w) + (t - self._t_flex <= w)
+        return self._fire(t) if cues >= 2 else None
+
+    def _fire(self, t: float) -> float | None:
+        if self.fired is not None:
+            return None
+        self.fired = t
+        return t

@@ -100,6 +100,8 @@ class TailMode(IntEnum):
     HOLD_START = 1  # hold the armed plan's start pose (mostly the zero pose): a release starts
                     # from the plan's initial state
     TRACK = 2      # the tracking law on the selected plan
+    PARK = 3       # STANCE: hold a pose inside the range and out of the cone with the motors' PD,
+                   # gains that absorb the landing (damping alone lets the tail swing to its stops)
 
 
 class LengthMode(IntEnum):
@@ -129,7 +131,7 @@ _ACTIONS = {
     Phase.ARMED: Actions(TailMode.HOLD_START, LengthMode.STOP, LegMode.FLIGHT),
     Phase.FLIGHT: Actions(TailMode.TRACK, LengthMode.STOP, LegMode.FLIGHT),
     Phase.RETRACT: Actions(TailMode.TRACK, LengthMode.RETRACT, LegMode.LANDING),
-    Phase.STANCE: Actions(TailMode.DAMP, LengthMode.STOP, LegMode.LANDING),
+    Phase.STANCE: Actions(TailMode.PARK, LengthMode.STOP, LegMode.LANDING),
     Phase.FAULT: Actions(TailMode.DAMP, LengthMode.STOP, LegMode.PASSIVE),
 }
 _FLIGHT_3DOF = Actions(TailMode.TRACK, LengthMode.FOLLOW_PLAN, LegMode.FLIGHT)

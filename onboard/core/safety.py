@@ -110,6 +110,27 @@ class TailSafety:
                     f"cos(pitch) cos(yaw) = {c:.3f}, allowed >= tail.cone_min_cos = {self.cone_min_cos}")
         return ""
 
+    def park_pose(self, pitch: float, yaw: float, margin: float) -> tuple[float, float]:
+        """The pose nearest (pitch, yaw) rad that is `margin` rad inside both joint ranges and
+        whose cos(pitch) cos(yaw) clears the cone by sin(margin), moving toward the zero pose
+        (which is in the range and out of the cone); an unknown pose parks at zero."""
+        if not (math.isfinite(pitch) and math.isfinite(yaw)):
+            return 0.0, 0.0
+        (p0, p1), (y0, y1) = self.pitch_range, self.yaw_range
+        p = min(max(pitch, min(0.0, p0 + margin)), max(0.0, p1 - margin))
+        y = min(max(yaw, min(0.0, y0 + margin)), max(0.0, y1 - margin))
+        floor = self.cone_min_cos + math.sin(margin)
+        if math.cos(p) * math.cos(y) >= floor:
+            return p, y
+        lo, hi = 0.0, 1.0          # the largest scale s of (p, y) that clears it
+        for _ in range(30):
+            s = 0.5 * (lo + hi)
+            if math.cos(s * p) * math.cos(s * y) >= floor:
+                lo = s
+            else:
+                hi = s
+        return lo * p, lo * y
+
     def joint_torques(self, pitch: float, yaw: float, tau_p: float,
                       tau_y: float) -> tuple[float, float, Limited]:
         """Limited joint torques for the joint state (pitch, yaw) in rad."""
@@ -154,6 +175,24 @@ class TailSafety:
             scale = self.motor_torque_limit / peak
             return ma * scale, mb * scale, Limited.MOTOR
         return ma, mb, _NONE
+
+    def within_joint_torque(self, sps: tuple[MitSetpoint, MitSetpoint], states: tuple[float, float, float, float]
+                            ) -> tuple[tuple[MitSetpoint, MitSetpoint], Limited]:
+        """Scale both motors' PD gains together so that the joint torques their PD would give at
+        the measured raw (position a, velocity a, position b, velocity b) stay within
+        torque_limit (a parked tail caught at speed: its damping alone could exceed it). The
+        per-motor `mit` limit still applies afterwards."""
+        a, b = sps
+        pa, va, pb, vb = states
+        ta = a.kp * (a.p - pa) + a.kd * (a.v - va) + a.t_ff
+        tb = b.kp * (b.p - pb) + b.kd * (b.v - vb) + b.t_ff
+        tp, ty = self.differential.joint_torques(ta, tb)
+        lp, ly = self.torque_limit
+        scale = min(1.0, lp / abs(tp) if abs(tp) > lp else 1.0, ly / abs(ty) if abs(ty) > ly else 1.0)
+        if not scale < 1.0:      # also NaN (unknown state): left to `mit`
+            return sps, _NONE
+        return ((a._replace(kp=a.kp * scale, kd=a.kd * scale), b._replace(kp=b.kp * scale, kd=b.kd * scale)),
+                Limited.TORQUE)
 
     def mit(self, sp: MitSetpoint, position: float, velocity: float) -> tuple[MitSetpoint, Limited]:
         """A motor PD set point whose predicted torque at (position, velocity) is within the limit."""

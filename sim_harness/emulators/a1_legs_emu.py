@@ -84,14 +84,18 @@ class A1LegsEmulator:
         self.received: list[tuple[float, LegCmdFrame]] = []   # every valid command (tests read it)
         self.record = False
         self.torques = np.zeros(N_JOINTS)
-        self._rng = random.Random(f"a1legs/{self.imp.seed}")
-        self._np_rng = np.random.default_rng([self.imp.seed, 15])
+        self.reseed(self.imp.seed)
         self._t = 0.0
         self._last_cmd_t = -math.inf
         self._lost_commands = False
         self._state: dict[str, Any] | None = None
         self._frozen: tuple[float, float, float] | None = None
         self._next_stream = 0.0
+
+    def reseed(self, seed: int) -> None:
+        """The noise and fault draws from `seed` on (faults bring their own)."""
+        self._rng = random.Random(f"a1legs/{seed}")
+        self._np_rng = np.random.default_rng([seed, 15])
 
     # ---------------------------------------------------------------- wire --------------
     def receive(self, data: bytes) -> None:

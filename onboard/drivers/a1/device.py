@@ -39,10 +39,13 @@ class LegCommand:
 
 
 class LegReading(NamedTuple):
-    """The newest valid state frame and when it arrived (injected clock). Arrays in wire order."""
+    """The newest valid state frame and when it arrived (injected clock). Arrays in wire order;
+    the two summaries are what the touch-down detector reads (computed on arrival, off the tick)."""
 
     t: float
     state: LegStateFrame
+    foot_force_max: float       # raw counts, the most loaded foot
+    calf_dq_min: float          # rad/s, the fastest-flexing calf (flexion is negative)
 
 
 @dataclass
@@ -178,7 +181,7 @@ class A1Legs:
             setattr(self.counters, name, getattr(self.counters, name) + 1)
             return
         self.counters.states += 1
-        self.reading = LegReading(self.clock(), state)
+        self.reading = LegReading(self.clock(), state, float(state.foot_force.max()), float(state.dq[2::3].min()))
         guard = self.guard
         tripped = bool(guard.trip)
         if guard.check(state) and not tripped:
