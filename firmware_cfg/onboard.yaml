@@ -40,7 +40,7 @@ phases:
   park_gains:                      # STANCE: the tail parked where the retraction ended (inside the range,
     kp: 20.0                       # out of the cone) on the motors' PD, soft enough to give at the impact,
     kd: 2.0                        # damped enough not to swing; scaled down where it would exceed tail.torque_limit
-  park_margin_deg: 10.0
+  park_margin_deg: 15.0
 timeouts:
   imu_silence_s: 0.02
   motor_reply_s: 0.01

@@ -83,6 +83,7 @@ def test_start_up_needs_valid_state_frames_then_the_posture_is_held() -> None:
     async def body(dev, emu, plant, wire):
         assert await dev.start() and dev.healthy
         assert dev.counters.states >= LINK.startup_frames and emu.counters.refused == 0
+        assert "(per_command;" in dev.reply_pattern_seen()
         dev.apply(POSTURES.flight)
         plant.q += 0.05                              # pushed off the posture
         await ticks(dev, 0.5)
@@ -231,6 +232,15 @@ def test_command_loss_behaviour_follows_the_config(action: str) -> None:
     emu.actuate(plant)
     want = {"hold": 1.0, "brake": -BRAKE_KD, "passive": 0.0}[action]
     assert plant.tau == pytest.approx(np.full(12, want))
+
+
+def test_start_up_sees_a_streaming_board() -> None:
+    link = with_overrides(LINK, {"reply_pattern": "stream", "stream_rate_hz": 1000.0})
+
+    async def body(dev, emu, plant, wire):
+        assert await dev.start()
+        return dev.reply_pattern_seen()
+    assert "(stream;" in lockstep(body, link=link)
 
 
 def test_stream_pattern_replies_without_commands() -> None:

@@ -111,7 +111,7 @@ class Devices:
             log.warning("legs (%s): %s; arming stays refused", legs.transport.address, exc)
             return
         if ok:
-            log.info("legs answering on %s (%d valid state frames)", legs.transport.address, legs.counters.states)
+            log.info("legs answering on %s: %s", legs.transport.address, legs.reply_pattern_seen())
         else:
             c = legs.counters
             log.warning("legs (%s) sent %d valid state frames within %.1f s (need %d; refused: %d CRC, %d size, "

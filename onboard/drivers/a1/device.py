@@ -88,6 +88,7 @@ class A1Legs:
         self.target_q: np.ndarray | None = None    # the clamped posture sent (wire order); None: limp
         self._target: np.ndarray | None = None
         self.healthy = False
+        self.replies_per_command = 0.0
         self._every = 1
         self._ticks = 0
         self._frame: bytes | None = None
@@ -105,12 +106,20 @@ class A1Legs:
         await self.transport.open()
         loop = asyncio.get_running_loop()
         end = loop.time() + self.cfg.startup_timeout_s
-        first = self.counters.states
+        first, sent = self.counters.states, self.counters.commands
         while self.counters.states - first < self.cfg.startup_frames and loop.time() < end:
             self._send(self._current_frame())
             await asyncio.sleep(1.0 / self.cfg.rate_hz)
-        self.healthy = self.counters.states - first >= self.cfg.startup_frames
+        states, sent = self.counters.states - first, self.counters.commands - sent
+        self.healthy = states >= self.cfg.startup_frames
+        self.replies_per_command = states / sent if sent else 0.0
         return self.healthy
+
+    def reply_pattern_seen(self) -> str:
+        """What start-up saw of the board's reply pattern (PROTOCOL.md 1: not documented)."""
+        r = self.replies_per_command
+        seen = "per_command" if 0.8 <= r <= 1.2 else "stream" if r > 1.2 else "fewer replies than commands"
+        return f"{r:.2f} state frames per command at start-up ({seen}; leg_link.reply_pattern = {self.cfg.reply_pattern})"
 
     # ---------------------------------------------------------------- commands -----------
     def apply(self, cmd: LegCommand | None) -> None:
