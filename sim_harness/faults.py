@@ -158,15 +158,20 @@ def _legs(monitor_or_world: Any) -> Any:
     return legs
 
 
+def _board(world: Any, seed: int, **imperfection: Any) -> None:
+    """From start-up: the leg board's imperfection, drawn from the fault's own seed."""
+    legs = _legs(world)
+    legs.imp = dataclasses.replace(legs.imp, **imperfection)
+    legs.reseed(seed)
+
+
 @dataclass
 class LegFrameLoss(Fault):
     probability: float = 0.05
     seed: int = 0
 
     def install(self, world: Any, cfg: Any) -> None:
-        legs = _legs(world)
-        legs.imp = dataclasses.replace(legs.imp, loss_prob=self.probability)
-        legs.reseed(self.seed)
+        _board(world, self.seed, loss_prob=self.probability)
 
 
 @dataclass
@@ -175,40 +180,42 @@ class LegCrcCorruption(Fault):
     seed: int = 0
 
     def install(self, world: Any, cfg: Any) -> None:
-        legs = _legs(world)
-        legs.imp = dataclasses.replace(legs.imp, corrupt_prob=self.probability)
-        legs.reseed(self.seed)
+        _board(world, self.seed, corrupt_prob=self.probability)
 
 
 @dataclass
-class LegRepliesStopped(Fault):
+class _LegBoardFromFlight(Fault):
+    """The leg board changes `after_s` after the release (`change()`: its new imperfections)."""
+
     after_s: float = 0.1
     _at: float | None = field(default=None, init=False)
+    _done: bool = field(default=False, init=False)
+
+    def change(self) -> dict[str, Any]:
+        raise NotImplementedError
 
     def on_release(self, monitor: Any, t: float) -> None:
         self._at = t + self.after_s
 
     def on_step(self, monitor: Any, t: float) -> None:
-        if self._at is not None and t >= self._at:
+        if self._at is not None and t >= self._at and not self._done:
+            self._done = True
             legs = _legs(monitor)
-            if not legs.imp.replies_stopped:
-                legs.imp = dataclasses.replace(legs.imp, replies_stopped=True)
+            legs.imp = dataclasses.replace(legs.imp, **self.change())
 
 
 @dataclass
-class LegMotorFrozen(Fault):
+class LegRepliesStopped(_LegBoardFromFlight):
+    def change(self) -> dict[str, Any]:
+        return {"replies_stopped": True}
+
+
+@dataclass
+class LegMotorFrozen(_LegBoardFromFlight):
     motor: int = 2            # FR calf
-    after_s: float = 0.1
-    _at: float | None = field(default=None, init=False)
 
-    def on_release(self, monitor: Any, t: float) -> None:
-        self._at = t + self.after_s
-
-    def on_step(self, monitor: Any, t: float) -> None:
-        if self._at is not None and t >= self._at:
-            legs = _legs(monitor)
-            if legs.imp.frozen_motor is None:
-                legs.imp = dataclasses.replace(legs.imp, frozen_motor=self.motor)
+    def change(self) -> dict[str, Any]:
+        return {"frozen_motor": self.motor}
 
 
 __all__ = ["Fault", "ImuDropout", "CanFrameLoss", "MotorSilent", "RetractStall", "SerialCorruption",

@@ -4,7 +4,6 @@ what it refuses, its reply patterns and command-loss behaviours."""
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 
 import numpy as np
 import pytest

@@ -7,7 +7,6 @@ deterministic: the same run twice gives the same traffic digest."""
 from __future__ import annotations
 
 import asyncio
-import math
 
 import can
 import numpy as np

@@ -11,6 +11,7 @@ import dataclasses
 
 import pytest
 
+from onboard.config import load_onboard
 from onboard.records.logger import read_log
 from sim_harness import faults as F
 from host_tools.drop import PAPER_SCENARIOS, run_drop, target_misses
@@ -21,7 +22,7 @@ BASE = PAPER_SCENARIOS["a1-exp"]
 
 
 def drop_with(fault, tmp_path, plan_cache, **kw):
-    sc = dataclasses.replace(BASE, faults=(fault,), **kw)
+    sc = dataclasses.replace(BASE, faults=() if fault is None else (fault,), **kw)
     return run_drop(sc, tmp_path / "run", plan_cache=plan_cache, upload="copy")
 
 
@@ -168,3 +169,20 @@ def test_a_frozen_leg_motor_state_does_not_fake_or_hide_the_touchdown(tmp_path, 
     s = r.summary
     assert target_misses(s) == [], s.format()
     assert s.false_events == 0 and 0.0 <= s.detection_latency_ms <= 5.0
+
+
+def test_the_sdks_100_w_power_bound_trips_the_default_does_not(tmp_path, plan_cache):
+    """The SDK's PowerProtect factor 1 (100 W) trips as soon as the legs swing into the flight
+    posture: a latched LEG_PROTECTION fault, the legs limp and damped, the daemon alive."""
+    r = drop_with(None, tmp_path, plan_cache, config_overrides=(("leg_link.power_limit_w", 100.0),))
+    s = r.summary
+    assert len(s.faults) == 1 and s.faults[0].startswith("LEG_PROTECTION"), s.format()
+    assert "leg power protection" in s.faults[0] and "power_limit_w = 100 W" in s.faults[0]
+    assert r.device_counters["legs"]["trips"] == 1 and s.counters["tick_errors"] == 0
+    assert "FAULT" in logged_phases(r)
+    ok = drop_with(None, tmp_path / "default", plan_cache).summary
+    assert target_misses(ok) == [] and 1000.0 < ok.leg_peak_power_w < load_onboard().leg_link.power_limit_w
+
+
+def logged_phases(result) -> list[str]:
+    return [m["phase"].upper() for m in read_log(result.log_path).messages["/phase"]]

@@ -9,11 +9,11 @@ reply_timeout_s: 0.02              # no valid state frame this long: fault LEG_T
 startup_timeout_s: 1.0
 startup_frames: 10                 # valid state frames at start-up before the legs count as healthy
 position_margin: 0.087             # rad: commands stay this far inside the joint ranges (SDK PositionProtect)
-position_protect: false            # measured q beyond range - margin trips the legs (the SDK exits); the
-                                   # 1.85 m landings flex the calves to within 0.03 rad of their stop
+position_protect: false            # measured q beyond range - margin trips the legs (the SDK exits); off:
+                                   # the harness's 1.85 m landings flex the calves 0.15 rad past it, onto their stop
 torque_limit: 33.5                 # N m: feed-forward torque bound (A1 joints, URDF effort)
-power_limit_w: 3000.0              # sum |tauEst dq| of the 12 joints; SDK factor 1 is 100 W, factor 10
-                                   # 1000 W; the harness's 1.85 m landings peak at ~1.1 kW (sim_harness sweeps)
+power_limit_w: 4000.0              # sum |tauEst dq| of the 12 joints; the SDK's factor 1 is 100 W, factor 10
+                                   # 1000 W; the harness's landings peak at 1.4 kW (1 m) and 2.4 kW (1.85 m)
 power_count: 5                     # the SDK trips when its counter passes 5 (up per frame above, down below)
 limp_kd: 1.0                       # N m s/rad, no stiffness: PASSIVE and after a protection trip
 # What the robot does where the SDK does not say (README "A1 legs": check these on the robot).
