@@ -292,30 +292,36 @@ def _count_rpm_frames(vesc: Any) -> list[int]:
 def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
     """Wrap the daemon's tick with a CPU-time timer, filed under the phase it ran in.
 
-    The lockstep bus's send hands each frame to the emulators synchronously and schedules its
-    delivery: its time is taken separately (result.send_us, per frame) and subtracted, so the
-    figure is the daemon's own code; on the robot a send is one socketcan write instead.
+    The lockstep bus's send hands each frame to the emulators synchronously; during a tick it
+    only queues the frame, and the queue goes to the bus right after the tick, at the same
+    virtual time and in the same order (the emulators answer after a latency, never inside the
+    tick), so the tick's figure is the daemon's own code without a timer call inside it (a
+    thread-CPU-time read is a system call, ~0.8 us here, and the emulators' Python would evict
+    the daemon's code from the caches mid-tick). The bus's cost per frame is timed on its own
+    (result.send_us); on the robot a send is one socketcan write instead.
     """
     clock = time.thread_time_ns
-    inside = [0]
     send = bus.send
+    queued: list[Any] = []
 
-    def timed_send(msg: Any, timeout: float | None = None) -> None:
-        t0 = clock()
-        send(msg, timeout)
-        dt = clock() - t0
-        inside[0] += dt
-        result.send_us.append(dt * 1e-3)
+    def queue_send(msg: Any, timeout: float | None = None) -> None:
+        queued.append(msg)
 
-    bus.send = timed_send
     tick = daemon.run_tick
 
     def timed(now: float, deadline: float, from_sample: bool) -> None:
         phase = daemon.state.phase.name
-        inside[0] = 0
+        bus.send = queue_send
         t0 = clock()
         tick(now, deadline, from_sample)
-        result.tick_us.setdefault(phase, []).append((clock() - t0 - inside[0]) * 1e-3)
+        t1 = clock()
+        bus.send = send
+        result.tick_us.setdefault(phase, []).append((t1 - t0) * 1e-3)
+        for msg in queued:
+            s0 = clock()
+            send(msg)
+            result.send_us.append((clock() - s0) * 1e-3)
+        queued.clear()
 
     daemon.run_tick = timed
 
