@@ -5,7 +5,7 @@ from dataclasses import dataclass, field
 
 from onboard.core.safety import Limited
 
-LIMIT_NAMES = {f: f.name.lower() for f in Limited if f}
+LIMIT_NAMES = Limited.NAMES
 
 
 @dataclass
@@ -28,7 +28,7 @@ class DaemonCounters:
     watchdog: int = 0
     reenables: int = 0
 
-    def count_limits(self, flags: Limited) -> None:
+    def count_limits(self, flags: int) -> None:
         for f, name in LIMIT_NAMES.items():
             if flags & f:
                 self.limited[name] += 1

@@ -43,6 +43,7 @@ _EV_DISARMED, _EV_FAULT = EventKind.DISARMED, EventKind.FAULT
 # Stands in for the health facts where the phase machine does not read them (IDLE, FAULT
 # without an ARM command): building them costs more than the rest of an idle tick's decisions.
 _IDLE_HEALTH = Health()
+_NOT_UNKNOWN_STATE = ~Limited.UNKNOWN_STATE
 _NOTHING_DETECTED: tuple[bool, float | None, bool] = (False, None, False)
 
 
@@ -74,7 +75,7 @@ class TickResult(NamedTuple):
     vesc_setpoint: Setpoint | None   # the length controller's set point (None: nothing new)
     length_rate_cmd: float           # m/s, as the COMMANDS record reports it
     control: tuple[Any, ...] | None  # the CONTROL record's values while tracking
-    limited: Limited
+    limited: int                     # core.safety.Limited bits
     reselect: bool                   # re-select the start pose right after the tick (prepare)
 
 
@@ -312,12 +313,12 @@ class Decider:
                                        u_ref, u, (tau_p, tau_y, rate), out.attitude_error, target_error,
                                        saturated)
 
-    def _mit_limited(self, inp: TickInputs, sps: SetpointPair) -> tuple[SetpointPair, Limited]:
+    def _mit_limited(self, inp: TickInputs, sps: SetpointPair) -> tuple[SetpointPair, int]:
         sa, sb = inp.motor_states
         mit = self.safety.mit
         pa, fa = mit(sps[0], math.nan, math.nan) if sa is None else mit(sps[0], sa.position, sa.velocity)
         pb, fb = mit(sps[1], math.nan, math.nan) if sb is None else mit(sps[1], sb.position, sb.velocity)
-        return (pa, pb), (fa | fb) & ~Limited.UNKNOWN_STATE if (fa or fb) else Limited.NONE
+        return (pa, pb), (fa | fb) & _NOT_UNKNOWN_STATE
 
     # ---------------------------------------------------------------- prepare ------------
     def begin_prepare(self, est: Estimate, moving: bool) -> None:

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import IntFlag
 from typing import TYPE_CHECKING
 
 from typing import NamedTuple
@@ -36,7 +35,11 @@ if TYPE_CHECKING:
     from onboard.config import AkConfig, RobotConfig
 
 
-class Limited(IntFlag):
+class Limited:
+    """Which limits acted on a command, as the bits of a plain int. Not an IntFlag: on CPython
+    3.11 each | or & of an IntFlag builds a new member through the enum machinery (~1 us), and
+    the tick combines flags several times."""
+
     NONE = 0
     TORQUE = 1
     POSITION = 2
@@ -45,6 +48,8 @@ class Limited(IntFlag):
     NONFINITE = 16
     UNKNOWN_STATE = 32
     RATE = 64
+    NAMES = {TORQUE: "torque", POSITION: "position", CONE: "cone", MOTOR: "motor",
+             NONFINITE: "nonfinite", UNKNOWN_STATE: "unknown_state", RATE: "rate"}
 
 
 # What the law's own saturation was: the CONTROL record's `saturated` flag.
@@ -59,7 +64,7 @@ class TailCommand(NamedTuple):
     motor_a: float
     motor_b: float
     length_rate: float
-    limited: Limited
+    limited: int                 # Limited bits
 
 
 @dataclass(frozen=True)
@@ -87,7 +92,7 @@ class TailSafety:
         rate, rate_flags = self.length_rate(length, rate)
         return TailCommand(tp, ty, ma, mb, rate, flags | motor | rate_flags)
 
-    def length_rate(self, length: float, rate: float) -> tuple[float, Limited]:
+    def length_rate(self, length: float, rate: float) -> tuple[float, int]:
         """A length rate within the drive's speed that does not push past a stroke end."""
         if rate == 0.0:
             return 0.0, _NONE
@@ -111,7 +116,7 @@ class TailSafety:
         return ""
 
     def joint_torques(self, pitch: float, yaw: float, tau_p: float,
-                      tau_y: float) -> tuple[float, float, Limited]:
+                      tau_y: float) -> tuple[float, float, int]:
         """Limited joint torques for the joint state (pitch, yaw) in rad."""
         if not (math.isfinite(tau_p) and math.isfinite(tau_y)):
             return 0.0, 0.0, Limited.NONFINITE
@@ -146,7 +151,7 @@ class TailSafety:
                 tau_p, tau_y = tau_p * scale, tau_y * scale
         return tau_p, tau_y, flags
 
-    def motor_torques(self, tau_p: float, tau_y: float) -> tuple[float, float, Limited]:
+    def motor_torques(self, tau_p: float, tau_y: float) -> tuple[float, float, int]:
         """Raw motor torques through the differential, scaled together to the motor limit."""
         ma, mb = self.differential.raw_torques(tau_p, tau_y)
         peak = max(abs(ma), abs(mb))
@@ -155,7 +160,7 @@ class TailSafety:
             return ma * scale, mb * scale, Limited.MOTOR
         return ma, mb, _NONE
 
-    def mit(self, sp: MitSetpoint, position: float, velocity: float) -> tuple[MitSetpoint, Limited]:
+    def mit(self, sp: MitSetpoint, position: float, velocity: float) -> tuple[MitSetpoint, int]:
         """A motor PD set point whose predicted torque at (position, velocity) is within the limit."""
         total = sp.p + sp.v + sp.kp + sp.kd + sp.t_ff
         if total - total != 0.0:     # NaN or inf somewhere (one test instead of five)
@@ -185,7 +190,6 @@ class TailSafety:
         return sp._replace(kp=0.0, kd=kd), Limited.MOTOR
 
 
-# Read once: Limited.NONE through the class costs ~0.25 us per read on CPython 3.11.
 _NONE = Limited.NONE
 _MIN_GAIN = 1e-6   # N m/rad: below this a stiffness is noise (and 1/kp would overflow)
 
