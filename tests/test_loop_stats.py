@@ -112,7 +112,7 @@ def test_loop_stats_memory_is_bounded_and_max_is_lifetime() -> None:
     s = stats.summary()
     assert s.lateness_p99 == pytest.approx(0.0)
     assert s.lateness_max == pytest.approx(0.01)  # ...but the lifetime maximum keeps it
-    assert len(stats._lateness) == 8
+    assert len(stats._cycles) == 8
 
 
 def test_loop_stats_rejects_negative_skips() -> None:
@@ -132,3 +132,15 @@ def test_summary_fills_a_loop_stats_log_record() -> None:
     assert msg["loop"] == "control" and msg["cycles"] == 5 and msg["skipped"] == 3
     assert msg["lateness_p50_s"] == pytest.approx(0.0001)
     assert msg["period_max_s"] == pytest.approx(PERIOD)
+
+
+def test_ring_buffer_rows_keep_columns_apart_and_skip_missing_values() -> None:
+    ring = RingBuffer(3, width=3)
+    for k in range(5):
+        ring.push3(float(k), 10.0 + k, math.nan if k == 0 else 100.0 + k)
+    assert len(ring) == 3
+    np.testing.assert_array_equal(ring.values(1), [12.0, 13.0, 14.0])
+    assert ring.percentile(0, 2) == 102.0
+    first = RingBuffer(2, width=3)
+    first.push(1.0, 2.0, math.nan)          # only a first cycle: no period yet
+    assert math.isnan(first.percentile(50, 2)) and first.percentile(50, 0) == 1.0

@@ -16,45 +16,65 @@ import numpy as np
 
 
 class RingBuffer:
-    """The last `capacity` float samples, overwriting the oldest; percentiles over what it holds.
+    """The last `capacity` rows of `width` floats, overwriting the oldest; percentiles per column.
 
-    The samples live in an array.array: the control loop pushes three per tick, and storing a
+    The samples live in an array.array: the control loop pushes one row per tick, and storing a
     float into it is a C-level item assignment (numpy's scalar assignment costs ~10x more);
-    numpy reads the same memory without a copy for the percentiles.
+    numpy reads the same memory without a copy for the percentiles. NaN marks a missing value
+    (a loop's first cycle has no period); percentiles skip it.
     """
 
-    def __init__(self, capacity: int) -> None:
+    def __init__(self, capacity: int, width: int = 1) -> None:
         if capacity < 1:
             raise ValueError(f"ring buffer capacity must be >= 1, got {capacity}")
-        self._data = array.array("d", bytes(8 * capacity))
+        if width < 1:
+            raise ValueError(f"ring buffer width must be >= 1, got {width}")
+        self._data = array.array("d", bytes(8 * capacity * width))
         self._capacity = capacity
+        self._width = width
         self._next = 0
         self._count = 0
 
     def __len__(self) -> int:
         return self._count
 
-    def push(self, value: float) -> None:
-        self._data[self._next] = value
+    def push(self, *row: float) -> None:
+        i, w, d = self._next, self._width, self._data
+        for j in range(w):
+            d[i * w + j] = row[j]
+        self._advance()
+
+    def push3(self, a: float, b: float, c: float) -> None:
+        """push(a, b, c) of a width-3 buffer without the loop (once per control tick)."""
+        i = self._next * 3
+        d = self._data
+        d[i] = a
+        d[i + 1] = b
+        d[i + 2] = c
+        self._advance()
+
+    def _advance(self) -> None:
         self._next = (self._next + 1) % self._capacity
         if self._count < self._capacity:
             self._count += 1
 
     def _view(self) -> np.ndarray:
-        return np.frombuffer(self._data, dtype=np.float64)
+        return np.frombuffer(self._data, dtype=np.float64).reshape(self._capacity, self._width)
 
-    def values(self) -> np.ndarray:
-        """A copy of the held samples, oldest first."""
-        data = self._view()
+    def values(self, column: int = 0) -> np.ndarray:
+        """A copy of one column of the held rows, oldest first."""
+        data = self._view()[:, column]
         if self._count < self._capacity:
             return data[: self._count].copy()
         return np.concatenate([data[self._next:], data[: self._next]])
 
-    def percentile(self, pct: float) -> float:
-        """Percentile of the held samples; NaN when empty (a summary must not invent a number)."""
-        if self._count == 0:
+    def percentile(self, pct: float, column: int = 0) -> float:
+        """Percentile of a column's held values; NaN when none (a summary must not invent a number)."""
+        held = self._view()[: self._count, column]
+        held = held[~np.isnan(held)]
+        if held.size == 0:
             return math.nan
-        return float(np.percentile(self._view()[: self._count], pct))
+        return float(np.percentile(held, pct))
 
     def clear(self) -> None:
         self._next = 0
@@ -127,10 +147,8 @@ class LoopStats:
         if not period > 0.0:
             raise ValueError(f"loop period must be > 0 s, got {period}")
         self.period = period
-        self._periods = RingBuffer(window)
-        self._lateness = RingBuffer(window)
-        self._work = RingBuffer(window)
-        self._last_start: float | None = None
+        self._cycles = RingBuffer(window, 3)      # per cycle: lateness, work, period
+        self._last_start = math.nan
         self.cycles = 0
         self.overruns = 0
         self.skipped = 0
@@ -141,17 +159,14 @@ class LoopStats:
     def record(self, deadline: float, started: float, finished: float) -> None:
         lateness = started - deadline
         work = finished - started
-        self._lateness.push(lateness)
-        self._work.push(work)
+        period = started - self._last_start           # NaN on the first cycle
+        self._cycles.push3(lateness, work, period)
         if lateness > self.lateness_max:      # comparisons: max() is a call, once per tick
             self.lateness_max = lateness
         if work > self.work_max:
             self.work_max = work
-        if self._last_start is not None:
-            period = started - self._last_start
-            self._periods.push(period)
-            if period > self.period_max:
-                self.period_max = period
+        if period > self.period_max:
+            self.period_max = period
         self._last_start = started
         if finished > deadline + self.period:
             self.overruns += 1
@@ -163,13 +178,14 @@ class LoopStats:
         self.skipped += n
 
     def summary(self) -> LoopSummary:
+        c = self._cycles
         return LoopSummary(
             cycles=self.cycles,
-            period_p50=self._periods.percentile(50), period_p99=self._periods.percentile(99),
+            period_p50=c.percentile(50, 2), period_p99=c.percentile(99, 2),
             period_max=self.period_max,
-            lateness_p50=self._lateness.percentile(50), lateness_p99=self._lateness.percentile(99),
+            lateness_p50=c.percentile(50, 0), lateness_p99=c.percentile(99, 0),
             lateness_max=self.lateness_max,
-            work_p50=self._work.percentile(50), work_p99=self._work.percentile(99),
+            work_p50=c.percentile(50, 1), work_p99=c.percentile(99, 1),
             work_max=self.work_max,
             overruns=self.overruns, skipped=self.skipped,
         )
