@@ -23,8 +23,12 @@ instantly answering devices (dominated by the LPMS rate measurement window).
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import ctypes
+import ctypes.util
 import hashlib
 import math
+import os
 import platform
 import sys
 import tempfile
@@ -37,6 +41,7 @@ import numpy as np
 
 from host_tools.bench import Figure
 from onboard.app.daemon import Daemon, Transports
+from onboard.app.rt import configure_control_thread
 from onboard.common import so3
 from onboard.config import load_onboard, with_overrides
 from onboard.core.phases import Phase
@@ -335,12 +340,36 @@ def _interpreter() -> str:
     return f"{platform.python_implementation()} {platform.python_version()} at {sys._base_executable}"
 
 
+RT_PRIORITY = 50             # tailrightd's default --rt-priority
+
+
+@contextlib.contextmanager
+def as_the_daemon_runs() -> Any:
+    """The calling thread set up as tailrightd sets up its control thread (onboard.app.rt:
+    SCHED_FIFO at the default priority, pinned to one CPU, memory locked), restored after.
+    Steps that are not permitted here are skipped and named, as the daemon does; the text
+    says which applied."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    affinity = os.sched_getaffinity(0)
+    steps = configure_control_thread(RT_PRIORITY, [max(affinity)])
+    try:
+        yield ", ".join(s.detail for s in steps if s.ok) or "normal scheduling (no real-time step permitted)"
+    finally:
+        os.sched_setaffinity(0, affinity)
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, policy, param)
+        name = ctypes.util.find_library("c")
+        if name is not None:
+            ctypes.CDLL(name).munlockall()
+
+
 def run() -> list[Any]:
     # Four drops: ~1160 tracking ticks, so p99 is a stable figure (the 12th worst, not the 3rd).
     # The 2-DoF plan is the reference figure; a 3-DoF plan also drives the length (a VESC RPM
     # command every tick) and has the larger law.
-    res = scripted_drop(script=DropScript(drops=BENCH_DROPS))
-    res3 = scripted_drop(script=DropScript(drops=BENCH_DROPS), tail="3dof")
+    with as_the_daemon_runs() as rt:
+        res = scripted_drop(script=DropScript(drops=BENCH_DROPS))
+        res3 = scripted_drop(script=DropScript(drops=BENCH_DROPS), tail="3dof")
     figures = []
     all_ticks = np.concatenate([np.asarray(v) for v in res.tick_us.values()])
     for name, values in (("all phases", all_ticks),
@@ -349,7 +378,7 @@ def run() -> list[Any]:
                          ("IDLE (damping)", np.asarray(res.tick_us.get("IDLE", [])))):
         if values.size == 0:
             continue
-        note = f"{values.size} ticks, daemon code only (CAN sends excluded); {_interpreter()}"
+        note = f"{values.size} ticks, daemon code only (CAN sends excluded); {_interpreter()}; {rt}"
         figures.append(Figure(f"daemon tick median, {name}", float(np.median(values)), "us",
                               "tick budget", TICK_BUDGET_US, note))
         figures.append(Figure(f"daemon tick p99, {name}", float(np.percentile(values, 99)), "us",
