@@ -5,6 +5,7 @@ import hashlib
 import json
 import os
 import struct
+import zlib
 from dataclasses import replace
 from pathlib import Path
 
@@ -13,8 +14,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from onboard.plans.records import TAIL_DIMS, LibraryError, Plan
-from onboard.plans.tlib import decode_library, encode_library, load_library, write_library
+from onboard.plans import arrays as codecs
+from onboard.plans.records import TAIL_DIMS, LibraryError, Plan, quantize_gains
+from onboard.plans.tlib import ARRAY_ORDER, decode_library, encode_library, load_library, write_library
 from onboard.plans.validation import GAIN_BOUND, Limits
 from tests.plan_builders import A1_LIMITS, make_library, make_plan, with_plan
 
@@ -31,7 +33,7 @@ def split(data: bytes) -> tuple[dict, bytearray]:
     return header, bytearray(data[start:-32])
 
 
-def assemble(header: dict, payload: bytes, version: int = 1, magic: bytes = b"TLIB", raw_header: bytes | None = None,
+def assemble(header: dict, payload: bytes, version: int = 2, magic: bytes = b"TLIB", raw_header: bytes | None = None,
              padding: bytes | None = None) -> bytes:
     hb = json.dumps(header).encode() if raw_header is None else raw_header
     body = struct.pack("<4sHHI", magic, version, 0, len(hb)) + hb
@@ -40,18 +42,24 @@ def assemble(header: dict, payload: bytes, version: int = 1, magic: bytes = b"TL
     return body + hashlib.sha256(body).digest()
 
 
-def array_slot(header: dict, plan: int, key: str) -> tuple[int, tuple[int, ...]]:
-    desc = header["plans"][plan]["arrays"][key]
-    return desc["offset"], tuple(desc["shape"])
-
-
 def set_value(data: bytes, plan: int, key: str, index: tuple[int, ...], value: float) -> bytes:
-    """A file whose array element is changed and whose checksum is re-computed (content checks must catch it)."""
+    """A file whose array element is changed (its stream re-encoded, the layout and checksum
+    re-computed): the content checks must catch it."""
     header, payload = split(data)
-    offset, shape = array_slot(header, plan, key)
-    flat = int(np.ravel_multi_index(index, shape))
-    struct.pack_into("<d", payload, offset + 8 * flat, value)
-    return assemble(header, payload)
+    streams, offset = [], 0
+    for i, entry in enumerate(header["plans"]):
+        for k in ARRAY_ORDER:
+            desc = entry["arrays"][k]
+            blob = bytes(payload[desc["offset"]:desc["offset"] + desc["nbytes"]])
+            if (i, k) == (plan, key):
+                values = codecs.decode(desc["codec"], blob, tuple(desc["shape"]), k).copy()
+                values[index] = value
+                blob = codecs.encode(desc["codec"], values)
+            desc.update(offset=offset, nbytes=len(blob))
+            streams.append(blob)
+            offset += len(blob)
+    header["payload_bytes"] = offset
+    return assemble(header, b"".join(streams))
 
 
 def refused(data: bytes, match: str, **kwargs) -> None:
@@ -72,16 +80,27 @@ def test_round_trip_is_exact_for_both_tails():
 
 def test_layout_matches_the_documented_byte_layout():
     magic, version, reserved, header_len = struct.unpack_from("<4sHHI", SMALL_BYTES)
-    assert (magic, version, reserved) == (b"TLIB", 1, 0)
+    assert (magic, version, reserved) == (b"TLIB", 2, 0)
     header = json.loads(SMALL_BYTES[12:12 + header_len].decode("utf-8"))
     start = 12 + header_len + (-(12 + header_len) % 8)
     assert start % 8 == 0
     assert len(SMALL_BYTES) == start + header["payload_bytes"] + 32
     assert SMALL_BYTES[-32:] == hashlib.sha256(SMALL_BYTES[:-32]).digest()
     t_desc = header["plans"][0]["arrays"]["t"]
-    assert t_desc == {"dtype": "<f8", "shape": [4], "offset": 0, "nbytes": 32}
-    t = np.frombuffer(SMALL_BYTES, "<f8", 4, start)
+    assert t_desc == {"codec": "f8z", "shape": [4], "offset": 0, "nbytes": t_desc["nbytes"]}
+    # zlib of the byte-shuffled float64s: byte k of every value together
+    shuffled = zlib.decompress(SMALL_BYTES[start:start + t_desc["nbytes"]])
+    t = np.frombuffer(np.frombuffer(shuffled, np.uint8).reshape(8, 4).T.tobytes(), "<f8")
     assert np.array_equal(t, SMALL.plans[0].t)
+    k_desc = header["plans"][0]["arrays"]["K"]
+    raw = zlib.decompress(SMALL_BYTES[start + k_desc["offset"]:start + k_desc["offset"] + k_desc["nbytes"]])
+    n, nu, nd = k_desc["shape"]
+    steps = np.frombuffer(raw[:8 * nu * nd], "<f8").reshape(nu, nd)
+    deltas = np.frombuffer(np.frombuffer(raw[8 * nu * nd:], np.uint8).reshape(4, -1).T.tobytes(), "<i4")
+    q = (np.cumsum(deltas.reshape(n, nu, nd).astype(np.int64), axis=0) + 2**31) % 2**32 - 2**31  # mod 2**32
+    K = q * steps
+    assert np.array_equal(K, SMALL.plans[0].K)
+    assert np.all(np.log2(steps) == np.round(np.log2(steps)))       # powers of two
     assert header["robot"] == {"name": "a1_tail", "hash": SMALL.robot_hash}
 
 
@@ -231,9 +250,14 @@ def test_bad_magic():
     refused(assemble(HEADER, PAYLOAD, magic=b"TLIX"), "bad magic")
 
 
-@pytest.mark.parametrize("version", [0, 2, 65535])
+@pytest.mark.parametrize("version", [0, 1, 3, 65535])
 def test_unsupported_version(version):
     refused(assemble(HEADER, PAYLOAD, version=version), f"format version {version} is not supported")
+
+
+def test_an_older_version_says_to_rebuild():
+    refused(assemble(HEADER, PAYLOAD, version=1), r"^format version 1 is not supported \(this loader reads \[2\]\) "
+                                                  r"\(an older format: rebuild the library")
 
 
 def test_reserved_field_and_padding_must_be_zero():
@@ -269,13 +293,17 @@ def _mutated(fn) -> bytes:
 
 
 @pytest.mark.parametrize("fn,match", [
-    (lambda h: h["plans"][0]["arrays"]["xs"].update(shape=[4, 16], nbytes=4 * 16 * 8), "offset"),
-    (lambda h: h["plans"][0]["arrays"]["xs"].update(shape=[4, 18]), "nbytes"),
+    (lambda h: h["plans"][0]["arrays"]["xs"].update(nbytes=h["plans"][0]["arrays"]["xs"]["nbytes"] - 1), "damaged|inflates"),
+    (lambda h: h["plans"][0]["arrays"]["xs"].update(shape=[4, 18]), "inflates"),
     (lambda h: h["plans"][0]["arrays"]["t"].update(offset=8), "offset 8 must be 0"),
     (lambda h: h["plans"][1]["arrays"]["length"].update(offset=h["payload_bytes"]), "offset"),
     (lambda h: h.update(payload_bytes=h["payload_bytes"] + 8), "payload_bytes"),
     (lambda h: h.update(payload_bytes=-8), "payload_bytes"),
-    (lambda h: h["plans"][0]["arrays"]["K"].update(dtype="<f4"), "dtype"),
+    (lambda h: h["plans"][0]["arrays"]["K"].update(codec="f8z"), "codec 'f8z' is not allowed"),
+    (lambda h: h["plans"][0]["arrays"]["t"].update(codec="raw"), "codec 'raw'"),
+    (lambda h: h["plans"][0]["arrays"]["t"].update(shape=[5]), "inflates to"),
+    (lambda h: h["plans"][0]["arrays"]["t"].update(shape=[3]), "inflates to more than"),
+    (lambda h: h["plans"][0]["arrays"]["K"].update(shape=[2**20, 3, 2**10]), "bytes allowed"),
     (lambda h: h["plans"][0]["arrays"]["K"].update(shape=[3, -2, -16]), "shape"),
     (lambda h: h["plans"][0]["arrays"].pop("K"), "arrays are"),
     (lambda h: h["plans"][0].update(tail="4dof"), "tail '4dof'"),
@@ -313,7 +341,6 @@ def test_no_plans_is_refused():
 
 @pytest.mark.parametrize("key,index,value,match", [
     ("xs", (2, 5), float("nan"), r"xs\[2, 5\] = nan"),
-    ("K", (0, 1, 3), float("inf"), "only finite"),
     ("t", (0,), 1e-3, "start at 0"),
     ("t", (2,), 0.0, "increase strictly"),
     ("xs", (1, 3), 0.9, "quaternion"),
@@ -393,3 +420,47 @@ def test_robot_hash_must_match():
     assert decode_library(data, robot=robot) == good
     refused(SMALL_BYTES, "config hash", robot=robot)
     refused(set_value(data, 0, "us", (0, 0), 9.5), "torque_limit", robot=robot)
+
+
+# --- the array codecs ----------------------------------------------------------------------------
+
+def _stream_with_steps(steps: np.ndarray, deltas: np.ndarray) -> bytes:
+    shuffled = np.frombuffer(deltas.astype("<i4").tobytes(), np.uint8).reshape(-1, 4).T.tobytes()
+    return zlib.compress(steps.astype("<f8").tobytes() + shuffled)
+
+
+@pytest.mark.parametrize("bad", [np.inf, np.nan, 0.0, -1.0])
+def test_gain_steps_must_be_finite_and_positive(bad):
+    steps = np.ones((2, 3))
+    steps[1, 2] = bad
+    with pytest.raises(LibraryError, match="gain steps must be finite and > 0"):
+        codecs.decode("q32z", _stream_with_steps(steps, np.zeros((4, 2, 3))), (4, 2, 3), "K")
+
+
+def test_damaged_and_trailing_streams_are_refused():
+    blob = codecs.encode("f8z", np.arange(6.0))
+    with pytest.raises(LibraryError, match="damaged"):
+        codecs.decode("f8z", blob[:2] + bytes([blob[2] ^ 0xFF]) + blob[3:], (6,), "t")
+    with pytest.raises(LibraryError, match="inflates"):
+        codecs.decode("f8z", blob + b"\0", (6,), "t")
+    with pytest.raises(LibraryError, match="stream incomplete"):
+        codecs.decode("f8z", blob[:-4], (6,), "t")
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 3), st.integers(1, 5), st.floats(1e-6, 1e4), st.integers(0, 2**32 - 1))
+def test_gain_rounding_is_bounded_idempotent_and_exact_through_the_codec(n, nu, nd, scale, seed):
+    K = np.random.default_rng(seed).normal(0.0, scale, (n, nu, nd))
+    Q = quantize_gains(K)
+    assert np.all(np.abs(Q - K) <= np.max(np.abs(K), axis=0) * 2.0**-31 * (1 + 1e-12))
+    assert quantize_gains(Q) is Q
+    back = codecs.decode("q32z", codecs.encode("q32z", Q), Q.shape, "K")
+    assert np.array_equal(back, Q) and not back.flags.writeable
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), max_size=40))
+def test_f8_streams_are_lossless(values):
+    a = np.array(values, dtype=np.float64)
+    back = codecs.decode("f8z", codecs.encode("f8z", a), a.shape, "x")
+    assert back.tobytes() == a.tobytes()

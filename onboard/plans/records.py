@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+_Q_MAX = 2**31 - 1
+
 # State layout (host_tools.model's): p(3), quat xyzw(4), q_t, dp(3), omega(3), dq_t.
 QUAT_SLICE = slice(3, 7)
 PITCH_INDEX = 7
@@ -32,9 +34,35 @@ class TailDims:
 TAIL_DIMS = {"2dof": TailDims(nx=17, ndx=16, nu=2), "3dof": TailDims(nx=19, ndx=18, nu=3)}
 
 
+def gain_steps(K: np.ndarray) -> np.ndarray:
+    """The power-of-two step of each gain entry (i, j) on which a plan's gains lie:
+    2**ceil(log2(max_t |K[t, i, j]| / (2**31 - 1))), so each gain is an int32 multiple of it
+    (how a .tlib file stores them, plans.arrays)."""
+    peak = np.max(np.abs(K), axis=0) if K.shape[0] else np.zeros(K.shape[1:])
+    steps = np.ones_like(peak)
+    nz = peak > 0.0
+    steps[nz] = np.exp2(np.ceil(np.log2(peak[nz] / _Q_MAX)))
+    return steps
+
+
+def quantize_gains(K: Any) -> Any:
+    """Finite float gains (N, nu, ndx) rounded onto their steps: off by at most max_t |K| * 2**-31
+    per entry, and unchanged when already on them. Anything else is returned as given (the
+    plan checks refuse it with a message)."""
+    if not (isinstance(K, np.ndarray) and K.ndim == 3 and K.dtype.kind == "f" and np.all(np.isfinite(K))):
+        return K
+    steps = gain_steps(K)
+    q = np.rint(K / steps) * steps
+    return K if np.array_equal(q, K) else q
+
+
 @dataclass(frozen=True)
 class Plan:
-    """One optimised flight: reference states, feed-forward inputs and feedback gains."""
+    """One optimised flight: reference states, feed-forward inputs and feedback gains.
+
+    The gains are kept on the grid the file stores them on (quantize_gains), so the plan the
+    host simulates is the plan the robot loads, and a round trip through a file is exact.
+    """
 
     name: str
     tail: str
@@ -48,6 +76,9 @@ class Plan:
     retract_start: float
     touchdown_time: float
     figures: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "K", quantize_gains(self.K))
 
     @property
     def n_steps(self) -> int:

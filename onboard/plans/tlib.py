@@ -7,25 +7,26 @@ The format is defined here, on the side that must trust it. A file is
     offset 6   reserved   u16, must be 0
     offset 8   header_len u32 little-endian
     offset 12  header     UTF-8 JSON object, header_len bytes
-               padding    zero bytes up to the next multiple of 8 (so arrays are 8-aligned)
-               payload    raw little-endian float64 arrays, header["payload_bytes"] bytes
+               padding    zero bytes up to the next multiple of 8
+               payload    the arrays' compressed streams, header["payload_bytes"] bytes
     last 32    SHA-256 of every byte before it
 
 The header describes the robot (name and RobotConfig.hash()), creation time, tool version, free
-`meta`, and per plan its scalars and, per array, dtype "<f8", shape, offset and byte length
-into the payload. Arrays are laid out back to back in plan order and ARRAY_ORDER, so a header
-cannot describe overlapping, gapped or out-of-bounds arrays without being refused.
+`meta`, and per plan its scalars and, per array, its codec (plans.arrays: "f8z" lossless float64,
+"q32z" for the gains), shape, offset and byte length into the payload. Arrays are laid out back
+to back in plan order and ARRAY_ORDER, so a header cannot describe overlapping, gapped or
+out-of-bounds arrays without being refused. Version 1 stored raw float64 arrays (the README's
+library took 51 MB instead of ~23); its files are refused with a line saying to rebuild.
 
 Loading refuses anything it cannot vouch for with a LibraryError that names the plan, the field,
 the value and what is allowed: the layout here, the plans' content in validation.py (a plan the
 daemon flies must fit this robot's limits); the records themselves are in records.py.
-No pickle and no object arrays: loading is one read, one hash, and np.frombuffer views.
+No pickle and no object arrays: loading is one read, one hash, and one bounded inflate per array.
 """
 from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import struct
 from pathlib import Path
@@ -34,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from onboard.common.atomic_file import write_atomic
+from onboard.plans import arrays as codecs
 from onboard.plans.records import Library, LibraryError, Plan
 from onboard.plans.validation import Limits, check_library, resolve_limits
 
@@ -41,13 +43,15 @@ if TYPE_CHECKING:
     from onboard.config import RobotConfig
 
 MAGIC = b"TLIB"
-FORMAT_VERSION = 1
-SUPPORTED_VERSIONS = frozenset({1})
+FORMAT_VERSION = 2
+SUPPORTED_VERSIONS = frozenset({2})
 PREAMBLE = struct.Struct("<4sHHI")
 DIGEST_BYTES = 32
 MAX_FILE_BYTES = 512 * 1024 * 1024  # a Pi 3B+ has 1 GB of RAM: refuse before reading more
+MAX_DECODED_BYTES = 512 * 1024 * 1024  # nor inflate more than that, per array and in all
 
 ARRAY_ORDER = ("t", "xs", "us", "K", "length")
+ARRAY_CODECS = {"t": codecs.F8Z, "xs": codecs.F8Z, "us": codecs.F8Z, "K": codecs.Q32Z, "length": codecs.F8Z}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -63,10 +67,12 @@ def encode_library(library: Library, *, robot: RobotConfig | None = None, limits
     for plan in library.plans:
         arrays = {}
         for key in ARRAY_ORDER:
-            raw = np.ascontiguousarray(getattr(plan, key), dtype="<f8")
-            arrays[key] = {"dtype": "<f8", "shape": list(raw.shape), "offset": offset, "nbytes": raw.nbytes}
-            chunks.append(raw.tobytes())
-            offset += raw.nbytes
+            values = np.asarray(getattr(plan, key), dtype=np.float64)
+            blob = codecs.encode(ARRAY_CODECS[key], values)
+            arrays[key] = {"codec": ARRAY_CODECS[key], "shape": list(values.shape), "offset": offset,
+                           "nbytes": len(blob)}
+            chunks.append(blob)
+            offset += len(blob)
         plan_headers.append(_plan_header(plan, arrays))
     header = {
         "format": "tailright-plan-library",
@@ -157,8 +163,10 @@ def _check_preamble(data: bytes) -> int:
     if magic != MAGIC:
         raise LibraryError(f"bad magic {magic!r}: not a plan library (expected {MAGIC!r})")
     if version not in SUPPORTED_VERSIONS:
+        older = " (an older format: rebuild the library with this version's `tailright library` or `tailright plan`)" \
+            if version < min(SUPPORTED_VERSIONS) else ""
         raise LibraryError(
-            f"format version {version} is not supported (this loader reads {sorted(SUPPORTED_VERSIONS)})"
+            f"format version {version} is not supported (this loader reads {sorted(SUPPORTED_VERSIONS)}){older}"
         )
     if reserved != 0:
         raise LibraryError(f"reserved preamble field is {reserved}, must be 0")
@@ -233,13 +241,17 @@ def _to_float(value: int, key: str, where: str) -> float:
 def _library_from_header(header: dict[str, Any], data: bytes, payload_start: int, payload_bytes: int) -> Library:
     robot = _get(header, "robot", dict, "header")
     plans_json = _get(header, "plans", list, "header")
-    cursor = 0
+    cursor = decoded = 0
     plans = []
     for i, entry in enumerate(plans_json):
         where = f"plan {i}"
         if not isinstance(entry, dict):
             raise LibraryError(f"{where}: entry must be an object, got {entry!r}")
         plan, cursor = _plan_from_header(entry, data, payload_start, payload_bytes, cursor, where)
+        decoded += sum(getattr(plan, key).nbytes for key in ARRAY_ORDER)
+        if decoded > MAX_DECODED_BYTES:
+            raise LibraryError(f"{where}: the plans so far inflate to {decoded} bytes, more than the "
+                               f"{MAX_DECODED_BYTES} allowed")
         plans.append(plan)
     if cursor != payload_bytes:
         raise LibraryError(f"arrays cover {cursor} payload bytes, header says payload_bytes={payload_bytes}")
@@ -262,8 +274,8 @@ def _plan_from_header(entry: dict[str, Any], data: bytes, payload_start: int, pa
         raise LibraryError(f"{where}: arrays are {sorted(arrays_json)}, expected exactly {sorted(ARRAY_ORDER)}")
     arrays = {}
     for key in ARRAY_ORDER:
-        arrays[key], cursor = _array_view(arrays_json[key], data, payload_start, payload_bytes, cursor,
-                                          f"{where} array {key!r}")
+        arrays[key], cursor = _array(arrays_json[key], ARRAY_CODECS[key], data, payload_start, payload_bytes,
+                                     cursor, f"{where} array {key!r}")
     quat_json = _get(entry, "init_quat", list, where)
     if len(quat_json) != 4:
         raise LibraryError(f"{where}: init_quat must be 4 numbers (x, y, z, w), got {quat_json!r}")
@@ -283,25 +295,24 @@ def _plan_from_header(entry: dict[str, Any], data: bytes, payload_start: int, pa
     return plan, cursor
 
 
-def _array_view(desc: Any, data: bytes, payload_start: int, payload_bytes: int, cursor: int,
-                where: str) -> tuple[np.ndarray, int]:
-    """A read-only float64 view of one array; it must start exactly where the previous one ended."""
+def _array(desc: Any, codec: str, data: bytes, payload_start: int, payload_bytes: int, cursor: int,
+           where: str) -> tuple[np.ndarray, int]:
+    """One array, inflated and read-only; its stream must start exactly where the previous ended."""
     if not isinstance(desc, dict):
         raise LibraryError(f"{where}: descriptor must be an object, got {desc!r}")
-    dtype = _get(desc, "dtype", str, where)
-    if dtype != "<f8":
-        raise LibraryError(f"{where}: dtype {dtype!r} is not allowed (only '<f8')")
+    got = _get(desc, "codec", str, where)
+    if got != codec:
+        raise LibraryError(f"{where}: codec {got!r} is not allowed (this array is stored as {codec!r})")
     shape = _get(desc, "shape", list, where)
     if not 1 <= len(shape) <= 3 or not all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape):
         raise LibraryError(f"{where}: shape {shape!r} must be 1 to 3 non-negative integers")
+    if codecs.decoded_bytes(codec, tuple(shape)) > MAX_DECODED_BYTES:
+        raise LibraryError(f"{where}: shape {shape} needs more than the {MAX_DECODED_BYTES} bytes allowed")
     offset = _get(desc, "offset", int, where)
     nbytes = _get(desc, "nbytes", int, where)
-    count = math.prod(shape)
-    if nbytes != 8 * count:
-        raise LibraryError(f"{where}: nbytes {nbytes} does not match shape {shape} of float64 ({8 * count} bytes)")
     if offset != cursor:
         raise LibraryError(f"{where}: offset {offset} must be {cursor} (arrays are stored back to back in order)")
-    if offset + nbytes > payload_bytes:
+    if nbytes < 0 or offset + nbytes > payload_bytes:
         raise LibraryError(f"{where}: bytes [{offset}, {offset + nbytes}) run past the {payload_bytes}-byte payload")
-    view = np.frombuffer(data, dtype="<f8", count=count, offset=payload_start + offset).reshape(shape)
-    return view, offset + nbytes
+    start = payload_start + offset
+    return codecs.decode(codec, data[start:start + nbytes], tuple(shape), where), offset + nbytes
