@@ -127,13 +127,22 @@ def run_sweep_cmd(args: argparse.Namespace) -> int:
         print(f"tailright sweep: --library {args.library}: no such file (build one with `tailright library`)",
               file=sys.stderr)
         return 2
+    from host_tools.sweep_report import read_table, stats, write_outputs, write_table
+
     out = Path(args.output or "runs/sweep")
     report = run_sweep(spec, Path(args.library), out, jobs=args.jobs,
                        progress=None if args.json else sys.stderr)
+    result = report.as_dict()
+    table = write_table(result["rows"], out)
+    lines = read_table(table)
+    page = write_outputs(lines, out, f"sweep {out}", [" ".join(["tailright", *sys.argv[1:]])])
     if args.json:
-        print(json.dumps(report.as_dict(), allow_nan=False))
+        print(json.dumps({**result, "statistics": stats(lines).as_dict(), "table_file": str(table), "page": str(page)},
+                         allow_nan=False))
     else:
         print(format_report(report))
+        print("  " + "\n  ".join(stats(lines).lines()))
+        print(f"  every drop: {table}; figures and page: {page} (`tailright review {out}` rebuilds them)")
     return 0 if report.success_rate >= args.target else 1
 
 

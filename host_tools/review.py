@@ -596,7 +596,27 @@ def review(paths: Sequence[str | Path], out_dir: str | Path | None = None) -> di
     return result
 
 
+def _review_sweeps(args: argparse.Namespace) -> int:
+    from host_tools.sweep_report import TableError, review_sweeps
+
+    try:
+        st, page = review_sweeps([Path(p) for p in args.logs], args.output)
+    except (OSError, TableError) as exc:
+        print(f"tailright review: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps({"sweep": st.as_dict(), "page": str(page)}, allow_nan=False))
+    else:
+        print("\n".join(st.lines()))
+        print(f"wrote {page}")
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
+    from host_tools.sweep_report import is_sweep_dir
+
+    if all(is_sweep_dir(p) for p in args.logs):
+        return _review_sweeps(args)
     result = review(args.logs, args.output)
     if args.json:
         print(json.dumps(result, indent=None, allow_nan=False))
@@ -615,7 +635,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register `tailright review LOG.mcap [LOG.mcap ...] [-o DIR] [--json]`."""
     p = subparsers.add_parser("review", help="summarise drop logs (MCAP), figures and an HTML report with -o",
                               description=__doc__.splitlines()[0])
-    p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="logs to review (several: overlaid in the figures)")
+    p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="logs to review (several: overlaid in the figures); "
+                   "or sweep directories (their sweep.csv pooled: statistics, figures and index.html)")
     p.add_argument("-o", "--output", metavar="DIR", help="write the figures (PNG) and report.html here")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_run)

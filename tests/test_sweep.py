@@ -64,6 +64,14 @@ def test_small_sweep_runs_in_parallel_and_reports(tmp_path, library, capsys):
     for row in report["rows"]:       # the library's plans carry their own final error
         assert row["plan_error_deg"] is not None and row["reachable"] == (row["plan_error_deg"] <= 5.0)
     assert report["reachable_drops"] == sum(r["reachable"] for r in report["rows"])
+    # the outputs to look at: every drop in the table, with its log; the figures and the page
+    from host_tools.sweep_report import read_table
+
+    lines = read_table(Path(report["table_file"]))
+    assert [x["name"] for x in lines] == [r["name"] for r in report["rows"]]
+    assert all(Path(x["log"]).is_file() for x in lines)
+    assert report["statistics"]["drops"] == 2 and Path(report["page"]).is_file()
+    assert (tmp_path / "sweep" / "success_map.png").is_file()
 
 
 def test_report_text_has_the_table_and_the_worst_drops(tmp_path, library):
