@@ -62,7 +62,7 @@ from host_tools.cli import load_robot_or_say
 from host_tools.ddp_backward import backward_pass, sweep_data
 from host_tools.model import TailModel
 from onboard.common import so3
-from onboard.plans.records import Library, Plan
+from onboard.plans.records import Library, Plan, quantize_gains
 from onboard.plans.tlib import write_library
 
 
@@ -210,7 +210,7 @@ def make_plan(name: str, prob: P.TailProblem, sched: P.FlightSchedule, height: f
         us = us[:, :2]
         K = np.delete(K[:, :2, :], _LENGTH_TANGENT, axis=2)
     return Plan(name=name, tail=tail, init_quat=xs[0, 3:7].copy(), height=float(height), t=prob.times,
-                xs=xs, us=np.array(us), K=np.array(K), length=length, retract_start=retract_start,
+                xs=xs, us=np.array(us), K=quantize_gains(np.array(K)), length=length, retract_start=retract_start,
                 touchdown_time=float(sched.touchdown_time), figures=dict(figures))
 
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from onboard.common import so3
 from onboard.control.tracker import PlanTracker
-from onboard.plans.records import TAIL_DIMS, Library, Plan
+from onboard.plans.records import TAIL_DIMS, Library, Plan, quantize_gains
 from onboard.plans.validation import Limits
 
 A1_LIMITS = Limits(
@@ -62,7 +62,7 @@ def make_plan(name: str = "p0", tail: str = "2dof", ypr: tuple[float, float, flo
     us[:, :2] = rng.uniform(-1.0, 1.0, (n, 2)) * np.array(limits.torque_limit)
     if tail == "3dof":
         us[:, 2] = np.diff(length) / np.diff(t)
-    K = rng.normal(0.0, 30.0, (n, dims.nu, dims.ndx))
+    K = quantize_gains(rng.normal(0.0, 30.0, (n, dims.nu, dims.ndx)))   # as a file stores them
     return Plan(name=name, tail=tail, init_quat=q0, height=height, t=t, xs=xs, us=us, K=K,
                 length=length, retract_start=retract_start, touchdown_time=0.61,
                 figures={"cost": 12.5, "final_attitude_error_deg": 3.6, "max_violation": 1e-7,

@@ -133,7 +133,7 @@ def random_plan(draw, name: str):
     return Plan(
         name=name, tail=tail, init_quat=xs[0, 3:7].copy(), height=draw(st.floats(1e-3, 100)),
         t=t, xs=xs, us=rng.normal(0.0, 100.0, (n, dims.nu)),
-        K=rng.uniform(-GAIN_BOUND, GAIN_BOUND, (n, dims.nu, dims.ndx)), length=length,
+        K=quantize_gains(rng.uniform(-GAIN_BOUND, GAIN_BOUND, (n, dims.nu, dims.ndx))), length=length,
         retract_start=float(t[-1] / 2), touchdown_time=float(t[-1] + 0.5),
         figures=draw(st.dictionaries(st.text(min_size=1, max_size=8), st.floats(allow_nan=False, allow_infinity=False),
                                      max_size=3)),

@@ -13,7 +13,7 @@ trajectories then share their high bytes, which is what makes them compress):
     the law's output moves by at most sum_j max|K[., i, j]| * 2**-31 * |dx_j|: below 2e-7 N m
     for the README library at the largest deviations its 360-drop sweep saw (README, "Plan
     libraries"). Powers of two make the rounding idempotent: a decoded library re-encodes to
-    the same gains, so a round trip after the first is exact.
+    the same gains (a plan made with its gains on the grid round-trips exactly).
 
 Decoding refuses a stream that does not inflate to exactly the bytes its shape needs, and never
 inflates more than that (a small file cannot expand into a Pi's whole memory).

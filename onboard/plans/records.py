@@ -47,8 +47,8 @@ def gain_steps(K: np.ndarray) -> np.ndarray:
 
 def quantize_gains(K: Any) -> Any:
     """Finite float gains (N, nu, ndx) rounded onto their steps: off by at most max_t |K| * 2**-31
-    per entry, and unchanged when already on them. Anything else is returned as given (the
-    plan checks refuse it with a message)."""
+    per entry, and returned as given when already on them. Anything else is returned as given
+    (the plan checks refuse it with a message)."""
     if not (isinstance(K, np.ndarray) and K.ndim == 3 and K.dtype.kind == "f" and np.all(np.isfinite(K))):
         return K
     steps = gain_steps(K)
@@ -60,8 +60,8 @@ def quantize_gains(K: Any) -> Any:
 class Plan:
     """One optimised flight: reference states, feed-forward inputs and feedback gains.
 
-    The gains are kept on the grid the file stores them on (quantize_gains), so the plan the
-    host simulates is the plan the robot loads, and a round trip through a file is exact.
+    A file stores the gains on their grid (quantize_gains): the host makes its plans with gains
+    already on it, so the plan it holds is the plan the robot loads and a round trip is exact.
     """
 
     name: str
@@ -76,9 +76,6 @@ class Plan:
     retract_start: float
     touchdown_time: float
     figures: dict[str, float] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "K", quantize_gains(self.K))
 
     @property
     def n_steps(self) -> int:
