@@ -55,9 +55,12 @@ from host_tools.upload import upload_in_own_process
 from onboard.app.daemon import Daemon, Transports
 from onboard.common import so3
 from onboard.config import load_onboard, load_robot, with_overrides
+from onboard.config.urdf import build_urdf
 from onboard.core.phases import EventKind, Phase
 from onboard.link.mavlink import MavlinkLink
 from onboard.plans.tlib import load_library, write_library
+from onboard.records.clock import SIM_EPOCH_UTC
+from onboard.records.logger import LoggerSettings
 from sim_harness import mjcf, mjsim, virtual_loop
 from sim_harness.drop_rig import HoldRig, LockstepLogger, trunk_tilt
 from sim_harness.emulators import AkMotorParams, EmulatorSet, LpmsImperfections
@@ -111,6 +114,7 @@ class Scenario:
     faults: tuple[Any, ...] = ()         # sim_harness.faults.Fault instances
     arm_timeout_s: float = 6.0           # virtual s from start-up to give up arming
     config_overrides: tuple[tuple[str, Any], ...] = ()   # onboard config keys for this drop's daemon
+    log_epoch_utc: str = SIM_EPOCH_UTC   # UTC of virtual time 0 in the log's times (records.clock)
 
     @property
     def plant_kind(self) -> str:
@@ -651,7 +655,8 @@ async def _lockstep_stage(cfg: Any, scenario: Scenario, out_dir: Path, summary: 
     world = build_world(cfg, scenario, clock)
     for fault in scenario.faults:
         fault.install(world, cfg)
-    logger = LockstepLogger(Path(cfg.paths.log_dir), clock)
+    logger = LockstepLogger(Path(cfg.paths.log_dir), clock, epoch_utc=scenario.log_epoch_utc,
+                            settings=LoggerSettings(Path(cfg.paths.log_dir), robot_description=build_urdf(cfg.robot)))
     daemon = Daemon(cfg, clock=clock, transports=Transports(world.wiring.imu, world.wiring.can,
                                                             world.wiring.vesc_uart),
                     legs=world.emulators.legs, log_sink=logger, session_prefix="flight", load_in_thread=False)

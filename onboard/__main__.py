@@ -161,8 +161,9 @@ async def _open_link(cfg: OnboardConfig, daemon: Daemon) -> MavlinkLink | None:
 
 
 def _start_logger(cfg: OnboardConfig) -> Logger:
+    from onboard.config.urdf import build_urdf
     from onboard.records.logger import Logger, LoggerSettings
-    logger = Logger(LoggerSettings(log_dir=Path(cfg.paths.log_dir)))
+    logger = Logger(LoggerSettings(log_dir=Path(cfg.paths.log_dir), robot_description=build_urdf(cfg.robot)))
     logger.start()
     return logger
 

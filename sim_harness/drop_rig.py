@@ -11,7 +11,8 @@ in-process log writer on virtual time, and the ground truth the harness keeps.
   would make a lockstep log differ from run to run. Here the same writer core
   (onboard.records.logger.LoggerCore, the same ring, records and MCAP session code) runs in-process and
   is stepped by the harness after every physics step on the VIRTUAL clock: flushes happen at the
-  same virtual times every run, so the same seed gives a byte-identical file.
+  same virtual times every run, and its log times are a fixed epoch plus virtual time
+  (records.clock.simulated_log_clock), so the same seed gives a byte-identical file.
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ import mujoco
 import numpy as np
 
 from onboard.common import so3
+from onboard.records.clock import SIM_EPOCH_UTC, simulated_log_clock
 from onboard.records.logger import LoggerCore, LoggerSettings, RingSink
 from onboard.records.schema import LogRing
 from sim_harness import mjcf, mjsim
@@ -136,12 +138,14 @@ class LockstepLogger(RingSink):
     virtual clock (module docstring). Implements the daemon's LogSink."""
 
     def __init__(self, log_dir: Path, clock: Any, capacity: int = 16384,
-                 settings: LoggerSettings | None = None) -> None:
+                 settings: LoggerSettings | None = None, epoch_utc: str = SIM_EPOCH_UTC) -> None:
+        """epoch_utc: the UTC instant of virtual time 0 in the log times (records.clock)."""
         super().__init__(LogRing.create(capacity))
         self.clock = clock
         self.settings = settings or LoggerSettings(log_dir=Path(log_dir))
         self._meta: queue.Queue[Any] = queue.Queue()
-        self.core = LoggerCore(self.ring, self.settings, self._meta, clock=clock)
+        log_clock = simulated_log_clock(epoch_utc)
+        self.core = LoggerCore(self.ring, self.settings, self._meta, clock=clock, log_clock=lambda: log_clock)
         self._last_step = -math.inf
 
     # -- LogSink ---------------------------------------------------------------------------

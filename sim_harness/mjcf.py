@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from onboard.common import so3
-from onboard.config import load_robot
+from onboard.config import load_robot, urdf
 
 KINDS = ("tsrbd", "a1", "test_platform")
 TAILS = ("2dof", "3dof")
@@ -193,7 +193,7 @@ def a1_mass_budget(robot: Any, strict: bool = False) -> A1MassBudget:
             f"robot {robot.name!r}: body.mass {robot.body.mass} kg must exceed the legs' "
             f"4 x sum(legs.link_mass) = {leg_mass:.4f} kg"
         )
-    trunk_com = np.array([0.0, 0.0041, -0.0005])
+    trunk_com = np.array(urdf.A1_TRUNK_COM)
     com, legs_inertia = _leg_composite(robot, trunk_mass, trunk_com)
     target = np.diag(np.asarray(robot.body.inertia_diag, dtype=float))
     needed = target - legs_inertia
@@ -289,29 +289,17 @@ def _tail_actuators(actuator: ET.Element, robot: Any, tail: str) -> None:
              ctrlrange=_v([-t.retract_speed, t.retract_speed]))
 
 
-def _leg_signs(leg: str) -> tuple[float, float]:
-    """(front/hind, left/right) signs from a leg name such as 'FR' or 'RL'."""
-    if len(leg) != 2 or leg[0] not in "FR" or leg[1] not in "RL":
-        raise ModelError(f"legs.order entry {leg!r}: must be one of FR, FL, RR, RL")
-    return (1.0 if leg[0] == "F" else -1.0), (1.0 if leg[1] == "L" else -1.0)
-
-
 def _add_leg(trunk: ET.Element, legs: Any, leg: str) -> None:
-    fx, sy = _leg_signs(leg)
-    hx, hy = legs.hip_offset
-    # YAML CoMs are the left leg's; mirror y on the right and (hip only, as the URDF's
-    # front_hind) x on the hind legs.
-    mirror = [np.array([fx, sy, 1.0]), np.array([1.0, sy, 1.0]), np.array([1.0, sy, 1.0])]
+    try:
+        frames = urdf.leg_frames(legs, leg)   # the kinematic tree the URDF of the log shares
+    except ValueError as exc:
+        raise ModelError(str(exc)) from None
     ranges = {"hip": legs.hip_range, "thigh": legs.thigh_range, "calf": legs.calf_range}
-    axes = {"hip": "1 0 0", "thigh": "0 1 0", "calf": "0 1 0"}
-    offsets = {"hip": [fx * hx, sy * hy, 0.0], "thigh": [0.0, sy * legs.thigh_offset_y, 0.0],
-               "calf": [0.0, 0.0, -legs.thigh_length]}
     parent = trunk
-    for i, part in enumerate(LEG_JOINTS):
-        body = _sub(parent, "body", name=f"{leg}_{part}", pos=_v(offsets[part]))
-        _sub(body, "inertial", mass=_f(legs.link_mass[i]), pos=_v(np.asarray(legs.link_com[i]) * mirror[i]),
-             diaginertia=_v(legs.link_inertia_diag[i]))
-        _sub(body, "joint", name=f"{leg}_{part}_joint", type="hinge", axis=axes[part], range=_v(ranges[part]),
+    for i, (part, (origin, axis, com)) in enumerate(zip(LEG_JOINTS, frames)):
+        body = _sub(parent, "body", name=f"{leg}_{part}", pos=_v(origin))
+        _sub(body, "inertial", mass=_f(legs.link_mass[i]), pos=_v(com), diaginertia=_v(legs.link_inertia_diag[i]))
+        _sub(body, "joint", name=f"{leg}_{part}_joint", type="hinge", axis=axis, range=_v(ranges[part]),
              damping=_f(LEG_DAMPING[part]), frictionloss=_f(LEG_FRICTIONLOSS), armature=_f(LEG_ARMATURE))
         parent = body
     foot = [0.0, 0.0, -legs.calf_length]

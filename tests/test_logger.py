@@ -327,7 +327,11 @@ def test_mcap_round_trip_with_metadata_and_sessions(tmp_path: Path, ring: LogRin
 
     log = read_log(core.paths[0])
     assert log.complete and log.error == ""
+    clock = log.metadata.pop("clock")      # the logger's own: the system clock on the robot
     assert log.metadata == meta
+    offset = int(clock["epoch_offset_ns"])
+    assert clock["time_base"] == "system" and clock["synchronized"] in ("yes", "no", "unknown")
+    assert abs(offset - (time.time_ns() - time.monotonic_ns())) < 5e9   # UTC = monotonic + offset
     imu = log.messages["/imu"]
     assert [m["sensor_timestamp"] for m in imu] == list(range(20))
     assert imu[3]["gyro_rad_s"] == [pytest.approx(0.3), -0.2, 0.3]
@@ -339,12 +343,12 @@ def test_mcap_round_trip_with_metadata_and_sessions(tmp_path: Path, ring: LogRin
     with open(core.paths[0], "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
-        assert summary is not None and summary.statistics.message_count == 23
+        assert summary is not None and summary.statistics.message_count == 24   # + the event on /log
         schemas = {s.name: s for s in summary.schemas.values()}
         assert schemas["imu"].encoding == "jsonschema"
         assert all(c.message_encoding == "json" for c in summary.channels.values())
         times = [m.log_time for _, c, m in reader.iter_messages(topics=["/imu"])]
-        assert times == list(range(100, 120))
+        assert times == [offset + t for t in range(100, 120)]   # epoch ns, the intervals exact
 
 
 def test_flush_timer_makes_data_readable_while_open(tmp_path: Path, ring: LogRing) -> None:
@@ -423,7 +427,7 @@ def test_sigkill_keeps_everything_older_than_half_a_second(tmp_path: Path) -> No
     path = tmp_path / "killed.mcap"
     log = read_log(path)
     assert not log.complete and "incomplete" in log.error
-    assert log.metadata == {"config": {"robot": "a1_tail"}}
+    assert log.metadata["config"] == {"robot": "a1_tail"} and set(log.metadata) == {"config", "clock"}
     stamps = [m["sensor_timestamp"] for m in log.messages["/imu"]]
     must_have = [i for i, t in enumerate(put_times) if t <= t_kill - 0.5]
     assert len(must_have) > 300

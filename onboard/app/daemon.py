@@ -46,6 +46,7 @@ from onboard.drivers.transmission import Differential
 from onboard.link.mavlink import LinkStatus
 from onboard.plans.tlib import Library
 from onboard.records import builders
+from onboard.records.metadata import limits_metadata
 
 if TYPE_CHECKING:
     from onboard.config import OnboardConfig
@@ -78,6 +79,7 @@ class Daemon:
                  log_sink: LogSink | None = None, link: Link | None = None,
                  session_prefix: str = "tailright", load_in_thread: bool = True) -> None:
         self.cfg = cfg
+        self._limits_metadata = limits_metadata(cfg)   # each session's metadata "limits"
         self.clock = clock
         self.transports = transports
         self.legs = legs
@@ -299,6 +301,7 @@ class Daemon:
         """Tunables set over the link (detector, phase timing, timeouts; validated by the config):
         applied from the next tick. The link refuses sets while armed."""
         self.cfg = cfg
+        self._limits_metadata = limits_metadata(cfg)
         self.decider.apply_params(cfg)
         log.info("parameters applied: detector %s, phases %s, timeouts %s", cfg.detector, cfg.phases,
                  cfg.timeouts)
@@ -419,7 +422,8 @@ class Daemon:
             "config": {"source": str(self.cfg.source), "robot": self.cfg.robot.name,
                        "robot_hash": self.cfg.robot.hash()},
             "library": {"path": str(self.library_path), "plans": str(len(lib.plans) if lib else 0),
-                        "robot_hash": lib.robot_hash if lib else "", "created_utc": lib.created_utc if lib else ""}})
+                        "robot_hash": lib.robot_hash if lib else "", "created_utc": lib.created_utc if lib else ""},
+            "limits": self._limits_metadata})
 
     def _after_tick(self, fn: Callable[..., None], *args: Any) -> None:
         """Run fn(*args) right after the tick (its outputs are out by then), in call order."""

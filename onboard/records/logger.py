@@ -9,12 +9,17 @@ process drains them, encodes each as JSON on a JSON-schema channel and writes MC
     power cut loses at most that much; `chunk_size` bounds a chunk's bytes too;
   * fsync on every phase change (the moments worth keeping: release, touch-down, faults);
   * configuration and library identity as MCAP metadata records;
+  * log times in UTC epoch ns (records.clock: t_ns plus the session's offset, the offset and the
+    clock's synchronisation state in metadata "clock"); each record keeps its t_ns;
+  * Foxglove's well-known messages derived from the records (records.foxglove): /tf, /log,
+    /robot_description, /limits;
   * a summary written on a clean session end; a cut-off file still reads (see `read_log`).
 """
 from __future__ import annotations
 
 import abc
 import json
+import math
 import multiprocessing
 import os
 import queue
@@ -22,15 +27,21 @@ import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Sequence
+from typing import IO, Any, Callable, Sequence
 
 import numpy as np
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from onboard.config.urdf import tail_base_of
+from onboard.records import foxglove
+from onboard.records.clock import CLOCK_METADATA, LogClock, system_log_clock
+from onboard.records.metadata import LIMITS_METADATA
 from onboard.records.schema import (
     CHANNEL_BY_ID,
+    IMU,
+    TAIL_STATE,
     CHANNELS,
     SESSION,
     SESSION_END,
@@ -55,12 +66,16 @@ class LoggerSettings:
     compression: str = "zstd"          # zstd | lz4 | none
     nice: int = 10                     # the logger yields the CPU to the control process
     idle_sleep_s: float = 0.005
+    robot_description: str = ""        # URDF (onboard.config.urdf) for /robot_description and /tf
+    tf_rate_hz: float = foxglove.TF_RATE_HZ
 
     def __post_init__(self) -> None:
         if not 0.0 < self.flush_interval_s <= 0.5:
             raise ValueError(f"logger flush_interval_s must be in (0, 0.5] s, got {self.flush_interval_s}")
         if self.compression not in ("zstd", "lz4", "none"):
             raise ValueError(f"logger compression {self.compression!r}: allowed zstd, lz4, none")
+        if not 1.0 <= self.tf_rate_hz <= 1000.0:
+            raise ValueError(f"logger tf_rate_hz must be in [1, 1000] Hz, got {self.tf_rate_hz}")
 
 
 @dataclass
@@ -79,6 +94,14 @@ class LoggerCounters:
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 
+def _number(text: str) -> float | None:
+    try:
+        x = float(text)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
 def session_path(log_dir: Path, name: str) -> Path:
     """A fresh file for a session name (made filesystem-safe; never overwrites a log)."""
     stem = _SAFE_NAME.sub("_", name).strip("._") or "session"
@@ -91,36 +114,64 @@ def session_path(log_dir: Path, name: str) -> Path:
 
 
 class McapSession:
-    """One open MCAP log file."""
+    """One open MCAP log file: the records' JSON channels and the Foxglove channels derived from them."""
 
-    def __init__(self, path: Path, settings: LoggerSettings, metadata: dict[str, dict[str, str]]) -> None:
+    def __init__(self, path: Path, settings: LoggerSettings, metadata: dict[str, dict[str, str]],
+                 clock: LogClock, start_ns: int) -> None:
         self.path = path
+        self.clock = clock
         self._file: IO[bytes] = open(path, "xb")
         self._writer = Writer(self._file, chunk_size=settings.chunk_size,
                               compression=_COMPRESSION[settings.compression])
         self._writer.start(profile="", library="tailright")
         self._channel_ids: dict[int, int] = {}
         for spec in CHANNELS:
-            schema_id = self._writer.register_schema(
-                name=spec.topic.strip("/"), encoding="jsonschema",
-                data=json.dumps(json_schema(spec)).encode())
-            self._channel_ids[spec.id] = self._writer.register_channel(
-                topic=spec.topic, message_encoding="json", schema_id=schema_id)
+            self._channel_ids[spec.id] = self._channel(spec.topic, spec.topic.strip("/"), json_schema(spec))
+        self._tf_id = self._channel(foxglove.TF_TOPIC, "foxglove.FrameTransforms", foxglove.FRAME_TRANSFORMS)
+        self._log_id = self._channel(foxglove.LOG_TOPIC, "foxglove.Log", foxglove.LOG)
         self._seq = 0
-        self.add_metadata(metadata)
+        base = tail_base_of(settings.robot_description) if settings.robot_description else None
+        self._tf = foxglove.TransformBuilder(base, settings.tf_rate_hz)
+        self.add_metadata({CLOCK_METADATA: clock.metadata, **metadata})
+        at = clock.log_time(start_ns)
+        if settings.robot_description:
+            cid = self._channel(foxglove.ROBOT_DESCRIPTION_TOPIC, "robot_description", foxglove.ROBOT_DESCRIPTION)
+            self._add(cid, at, {"data": settings.robot_description})
+        limits = metadata.get(LIMITS_METADATA)
+        if limits:
+            cid = self._channel(foxglove.LIMITS_TOPIC, "limits", foxglove.limits_schema(sorted(limits)))
+            self._add(cid, at, {k: _number(v) for k, v in sorted(limits.items())})
         self.flush(fsync=True)
+
+    def _channel(self, topic: str, schema_name: str, schema: dict[str, Any]) -> int:
+        schema_id = self._writer.register_schema(name=schema_name, encoding="jsonschema",
+                                                 data=json.dumps(schema).encode())
+        return self._writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_id)
+
+    def _add(self, channel_id: int, log_time: int, msg: dict[str, Any]) -> None:
+        self._seq += 1
+        self._writer.add_message(channel_id=channel_id, log_time=log_time, publish_time=log_time,
+                                 sequence=self._seq & 0xFFFFFFFF,
+                                 data=json.dumps(msg, separators=(",", ":"), allow_nan=False).encode())
 
     def add_metadata(self, metadata: dict[str, dict[str, str]]) -> None:
         for name, data in metadata.items():
             self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
 
     def write(self, spec: ChannelSpec, payload: bytes) -> None:
+        """One record as its JSON message at log time t_ns + the clock offset, and what derives from it."""
         msg = to_message(spec, payload)
         t = int(msg["t_ns"])
-        self._seq += 1
-        self._writer.add_message(channel_id=self._channel_ids[spec.id], log_time=max(t, 0),
-                                 publish_time=max(t, 0), sequence=self._seq & 0xFFFFFFFF,
-                                 data=json.dumps(msg, separators=(",", ":"), allow_nan=False).encode())
+        at = self.clock.log_time(t)
+        self._add(self._channel_ids[spec.id], at, msg)
+        if spec is IMU:
+            self._tf.imu(msg)
+        elif spec is TAIL_STATE:
+            tf = self._tf.tail_state(t, at, msg)
+            if tf is not None:
+                self._add(self._tf_id, at, tf)
+        elif spec is PHASE:
+            self._add(self._log_id, at, foxglove.event_line(at, msg))
 
     def flush(self, fsync: bool) -> None:
         self._writer.flush()  # ends the current chunk and flushes the stream
@@ -144,8 +195,9 @@ class LoggerCore:
     """The logger's work, separate from its process so it can be driven step by step."""
 
     def __init__(self, ring: LogRing, settings: LoggerSettings, metadata_q: Any,
-                 clock: Any = time.monotonic) -> None:
+                 clock: Any = time.monotonic, log_clock: Callable[[], LogClock] = system_log_clock) -> None:
         self.ring = ring
+        self.log_clock = log_clock
         self.settings = settings
         self.metadata_q = metadata_q
         self.clock = clock
@@ -164,12 +216,12 @@ class LoggerCore:
                 return
             self._pending_meta[int(no)] = meta
 
-    def _open(self, no: int, name: str) -> None:
+    def _open(self, no: int, name: str, start_ns: int) -> None:
         self._close()
         self._take_metadata()
         self.settings.log_dir.mkdir(parents=True, exist_ok=True)
         path = session_path(self.settings.log_dir, name)
-        self.session = McapSession(path, self.settings, self._pending_meta.pop(no, {}))
+        self.session = McapSession(path, self.settings, self._pending_meta.pop(no, {}), self.log_clock(), start_ns)
         self.session_no = no
         self.paths.append(path)
         self.counters.sessions += 1
@@ -225,7 +277,7 @@ class LoggerCore:
         rec = np.frombuffer(payload, dtype=SESSION.dtype, count=1)[0]
         action, no = int(rec["action"]), int(rec["session"])
         if action == SESSION_START:
-            self._open(no, rec["name"].decode("utf-8", "replace"))
+            self._open(no, rec["name"].decode("utf-8", "replace"), int(rec["t_ns"]))
             self.session.write(SESSION, payload)
             return True
         if action == SESSION_END and self.session is not None and no == self.session_no:
