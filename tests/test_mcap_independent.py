@@ -1,5 +1,6 @@
-"""Our logs read by an MCAP reader that is not the writer's library: Foxglove's TypeScript
-@mcap/core (what Foxglove Studio opens files with), run by node (tests/js/read_mcap.mjs).
+"""Our logs read by MCAP readers that are not the writer's own code: Foxglove's TypeScript
+@mcap/core (what Foxglove opens files with), run by node (tests/js/read_mcap.mjs), with the
+Foxglove schemas of @foxglove/schemas to compare ours with; and the `mcap` package's reader.
 
 The npm packages are installed on first use into .venv/node (pinned in tests/js/package.json);
 the test is skipped only when node or npm is missing on the machine.
@@ -13,12 +14,21 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from mcap.writer import CompressionType, Writer
 
+from mcap.reader import make_reader
+
+from onboard.common import so3
+from onboard.config import load_robot
+from onboard.records import foxglove
 from onboard.records.logger import LoggerCore, LoggerSettings, read_log
 from onboard.records.schema import CHANNELS, IMU, SESSION, SESSION_END, SESSION_START, LogRing, json_schema
 from tests.test_review import generate_drop
+
+FOXGLOVE_TOPICS = {foxglove.TF_TOPIC: "foxglove.FrameTransforms", foxglove.LOG_TOPIC: "foxglove.Log",
+                   foxglove.ROBOT_DESCRIPTION_TOPIC: "robot_description", foxglove.LIMITS_TOPIC: "limits"}
 
 REPO = Path(__file__).resolve().parents[1]
 JS_DIR = REPO / "tests" / "js"
@@ -77,25 +87,28 @@ def test_complete_log_matches_channels_schemas_counts_and_metadata(drop_log: Pat
     py = read_log(drop_log)
     assert st["error"] is None and st["footer"] and st["dataEnd"]
     assert st["header"] == {"profile": "", "library": "tailright"}
-    # Channels: one per ChannelSpec, JSON messages on a jsonschema schema equal to ours.
-    assert set(st["channels"]) == {c.topic for c in CHANNELS}
+    # Channels: one per ChannelSpec and the Foxglove ones, JSON messages on a jsonschema schema equal to ours.
+    assert set(st["channels"]) == {c.topic for c in CHANNELS} | set(FOXGLOVE_TOPICS)
+    assert {t: st["channels"][t]["schemaName"] for t in FOXGLOVE_TOPICS} == FOXGLOVE_TOPICS
     for spec in CHANNELS:
         ch = st["channels"][spec.topic]
         assert ch["messageEncoding"] == "json"
         schema = st["schemas"][ch["schemaName"]]
         assert schema["encoding"] == "jsonschema" and schema["schema"] == json_schema(spec)
-    # Every message valid against its schema, log time = the record's t_ns.
-    assert st["problems"] == [] and st["timeMismatches"] == 0
+    # Every message valid against its schema, log time = the record's t_ns + the clock's offset.
+    records = sum(len(py.messages[c.topic]) for c in CHANNELS)
+    assert st["problems"] == [] and st["offsets"] == {py.metadata["clock"]["epoch_offset_ns"]: records}
     counts = _python_counts(drop_log)
     assert st["counts"] == counts and sum(counts.values()) > 5000
-    assert st["metadata"] == py.metadata and set(py.metadata) == {"config", "plan", "sim"}
+    assert st["metadata"] == py.metadata and set(py.metadata) == {"config", "limits", "clock", "plan", "sim"}
     # The summary section: statistics and the message index agree with the data.
     assert ix["error"] is None
     assert ix["statistics"]["messageCount"] == sum(counts.values())
     assert ix["statistics"]["channelMessageCounts"] == {t: n for t, n in counts.items() if n}
     assert ix["counts"] == counts and ix["outOfOrder"] == 0
     assert ix["metadata"] == py.metadata
-    assert ix["schemas"] == {c.topic.strip("/"): "jsonschema" for c in CHANNELS}
+    assert ix["schemas"] == {**{c.topic.strip("/"): "jsonschema" for c in CHANNELS},
+                             **{n: "jsonschema" for n in FOXGLOVE_TOPICS.values()}}
     assert ix["chunks"] > 1
 
 
@@ -164,4 +177,55 @@ def test_schema_check_catches_a_message_that_breaks_its_schema(tmp_path: Path, n
     for needle in ("sensor_timestamp: 1.5 is not integer", "quat_xyzw: 3 < minItems 4",
                    "acc_m_s2[2]: \"x\" is not number|null", "field extra not in the schema"):
         assert needle in problems
-    assert st["timeMismatches"] == 1
+    assert st["offsets"] == {"2": 1}   # log time 7 for t_ns 5
+
+
+def test_foxglove_schemas_epoch_times_and_the_transform_chain(drop_log: Path, node_modules: Path) -> None:
+    """What Foxglove needs: its well-known schemas (by name and field, against @foxglove/schemas),
+    log times in UTC epoch ns, and /tf frames that chain tail_end -> ... -> world."""
+    st = read_with_node(drop_log, node_modules)["stream"]
+    assert st["foxglove"] and all(v["known"] and v["equal"] for v in st["foxglove"].values()), st["foxglove"]
+    assert set(st["foxglove"]) == {"foxglove.FrameTransforms", "foxglove.Log"}
+    py = read_log(drop_log)
+    clock = py.metadata["clock"]
+    assert clock["time_base"] == "simulation" and clock["t_ns_zero_utc"] == "2026-01-01T00:00:00.000000Z"
+    assert 1_767_225_600 <= int(st["firstLogTime"]) // 10**9 < 1_767_225_600 + 3600   # 2026-01-01, not 1970
+    imu, tail = py.messages["/imu"], py.messages["/tail_state"]
+    offset = int(clock["epoch_offset_ns"])
+    base = np.array(load_robot("a1_tail").tail.base_position)
+    assert len(st["tf"]) > 5
+    for tf in st["tf"]:
+        assert tf["resolved"] and tf["chain"] == ["tail_end", "tail_yaw_link", "tail_pitch_link", "body", "world"]
+        t_ns = int(tf["t"]) - offset
+        ts = next(m for m in tail if m["t_ns"] == t_ns)
+        q = [m for m in imu if m["t_ns"] <= t_ns][-1]["quat_xyzw"]
+        # independently: p = R_wb (base + Ry(pitch) Rz(yaw) (-L, 0, 0))
+        r_bt = so3.quat_to_rot(so3.quat_mul(so3.quat_exp([0.0, ts["pitch_rad"], 0.0]), so3.quat_exp([0.0, 0.0, ts["yaw_rad"]])))
+        expected = so3.quat_to_rot(np.array(q)) @ (base + r_bt @ np.array([-ts["length_m"], 0.0, 0.0]))
+        got = tf["position"]
+        assert [got["x"], got["y"], got["z"]] == pytest.approx(expected.tolist(), abs=1e-9)
+
+
+def test_the_mcap_python_reader_sees_epoch_times_and_foxglove_messages(drop_log: Path) -> None:
+    offset = int(read_log(drop_log).metadata["clock"]["epoch_offset_ns"])
+    n = {"records": 0, "tf": 0, "log": 0}
+    with open(drop_log, "rb") as f:
+        reader = make_reader(f)
+        names = {s.name for s in reader.get_summary().schemas.values()}
+        assert {"foxglove.FrameTransforms", "foxglove.Log", "robot_description", "imu"} <= names
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            msg = json.loads(message.data)
+            assert message.publish_time == message.log_time > 10**18
+            if "t_ns" in msg:
+                assert message.log_time == msg["t_ns"] + offset
+                n["records"] += 1
+            elif schema.name == "foxglove.FrameTransforms":
+                for tf in msg["transforms"]:
+                    assert tf["timestamp"]["sec"] * 10**9 + tf["timestamp"]["nsec"] == message.log_time
+                n["tf"] += 1
+            elif schema.name == "foxglove.Log":
+                assert msg["level"] in (2, 3, 4) and msg["message"] and msg["name"] == "tailrightd.phase"
+                n["log"] += 1
+            elif channel.topic == "/robot_description":
+                assert msg["data"].startswith("<?xml") and "tail_end" in msg["data"]
+    assert n["records"] > 5000 and n["tf"] > 100 and n["log"] == 5

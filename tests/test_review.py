@@ -23,7 +23,10 @@ from onboard.config import load_onboard
 from onboard.control.tracker import PlanTracker
 from onboard.core.safety import TailSafety
 from onboard.core.detectors import ReleaseDetector, TouchdownDetector
+from onboard.config.urdf import build_urdf
+from onboard.records.clock import simulated_log_clock
 from onboard.records.logger import LoggerCore, LoggerSettings, read_log
+from onboard.records.metadata import limits_metadata
 from onboard.records.schema import (
     COMMANDS,
     CONTROL,
@@ -85,7 +88,9 @@ class _Drop:
         self.ring = LogRing.create(capacity=8192)
         self.meta: queue.SimpleQueue = queue.SimpleQueue()
         self.now = 0.0
-        self.core = LoggerCore(self.ring, LoggerSettings(log_dir), self.meta, clock=lambda: self.now)
+        settings = LoggerSettings(log_dir, robot_description=build_urdf(self.cfg.robot))
+        log_clock = simulated_log_clock()
+        self.core = LoggerCore(self.ring, settings, self.meta, clock=lambda: self.now, log_clock=lambda: log_clock)
         self.recs = {spec_.id: spec_.new_record() for spec_ in (IMU, TAIL_STATE, COMMANDS, PHASE, CONTROL,
                                                                    LOOP_STATS, HEALTH, SESSION)}
         self.loops = LoopStats(DT)
@@ -167,7 +172,8 @@ class _Drop:
         inp = dict(t=t, health=h, command=Command.ARM if k == 10 else Command.NONE)
         if k == 5:
             self.session += 1
-            self.meta.put((self.session, {"config": {"robot": "a1_tail", "robot_hash": self.cfg.robot.hash()}}))
+            self.meta.put((self.session, {"config": {"robot": "a1_tail", "robot_hash": self.cfg.robot.hash()},
+                                          "limits": limits_metadata(self.cfg)}))
             self.put(SESSION, t_ns=round(t * 1e9), action=SESSION_START, session=self.session, name=self.spec.name)
         if self.state.phase == Phase.ARMED:
             ev = self.release.update(t, tuple(acc))
@@ -249,7 +255,7 @@ def drop_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_generated_log_is_complete_with_every_channel(drop_log: Path) -> None:
     log = read_log(drop_log)
     assert log.complete, log.error
-    assert set(log.metadata) == {"config", "plan", "sim"}
+    assert set(log.metadata) == {"config", "limits", "clock", "plan", "sim"}
     for topic in ("/imu", "/tail_state", "/commands", "/control", "/phase", "/loop_stats", "/health", "/session"):
         assert log.messages[topic], topic
 
@@ -463,14 +469,14 @@ def _script_outputs(layout: dict) -> dict[str, tuple[str, set[str]]]:
     for node in layout["userNodes"].values():
         src = node["sourceCode"]
         topic = re.search(r'export const output = "([^"]+)"', src).group(1)
-        inp = re.search(r'export const inputs = \["([^"]+)"\]', src).group(1)
+        inp = re.search(r'export const inputs = \["([^"]+)"', src).group(1)
         fields = set(re.findall(r"(\w+): number", re.search(r"type Out = \{(.*)\};", src).group(1)))
         out[topic] = (inp, fields)
     return out
 
 
 def test_committed_layout_is_the_generated_one() -> None:
-    expected = review_figures.foxglove_layout(load_onboard())
+    expected = review_figures.foxglove_layout()
     assert json.loads(LAYOUT_FILE.read_text()) == expected, \
         "firmware_cfg/foxglove/tailright_layout.json is stale: python -m host_tools.review_figures"
 
@@ -497,9 +503,13 @@ def test_layout_panels_and_paths_resolve_to_log_fields() -> None:
                 assert topic in schemas, f"{panel_id}: {value}: no such log channel"
                 assert not name or name in schemas[topic], f"{panel_id}: {value}: no such field"
     assert {"/studio_script/body_euler", "/studio_script/reference", "/studio_script/tail", "/phase"} <= seen
-    ref = layout["userNodes"]["tailright-reference"]["sourceCode"]
+    # No robot number in the layout: the limits come from the log's /limits (metadata "limits").
     tail = load_onboard().robot.tail
-    assert f"tau_pitch_limit_nm: {float(tail.torque_limit[0])}" in ref
+    text = LAYOUT_FILE.read_text()
+    for number in (tail.torque_limit[0], tail.landing_length, tail.retract_speed):
+        assert not re.search(rf"(?<![\d.]){re.escape(repr(float(number)))}(?![\d])", text), number
+    for node in layout["userNodes"].values():
+        assert '"/limits"' in node["sourceCode"].splitlines()[1]
 
 
 @pytest.mark.skipif(shutil.which("node") is None, reason="node is not on PATH: the layout's scripts cannot run")
@@ -507,14 +517,18 @@ def test_layout_scripts_compute_what_review_computes(drop_log: Path, tmp_path: P
     """Run each user script (as JS) on logged messages; compare with review's own conversions."""
     import subprocess
 
-    layout = review_figures.foxglove_layout(load_onboard())
+    layout = review_figures.foxglove_layout()
     log = read_log(drop_log)
+    (limits,) = log.messages["/limits"]
+    assert limits["torque_limit_pitch_nm"] == float(log.metadata["limits"]["torque_limit_pitch_nm"])
     for key, node in layout["userNodes"].items():
         js = review_figures.user_script_as_js(node["sourceCode"])
-        topic = re.search(r'const inputs = \["([^"]+)"\]', js).group(1)
+        topic = re.search(r'const inputs = \["([^"]+)"', js).group(1)
         msgs = log.messages[topic][::40]
         runner = tmp_path / f"{key}.js"
+        # As Foxglove feeds a script: the session's /limits (its first message) before the data.
         runner.write_text(js + f"const msgs = {json.dumps(msgs)};\n"
+                          f"script({{ topic: inputs[1], message: {json.dumps(limits)} }});\n"
                           "console.log(JSON.stringify(msgs.map((message) => script({ topic: inputs[0], message }))));\n")
         got = json.loads(subprocess.run(["node", str(runner)], capture_output=True, text=True, check=True,
                                         timeout=30).stdout)
@@ -526,9 +540,11 @@ def test_layout_scripts_compute_what_review_computes(drop_log: Path, tmp_path: P
                 assert g["tilt_deg"] == pytest.approx(a["tilt_deg"], abs=0.006)
             if topic == "/control":
                 assert g["attitude_error_deg"] == pytest.approx(math.degrees(m["attitude_error_rad"]))
-                assert g["tau_yaw_nm"] == m["tau_out"][1] and g["tau_pitch_limit_nm"] == 9.0
+                assert g["tau_yaw_nm"] == m["tau_out"][1]
+                assert g["tau_pitch_limit_nm"] == limits["torque_limit_pitch_nm"] == load_onboard().robot.tail.torque_limit[0]
             if topic == "/tail_state":
                 assert g["pitch_deg"] == pytest.approx(math.degrees(m["pitch_rad"])) and g["length_m"] == m["length_m"]
+                assert g["landing_length_m"] == limits["landing_length_m"]
         assert len(got) == len(msgs) > 5
 
 

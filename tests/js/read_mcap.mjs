@@ -2,10 +2,13 @@
 // Foxglove Studio itself uses), not the Python `mcap` package the logger writes with.
 //
 // usage: node read_mcap.mjs FILE.mcap MODULES_DIR
-//   MODULES_DIR: the directory holding node_modules/@mcap/{core,support} (npm install --prefix).
+//   MODULES_DIR: the directory holding node_modules/@mcap/{core,support} and @foxglove/schemas
+//   (npm install --prefix).
 // Prints one JSON object: what a streaming read found (every record up to a cut, for a crashed
 // log), what the indexed read found (summary, statistics, message index; complete files only),
-// and every message that does not match its channel's JSON schema.
+// every message that does not match its channel's JSON schema, each foxglove.* schema compared by
+// name and field with Foxglove's own (@foxglove/schemas), the offsets log_time - t_ns, and the
+// transform chain tail_end -> ... -> world resolved from /tf at a few instants.
 import { readFile, open } from "node:fs/promises";
 import { createRequire } from "node:module";
 import { join } from "node:path";
@@ -18,6 +21,7 @@ if (!file || !modulesDir) {
 const require = createRequire(join(modulesDir, "node_modules", "resolver.cjs"));
 const { McapStreamReader, McapIndexedReader } = require("@mcap/core");
 const { loadDecompressHandlers } = require("@mcap/support");
+const foxgloveSchemas = require("@foxglove/schemas/jsonschema");
 
 const MAX_PROBLEMS = 20;
 const decoder = new TextDecoder();
@@ -68,11 +72,70 @@ function check(schema, value, where, problems) {
   }
 }
 
+// A schema's shape by name and field: titles, types, fields, items, required, enum constants.
+function shape(schema) {
+  if (schema === undefined || schema === null) return null;
+  const out = {};
+  if (schema.title !== undefined) out.title = schema.title;
+  if (schema.type !== undefined) out.type = schema.type;
+  if (schema.properties) out.properties = Object.fromEntries(Object.entries(schema.properties).map(([k, v]) => [k, shape(v)]));
+  if (schema.items) out.items = shape(schema.items);
+  if (schema.required) out.required = [...schema.required].sort();
+  if (schema.oneOf) out.oneOf = schema.oneOf.map((o) => [o.title, o.const]);
+  if (schema.minimum !== undefined) out.minimum = schema.minimum;
+  if (schema.maximum !== undefined) out.maximum = schema.maximum;
+  return out;
+}
+
+function foxgloveCheck(schemas) {
+  const out = {};
+  for (const [name, s] of Object.entries(schemas)) {
+    if (!name.startsWith("foxglove.")) continue;
+    const official = foxgloveSchemas[name.slice("foxglove.".length)];
+    out[name] = { known: official !== undefined,
+                  equal: official !== undefined && JSON.stringify(shape(s.schema)) === JSON.stringify(shape(official)),
+                  ours: shape(s.schema), official: shape(official) };
+  }
+  return out;
+}
+
+// Quaternion and vector helpers for walking a transform chain.
+function qmul(a, b) {
+  return { x: a.w * b.x + a.x * b.w + a.y * b.z - a.z * b.y, y: a.w * b.y - a.x * b.z + a.y * b.w + a.z * b.x,
+           z: a.w * b.z + a.x * b.y - a.y * b.x + a.z * b.w, w: a.w * b.w - a.x * b.x - a.y * b.y - a.z * b.z };
+}
+function rotate(q, v) {
+  const r = qmul(qmul(q, { x: v.x, y: v.y, z: v.z, w: 0 }), { x: -q.x, y: -q.y, z: -q.z, w: q.w });
+  return { x: r.x, y: r.y, z: r.z };
+}
+
+// The pose of `frame` in `root` at time t (ns), from the latest transform of each child at or before t.
+function resolve(history, frame, root, t) {
+  let pos = { x: 0, y: 0, z: 0 };
+  let rot = { x: 0, y: 0, z: 0, w: 1 };
+  const chain = [frame];
+  for (let f = frame, hops = 0; f !== root; hops++) {
+    const list = history.get(f);
+    const tf = list && [...list].reverse().find((e) => e.t <= t);
+    if (!tf || hops > 16) return { chain, resolved: false };
+    // child point p -> parent: R p + T; compose onto what was accumulated below.
+    const q = tf.tf.rotation;
+    const tr = tf.tf.translation;
+    const p = rotate(q, pos);
+    pos = { x: p.x + tr.x, y: p.y + tr.y, z: p.z + tr.z };
+    rot = qmul(q, rot);
+    f = tf.tf.parent_frame_id;
+    chain.push(f);
+  }
+  return { chain, resolved: true, position: pos, rotation: rot };
+}
+
 function streamRead(bytes, decompressHandlers) {
   const reader = new McapStreamReader({ decompressHandlers, validateCrcs: true });
   reader.append(bytes);
   const out = { header: null, schemas: {}, channels: {}, counts: {}, metadata: {}, footer: false,
-                dataEnd: false, error: null, problems: [], timeMismatches: 0 };
+                dataEnd: false, error: null, problems: [], offsets: {}, firstLogTime: null, tf: [] };
+  const tfHistory = new Map();
   const schemaById = new Map();
   const channelById = new Map();
   try {
@@ -106,7 +169,22 @@ function streamRead(bytes, decompressHandlers) {
           if (ch.schema && ch.schema.schema && out.problems.length < MAX_PROBLEMS) {
             check(ch.schema.schema, msg, `${ch.topic}#${out.counts[ch.topic]}`, out.problems);
           }
-          if (typeof msg.t_ns === "number" && BigInt(Math.max(msg.t_ns, 0)) !== rec.logTime) out.timeMismatches += 1;
+          if (typeof msg.t_ns === "number") {
+            const off = String(rec.logTime - BigInt(msg.t_ns));
+            out.offsets[off] = (out.offsets[off] ?? 0) + 1;
+          }
+          if (out.firstLogTime === null) out.firstLogTime = String(rec.logTime);
+          if (ch.topic === "/tf") {
+            for (const tf of msg.transforms) {
+              const t = BigInt(tf.timestamp.sec) * 1000000000n + BigInt(tf.timestamp.nsec);
+              if (!tfHistory.has(tf.child_frame_id)) tfHistory.set(tf.child_frame_id, []);
+              tfHistory.get(tf.child_frame_id).push({ t, tf });
+            }
+            // every 25th /tf message: where the tail end is in the world then
+            if (tfHistory.get("body") && (tfHistory.get("body").length % 25 === 1)) {
+              out.tf.push({ t: String(rec.logTime), ...resolve(tfHistory, "tail_end", "world", rec.logTime) });
+            }
+          }
           break;
         }
         case "Metadata":
@@ -126,6 +204,7 @@ function streamRead(bytes, decompressHandlers) {
     out.error = `${err.name}: ${err.message}`;
   }
   if (!out.footer && !out.error) out.error = `stream ended without a footer (${reader.bytesRemaining()} bytes left unparsed)`;
+  out.foxglove = foxgloveCheck(out.schemas);
   return out;
 }
 
