@@ -49,6 +49,7 @@ import host_tools.ddp
 import host_tools.model
 import host_tools.plan
 import host_tools.problem
+from host_tools import flight_metrics
 from host_tools.plan import one_plan_library, solve_flight
 from host_tools.problem import touchdown_time
 from host_tools.upload import upload_in_own_process
@@ -164,11 +165,15 @@ class DropSummary:
     stands_after_1s: bool | None = False       # None: nothing to stand on (the platform has no legs)
     stand_tilt_deg: float | None = None
     trunk_contact_t: float | None = None
+    # The plant's truth (MuJoCo, the emulated motors' applied torque), in summary.json "sim_truth":
     peak_joint_torque_nm: tuple[float, float] = (0.0, 0.0)    # pitch, yaw (while armed)
     torque_limit_nm: tuple[float, float] = (math.nan, math.nan)
     retract_start_s: float | None = None       # from release: length leaves full
     retract_end_s: float | None = None         # from release: at the landing length
-    length_at_touchdown: float | None = None
+    length_at_touchdown: float | None = None   # at the first contact
+    # From the log, as `tailright review` computes and prints them (host_tools.flight_metrics):
+    torques: dict[str, Any] | None = None
+    length: dict[str, Any] | None = None
     events: list[tuple[float, str, str]] = field(default_factory=list)   # (t, kind, detail)
     faults: list[str] = field(default_factory=list)
     false_events: int = 0
@@ -208,8 +213,7 @@ class DropSummary:
     def as_dict(self) -> dict[str, Any]:
         td = {"error_ypr_deg": _rl(self.error_ypr_deg, 3), "tilt_deg": _r(self.tilt_deg, 3),
               "time_s": _r(self.touchdown_time_s, 4), "detection_latency_ms": _r(self.detection_latency_ms, 2),
-              "first_contact": self.first_contact, "body_rate_dps": _r(self.body_rate_dps, 2),
-              "length_m": _r(self.length_at_touchdown, 4)}
+              "first_contact": self.first_contact, "body_rate_dps": _r(self.body_rate_dps, 2)}
         return {
             "scenario": self.scenario, "robot": self.robot, "init_ypr_deg": list(self.init_ypr_deg),
             "height_m": self.height, "tail": self.tail, "seed": self.seed,
@@ -219,10 +223,12 @@ class DropSummary:
             "stands_after_1s": self.stands_after_1s, "stand_tilt_deg": _r(self.stand_tilt_deg, 2),
             "trunk_contact_s": _r(None if self.trunk_contact_t is None or self.release_t is None
                                   else self.trunk_contact_t - self.release_t, 4),
-            "peak_joint_torque_nm": _rl(self.peak_joint_torque_nm, 3),
-            "torque_limit_nm": _rl(self.torque_limit_nm, 3),
-            "retraction": {"start_s": _r(self.retract_start_s, 4), "end_s": _r(self.retract_end_s, 4),
-                           "time_s": _r(self.retraction_time_s, 4)},
+            "torques": self.torques, "length": self.length,
+            "sim_truth": {"peak_joint_torque_nm": _rl(self.peak_joint_torque_nm, 3),
+                          "torque_limit_nm": _rl(self.torque_limit_nm, 3),
+                          "retraction": {"start_s": _r(self.retract_start_s, 4), "end_s": _r(self.retract_end_s, 4),
+                                         "time_s": _r(self.retraction_time_s, 4)},
+                          "length_at_first_contact_m": _r(self.length_at_touchdown, 4)},
             "events": [{"t_s": _r(t - (self.release_t or 0.0), 4), "kind": k, "detail": d}
                        for t, k, d in self.events],
             "faults": list(self.faults), "false_events": self.false_events,
@@ -241,7 +247,7 @@ class DropSummary:
             lines.append(f"  scheduling   {self.scheduling}")
         if not self.released:
             lines.append(f"  NOT RELEASED: {self.arm_refused or 'arming did not complete'}")
-        lines.append(f"  plan         {self.plan or '-'}")
+        lines.append(f"  plan         {self.plan or 'not available, because no release selected one'}")
         lines.append(f"  release      detected {_fmt(self.release_latency_ms, ' ms', 1)} after the rig opened")
         if self.error_ypr_deg is not None:
             e = self.error_ypr_deg
@@ -258,12 +264,9 @@ class DropSummary:
             stand = "yes" if self.stands_after_1s else "NO"
             lines.append(f"  1 s later    stands: {stand} (tilt {_fmt(self.stand_tilt_deg, ' deg', 1)}, trunk contact "
                          f"{'none' if self.trunk_contact_t is None else _fmt(self.trunk_contact_t - (self.release_t or 0), ' s', 3)})")
-        tp, ty = self.peak_joint_torque_nm
-        lp, ly = self.torque_limit_nm
-        lines.append(f"  tail torque  peak pitch {tp:.2f} / {lp:g} N m, yaw {ty:.2f} / {ly:g} N m")
-        lines.append(f"  retraction   {_fmt(self.retract_start_s, ' s', 3)} -> {_fmt(self.retract_end_s, ' s', 3)} "
-                     f"({_fmt(self.retraction_time_s, ' s', 3)}), length at touch-down "
-                     f"{_fmt(self.length_at_touchdown, ' m', 3)}")
+        # the same lines as `tailright review` of the log prints (host_tools.flight_metrics)
+        lines.append(f"  {flight_metrics.format_torques(self.torques)}")
+        lines += [f"  {line}" for line in flight_metrics.format_length(self.length)]
         c = self.loops.get("control")
         if c:
             lines.append(f"  control loop {int(c['cycles'])} ticks, lateness p50 {c['lateness_p50_ms']:.3f} / p99 "
@@ -287,8 +290,19 @@ def _rl(xs: Sequence[float] | None, nd: int) -> list[float | None] | None:
     return None if xs is None else [_r(x, nd) for x in xs]
 
 
-def _fmt(x: float | None, unit: str, nd: int) -> str:
-    return "-" if x is None else f"{x:.{nd}f}{unit}"
+def _fmt(x: float | None, unit: str, nd: int, why: str = "the drop did not get that far") -> str:
+    return f"not available, because {why}" if x is None else f"{x:.{nd}f}{unit}"
+
+
+def log_metrics(summary: DropSummary, log_path: Path | None) -> None:
+    """The summary's torque and length figures from the drop's log, as review computes them."""
+    if log_path is None:
+        return
+    from host_tools import review
+    flight = review.load_flight(log_path)
+    limits = review.review_limits(flight.metadata)
+    summary.torques = flight_metrics.torque_peaks(flight, limits, review.differential())
+    summary.length = flight_metrics.length_metrics(flight, limits)
 
 
 @dataclass
@@ -471,7 +485,7 @@ class DropMonitor:
         self._root_v = int(m.jnt_dofadr[mjsim.joint_id(m, mjcf.ROOT_JOINT)])
         lo, hi = cfg.robot.tail.length_range
         self.full = hi
-        self.landing = max(lo, cfg.robot.tail.landing_length_fraction * hi)
+        self.landing = cfg.robot.tail.landing_length
         self.stage = "start"
         self.t_armed: float | None = None
         self._prev_quat = world.plant.truth().body_quat
@@ -680,6 +694,7 @@ async def _lockstep_stage(cfg: Any, scenario: Scenario, out_dir: Path, summary: 
     summary.torque_limit_nm = tuple(float(x) for x in cfg.robot.tail.torque_limit)
     log_path = _place_log(logger.paths, out_dir)
     summary.log = str(log_path) if log_path else ""
+    log_metrics(summary, log_path)
     if summary.release_t is not None:
         (out_dir / "sim_ground_truth.json").write_text(json.dumps(
             {k: v for k, v in monitor.ground_truth().items()}, indent=1) + "\n")

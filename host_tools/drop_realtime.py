@@ -49,7 +49,7 @@ import yaml
 from pymavlink import mavutil
 
 from host_tools.drop import (RIG_SETTINGS, DropMonitor, DropResult, DropSummary, Scenario, build_world,
-                              count_false_events, drop_config, label_flown_plan, plan_library)
+                              count_false_events, drop_config, label_flown_plan, log_metrics, plan_library)
 from host_tools.upload import upload_in_own_process
 from onboard.app.rt import set_fifo
 from onboard.config import load_onboard
@@ -283,6 +283,7 @@ async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSu
         log_path.unlink(missing_ok=True)
         shutil.move(str(logs[0]), log_path)
         summary.log = str(log_path)
+    log_metrics(summary, log_path)
     if summary.release_t is not None:
         (out_dir / "sim_ground_truth.json").write_text(json.dumps(monitor.ground_truth(), indent=1) + "\n")
     return DropResult(summary, out_dir, log_path, daemon_stats=stats), stats

@@ -502,8 +502,7 @@ def touchdown_time(robot: Any, height: float) -> float:
 
 
 def landing_length(robot: Any) -> float:
-    lo, hi = robot.tail.length_range
-    return max(float(lo), float(robot.tail.landing_length_fraction) * float(hi))
+    return float(robot.tail.landing_length)   # the one definition (the config checks it is >= the minimum)
 
 
 @dataclass(frozen=True)

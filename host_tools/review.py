@@ -32,16 +32,18 @@ from typing import Any, Sequence
 import numpy as np
 
 
+from host_tools import flight_metrics
 from onboard.common import so3
 from onboard.config import load_onboard
+from onboard.drivers.transmission import Differential
 from onboard.records.logger import read_log
+from onboard.records.metadata import LIMITS_METADATA, limits_metadata
 
 GROUND_TRUTH_METADATA = "sim"
 GROUND_TRUTH_FILE = "sim_ground_truth.json"
 # first_contact_t_ns: first contact of any part of the robot with the ground; release_t_ns: the
 # instant the rig let go. Both required for the latencies they give; others are reported as is.
 GROUND_TRUTH_KEYS = ("release_t_ns", "first_contact_t_ns")
-LENGTH_TOLERANCE_M = 0.005  # "at the landing length" (the VESC config's length tolerance)
 
 
 # -- the log as arrays --------------------------------------------------------------------------
@@ -192,6 +194,7 @@ class ReviewLimits:
     motor_torque_limit: float
     retract_speed: float
     landing_length: float
+    length_tolerance: float
     retract_tolerance_deg: float
     source: str
 
@@ -199,37 +202,32 @@ class ReviewLimits:
 def review_limits(metadata: dict[str, dict[str, str]]) -> ReviewLimits:
     """The limits the flight ran under: metadata "limits" if logged, else the repo's config."""
     cfg = load_onboard()
-    tail = cfg.robot.tail
-    lo, hi = tail.length_range
-    base = dict(torque_limit_pitch_nm=tail.torque_limit[0], torque_limit_yaw_nm=tail.torque_limit[1],
-                motor_torque_limit_nm=cfg.tail_motors.torque_limit, retract_speed_m_s=tail.retract_speed,
-                landing_length_m=max(lo, tail.landing_length_fraction * hi))
-    source = "repo config (firmware_cfg)"
-    logged = metadata.get("limits", {})
+    base = {k: float(v) for k, v in limits_metadata(cfg).items()}
+    logged = metadata.get(LIMITS_METADATA, {})
     used = {}
     for key in base:
         try:
             used[key] = float(logged[key])
         except (KeyError, TypeError, ValueError):
-            used[key] = float(base[key])
+            used[key] = base[key]
+    source = "repo config (firmware_cfg): the log has no metadata 'limits'"
     if logged:
         source = "log metadata 'limits'" + ("" if set(logged) >= set(base) else " + repo config")
     return ReviewLimits((used["torque_limit_pitch_nm"], used["torque_limit_yaw_nm"]), used["motor_torque_limit_nm"],
-                        used["retract_speed_m_s"], used["landing_length_m"], cfg.phases.retract_tolerance_deg, source)
+                        used["retract_speed_m_s"], used["landing_length_m"], used["length_tolerance_m"],
+                        used["retract_tolerance_deg"], source)
+
+
+def differential() -> Differential:
+    """The tail's differential (motor <-> joint torques) of the repo's config."""
+    cfg = load_onboard()
+    return Differential.from_config(cfg.differential, cfg.tail_motors)
 
 
 # -- summary ------------------------------------------------------------------------------------
 
 def _r(x: float | None, nd: int = 3) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), nd)
-
-
-def _at(t: np.ndarray, when: float) -> int | None:
-    """Index of the last sample at or before `when` (None if none)."""
-    if t.size == 0:
-        return None
-    i = int(np.searchsorted(t, when, side="right")) - 1
-    return i if i >= 0 else None
 
 
 def attitude(q: np.ndarray) -> dict[str, Any]:
@@ -247,7 +245,7 @@ def _attitude_at(f: Flight, when: float | None) -> dict[str, Any] | None:
     if when is None:
         return None
     imu = f.channel("/imu")
-    i = _at(imu.get("t", np.empty(0)), when)
+    i = flight_metrics.index_at(imu.get("t", np.empty(0)), when)
     if i is None:
         return None
     return {"t_s": _r(float(imu["t"][i])), **attitude(imu["quat_xyzw"][i])}
@@ -318,62 +316,6 @@ def _tracking(f: Flight, limits: ReviewLimits) -> dict[str, Any] | None:
             "final_target_error_deg": _r(float(target[np.isfinite(target)][-1]) if np.isfinite(target).any() else None, 3),
             "retract_tolerance_deg": limits.retract_tolerance_deg,
             "saturated_share": _r(float(np.nanmean(ctrl["saturated"])), 4)}
-
-
-def _torques(f: Flight, limits: ReviewLimits) -> dict[str, Any] | None:
-    ctrl = f.channel("/control")
-    if not ctrl["t"].size:
-        return None
-    out: dict[str, Any] = {"limits_source": limits.source}
-    for i, axis in enumerate(("pitch", "yaw")):
-        tau = np.abs(ctrl["tau_out"][:, i])
-        peak = float(np.nanmax(tau)) if np.isfinite(tau).any() else math.nan
-        out[axis] = {"peak_nm": _r(peak), "limit_nm": limits.torque_limit[i],
-                     "share": _r(peak / limits.torque_limit[i], 3)}
-    cmd = f.channel("/commands")
-    ff = np.abs(cmd.get("motor_torque_ff_nm", np.empty((0, 2))))
-    if ff.size and np.isfinite(ff).any():
-        peak = float(np.nanmax(ff))
-        out["motor"] = {"peak_nm": _r(peak), "limit_nm": limits.motor_torque_limit,
-                        "share": _r(peak / limits.motor_torque_limit, 3)}
-    return out
-
-
-def _length(f: Flight, limits: ReviewLimits) -> dict[str, Any] | None:
-    ts = f.channel("/tail_state")
-    t = ts.get("t", np.empty(0))
-    if not t.size:
-        return None
-    L = ts["length_m"]
-    rel = f.release
-    ret = f.first_event("retract", after=rel.t if rel else -math.inf) if rel else None
-    td = f.first_event("touchdown", after=rel.t if rel else -math.inf) if rel else None
-
-    def length_at(e: PhaseEvent | None) -> float | None:
-        i = _at(t, e.t) if e else None
-        return _r(float(L[i]), 4) if i is not None else None
-
-    out: dict[str, Any] = {"at_release_m": length_at(rel), "at_retract_m": length_at(ret),
-                           "at_touchdown_m": length_at(td), "min_m": _r(float(np.nanmin(L)), 4),
-                           "landing_length_m": _r(limits.landing_length, 4), "retract_speed_limit_m_s": limits.retract_speed}
-    if ret is None:
-        return out
-    i0 = _at(t, ret.t) or 0
-    end = td.t if td else t[-1]
-    seg = slice(i0, int(np.searchsorted(t, end, side="right")))
-    reached = np.nonzero(L[seg] <= limits.landing_length + LENGTH_TOLERANCE_M)[0]
-    rate = -ts["length_rate_m_s"][seg]
-    out["retract_speed_peak_m_s"] = _r(float(np.nanmax(rate)), 3) if np.isfinite(rate).any() else None
-    if reached.size:
-        j = i0 + int(reached[0])
-        dt = t[j] - t[i0]
-        out["landing_length_reached_s"] = _r(float(t[j]))
-        out["retract_duration_s"] = _r(float(dt))
-        out["retract_speed_mean_m_s"] = _r(float((L[i0] - L[j]) / dt), 3) if dt > 0 else None
-        out["landing_length_before_touchdown"] = bool(td is None or t[j] <= td.t)
-    else:
-        out["landing_length_before_touchdown"] = False
-    return out
 
 
 def _latency(f: Flight) -> dict[str, Any]:
@@ -463,8 +405,8 @@ def summarise(f: Flight, limits: ReviewLimits | None = None) -> dict[str, Any]:
                         "touchdown": _attitude_at(f, td.t if td else None)},
         "plan": _plan(f),
         "tracking": _tracking(f, limits),
-        "torques": _torques(f, limits),
-        "length": _length(f, limits),
+        "torques": flight_metrics.torque_peaks(f, limits, differential()),
+        "length": flight_metrics.length_metrics(f, limits),
         "touchdown_latency": _latency(f),
         "loops": _loops(f),
         "devices": _devices(f),
@@ -480,92 +422,108 @@ SUMMARY_KEYS = ("file", "complete", "incomplete_reason", "duration_s", "message_
 
 # -- text ---------------------------------------------------------------------------------------
 
-def _fmt(x: Any, unit: str = "", nd: int = 3) -> str:
+_NA = "not available, because "
+
+
+def _fmt(x: Any, unit: str = "", nd: int = 3, why: str = "the log does not hold it") -> str:
     if x is None:
-        return "-"
+        return _NA + why
     if isinstance(x, float):
         return f"{x:.{nd}f}{unit}"
     return f"{x}{unit}"
 
 
-def _fmt_att(a: dict[str, Any] | None) -> str:
-    if not a or a.get("ypr_deg") is None:
-        return "-"
+def _fmt_att(a: dict[str, Any] | None, event: str) -> str:
+    if not a:
+        return f"{_NA}the log has no {event} (or no IMU sample before it)"
+    if a.get("ypr_deg") is None:
+        return f"{_NA}the IMU attitude logged at {event} is not a unit quaternion"
     y, p, r = a["ypr_deg"]
     return f"[yaw, pitch, roll] = [{y:.1f}, {p:.1f}, {r:.1f}] deg, tilt {a['tilt_deg']:.1f} deg (t={a['t_s']:.3f} s)"
 
 
+def _plan_line(p: dict[str, Any]) -> str:
+    no_meta = "the log has no metadata 'plan' (the daemon writes it at release)"
+    tail = p.get("tail") or f"tail model {_NA}{no_meta}"
+    return (f"plan {p['name'] or _NA + 'the release event names no plan'} ({tail}): start "
+            f"{_fmt(p['distance_deg'], ' deg', 2, 'no control record was logged')} from the actual release attitude, "
+            f"heading {_fmt(p['heading_deg'], ' deg', 1, no_meta)} [{p['source']}]")
+
+
+def _timeline_lines(tl: dict[str, Any]) -> list[str]:
+    lines = ["timeline (daemon clock, s):"]
+    for key in ("armed", "release", "retract", "touchdown", "disarmed"):
+        after = tl.get(f"{key}_after_release_s")
+        extra = f"  (+{after:.3f} s after release)" if after is not None else ""
+        lines.append(f"  {key:<10} {_fmt(tl.get(key + '_s'), why=f'the log has no {key} event')}{extra}")
+    if tl.get("release_estimated_s") is not None:
+        lines.append(f"  release dated by the detector at {tl['release_estimated_s']:.4f} s ({tl.get('release_detail')})")
+    return lines
+
+
+def _tracking_line(tr: dict[str, Any]) -> str:
+    why = "no finite tracking error was logged"
+    sat = tr.get("saturated_share")
+    return (f"tracking: attitude error RMS {_fmt(tr['rms_deg'], ' deg', why=why)}, max {_fmt(tr['max_deg'], ' deg', why=why)}, "
+            f"final {_fmt(tr.get('final_deg'), ' deg', why=why)}; to target at the end "
+            f"{_fmt(tr.get('final_target_error_deg'), ' deg', why=why)} (retract at <= {tr.get('retract_tolerance_deg')} deg); "
+            f"saturated {_fmt(100 * sat if sat is not None else None, ' %', 1, why)} of ticks")
+
+
+def _latency_lines(lat: dict[str, Any]) -> list[str]:
+    if not lat["available"]:
+        return [f"touch-down detection latency: {_NA}{lat['reason']}"]
+    no_td, no_rel = "no touch-down was detected", "no release was detected"
+    lines = [f"touch-down detection: contact {_fmt(lat.get('first_contact_s'), ' s', 4, 'the ground truth has no contact')}, "
+             f"detected {_fmt(lat.get('touchdown_detected_s'), ' s', 4, no_td)}, latency "
+             f"{_fmt(lat.get('touchdown_latency_ms'), ' ms', 1, no_td)}; release detection latency "
+             f"{_fmt(lat.get('release_detection_latency_ms'), ' ms', 1, no_rel)}, release dated "
+             f"{_fmt(lat.get('release_estimate_error_ms'), ' ms', 1, 'no control record was logged')} off [{lat['source']}]"]
+    if lat.get("error"):
+        lines.append(f"  ground truth problem: {lat['error']}")
+    return lines
+
+
+def _device_line(d: dict[str, Any]) -> str:
+    if not d["health_reports"]:
+        return f"devices: {_NA}the log has no health reports"
+    return (f"devices: IMU parse errors {d['imu_parse_errors']}, CAN errors {d['can_errors']}, bus-off "
+            f"{'YES' if d['bus_off'] else 'no'}, log records dropped {d['log_dropped']}; IMU rate min "
+            f"{_fmt(d['imu_rate_min_hz'], ' Hz', 1)}, gap max {_fmt(d.get('imu_gap_max_ms'), ' ms', 1, 'fewer than two IMU samples')}, "
+            f"reply age max motor {_fmt(d['motor_reply_age_max_ms'], ' ms', 1)} / VESC "
+            f"{_fmt(d['vesc_reply_age_max_ms'], ' ms', 1)}, motor temperature max {_fmt(d['motor_temp_max_c'], ' C', 1)}")
+
+
 def format_summary(s: dict[str, Any]) -> str:
-    """The review as text for a terminal."""
+    """The review as text for a terminal (no placeholders: what is missing says why)."""
     lines = [f"== {s['file']}"]
     if not s["complete"]:
         lines.append(f"!! LOG INCOMPLETE: {s['incomplete_reason']} -- reviewing what was flushed")
     counts = ", ".join(f"{k.strip('/')} {v}" for k, v in s["message_counts"].items())
     lines.append(f"duration {s['duration_s']:.3f} s; messages: {counts}")
-    tl = s["timeline"]
-    lines.append("timeline (daemon clock, s):")
-    for key in ("armed", "release", "retract", "touchdown", "disarmed"):
-        after = tl.get(f"{key}_after_release_s")
-        extra = f"  (+{after:.3f} s after release)" if after is not None else ""
-        lines.append(f"  {key:<10} {_fmt(tl.get(key + '_s'))}{extra}")
-    if tl.get("release_estimated_s") is not None:
-        lines.append(f"  release dated by the detector at {tl['release_estimated_s']:.4f} s ({tl.get('release_detail')})")
-    if tl.get("release_s") is None:
-        lines.append("  no release in this log")
+    lines += _timeline_lines(s["timeline"])
     o = s["orientation"]
-    lines.append(f"orientation at release:    {_fmt_att(o['release'])}")
-    lines.append(f"orientation at touch-down: {_fmt_att(o['touchdown'])}")
-    p = s["plan"]
-    if p:
-        lines.append(f"plan {p['name']} ({p.get('tail') or '?'}): start {_fmt(p['distance_deg'], ' deg', 2)} "
-                     f"from the actual release attitude, heading {_fmt(p['heading_deg'], ' deg', 1)} [{p['source']}]")
-    tr = s["tracking"]
-    if tr:
-        lines.append(f"tracking: attitude error RMS {_fmt(tr['rms_deg'], ' deg')}, max {_fmt(tr['max_deg'], ' deg')}, "
-                     f"final {_fmt(tr.get('final_deg'), ' deg')}; to target at the end "
-                     f"{_fmt(tr.get('final_target_error_deg'), ' deg')} (retract at <= {tr.get('retract_tolerance_deg')} deg); "
-                     f"saturated {_fmt(100 * tr['saturated_share'] if tr.get('saturated_share') is not None else None, ' %', 1)} of ticks")
-    tq = s["torques"]
-    if tq:
-        parts = [f"{k} {tq[k]['peak_nm']:.2f}/{tq[k]['limit_nm']:.1f} N m ({100 * tq[k]['share']:.0f} %)"
-                 for k in ("pitch", "yaw", "motor") if k in tq and tq[k]["peak_nm"] is not None]
-        lines.append(f"peak tail torques: {', '.join(parts)} [limits: {tq['limits_source']}]")
-    ln = s["length"]
-    if ln:
-        lines.append(f"tail length: {_fmt(ln['at_release_m'], ' m')} at release, {_fmt(ln['at_retract_m'], ' m')} at "
-                     f"retraction start, {_fmt(ln['at_touchdown_m'], ' m')} at touch-down (landing length "
-                     f"{_fmt(ln['landing_length_m'], ' m')})")
-        if "retract_speed_peak_m_s" in ln:
-            lines.append(f"retraction: mean {_fmt(ln.get('retract_speed_mean_m_s'), ' m/s')}, peak "
-                         f"{_fmt(ln.get('retract_speed_peak_m_s'), ' m/s')} (limit {ln['retract_speed_limit_m_s']} m/s), "
-                         f"{_fmt(ln.get('retract_duration_s'), ' s')} to the landing length; reached before "
-                         f"touch-down: {'yes' if ln.get('landing_length_before_touchdown') else 'NO'}")
-    lat = s["touchdown_latency"]
-    if lat["available"]:
-        lines.append(f"touch-down detection: contact {_fmt(lat.get('first_contact_s'), ' s', 4)}, detected "
-                     f"{_fmt(lat.get('touchdown_detected_s'), ' s', 4)}, latency {_fmt(lat.get('touchdown_latency_ms'), ' ms', 1)}"
-                     f"; release detection latency {_fmt(lat.get('release_detection_latency_ms'), ' ms', 1)}, "
-                     f"release dated {_fmt(lat.get('release_estimate_error_ms'), ' ms', 1)} off [{lat['source']}]")
-        if lat.get("error"):
-            lines.append(f"  ground truth problem: {lat['error']}")
+    lines.append(f"orientation at release:    {_fmt_att(o['release'], 'release')}")
+    lines.append(f"orientation at touch-down: {_fmt_att(o['touchdown'], 'touch-down')}")
+    if s["plan"]:
+        lines.append(_plan_line(s["plan"]))
     else:
-        lines.append(f"touch-down detection latency: n/a ({lat['reason']})")
+        lines.append(f"plan: {_NA}the log has no release")
+    if s["tracking"]:
+        lines.append(_tracking_line(s["tracking"]))
+    else:
+        lines.append(f"tracking: {_NA}the plan was never tracked (no control records)")
+    lines.append(flight_metrics.format_torques(s["torques"]))
+    lines += flight_metrics.format_length(s["length"])
+    lines += _latency_lines(s["touchdown_latency"])
     for name, lp in s["loops"].items():
         lines.append(f"loop {name}: lateness p50 {_fmt(lp['lateness_p50_ms'], ' ms')}, p99 {_fmt(lp['lateness_p99_ms'], ' ms')}, "
                      f"max {_fmt(lp['lateness_max_ms'], ' ms')}; overruns {lp['overruns']}, skipped {lp['skipped']} "
                      f"of {lp['cycles']} cycles")
     if not s["loops"]:
-        lines.append("loops: no loop statistics in this log")
-    d = s["devices"]
-    if d["health_reports"]:
-        lines.append(f"devices: IMU parse errors {d['imu_parse_errors']}, CAN errors {d['can_errors']}, bus-off "
-                     f"{'YES' if d['bus_off'] else 'no'}, log records dropped {d['log_dropped']}; IMU rate min "
-                     f"{_fmt(d['imu_rate_min_hz'], ' Hz', 1)}, gap max {_fmt(d.get('imu_gap_max_ms'), ' ms', 1)}, "
-                     f"reply age max motor {_fmt(d['motor_reply_age_max_ms'], ' ms', 1)} / VESC "
-                     f"{_fmt(d['vesc_reply_age_max_ms'], ' ms', 1)}, motor temperature max {_fmt(d['motor_temp_max_c'], ' C', 1)}")
-    else:
-        lines.append("devices: no health reports in this log")
-    for r in d["arm_refused"]:
+        lines.append(f"loops: {_NA}the log has no loop statistics")
+    lines.append(_device_line(s["devices"]))
+    for r in s["devices"]["arm_refused"]:
         lines.append(f"arm refused at {r['t_s']:.3f} s: {r['failing']}")
     for fl in s["faults"]:
         lines.append(f"FAULT at {fl['t_s']:.3f} s in {fl['phase_from']}: {fl['reason']} -- {fl['detail']}")

@@ -45,7 +45,7 @@ def test_tailright_drop_cli_uploads_over_the_link_lands_and_writes_a_reviewable_
     assert report["stands_after_1s"] is True and report["false_events"] == 0
     assert "MAVLink FTP" in report["upload"] and "active" in report["upload"]
     assert [e["kind"] for e in report["events"]] == ["ARMED", "RELEASE", "RETRACT", "TOUCHDOWN", "DISARMED"]
-    assert max(report["peak_joint_torque_nm"]) <= 9.0 * 1.01    # MIT-frame quantisation through the differential
+    assert max(report["sim_truth"]["peak_joint_torque_nm"]) <= 9.0 * 1.01  # MIT-frame quantisation through the differential
     assert report["loops"]["control"]["cycles"] > 1000 and report["counters"]["tick_errors"] == 0
     log = Path(report["log"])
     assert log == out / "flight.mcap" and log.is_file()
@@ -64,6 +64,9 @@ def test_tailright_drop_cli_uploads_over_the_link_lands_and_writes_a_reviewable_
     assert lat["available"] and "error" not in lat
     assert lat["first_contact_s"] == pytest.approx(int(truth["first_contact_t_ns"]) * 1e-9, abs=1e-4)
     assert lat["touchdown_latency_ms"] == pytest.approx(td["detection_latency_ms"], abs=0.1)
+    # One definition of the peak torques and the landing length: the drop summary and review agree.
+    assert report["torques"] == s["torques"] and report["length"] == s["length"]
+    assert s["torques"]["pitch"]["peak_nm"] <= s["torques"]["pitch"]["limit_nm"]
 
 
 def test_same_seed_gives_a_byte_identical_log_and_another_seed_does_not(tmp_path, plan_cache):
@@ -74,6 +77,13 @@ def test_same_seed_gives_a_byte_identical_log_and_another_seed_does_not(tmp_path
     again = run_drop(sc, out, plan_cache=plan_cache, upload="copy")
     assert again.log_path.read_bytes() == a
     assert again.traffic_digest == first.traffic_digest
+    # The drop summary prints the torque and length lines review prints for the same log.
+    from host_tools import review
+    text = review.format_summary(review.review([first.log_path])["logs"][0]).splitlines()
+    drop_text = [line.strip() for line in first.summary.format().splitlines()]
+    for prefix in ("peak tail torques", "tail length:", "retraction:"):
+        (line,) = [x for x in text if x.startswith(prefix)]
+        assert line in drop_text, (prefix, drop_text)
     other = run_drop(dataclasses.replace(sc, seed=6), out, plan_cache=plan_cache, upload="copy")
     assert other.log_path.read_bytes() != a
     assert first.log_counters["flushes"] > 5        # small chunks on the virtual-time timer

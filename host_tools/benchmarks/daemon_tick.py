@@ -269,6 +269,9 @@ class _LockstepLogSink:
     def begin_session(self, t_ns: int, name: str, metadata: Any = None) -> int:
         return 1
 
+    def add_session_metadata(self, metadata: Any) -> None:
+        pass
+
     def end_session(self, t_ns: int) -> None:
         pass
 

@@ -404,6 +404,7 @@ class Daemon:
             self.tick_log.event(ev, state)
         if kind == _EV_RELEASE:
             self._gc.airborne()
+            self._after_tick(self._plan_metadata)
         elif kind == _EV_ARMED:
             self._after_tick(self._gc.armed)     # a full collection: milliseconds
         elif kind == _EV_DISARMED:
@@ -424,6 +425,15 @@ class Daemon:
             "library": {"path": str(self.library_path), "plans": str(len(lib.plans) if lib else 0),
                         "robot_hash": lib.robot_hash if lib else "", "created_utc": lib.created_utc if lib else ""},
             "limits": self._limits_metadata})
+
+    def _plan_metadata(self) -> None:
+        """The selection made at release as metadata "plan" (host_tools.review reads it)."""
+        sel = self.decider.selection
+        if self.tick_log is None or sel is None:
+            return
+        self.tick_log.metadata({"plan": {
+            "name": sel.plan.name, "tail": sel.plan.tail, "distance_rad": repr(float(sel.distance_rad)),
+            "heading_rad": repr(float(sel.heading_rad)), "touchdown_time_s": repr(float(sel.plan.touchdown_time))}})
 
     def _after_tick(self, fn: Callable[..., None], *args: Any) -> None:
         """Run fn(*args) right after the tick (its outputs are out by then), in call order."""

@@ -88,6 +88,15 @@ class TickLog:
             self.counters.log_drops += 1
             log.warning("log session start failed: %r", exc)
 
+    def metadata(self, metadata: dict[str, dict[str, str]]) -> None:
+        """Metadata records for the open session (outside the tick: a queue put)."""
+        if not self._session_open:
+            return
+        try:
+            self.sink.add_session_metadata(metadata)
+        except Exception as exc:  # noqa: BLE001
+            log.warning("log metadata failed: %r", exc)
+
     def end_session(self, now: float) -> None:
         if not self._session_open:
             return

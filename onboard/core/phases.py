@@ -230,7 +230,7 @@ class PhaseConfig:
     @classmethod
     def from_onboard(cls, cfg: OnboardConfig, **overrides: Any) -> "PhaseConfig":
         tail = cfg.robot.tail
-        lo, hi = tail.length_range
+        hi = tail.length_range[1]
         values = dict(
             retract_tolerance=math.radians(cfg.phases.retract_tolerance_deg),
             retract_lead_s=cfg.phases.retract_lead_s,
@@ -242,7 +242,7 @@ class PhaseConfig:
             imu_min_rate_hz=cfg.imu.stream_rate_hz * (1.0 - cfg.imu.rate_tolerance),
             temperature_limit_c=cfg.tail_motors.temperature_limit_c,
             full_length=hi,
-            landing_length=max(lo, tail.landing_length_fraction * hi),
+            landing_length=tail.landing_length,
             retract_speed=tail.retract_speed,
             full_length_tolerance=cfg.vesc.length_tolerance,
             gravity=cfg.robot.gravity,

@@ -355,6 +355,10 @@ class RingSink(abc.ABC):
     def end_session(self, t_ns: int) -> None:
         self._session_record(t_ns, SESSION_END, "")
 
+    def add_session_metadata(self, metadata: dict[str, dict[str, str]]) -> None:
+        """More metadata for the open session (e.g. the plan selected at release); never blocks."""
+        self._send_metadata(self._session_no, metadata)
+
     def _session_record(self, t_ns: int, action: int, name: str) -> None:
         rec = self._session_rec
         rec["t_ns"] = t_ns
