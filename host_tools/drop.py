@@ -71,6 +71,7 @@ from sim_harness.virtual_loop import run_lockstep, run_realtime
 LANDING_TOL_M = 0.005            # "at the landing length" (vesc.length_tolerance)
 STAND_TILT_DEG = 15.0
 STAND_AFTER_S = 1.0
+TRUTH_PERIOD_S = 0.005           # the true attitude in sim_ground_truth.json every 5 ms
 FALSE_EVENT_WINDOW_S = 0.05      # a release/touch-down event this close after the real one is it
 PLAN_CACHE_VERSION = "1"
 # The flight-phase test platform lands on a soft cushion (3000 N/m): its deceleration ramps up
@@ -498,6 +499,8 @@ class DropMonitor:
         self.finished = False
         self.linger_s = linger_s         # run on this long after the stand check
         self.t_offset = 0.0              # daemon clock - plant time (0 in lockstep)
+        self.truth_attitude: list[tuple[int, list[float]]] = []   # (daemon clock ns, body quat xyzw) from release
+        self._next_truth = -math.inf
 
     # -- per step ---------------------------------------------------------------------------
     def on_step(self, k: int, t: float) -> None:
@@ -575,6 +578,9 @@ class DropMonitor:
         if self._end_at is not None and t >= self._end_at + 3.0:
             self.finished = True
         self._prev_quat = self._root_quat()
+        if t >= self._next_truth:      # the true attitude, for review's figure over the estimate
+            self._next_truth = t + TRUTH_PERIOD_S
+            self.truth_attitude.append((int(round(t * 1e9)), [round(float(v), 7) for v in self._prev_quat]))
         self._prev_omega = plant.data.qvel[self._root_v + 3:self._root_v + 6].copy()
         self._prev_length = length
 
@@ -617,6 +623,11 @@ class DropMonitor:
                    height_m=f"{sc.height:g}", tail_mass_scale=f"{sc.tail_mass_scale:g}",
                    inertia_scale=f"{sc.inertia_scale:g}", seed=str(sc.seed))
         return out
+
+    def ground_truth_file(self) -> dict[str, Any]:
+        """sim_ground_truth.json: the ground truth and the true body attitude from the release on."""
+        t_ns, quat = zip(*self.truth_attitude) if self.truth_attitude else ((), ())
+        return {**self.ground_truth(), "attitude": {"t_ns": list(t_ns), "quat_xyzw": list(quat)}}
 
     def _write_truth(self) -> None:
         self._truth_written = True
@@ -696,8 +707,7 @@ async def _lockstep_stage(cfg: Any, scenario: Scenario, out_dir: Path, summary: 
     summary.log = str(log_path) if log_path else ""
     log_metrics(summary, log_path)
     if summary.release_t is not None:
-        (out_dir / "sim_ground_truth.json").write_text(json.dumps(
-            {k: v for k, v in monitor.ground_truth().items()}, indent=1) + "\n")
+        (out_dir / "sim_ground_truth.json").write_text(json.dumps(monitor.ground_truth_file()) + "\n")
     return DropResult(summary, out_dir, log_path, world.wiring.digest(), list(daemon.events),
                       dict(vars(logger.core.counters)), _device_counters(daemon))
 

@@ -285,7 +285,7 @@ async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSu
         summary.log = str(log_path)
     log_metrics(summary, log_path)
     if summary.release_t is not None:
-        (out_dir / "sim_ground_truth.json").write_text(json.dumps(monitor.ground_truth(), indent=1) + "\n")
+        (out_dir / "sim_ground_truth.json").write_text(json.dumps(monitor.ground_truth_file()) + "\n")
     return DropResult(summary, out_dir, log_path, daemon_stats=stats), stats
 
 

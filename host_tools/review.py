@@ -44,6 +44,7 @@ GROUND_TRUTH_FILE = "sim_ground_truth.json"
 # first_contact_t_ns: first contact of any part of the robot with the ground; release_t_ns: the
 # instant the rig let go. Both required for the latencies they give; others are reported as is.
 GROUND_TRUTH_KEYS = ("release_t_ns", "first_contact_t_ns")
+TRUTH_ATTITUDE_KEY = "attitude"   # in the file: {"t_ns": [...], "quat_xyzw": [[x, y, z, w], ...]}, the true body attitude
 
 
 # -- the log as arrays --------------------------------------------------------------------------
@@ -71,6 +72,7 @@ class Flight:
     arrays: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     loop_records: list[dict[str, Any]] = field(default_factory=list)  # /loop_stats, as logged
     ground_truth: dict[str, Any] = field(default_factory=dict)
+    truth_attitude: tuple[np.ndarray, np.ndarray] | None = None   # (t s, (n, 4) quat xyzw) of a simulation
 
     def channel(self, topic: str) -> dict[str, np.ndarray]:
         """Arrays of a topic ("t" plus its fields); a topic not in the log has an empty "t" only."""
@@ -119,7 +121,8 @@ def _numeric(values: list[Any]) -> np.ndarray:
 
 _ARRAY_FIELDS = {
     "/imu": ("quat_xyzw", "gyro_rad_s", "acc_m_s2"),
-    "/tail_state": ("pitch_rad", "yaw_rad", "length_m", "length_rate_m_s", "motor_torque_nm"),
+    "/tail_state": ("pitch_rad", "yaw_rad", "length_m", "pitch_rate_rad_s", "yaw_rate_rad_s", "length_rate_m_s",
+                    "motor_torque_nm"),
     "/commands": ("motor_torque_ff_nm", "length_rate_cmd_m_s"),
     "/control": ("plan_time_s", "q_ref_xyzw", "tangent_error", "n_tangent", "tau_ref", "tau_out",
                  "attitude_error_rad", "target_error_rad", "saturated"),
@@ -163,6 +166,8 @@ def load_ground_truth(path: Path, metadata: dict[str, dict[str, str]]) -> dict[s
         return {}
     out: dict[str, Any] = {"source": source}
     for key, value in raw.items():
+        if key == TRUTH_ATTITUDE_KEY:
+            continue
         if key.endswith("_t_ns"):
             try:
                 out[key] = int(value)
@@ -183,7 +188,20 @@ def load_flight(path: str | Path) -> Flight:
                     counts={t: len(v) for t, v in log.messages.items()},
                     events=_events(log.messages.get("/phase", [])), arrays=arrays, loop_records=loops)
     flight.ground_truth = load_ground_truth(path, log.metadata)
+    flight.truth_attitude = load_truth_attitude(path)
     return flight
+
+
+def load_truth_attitude(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """The simulation's true body attitude from sim_ground_truth.json beside the log, if any."""
+    side = path.parent / GROUND_TRUTH_FILE
+    try:
+        att = json.loads(side.read_text()).get(TRUTH_ATTITUDE_KEY) if side.is_file() else None
+        t = np.asarray(att["t_ns"], dtype=float) * 1e-9
+        q = np.asarray(att["quat_xyzw"], dtype=float).reshape(-1, 4)
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return None
+    return (t, q) if t.size and t.size == q.shape[0] else None
 
 
 # -- limits -------------------------------------------------------------------------------------

@@ -18,7 +18,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from host_tools.review import format_summary
+from host_tools.flight_metrics import reported_joint_torques
+from host_tools.review import differential, format_summary
 from onboard.common import so3
 from onboard.config import DEFAULT_CONFIG_DIR
 
@@ -67,6 +68,9 @@ def _ypr_deg(q: np.ndarray) -> np.ndarray:
     return out
 
 
+DPI = 200   # print resolution
+
+
 def _finish(fig: Figure, axes: Any, path: Path, xlabel: str = "time from release (s)") -> Path:
     axes[-1].set_xlabel(xlabel)
     fig.legend(handles=[Patch(color=c, alpha=0.6, label=p) for p, c in PHASE_COLORS.items()],
@@ -76,13 +80,49 @@ def _finish(fig: Figure, axes: Any, path: Path, xlabel: str = "time from release
         handles, _ = ax.get_legend_handles_labels()
         if handles:
             ax.legend(loc="best", fontsize="small")
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=DPI)
     return path
 
 
+def _decorate(axes: Any, f: Any, n: int, style: str) -> None:
+    for ax in axes:
+        if n == 0:
+            _shade_phases(ax, f)
+        _mark_events(ax, f, style)
+
+
+_REF = {"ls": (0, (4, 2)), "color": "k", "lw": 0.9}
+
+
+def plan_reference(f: Any) -> dict[str, Any] | None:
+    """The plan's reference at each control tick: the measured state of that tick minus the law's
+    tangent error dx = x (-) x_ref, whose layout is (dp, dtheta, dq_t, ddp, domega, ddq_t) with
+    nq = 2 (pitch, yaw) or 3 (+ length) tail coordinates (n_tangent 16 or 18). The tail state of
+    the tick has the tick's t_ns; the body rate is the IMU sample the tick used."""
+    ctrl, ts, imu = f.channel("/control"), f.channel("/tail_state"), f.channel("/imu")
+    if not ctrl["t"].size or not ts["t"].size:
+        return None
+    n = int(np.nanmax(ctrl["n_tangent"]))
+    nq = (n - 12) // 2
+    if nq not in (2, 3):
+        return None
+    e, t = ctrl["tangent_error"], ctrl["t"]
+    i = np.clip(np.searchsorted(ts["t"], t, side="right") - 1, 0, ts["t"].size - 1)
+    out: dict[str, Any] = {"t": t, "nq": nq}
+    for k, key in enumerate(("pitch_rad", "yaw_rad", "length_m")[:nq]):
+        out[key] = ts[key][i] - e[:, 6 + k]
+    for k, key in enumerate(("pitch_rate_rad_s", "yaw_rate_rad_s", "length_rate_m_s")[:nq]):
+        out[key] = ts[key][i] - e[:, 12 + nq + k]
+    if imu["t"].size:
+        j = np.clip(np.searchsorted(imu["t"], t, side="right") - 1, 0, imu["t"].size - 1)
+        out["gyro_rad_s"] = imu["gyro_rad_s"][j] - e[:, 9 + nq:12 + nq]
+    return out
+
+
 def euler_figure(flights: Sequence[Any], path: Path) -> Path:
-    """Body [yaw, pitch, roll] (deg) over time, the plan's reference dashed."""
-    fig, axes = _new(3, "Body attitude (intrinsic Z-Y-X), reference dashed")
+    """Body [yaw, pitch, roll] (deg): the estimate, the plan's reference dashed, a simulation's
+    true attitude dotted."""
+    fig, axes = _new(3, "Body attitude (intrinsic Z-Y-X): estimate, plan reference (dashed), sim truth (dotted)")
     many = len(flights) > 1
     for n, f in enumerate(flights):
         imu, ctrl = f.channel("/imu"), f.channel("/control")
@@ -91,103 +131,118 @@ def euler_figure(flights: Sequence[Any], path: Path) -> Path:
             ypr = _ypr_deg(imu["quat_xyzw"])
             for i, name in enumerate(("yaw", "pitch", "roll")):
                 axes[i].plot(imu["t"] - f.t0, ypr[:, i], ls=style, color=ANGLE_COLORS[i], lw=1.2,
-                             label=f"{name} {_label(f, many)}".strip())
+                             label=f"{name} estimate {_label(f, many)}".strip())
         if ctrl["t"].size:
             ref = _ypr_deg(ctrl["q_ref_xyzw"])
-            for i, name in enumerate(("yaw", "pitch", "roll")):
-                axes[i].plot(ctrl["t"] - f.t0, ref[:, i], ls=(0, (4, 2)), color="k", lw=0.9,
-                             label="reference" if n == 0 else None)
-        for ax in axes:
-            if n == 0:
-                _shade_phases(ax, f)
-            _mark_events(ax, f, style)
+            for i in range(3):
+                axes[i].plot(ctrl["t"] - f.t0, ref[:, i], **_REF, label="plan reference" if n == 0 else None)
+        if f.truth_attitude is not None:
+            t, q = f.truth_attitude
+            truth = _ypr_deg(q)
+            for i in range(3):
+                axes[i].plot(t - f.t0, truth[:, i], ls=":", color="crimson", lw=1.6, zorder=4,
+                             label="sim truth" if n == 0 else None)
+        _decorate(axes, f, n, style)
     for ax, name in zip(axes, ("yaw (deg)", "pitch (deg)", "roll (deg)")):
         ax.set_ylabel(name)
     return _finish(fig, axes, path)
 
 
-def _tail_reference(f: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    """Tail (pitch, yaw) reference at the control ticks: measured joints minus the law's joint error.
-
-    The control record carries the tangent error dq_t = q_t - q_t,ref (entries 6, 7) computed from
-    the tail state of the same tick, so this recovers the reference the tracker used.
-    """
-    ctrl, ts = f.channel("/control"), f.channel("/tail_state")
-    if not ctrl["t"].size or not ts["t"].size:
-        return None
-    idx = np.clip(np.searchsorted(ts["t"], ctrl["t"], side="right") - 1, 0, ts["t"].size - 1)
-    q = np.stack([ts["pitch_rad"][idx], ts["yaw_rad"][idx]], axis=1)
-    return ctrl["t"], q - ctrl["tangent_error"][:, 6:8]
+def body_rate_figure(flights: Sequence[Any], path: Path) -> Path:
+    fig, axes = _new(3, "Body rate (body frame): estimate vs the plan's reference (dashed)")
+    many = len(flights) > 1
+    for n, f in enumerate(flights):
+        imu, ref = f.channel("/imu"), plan_reference(f)
+        style = LOG_STYLES[n % len(LOG_STYLES)]
+        for i, name in enumerate("xyz"):
+            if imu["t"].size:
+                axes[i].plot(imu["t"] - f.t0, np.degrees(imu["gyro_rad_s"][:, i]), ls=style, color=ANGLE_COLORS[i],
+                             lw=1.0, label=f"omega_{name} {_label(f, many)}".strip())
+            if ref is not None and "gyro_rad_s" in ref:
+                axes[i].plot(ref["t"] - f.t0, np.degrees(ref["gyro_rad_s"][:, i]), **_REF,
+                             label="plan reference" if n == 0 else None)
+        _decorate(axes, f, n, style)
+    for ax, name in zip(axes, "xyz"):
+        ax.set_ylabel(f"omega_{name} (deg/s)")
+    return _finish(fig, axes, path)
 
 
 def tail_angles_figure(flights: Sequence[Any], path: Path) -> Path:
-    fig, axes = _new(2, "Tail joints, reference dashed")
+    fig, axes = _new(4, "Tail joints and rates, the plan's reference dashed")
     many = len(flights) > 1
+    keys = ("pitch_rad", "yaw_rad", "pitch_rate_rad_s", "yaw_rate_rad_s")
     for n, f in enumerate(flights):
-        ts = f.channel("/tail_state")
+        ts, ref = f.channel("/tail_state"), plan_reference(f)
         style = LOG_STYLES[n % len(LOG_STYLES)]
-        if ts["t"].size:
-            for i, key in enumerate(("pitch_rad", "yaw_rad")):
-                axes[i].plot(ts["t"] - f.t0, np.degrees(ts[key]), ls=style, color=ANGLE_COLORS[i], lw=1.2,
-                             label=_label(f, many) or key.split("_")[0])
-        ref = _tail_reference(f)
-        if ref is not None:
-            for i in range(2):
-                axes[i].plot(ref[0] - f.t0, np.degrees(ref[1][:, i]), ls=(0, (4, 2)), color="k", lw=0.9,
-                             label="reference" if n == 0 else None)
-        for ax in axes:
-            if n == 0:
-                _shade_phases(ax, f)
-            _mark_events(ax, f, style)
-    axes[0].set_ylabel("tail pitch (deg)")
-    axes[1].set_ylabel("tail yaw (deg)")
+        for i, key in enumerate(keys):
+            if ts["t"].size:
+                axes[i].plot(ts["t"] - f.t0, np.degrees(ts[key]), ls=style, color=ANGLE_COLORS[i % 2], lw=1.1,
+                             label=_label(f, many) or "measured")
+            if ref is not None:
+                axes[i].plot(ref["t"] - f.t0, np.degrees(ref[key]), **_REF, label="plan reference" if n == 0 else None)
+        _decorate(axes, f, n, style)
+    for ax, name in zip(axes, ("pitch (deg)", "yaw (deg)", "pitch rate (deg/s)", "yaw rate (deg/s)")):
+        ax.set_ylabel(name)
     return _finish(fig, axes, path)
 
 
 def length_figure(flights: Sequence[Any], summaries: Sequence[dict[str, Any]], path: Path) -> Path:
-    fig, axes = _new(1, "Tail length")
+    """Length and length rate: measured, the 3-DoF plan's reference, the commanded rate, the landing length."""
+    fig, axes = _new(2, "Tail length and rate: measured, plan reference (dashed, 3-DoF plans), commanded rate")
     many = len(flights) > 1
     for n, (f, s) in enumerate(zip(flights, summaries)):
-        ts = f.channel("/tail_state")
+        ts, cmd, ref = f.channel("/tail_state"), f.channel("/commands"), plan_reference(f)
         style = LOG_STYLES[n % len(LOG_STYLES)]
         if ts["t"].size:
             axes[0].plot(ts["t"] - f.t0, ts["length_m"], ls=style, color="tab:purple", lw=1.4,
-                         label=_label(f, many) or "length")
+                         label=_label(f, many) or "measured")
+            axes[1].plot(ts["t"] - f.t0, ts["length_rate_m_s"], ls=style, color="tab:purple", lw=1.1,
+                         label=_label(f, many) or "measured")
+        if cmd["t"].size:
+            axes[1].plot(cmd["t"] - f.t0, cmd["length_rate_cmd_m_s"], ls=style, color="tab:green", lw=0.8,
+                         label="commanded" if n == 0 else None)
+        if ref is not None and ref["nq"] == 3:
+            axes[0].plot(ref["t"] - f.t0, ref["length_m"], **_REF, label="plan reference" if n == 0 else None)
+            axes[1].plot(ref["t"] - f.t0, ref["length_rate_m_s"], **_REF, label="plan reference" if n == 0 else None)
+        elif n == 0 and ref is not None:
+            axes[0].text(0.01, 0.04, "2-DoF plan: the length is not planned (fixed retraction at RETRACT)",
+                         transform=axes[0].transAxes, fontsize="small")
         if n == 0:
-            _shade_phases(axes[0], f)
             landing = (s.get("length") or {}).get("landing_length_m")
             if landing is not None:
                 axes[0].axhline(landing, color="k", ls=":", lw=0.9, label="landing length")
-        _mark_events(axes[0], f, style)
+        _decorate(axes, f, n, style)
     axes[0].set_ylabel("length (m)")
+    axes[1].set_ylabel("length rate (m/s)")
     return _finish(fig, axes, path)
 
 
 def torque_figure(flights: Sequence[Any], summaries: Sequence[dict[str, Any]], path: Path) -> Path:
-    fig, axes = _new(2, "Tail joint torques (output after saturation; feed-forward thin) with limits")
+    fig, axes = _new(2, "Tail joint torques: commanded (after saturation), feed-forward (thin), motor-reported (dotted)")
     many = len(flights) > 1
+    diff = differential()
     for n, (f, s) in enumerate(zip(flights, summaries)):
         ctrl = f.channel("/control")
+        t_rep, rep = reported_joint_torques(f, diff)
         style = LOG_STYLES[n % len(LOG_STYLES)]
-        if ctrl["t"].size:
-            for i, name in enumerate(("pitch", "yaw")):
+        for i, name in enumerate(("pitch", "yaw")):
+            if ctrl["t"].size:
                 x = ctrl["t"] - f.t0
                 axes[i].plot(x, ctrl["tau_out"][:, i], ls=style, color=ANGLE_COLORS[i], lw=1.2,
-                             label=_label(f, many) or f"tau_{name}")
+                             label=f"commanded {_label(f, many)}".strip())
                 axes[i].plot(x, ctrl["tau_ref"][:, i], ls=style, color="0.4", lw=0.6,
                              label="feed-forward" if n == 0 else None)
+            if rep.size:
+                axes[i].plot(t_rep - f.t0, rep[:, i], ls=":", color="tab:purple", lw=1.3,
+                             label="reported by the motors" if n == 0 else None)
         if n == 0:
             tq = s.get("torques") or {}
             for i, name in enumerate(("pitch", "yaw")):
                 lim = (tq.get(name) or {}).get("limit_nm")
                 if lim is not None:
                     for sign in (1, -1):
-                        axes[i].axhline(sign * lim, color="red", ls="--", lw=0.9,
-                                        label="limit" if sign == 1 else None)
-        for ax in axes:
-            if n == 0:
-                _shade_phases(ax, f)
-            _mark_events(ax, f, style)
+                        axes[i].axhline(sign * lim, color="red", ls="--", lw=0.9, label="limit" if sign == 1 else None)
+        _decorate(axes, f, n, style)
     axes[0].set_ylabel("tau pitch (N m)")
     axes[1].set_ylabel("tau yaw (N m)")
     return _finish(fig, axes, path)
@@ -207,28 +262,29 @@ def error_figure(flights: Sequence[Any], summaries: Sequence[dict[str, Any]], pa
             axes[0].plot(x, np.degrees(ctrl["target_error_rad"]), ls=style, color="tab:gray", lw=1.0,
                          label=f"to target {tag}".strip())
         if n == 0:
-            _shade_phases(axes[0], f)
             tol = (s.get("tracking") or {}).get("retract_tolerance_deg")
             if tol is not None:
                 axes[0].axhline(tol, color="k", ls=":", lw=0.9, label="retract tolerance")
-        _mark_events(axes[0], f, style)
+        _decorate(axes, f, n, style)
     axes[0].set_ylabel("error (deg)")
     axes[0].set_yscale("symlog", linthresh=1.0)
     axes[0].set_ylim(bottom=0.0)
     return _finish(fig, axes, path)
 
 
-FIGURES = ("euler.png", "tail_angles.png", "tail_length.png", "tail_torques.png", "attitude_error.png")
+FIGURES = ("euler.png", "body_rate.png", "tail_angles.png", "tail_length.png", "tail_torques.png",
+           "attitude_error.png")
 
 
 def write_figures(flights: Sequence[Any], summaries: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     return [
         euler_figure(flights, out_dir / FIGURES[0]),
-        tail_angles_figure(flights, out_dir / FIGURES[1]),
-        length_figure(flights, summaries, out_dir / FIGURES[2]),
-        torque_figure(flights, summaries, out_dir / FIGURES[3]),
-        error_figure(flights, summaries, out_dir / FIGURES[4]),
+        body_rate_figure(flights, out_dir / FIGURES[1]),
+        tail_angles_figure(flights, out_dir / FIGURES[2]),
+        length_figure(flights, summaries, out_dir / FIGURES[3]),
+        torque_figure(flights, summaries, out_dir / FIGURES[4]),
+        error_figure(flights, summaries, out_dir / FIGURES[5]),
     ]
 
 

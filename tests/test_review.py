@@ -12,6 +12,7 @@ import math
 import queue
 import re
 import shutil
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -319,6 +320,8 @@ def test_summary_of_a_generated_drop(drop_log: Path) -> None:
     assert s["faults"] == []
 
     text = review.format_summary(s)
+    for placeholder in ("(?)", " - ", "heading -", "mean -"):
+        assert placeholder not in text, placeholder
     assert "INCOMPLETE" not in text and "plan p0" in text and f"latency {_detection_delay_ms():.1f} ms" in text
 
 
@@ -421,9 +424,17 @@ def test_ground_truth_from_a_file_beside_the_log(tmp_path: Path) -> None:
     path = generate_drop(tmp_path, DropSpec(name="side", ground_truth=False, duration=1.5))
     (tmp_path / review.GROUND_TRUTH_FILE).write_text(json.dumps({"first_contact_t_ns": 1_080_000_000,
                                                                  "release_t_ns": 500_000_000, "seed": 7}))
-    lat = review.summarise(review.load_flight(path))["touchdown_latency"]
+    flight = review.load_flight(path)
+    assert flight.truth_attitude is None        # no true attitude in that file
+    lat = review.summarise(flight)["touchdown_latency"]
     assert lat["available"] and lat["source"].endswith(review.GROUND_TRUTH_FILE)
     assert lat["touchdown_latency_ms"] == pytest.approx(_detection_delay_ms(), abs=0.01) and lat["other"] == {"seed": 7}
+    truth = {"t_ns": [500_000_000, 505_000_000], "quat_xyzw": [[0.0, 0.0, 0.0, 1.0], [0.0, 0.1, 0.0, 0.995]]}
+    (tmp_path / review.GROUND_TRUTH_FILE).write_text(json.dumps({"first_contact_t_ns": 1_080_000_000, "attitude": truth}))
+    flight = review.load_flight(path)
+    t, q = flight.truth_attitude
+    assert t.tolist() == [0.5, 0.505] and q.shape == (2, 4)
+    assert "attitude" not in review.summarise(flight)["touchdown_latency"]["other"]
     (tmp_path / review.GROUND_TRUTH_FILE).write_text(json.dumps({"first_contact_t_ns": "soon"}))
     lat = review.summarise(review.load_flight(path))["touchdown_latency"]
     assert "is not an integer ns time" in lat["error"]
@@ -442,9 +453,13 @@ def test_figures_and_html_for_overlaid_logs(drop_log: Path, tmp_path: Path,
 
     names = [Path(p).name for p in obj["figures"]]
     assert names == [*FIGURES, "report.html"]
+    assert {"euler.png", "body_rate.png", "tail_angles.png", "tail_length.png", "tail_torques.png"} <= set(FIGURES)
     for name in FIGURES:
         data = (out_dir / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+        i = data.index(b"pHYs")     # print resolution: >= 200 dpi (pixels per metre, unit 1)
+        x_ppm, _, unit = struct.unpack(">IIB", data[i + 4:i + 13])
+        assert unit == 1 and x_ppm * 0.0254 >= 199.9, name
     page = (out_dir / "report.html").read_text()
     assert page.count("data:image/png;base64,") == len(FIGURES)
     assert page.count("Log incomplete") == 1 and "cut.mcap" in page
