@@ -114,7 +114,7 @@ async def _serve(cfg: OnboardConfig, args: argparse.Namespace, legs: RobotLegPor
         transports = Transports(imu=SerialTransport(cfg.imu.port, cfg.imu.baud), can=can_transport,
                                 vesc_uart=vesc_uart)
         daemon = Daemon(cfg, clock=clock, transports=transports, legs=legs, notifier=notifier,
-                        log_sink=logger, session_prefix=time.strftime("tailright-%Y%m%d-%H%M%S"))
+                        log_sink=logger, session_prefix=time.strftime("tailright-%Y%m%d-%H%M%S"), journal=True)
         if not args.no_link:
             link = await _open_link(cfg, daemon)
             if link is None:

@@ -24,7 +24,7 @@ from onboard.common import so3
 from onboard.config import load_robot
 from onboard.records import foxglove
 from onboard.records.logger import LoggerCore, LoggerSettings, read_log
-from onboard.records.schema import CHANNELS, IMU, SESSION, SESSION_END, SESSION_START, LogRing, json_schema
+from onboard.records.schema import IMU, JSON_CHANNELS, SESSION, SESSION_END, SESSION_START, LogRing, json_schema
 from tests.test_review import generate_drop
 
 FOXGLOVE_TOPICS = {foxglove.TF_TOPIC: "foxglove.FrameTransforms", foxglove.LOG_TOPIC: "foxglove.Log",
@@ -88,15 +88,15 @@ def test_complete_log_matches_channels_schemas_counts_and_metadata(drop_log: Pat
     assert st["error"] is None and st["footer"] and st["dataEnd"]
     assert st["header"] == {"profile": "", "library": "tailright"}
     # Channels: one per ChannelSpec and the Foxglove ones, JSON messages on a jsonschema schema equal to ours.
-    assert set(st["channels"]) == {c.topic for c in CHANNELS} | set(FOXGLOVE_TOPICS)
+    assert set(st["channels"]) == {c.topic for c in JSON_CHANNELS} | set(FOXGLOVE_TOPICS)
     assert {t: st["channels"][t]["schemaName"] for t in FOXGLOVE_TOPICS} == FOXGLOVE_TOPICS
-    for spec in CHANNELS:
+    for spec in JSON_CHANNELS:
         ch = st["channels"][spec.topic]
         assert ch["messageEncoding"] == "json"
         schema = st["schemas"][ch["schemaName"]]
         assert schema["encoding"] == "jsonschema" and schema["schema"] == json_schema(spec)
     # Every message valid against its schema, log time = the record's t_ns + the clock's offset.
-    records = sum(len(py.messages[c.topic]) for c in CHANNELS)
+    records = sum(len(py.messages[c.topic]) for c in JSON_CHANNELS)
     assert st["problems"] == [] and st["offsets"] == {py.metadata["clock"]["epoch_offset_ns"]: records}
     counts = _python_counts(drop_log)
     assert st["counts"] == counts and sum(counts.values()) > 5000
@@ -107,7 +107,7 @@ def test_complete_log_matches_channels_schemas_counts_and_metadata(drop_log: Pat
     assert ix["statistics"]["channelMessageCounts"] == {t: n for t, n in counts.items() if n}
     assert ix["counts"] == counts and ix["outOfOrder"] == 0
     assert ix["metadata"] == py.metadata
-    assert ix["schemas"] == {**{c.topic.strip("/"): "jsonschema" for c in CHANNELS},
+    assert ix["schemas"] == {**{c.topic.strip("/"): "jsonschema" for c in JSON_CHANNELS},
                              **{n: "jsonschema" for n in FOXGLOVE_TOPICS.values()}}
     assert ix["chunks"] > 1
 

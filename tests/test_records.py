@@ -11,8 +11,8 @@ from onboard.app.loop_stats import LoopSummary
 from onboard.drivers.ak60.setpoint import MitSetpoint
 from onboard.core.phases import EventKind, FaultReason, LengthMode, Phase, TailMode
 from onboard.records import builders
-from onboard.records.schema import (COMMANDS, CONTROL, HEALTH, IMU, LOOP_STATS, PHASE, TAIL_STATE, LogRing,
-                                    to_message)
+from onboard.records.schema import (COMMANDS, CONTROL, HEALTH, IMU, JOURNAL, JOURNAL_TEXT_BYTES, LOOP_STATS, PHASE,
+                                    TAIL_STATE, LogRing, to_message)
 
 
 def decoded(spec, values) -> dict:
@@ -86,3 +86,11 @@ def test_loop_stats() -> None:
     m = decoded(LOOP_STATS, builders.loop_stats_values(8, "health", s))
     assert m["loop"] == "health" and m["cycles"] == 10 and m["period_p99_s"] == 0.0021
     assert (m["work_max_s"], m["overruns"], m["skipped"]) == (6e-5, 1, 2)
+
+
+@pytest.mark.parametrize("levelno,level", [(10, 1), (20, 2), (25, 2), (30, 3), (40, 4), (50, 5), (5, 0)])
+def test_journal(levelno: int, level: int) -> None:
+    text = "motor A: no reply for 12 ms " + "é" * 200          # longer than the field, multi-byte
+    m = decoded(JOURNAL, builders.journal_values(11, levelno, "tailrightd.devices", text))
+    assert m["t_ns"] == 11 and m["level"] == level and m["name"] == "tailrightd.devices"
+    assert text.startswith(m["message"]) and len(m["message"].encode()) <= JOURNAL_TEXT_BYTES

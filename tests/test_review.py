@@ -497,7 +497,7 @@ def test_committed_layout_is_the_generated_one() -> None:
 
 
 def test_layout_panels_and_paths_resolve_to_log_fields() -> None:
-    from onboard.records.schema import CHANNELS, json_schema
+    from onboard.records.schema import JSON_CHANNELS as CHANNELS, json_schema
 
     layout = json.loads(LAYOUT_FILE.read_text())
     assert sorted(_leaves(layout["layout"])) == sorted(layout["configById"])

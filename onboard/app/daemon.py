@@ -28,6 +28,9 @@ from onboard.app.devices import DaemonError, Devices, Transports
 from onboard.app.library_manager import LibraryManager
 from onboard.app.counters import DaemonCounters
 from onboard.app.loop_stats import LoopStats, LoopSummary
+from onboard.app.journal import JournalCapture
+from onboard.app.journal import attach as attach_journal
+from onboard.app.journal import detach as detach_journal
 from onboard.app.loops import run_periodic
 from onboard.app.outputs import Outputs
 from onboard.app.pacing import ImuPacer
@@ -77,7 +80,9 @@ class Daemon:
     def __init__(self, cfg: OnboardConfig, *, clock: Callable[[], float], transports: Transports,
                  legs: LegPort | None = None, notifier: Notifier | None = None,
                  log_sink: LogSink | None = None, link: Link | None = None,
-                 session_prefix: str = "tailright", load_in_thread: bool = True) -> None:
+                 session_prefix: str = "tailright", load_in_thread: bool = True, journal: bool = False) -> None:
+        """journal: also log the daemon's journal lines (app.journal; tailrightd does, a lockstep
+        harness does not: its lines may carry wall-clock figures, and its logs must repeat)."""
         self.cfg = cfg
         self._limits_metadata = limits_metadata(cfg)   # each session's metadata "limits"
         self.clock = clock
@@ -105,6 +110,8 @@ class Daemon:
         postures = LegPostures.from_config(robot.legs) if (legs is not None and robot.legs) else None
         self.outputs = Outputs(self.motors, self.vesc, legs, postures, self.counters)
         self.tick_log = TickLog(log_sink, session_prefix, self.counters) if log_sink is not None else None
+        self._journal_wanted = journal and self.tick_log is not None
+        self._journal: JournalCapture | None = None
         self._gc = FlightGc()
         self.libraries = LibraryManager(robot, self.safety, self.decider, self._gc, self.counters,
                                         load_in_thread, lambda: self._loop)
@@ -167,9 +174,13 @@ class Daemon:
         if self._stop_requested:
             self._stopped.set()
         self.started_at = self.clock()
+        if self._journal_wanted and self._journal is None:
+            self._journal = attach_journal(log, self.clock)
         try:
             await self.devices.start()
         except BaseException:
+            detach_journal(log, self._journal)
+            self._journal = None
             await self.devices.shutdown()
             raise
         self.libraries.load_configured(Path(self.cfg.paths.library))
@@ -211,7 +222,11 @@ class Daemon:
         self._tasks = []
         self._gc.grounded()
         if self.tick_log is not None:
+            if self._journal is not None:
+                self.tick_log.journal(self._journal.take())
             self.tick_log.end_session(self.clock())
+        detach_journal(log, self._journal)
+        self._journal = None
         await self.devices.shutdown()
         log.info("stopped: tail limp, VESC released")
 
@@ -496,6 +511,8 @@ class Daemon:
             if self.notifier is not None:
                 self.notifier.status(text)
         self._log_health(now)
+        if self._journal is not None and self._journal.lines:
+            self.tick_log.journal(self._journal.take())
         if now >= self._next_summary:
             self._next_summary = now + SUMMARY_PERIOD_S
             self._refresh_summaries(now)

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from typing import Any
 
+from onboard.app.journal import PHASE_EVENT_EXTRA
 from onboard.app.loop_stats import LoopSummary
 from onboard.core.phases import ARMED_PHASES, Event, EventKind, FaultReason, Phase, State
 from onboard.link.mavlink import LinkStatus
@@ -56,7 +57,8 @@ def journal_event(ev: Event) -> None:
     """The journal's line for a phase event (formatting and the handler's write: ~15 us and
     more with a journal handler, so never inside the tick)."""
     level = logging.WARNING if ev.kind in _WARNING_EVENTS else logging.INFO
-    log.log(level, "%s: %s -> %s %s", ev.kind.name, ev.phase_from.name, ev.phase_to.name, ev.detail)
+    log.log(level, "%s: %s -> %s %s", ev.kind.name, ev.phase_from.name, ev.phase_to.name, ev.detail,
+            extra=PHASE_EVENT_EXTRA)
 
 
 def summary_text(name: str, s: LoopSummary) -> str:

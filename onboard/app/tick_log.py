@@ -15,7 +15,7 @@ from onboard.app.ports import LogSink
 from onboard.core.estimator import Estimate
 from onboard.core.phases import Event, EventKind, State
 from onboard.records import builders
-from onboard.records.schema import COMMANDS, CONTROL, HEALTH, IMU, LOOP_STATS, PHASE, TAIL_STATE
+from onboard.records.schema import COMMANDS, CONTROL, HEALTH, IMU, JOURNAL, LOOP_STATS, PHASE, TAIL_STATE
 
 log = logging.getLogger("tailrightd")
 
@@ -23,7 +23,7 @@ _TAIL_COMMANDS = (TAIL_STATE.id, COMMANDS.id)        # the tick's record groups,
 _TAIL_COMMANDS_CONTROL = (TAIL_STATE.id, COMMANDS.id, CONTROL.id)
 _IMU_TAIL_COMMANDS = (IMU.id, *_TAIL_COMMANDS)
 _IMU_TAIL_COMMANDS_CONTROL = (IMU.id, *_TAIL_COMMANDS_CONTROL)
-_PHASE_ID, _HEALTH_ID, _LOOP_STATS_ID = PHASE.id, HEALTH.id, LOOP_STATS.id
+_PHASE_ID, _HEALTH_ID, _LOOP_STATS_ID, _JOURNAL_ID = PHASE.id, HEALTH.id, LOOP_STATS.id, JOURNAL.id
 _EV_FAULT = EventKind.FAULT
 
 
@@ -72,6 +72,12 @@ class TickLog:
     def loop_stats(self, t_ns: int, summaries: dict[str, LoopSummary]) -> None:
         for name, summary in summaries.items():
             if not self.sink.write(_LOOP_STATS_ID, builders.loop_stats_values(t_ns, name, summary)):
+                self.counters.log_drops += 1
+
+    def journal(self, lines: list[tuple[float, int, str, str]]) -> None:
+        """Journal lines (app.journal) as JOURNAL records; only an open session keeps them."""
+        for t, level, name, text in lines:
+            if not self.sink.write(_JOURNAL_ID, builders.journal_values(int(t * 1e9), level, name, text)):
                 self.counters.log_drops += 1
 
     def alive(self, now: float) -> bool:

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
-from onboard.records.schema import LOOP_CODES, MAX_NDX, MAX_NU, detail_bytes
+from onboard.records.schema import (JOURNAL_NAME_BYTES, JOURNAL_TEXT_BYTES, LOOP_CODES, MAX_NDX, MAX_NU,
+                                    detail_bytes)
 
 _ZEROS = (0.0,) * 32
 
@@ -62,3 +63,20 @@ def loop_stats_values(t_ns: int, loop: str, s: Any) -> tuple[Any, ...]:
     return (t_ns, LOOP_CODES[loop], s.cycles, s.period_p50, s.period_p99, s.period_max,
             s.lateness_p50, s.lateness_p99, s.lateness_max, s.work_p50, s.work_p99, s.work_max,
             s.overruns, s.skipped)
+
+
+# Python logging levels -> foxglove.LogLevel (DEBUG 1, INFO 2, WARNING 3, ERROR 4, FATAL 5)
+_LEVELS = ((40, 4), (30, 3), (20, 2), (10, 1))
+
+
+def journal_level(levelno: int) -> int:
+    """A logging level as foxglove.LogLevel."""
+    if levelno >= 50:
+        return 5
+    return next((fox for py, fox in _LEVELS if levelno >= py), 0)
+
+
+def journal_values(t_ns: int, levelno: int, name: str, message: str) -> tuple[Any, ...]:
+    """JOURNAL: one journal line (a logging record's level, logger name and formatted text)."""
+    return (t_ns, journal_level(levelno), detail_bytes(name, JOURNAL_NAME_BYTES),
+            detail_bytes(message, JOURNAL_TEXT_BYTES))

@@ -41,8 +41,9 @@ from onboard.records.metadata import LIMITS_METADATA
 from onboard.records.schema import (
     CHANNEL_BY_ID,
     IMU,
+    JOURNAL,
+    JSON_CHANNELS,
     TAIL_STATE,
-    CHANNELS,
     SESSION,
     SESSION_END,
     SESSION_NAME_BYTES,
@@ -125,10 +126,11 @@ class McapSession:
                               compression=_COMPRESSION[settings.compression])
         self._writer.start(profile="", library="tailright")
         self._channel_ids: dict[int, int] = {}
-        for spec in CHANNELS:
+        for spec in JSON_CHANNELS:
             self._channel_ids[spec.id] = self._channel(spec.topic, spec.topic.strip("/"), json_schema(spec))
         self._tf_id = self._channel(foxglove.TF_TOPIC, "foxglove.FrameTransforms", foxglove.FRAME_TRANSFORMS)
         self._log_id = self._channel(foxglove.LOG_TOPIC, "foxglove.Log", foxglove.LOG)
+        self._channel_ids[JOURNAL.id] = self._log_id
         self._seq = 0
         base = tail_base_of(settings.robot_description) if settings.robot_description else None
         self._tf = foxglove.TransformBuilder(base, settings.tf_rate_hz)
@@ -163,6 +165,9 @@ class McapSession:
         msg = to_message(spec, payload)
         t = int(msg["t_ns"])
         at = self.clock.log_time(t)
+        if spec is JOURNAL:
+            self._add(self._log_id, at, foxglove.log_line(at, msg["level"], msg["message"], msg["name"]))
+            return
         self._add(self._channel_ids[spec.id], at, msg)
         if spec is IMU:
             self._tf.imu(msg)

@@ -114,7 +114,17 @@ SESSION = ChannelSpec(
 )
 SESSION_START, SESSION_END = 0, 1
 
-CHANNELS: tuple[ChannelSpec, ...] = (IMU, TAIL_STATE, COMMANDS, PHASE, CONTROL, LOOP_STATS, HEALTH, SESSION)
+JOURNAL_NAME_BYTES, JOURNAL_TEXT_BYTES = 24, 240
+JOURNAL = ChannelSpec(
+    9, "/log", np.dtype([("t_ns", "<i8"), ("level", "u1"), ("name", f"S{JOURNAL_NAME_BYTES}"),
+                         ("message", f"S{JOURNAL_TEXT_BYTES}")]),
+    "A journal line of the daemon (its Python logging record): written as foxglove.Log on /log, "
+    "level as foxglove.LogLevel (1 debug .. 5 fatal)",
+)
+
+CHANNELS: tuple[ChannelSpec, ...] = (IMU, TAIL_STATE, COMMANDS, PHASE, CONTROL, LOOP_STATS, HEALTH, SESSION, JOURNAL)
+#: The channels the log holds as their own JSON messages (JOURNAL lines become foxglove.Log on /log).
+JSON_CHANNELS: tuple[ChannelSpec, ...] = tuple(c for c in CHANNELS if c is not JOURNAL)
 CHANNEL_BY_ID = {c.id: c for c in CHANNELS}
 SLOT_HEADER = 8  # u32 channel id, u32 payload size
 _STRUCT_CODES = {"i8": "q", "u8": "Q", "i4": "i", "u4": "I", "u1": "B", "f8": "d"}
@@ -203,12 +213,12 @@ def fill_loop_stats(record: np.ndarray, t_ns: int, loop: str, summary: Any) -> N
         r[name] = getattr(summary, name.removesuffix("_s"))
 
 
-def detail_bytes(text: str) -> bytes:
-    """Event text as the detail field holds it: UTF-8, truncated on a character boundary."""
+def detail_bytes(text: str, limit: int = DETAIL_BYTES) -> bytes:
+    """Text as a fixed-size field holds it: UTF-8, truncated on a character boundary."""
     raw = text.encode("utf-8")
-    if len(raw) <= DETAIL_BYTES:
+    if len(raw) <= limit:
         return raw
-    return raw[:DETAIL_BYTES].decode("utf-8", "ignore").encode("utf-8")
+    return raw[:limit].decode("utf-8", "ignore").encode("utf-8")
 
 
 def set_detail(record: np.ndarray, text: str) -> None:
