@@ -138,7 +138,9 @@ def euler_figure(flights: Sequence[Any], path: Path) -> Path:
                 axes[i].plot(ctrl["t"] - f.t0, ref[:, i], **_REF, label="plan reference" if n == 0 else None)
         if f.truth_attitude is not None:
             t, q = f.truth_attitude
-            truth = _ypr_deg(q)
+            end = max((a["t"][-1] for a in f.arrays.values() if a["t"].size), default=math.inf)
+            keep = t <= end                  # the harness may run on after the log ends
+            t, truth = t[keep], _ypr_deg(q[keep])
             for i in range(3):
                 axes[i].plot(t - f.t0, truth[:, i], ls=":", color="crimson", lw=1.6, zorder=4,
                              label="sim truth" if n == 0 else None)
@@ -205,8 +207,9 @@ def length_figure(flights: Sequence[Any], summaries: Sequence[dict[str, Any]], p
             axes[0].plot(ref["t"] - f.t0, ref["length_m"], **_REF, label="plan reference" if n == 0 else None)
             axes[1].plot(ref["t"] - f.t0, ref["length_rate_m_s"], **_REF, label="plan reference" if n == 0 else None)
         elif n == 0 and ref is not None:
-            axes[0].text(0.01, 0.04, "2-DoF plan: the length is not planned (fixed retraction at RETRACT)",
-                         transform=axes[0].transAxes, fontsize="small")
+            axes[0].text(0.01, 0.55, "2-DoF plan: the length is not planned (it retracts at RETRACT)",
+                         transform=axes[0].transAxes, fontsize="small",
+                         bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
         if n == 0:
             landing = (s.get("length") or {}).get("landing_length_m")
             if landing is not None:
