@@ -112,14 +112,29 @@ def run_drop_cmd(args: argparse.Namespace) -> int:
     return 0 if not misses else 1
 
 
+def _span(text: str | None, flag: str, default: tuple[float, float]) -> tuple[float, float]:
+    """A random sweep's range: LOW:HIGH (or one value)."""
+    if text is None:
+        return default
+    values = parse_axis(text.replace(":", ",") if text.count(":") == 1 else text, flag)
+    return min(values), max(values)
+
+
 def run_sweep_cmd(args: argparse.Namespace) -> int:
     # MuJoCo only when the command runs (module docstring)
     from host_tools.sweep import SweepSpec, format_report, run_sweep
 
     try:
-        spec = SweepSpec(robot=args.robot, rolls=parse_axis(args.roll, "--roll"),
-                         pitches=parse_axis(args.pitch, "--pitch"), heights=parse_axis(args.height, "--height"),
-                         seeds=args.seeds, seed=args.seed, tail=args.tail)
+        if args.random is not None:
+            spec = SweepSpec(robot=args.robot, seed=args.seed, tail=args.tail, random_drops=args.random,
+                             roll_range=_span(args.roll, "roll", (-60.0, 60.0)),
+                             pitch_range=_span(args.pitch, "pitch", (-45.0, 45.0)),
+                             height_range=_span(args.height, "height", (1.0, 1.85)))
+        else:
+            spec = SweepSpec(robot=args.robot, rolls=parse_axis(args.roll or "-60:60:30", "roll"),
+                             pitches=parse_axis(args.pitch or "-45:45:45", "pitch"),
+                             heights=parse_axis(args.height or "1.0,1.85", "height"),
+                             seeds=args.seeds, seed=args.seed, tail=args.tail)
     except (argparse.ArgumentTypeError, ValueError, ConfigError) as exc:
         print(f"tailright sweep: {exc}", file=sys.stderr)
         return 2
@@ -175,9 +190,12 @@ def add_parser(subparsers: Any) -> None:
                               description="success rate of simulated drops over initial attitudes")
     s.add_argument("--robot", default="a1_tail")
     s.add_argument("--library", required=True, help="the .tlib the robot flies (tailright library)")
-    s.add_argument("--roll", default="-60:60:30", help="roll axis, deg: a:b:step or v1,v2 (default -60:60:30)")
-    s.add_argument("--pitch", default="-45:45:45", help="pitch axis, deg (default -45:45:45)")
-    s.add_argument("--height", default="1.0,1.85", help="heights, m (default 1.0,1.85)")
+    s.add_argument("--roll", default=None, help="roll axis, deg: a:b:step or v1,v2 (default -60:60:30); "
+                   "with --random the range LOW:HIGH (default -60:60)")
+    s.add_argument("--pitch", default=None, help="pitch axis, deg (default -45:45:45; with --random -45:45)")
+    s.add_argument("--height", default=None, help="heights, m (default 1.0,1.85; with --random the range 1.0:1.85)")
+    s.add_argument("--random", type=int, default=None, metavar="N",
+                   help="a random sweep: N drops, each from a height, pitch and roll drawn uniformly in their ranges")
     s.add_argument("--tail", choices=("2dof", "3dof"), default="3dof")
     s.add_argument("--seeds", type=int, default=1, help="random model/sensor errors per grid point (default 1)")
     s.add_argument("--seed", type=int, default=0, help="base seed of the random errors")

@@ -1,9 +1,11 @@
 """`tailright sweep`: many simulated drops over initial attitudes, with random model errors,
 sensor noise and latency, flown from ONE library (built once with `tailright library`).
 
-Each grid point (height, pitch, roll) is dropped `seeds` times; every drop draws its own
-errors from a generator seeded by (base seed, point, k), so a sweep is reproducible (the worst
-drops are printed with their draws):
+Each grid point (height, pitch, roll) is dropped `seeds` times; or, in a random sweep
+(`random_drops`), each drop draws its own point: height, pitch and roll uniform in their ranges
+(drops the library was not built for). Every drop draws its own errors from a generator seeded
+by (base seed, point, k), so a sweep is reproducible (the worst drops are printed with their
+draws):
   * heading: uniform in [-180, 180) deg (plans are heading-free; the daemon rotates them),
   * tail mass 0.7 .. 1.4 x the configured one, body inertia 0.8 .. 1.2 x,
   * IMU noise 0.5 .. 2 x the SensorModel defaults, latency 0 or 1 samples, jitter 0 .. 0.3 ms.
@@ -32,7 +34,7 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -58,14 +60,30 @@ class SweepSpec:
     tail_mass_range: tuple[float, float] = (0.7, 1.4)
     inertia_range: tuple[float, float] = (0.8, 1.2)
     noise_range: tuple[float, float] = (0.5, 2.0)
+    random_drops: int = 0                # > 0: a random sweep of that many drops (no grid)
+    height_range: tuple[float, float] = (1.0, 1.85)
+    pitch_range: tuple[float, float] = (-45.0, 45.0)
+    roll_range: tuple[float, float] = (-60.0, 60.0)
 
     def __post_init__(self) -> None:
         if self.seeds < 1:
             raise ValueError(f"sweep seeds must be >= 1, got {self.seeds}")
         if not (self.rolls and self.pitches and self.heights):
             raise ValueError("sweep needs at least one roll, pitch and height")
+        if self.random_drops < 0:
+            raise ValueError(f"random sweep drops must be >= 0, got {self.random_drops}")
+        for name in ("height_range", "pitch_range", "roll_range"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"sweep {name} {lo}:{hi} must have low <= high")
+
+    @property
+    def is_random(self) -> bool:
+        return self.random_drops > 0
 
     def scenarios(self) -> list[Scenario]:
+        if self.is_random:
+            return [self._random_point(i) for i in range(self.random_drops)]
         out = []
         for h in self.heights:
             for p in self.pitches:
@@ -73,6 +91,15 @@ class SweepSpec:
                     for k in range(self.seeds):
                         out.append(self._draw(h, p, r, k))
         return out
+
+    def _random_point(self, i: int) -> Scenario:
+        """Drop i of a random sweep: its point from (base seed, i), then its errors as a grid drop's."""
+        rng = np.random.default_rng([self.seed, i, 0x52414E44])      # "RAND": apart from the grid's keys
+        h = round(float(rng.uniform(*self.height_range)), 3)
+        p = round(float(rng.uniform(*self.pitch_range)), 2)
+        r = round(float(rng.uniform(*self.roll_range)), 2)
+        sc = self._draw(h, p, r, i)
+        return replace(sc, name=f"rand{i:04d}_{sc.name}")
 
     def _draw(self, h: float, p: float, r: float, k: int) -> Scenario:
         key = [self.seed, k, int(round(h * 1000)), int(round(p * 100)) % 2**31, int(round(r * 100)) % 2**31]
@@ -138,8 +165,11 @@ class SweepReport:
         return len(good) / len(self.rows) if self.rows else 0.0
 
     def table(self) -> dict[str, dict[str, float]]:
-        """Success rate per (height, pitch) row and roll column."""
+        """Success rate per (height, pitch) row and roll column (a random sweep has no grid: its
+        figures bin the points)."""
         out: dict[str, dict[str, float]] = {}
+        if self.spec.is_random:
+            return out
         for h in self.spec.heights:
             for p in self.spec.pitches:
                 line = {}
@@ -152,7 +182,9 @@ class SweepReport:
 
     def plan_reach(self) -> dict[str, float]:
         """Per (height, pitch) row of the table: the worst final tilt of the plans flown there."""
-        out = {}
+        out: dict[str, float] = {}
+        if self.spec.is_random:
+            return out
         for h in self.spec.heights:
             for p in self.spec.pitches:
                 errs = [x.plan_error_deg for x in self.rows if x.scenario.height == h

@@ -95,3 +95,25 @@ def test_drops_beyond_the_plans_reach_are_reported_apart():
     assert rep.plan_reach() == {"h 1 m, pitch +0": 0.4, "h 1 m, pitch -45": 21.6}
     text = format_report(rep)
     assert "1 drops, success 100.0 %; beyond reach: 1 drops" in text and "plans end <= 21.6 deg" in text
+
+
+def test_a_random_sweep_draws_its_points_inside_the_ranges_reproducibly():
+    spec = SweepSpec(random_drops=40, seed=5, height_range=(1.0, 1.85), pitch_range=(-45.0, 45.0),
+                     roll_range=(-60.0, 60.0))
+    a = spec.scenarios()
+    assert a == spec.scenarios() and len(a) == 40 and len({s.name for s in a}) == 40
+    for s in a:
+        assert 1.0 <= s.height <= 1.85 and -45.0 <= s.init_ypr_deg[1] <= 45.0 and -60.0 <= s.init_ypr_deg[2] <= 60.0
+    heights = [s.height for s in a]
+    assert len(set(heights)) > 30 and min(heights) < 1.3 and max(heights) > 1.55      # not the grid's
+    assert SweepSpec(random_drops=40, seed=6).scenarios() != a
+    with pytest.raises(ValueError, match="height_range"):
+        SweepSpec(random_drops=1, height_range=(2.0, 1.0))
+
+
+def test_sweep_cli_parses_random_ranges():
+    from host_tools.drop_cmd import _span
+
+    assert _span("1.2:1.6", "height", (1.0, 1.85)) == (1.2, 1.6)
+    assert _span(None, "roll", (-60.0, 60.0)) == (-60.0, 60.0)
+    assert _span("-30:30", "roll", (0.0, 0.0)) == (-30.0, 30.0)
