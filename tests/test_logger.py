@@ -430,7 +430,9 @@ def test_sigkill_keeps_everything_older_than_half_a_second(tmp_path: Path) -> No
     assert log.metadata["config"] == {"robot": "a1_tail"} and set(log.metadata) == {"config", "clock"}
     stamps = [m["sensor_timestamp"] for m in log.messages["/imu"]]
     must_have = [i for i, t in enumerate(put_times) if t <= t_kill - 0.5]
-    assert len(must_have) > 300
+    # ~500 on a quiet machine; a loaded one oversleeps the 2 ms (what is checked is the order and
+    # completeness below, not the producer's rate)
+    assert len(must_have) > 50
     print(f"SIGKILL: {len(put_times)} put, {len(stamps)} recovered, {len(must_have)} required")
     assert stamps[:len(must_have)] == must_have  # in order, nothing missing up to 0.5 s before
     assert stamps == list(range(len(stamps)))
