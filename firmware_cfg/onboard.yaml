@@ -42,6 +42,6 @@ paths:
 link:
   url: udpout:127.0.0.1:14550
   system_id: 1
-  component_id: 191
+  component_id: 1                  # MAV_COMP_ID_AUTOPILOT1: the daemon is the vehicle
   telemetry_hz: 10
   key_file: ""                     # root-readable 32-byte signing key; empty = unsigned

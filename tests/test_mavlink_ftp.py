@@ -266,7 +266,7 @@ def test_pymavlink_mavftp_uploads_lists_and_reads_back(tmp_path: Path):
 
     def client(addr):
         conn = connect(addr)
-        ftp = mavftp.MAVFTP(conn, 1, 191)  # default settings: 80-byte blocks, 5 in flight
+        ftp = mavftp.MAVFTP(conn, 1, 1)  # default settings: 80-byte blocks, 5 in flight
         assert ftp.cmd_put([str(src), "slot0.tlib"]).error_code == 0
         assert ftp.process_ftp_reply("put", timeout=20).error_code == 0
         listing = ftp.cmd_list(["/"])

@@ -17,7 +17,7 @@ from tests.mavlink_harness import Daemon, RawGcs, library_bytes, make_cfg, run_l
 ACK = "COMMAND_ACK"
 
 
-def _command(gcs: RawGcs, command: int, *params: float, target=(1, 191)) -> Any:
+def _command(gcs: RawGcs, command: int, *params: float, target=(1, 1)) -> Any:
     p = list(params) + [0.0] * (7 - len(params))
     return gcs.mav.command_long_encode(target[0], target[1], command, 0, *p)
 
@@ -69,7 +69,7 @@ def test_telemetry_is_driven_by_ticks_and_encodes_our_conventions(tmp_path: Path
     assert sys_status.onboard_control_sensors_present & prearm and not sys_status.onboard_control_sensors_health & prearm
     assert not sys_status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     hb = next(m for m in msgs if m.get_type() == "HEARTBEAT")
-    assert (hb.get_srcSystem(), hb.get_srcComponent(), hb.mavlink_version) == (1, 191, 3)
+    assert (hb.get_srcSystem(), hb.get_srcComponent(), hb.mavlink_version) == (1, 1, 3)
     assert hb.system_status == mavlink.MAV_STATE_STANDBY and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
@@ -223,7 +223,7 @@ def test_garbage_and_foreign_messages_never_break_the_link(tmp_path: Path):
         gcs.send_raw(good[:-2] + bytes([good[-2] ^ 0xFF, good[-1]]))  # bad CRC
         gcs.send_raw(b"\xfd" * 600)
         gcs.send_raw(b"")
-        gcs.send(_command(gcs, arm, 1, target=(7, 191)))          # another system's command
+        gcs.send(_command(gcs, arm, 1, target=(7, 1)))          # another system's command
         gcs.send(_command(gcs, arm, 1))
         msgs = gcs.collect(3, _ack_for(arm))
         gcs.close()

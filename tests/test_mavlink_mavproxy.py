@@ -27,7 +27,7 @@ class MavProxy:
     def __init__(self, master: str, cwd: Path) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, str(MAVPROXY), f"--master={master}", "--no-state", "--target-system=1",
-             "--target-component=191", "--default-modules=param,ftp,cmdlong,arm"],
+             "--target-component=1", "--default-modules=param,ftp,cmdlong,arm"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=cwd)
         self.lines: queue.Queue[str] = queue.Queue()
         self.transcript: list[str] = []

@@ -106,15 +106,15 @@ def test_pymavlink_client_lists_sets_and_the_value_survives_a_restart(tmp_path: 
 
     def set_client(addr):
         conn = connect(addr)
-        conn.mav.param_request_list_send(1, 191)
+        conn.mav.param_request_list_send(1, 1)
         got = {}
         while len(got) < 13:
             m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=3)
             assert m is not None
             got[m.param_id] = m
-        conn.mav.param_set_send(1, 191, b"PH_STANCE_S", 2.25, 9)
+        conn.mav.param_set_send(1, 1, b"PH_STANCE_S", 2.25, 9)
         echo = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=3)
-        conn.mav.param_set_send(1, 191, b"PH_STANCE_S", 50.0, 9)  # out of range
+        conn.mav.param_set_send(1, 1, b"PH_STANCE_S", 50.0, 9)  # out of range
         seen = {}
         while len(seen) < 2:
             m = conn.recv_match(type=["PARAM_VALUE", "STATUSTEXT"], blocking=True, timeout=3)
@@ -133,7 +133,7 @@ def test_pymavlink_client_lists_sets_and_the_value_survives_a_restart(tmp_path: 
 
     def read_client(addr):
         conn = connect(addr)
-        conn.mav.param_request_read_send(1, 191, b"PH_STANCE_S", -1)
+        conn.mav.param_request_read_send(1, 1, b"PH_STANCE_S", -1)
         m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=3)
         conn.close()
         return m

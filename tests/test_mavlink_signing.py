@@ -150,14 +150,14 @@ def test_signed_client_obeyed_unsigned_refused_replay_rejected(tmp_path: Path):
         out = {}
         bad = RawGcs(addr, source_system=250)  # unsigned ground station
         bad.send(bad.mav.heartbeat_encode(6, 8, 0, 0, 0))
-        bad.send(bad.mav.command_long_encode(1, 191, arm, 0, 1, 0, 0, 0, 0, 0, 0))
-        bad.send(bad.mav.param_set_encode(1, 191, b"DET_TD_ACC_G", 3.0, 9))
-        bad.send(bad.mav.file_transfer_protocol_encode(0, 1, 191, FtpPacket(1, 0, Op.CREATE_FILE, 6, 0, 0, 0,
+        bad.send(bad.mav.command_long_encode(1, 1, arm, 0, 1, 0, 0, 0, 0, 0, 0))
+        bad.send(bad.mav.param_set_encode(1, 1, b"DET_TD_ACC_G", 3.0, 9))
+        bad.send(bad.mav.file_transfer_protocol_encode(0, 1, 1, FtpPacket(1, 0, Op.CREATE_FILE, 6, 0, 0, 0,
                                                                           b"x.tlib").pack()))
-        bad.send(bad.mav.param_request_list_encode(1, 191))
+        bad.send(bad.mav.param_request_list_encode(1, 1))
         out["unsigned"] = bad.collect(2)
         good = RawGcs(addr, key=key)
-        frame = good.send(good.mav.command_long_encode(1, 191, arm, 0, 1, 0, 0, 0, 0, 0, 0))
+        frame = good.send(good.mav.command_long_encode(1, 1, arm, 0, 1, 0, 0, 0, 0, 0, 0))
         out["signed"] = good.collect(3, lambda m: m.get_type() == "COMMAND_ACK")
         daemon.armed = False
         good.send_raw(frame)  # replay of the accepted frame

@@ -63,10 +63,10 @@ def test_truncated_upload_is_refused_on_select(tmp_path: Path):
 
     def client(addr):
         conn = connect(addr)
-        ftp = mavftp.MAVFTP(conn, 1, 191)
+        ftp = mavftp.MAVFTP(conn, 1, 1)
         ftp.cmd_put([str(short), "slot3.tlib"])
         assert ftp.process_ftp_reply("put", timeout=20).error_code == 0
-        conn.mav.command_long_send(1, 191, SELECT_LIBRARY, 0, 3, 0, 0, 0, 0, 0, 0)
+        conn.mav.command_long_send(1, 1, SELECT_LIBRARY, 0, 3, 0, 0, 0, 0, 0, 0)
         ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
         return ack.result
 

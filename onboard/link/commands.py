@@ -27,10 +27,12 @@ Commands (COMMAND_LONG params are float32):
       pass (after power-up the tail is retracted and the worm cannot be moved by hand). param2 > 0:
       the drop height in m (plan selection prefers its plans); 0 or NaN: none given. param1 = 0:
       relax (tail damped again). Refused outside IDLE with the reason.
-  MAV_CMD_REQUEST_MESSAGE (512) for AUTOPILOT_VERSION (148): ACCEPTED, the link sends it.
+  The link's own commands (MAV_CMD_REQUEST_MESSAGE, MAV_CMD_SET_MESSAGE_INTERVAL, ...) are
+  decided by `fallback` (onboard.link.services).
 
-While a library activation runs, every command but disarm is TEMPORARILY_REJECTED. Everything
-else is UNSUPPORTED.
+COMMAND_INT is decided like COMMAND_LONG (params 1-4, x and y as floats, z). While a library
+activation runs, every command but disarm is TEMPORARILY_REJECTED. Everything else is
+UNSUPPORTED.
 """
 from __future__ import annotations
 
@@ -46,8 +48,6 @@ ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 RELEASE = mavlink.MAV_CMD_USER_1
 SELECT_LIBRARY = mavlink.MAV_CMD_USER_2
 PREPARE = mavlink.MAV_CMD_USER_3
-REQUEST_MESSAGE = mavlink.MAV_CMD_REQUEST_MESSAGE
-AUTOPILOT_VERSION_ID = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 
 INFO, WARNING, ERROR = mavlink.MAV_SEVERITY_INFO, mavlink.MAV_SEVERITY_WARNING, mavlink.MAV_SEVERITY_ERROR
 
@@ -85,6 +85,7 @@ class CommandOutcome:
     deferred: Callable[[], "CommandOutcome"] | None = None  # run in a worker thread, then acked
     on_loop: Callable[[], None] | None = None              # run on the loop before the ack
     send_message: int | None = None                         # a message id the link should send
+    message_param: float = 0.0                              # what of it (a mode index, a message id)
 
 
 def split_crc(crc: int) -> tuple[float, float]:
@@ -99,13 +100,14 @@ def join_crc(low: float, high: float) -> int | None:
 
 
 class CommandHandler:
-    def __init__(self, target: CommandTarget, activator: LibraryActivator) -> None:
-        self.target, self.activator = target, activator
+    def __init__(self, target: CommandTarget, activator: LibraryActivator,
+                 fallback: Callable[[int, tuple[float, ...]], CommandOutcome | None] | None = None) -> None:
+        self.target, self.activator, self.fallback = target, activator, fallback
         self.busy = False
         self.counts: dict[str, int] = {"accepted": 0, "denied": 0, "unsupported": 0, "busy": 0}
 
     def handle(self, command: int, params: tuple[float, ...]) -> CommandOutcome:
-        """Decide one COMMAND_LONG; `params` are its 7 float params."""
+        """Decide one COMMAND_LONG or COMMAND_INT; `params` are its 7 params as floats."""
         outcome = self._decide(int(command), tuple(params) + (0.0,) * (7 - len(params)))
         key = {mavlink.MAV_RESULT_ACCEPTED: "accepted", mavlink.MAV_RESULT_UNSUPPORTED: "unsupported",
                mavlink.MAV_RESULT_TEMPORARILY_REJECTED: "busy"}.get(outcome.result, "denied")
@@ -130,9 +132,8 @@ class CommandHandler:
             return self._select(p)
         if command == PREPARE:
             return self._prepare(p[0], p[1])
-        if command == REQUEST_MESSAGE and p[0] == AUTOPILOT_VERSION_ID:
-            return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, send_message=AUTOPILOT_VERSION_ID)
-        return CommandOutcome(mavlink.MAV_RESULT_UNSUPPORTED)
+        outcome = self.fallback(command, p) if self.fallback is not None else None
+        return outcome if outcome is not None else CommandOutcome(mavlink.MAV_RESULT_UNSUPPORTED)
 
     def _arm(self, value: float) -> CommandOutcome:
         if value != 1:

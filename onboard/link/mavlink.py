@@ -4,7 +4,9 @@ Why like this: QGroundControl, MAVProxy and pymavlink scripts must see, command 
 robot with nothing but stock MAVLink, and nothing they send may stall or crash the daemon. So
 the link is an asyncio datagram endpoint that parses with pymavlink's own parser, answers the
 command, parameter and FTP protocols through the components in onboard.link.commands,
-onboard.link.params and onboard.link.ftp, and runs anything slow (CRC over a file,
+onboard.link.params and onboard.link.ftp, the rest of a ground station's connect sequence
+(missions, PING, TIMESYNC, message requests and intervals) through onboard.link.services, and
+runs anything slow (CRC over a file,
 library validation, fsync) in a worker thread.
 
 Interface to the daemon (narrow on purpose):
@@ -14,11 +16,16 @@ Interface to the daemon (narrow on purpose):
     checks, with the injected clock's time and a `LinkStatus`. Every HEARTBEAT comes from a tick:
     no timer or thread of the link's own can claim the daemon is alive when its loop is not.
     HEARTBEAT and SYS_STATUS go out at 1 Hz, ATTITUDE_QUATERNION and the tail state at
-    link.telemetry_hz (the LNK_TELEM_HZ parameter), STATUSTEXT on every phase change.
+    link.telemetry_hz (the LNK_TELEM_HZ parameter) or the interval a ground station set
+    (MAV_CMD_SET_MESSAGE_INTERVAL), STATUSTEXT on every phase change
+    ("phase ARMED -> FLIGHT (mode 2)": generic firmware has no mode names in the ground stations).
   * `link.statustext(text, severity)` for the daemon's own notices (faults, refusals).
   * `link.close()`.
 
 Telemetry choices:
+  * The daemon is the vehicle: link.component_id is 1 (MAV_COMP_ID_AUTOPILOT1) by default, the
+    only component QGroundControl and MAVSDK take for a vehicle. Requests addressed to component
+    0 (all) or to ours are answered.
   * HEARTBEAT: type MAV_TYPE_GENERIC, autopilot MAV_AUTOPILOT_GENERIC (so ground stations offer
     parameters and commands), base_mode CUSTOM_MODE_ENABLED | SAFETY_ARMED while armed,
     custom_mode = the phase number (onboard.core.phases.Phase), system_status STANDBY / ACTIVE /
@@ -59,13 +66,14 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from onboard.config import OnboardConfig  # noqa: E402
 from onboard.link.ftp import FtpLimits, MavFtpServer  # noqa: E402
-from onboard.link.commands import AUTOPILOT_VERSION_ID, CommandHandler, CommandOutcome, CommandTarget  # noqa: E402
+from onboard.link.commands import CommandHandler, CommandOutcome, CommandTarget  # noqa: E402
 from onboard.link.library_slots import LibraryActivator  # noqa: E402
 from onboard.link.params import ParamReply, ParamServer, ParamStore  # noqa: E402
+from onboard.link.services import (ATTITUDE_ID, SYS_STATUS_ID, TAIL_ID, LinkServices,  # noqa: E402
+                                   StreamRates)
 from onboard.link.signing import TimestampStore, install_signing, load_key, start_timestamp, timestamp_from_unix  # noqa: E402,E501
 
 HEARTBEAT_PERIOD_S = 1.0
-SYS_STATUS_PERIOD_S = 1.0
 PEER_TIMEOUT_S = 10.0
 MAX_PEERS = 8
 SIGNING_SAVE_S = 30.0
@@ -172,7 +180,8 @@ class MavlinkLink:
         self._pending: set[asyncio.Future] = set()
         self._now = 0.0
         self._t0: float | None = None
-        self._next = {"hb": -math.inf, "sys": -math.inf, "att": -math.inf, "sign": -math.inf}
+        self._next = {"hb": -math.inf, SYS_STATUS_ID: -math.inf, ATTITUDE_ID: -math.inf, TAIL_ID: -math.inf,
+                      "sign": -math.inf}
         self._last_phase: str | None = None
         self._status = LinkStatus()
         self._text_id = 0
@@ -181,8 +190,11 @@ class MavlinkLink:
         protected = frozenset({active.name}) if active.parent.resolve() == library_dir.resolve() else frozenset()
         self.ftp = MavFtpServer(library_dir, daemon.is_armed, protected, ftp_limits or FtpLimits())
         limit = self.ftp.limits.max_file_bytes
-        self.commands = CommandHandler(daemon, LibraryActivator(library_dir, active, cfg.robot, limit))
         self.params = ParamServer(cfg, ParamStore(Path(paths.param_file)), daemon.is_armed, daemon.params_changed)
+        self.streams = StreamRates(1.0 / cfg.loops.telemetry_hz, lambda: self.params.config.link.telemetry_hz)
+        self.services = LinkServices(self.mav, self.streams, wall_clock)
+        self.commands = CommandHandler(daemon, LibraryActivator(library_dir, active, cfg.robot, limit),
+                                       self.services.command)
 
     # -- lifecycle -----------------------------------------------------------------------------
 
@@ -226,29 +238,39 @@ class MavlinkLink:
             if self._last_phase is not None:
                 detail = f": {status.fault_detail}" if status.fault and status.fault_detail else ""
                 severity = mavlink.MAV_SEVERITY_CRITICAL if status.fault else mavlink.MAV_SEVERITY_INFO
-                self.statustext(f"phase {self._last_phase} -> {status.phase}{detail}", severity)
+                self.statustext(f"phase {self._last_phase} -> {status.phase} (mode {status.phase_number}){detail}",
+                                severity)
             self._last_phase = status.phase
         if self._due("hb", now, HEARTBEAT_PERIOD_S):
             self._prune_peers(now)
             self._broadcast(self._heartbeat(status))
-        if self._due("sys", now, SYS_STATUS_PERIOD_S):
-            self._broadcast(self._sys_status(status))
-        if self._due("att", now, 1.0 / self.params.config.link.telemetry_hz):
-            self._broadcast(self._attitude(now, status))
-            self._broadcast(self._tail(now, status))
+        for stream in (SYS_STATUS_ID, ATTITUDE_ID, TAIL_ID):
+            if self._due(stream, now, self.streams.period(stream)):
+                self._broadcast(self._stream(stream))
         if self._signed:
             sig = self.mav.signing
             sig.timestamp = max(sig.timestamp, timestamp_from_unix(self.wall_clock()))
             if self._due("sign", now, SIGNING_SAVE_S):
                 self._offload(self._save_timestamp, lambda _r: None)
 
-    def _due(self, stream: str, now: float, period: float) -> bool:
-        if now < self._next[stream]:
+    def _due(self, stream: Any, now: float, period: float) -> bool:
+        if now < self._next[stream] or math.isinf(period):
             return False
         # absolute schedule; after a stall, resume from now instead of bursting the backlog
         nxt = self._next[stream] + period
         self._next[stream] = nxt if nxt > now else now + period
         return True
+
+    def _stream(self, msg_id: int) -> Any:
+        """The stream message `msg_id` with the latest status (onboard.link.services.STREAM_IDS)."""
+        s, now = self._status, self._now
+        if msg_id == SYS_STATUS_ID:
+            return self._sys_status(s)
+        if msg_id == ATTITUDE_ID:
+            return self._attitude(now, s)
+        if msg_id == TAIL_ID:
+            return self._tail(now, s)
+        return self._heartbeat(s)
 
     def _boot_ms(self, now: float) -> int:
         return int(max(0.0, now - (self._t0 or now)) * 1000) & 0xFFFFFFFF
@@ -389,10 +411,21 @@ class MavlinkLink:
         kind = msg.get_type()
         if kind == "FILE_TRANSFER_PROTOCOL":
             self._on_ftp(msg, addr)
-        elif kind == "COMMAND_LONG":
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(msg, addr)
         elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             self._on_param(kind, msg, addr)
+        elif kind in ("MISSION_REQUEST_LIST", "MISSION_COUNT", "MISSION_CLEAR_ALL"):
+            if self._for_us(msg):
+                self._reply(self.services.mission(msg), addr)
+        elif kind == "PING":
+            self._reply(self.services.ping(msg), addr)
+        elif kind == "TIMESYNC":
+            self._reply(self.services.timesync(msg), addr)
+
+    def _reply(self, msg: Any | None, addr: Addr) -> None:
+        if msg is not None:
+            self._send(msg, [addr])
 
     def _acting_allowed(self, msg: Any) -> bool:
         """Defence in depth: the parser already drops unsigned acting messages when signing is on."""
@@ -418,7 +451,10 @@ class MavlinkLink:
     def _on_command(self, msg: Any, addr: Addr) -> None:
         if not self._for_us(msg) or not self._acting_allowed(msg):
             return
-        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        if msg.get_type() == "COMMAND_INT":
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        else:
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         outcome = self.commands.handle(msg.command, params)
         requester = (msg.get_srcSystem(), msg.get_srcComponent())
         if outcome.deferred is None:
@@ -439,13 +475,9 @@ class MavlinkLink:
         if outcome.text:
             self.statustext(outcome.text, outcome.severity)
         self._send(self.mav.command_ack_encode(command, outcome.result, 0, 0, *requester), [addr])
-        if outcome.send_message == AUTOPILOT_VERSION_ID:
-            self._send(self._autopilot_version(), [addr])
-
-    def _autopilot_version(self) -> Any:
-        caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_FTP
-                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
-        return self.mav.autopilot_version_encode(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
+        if outcome.send_message is not None:
+            for msg in self.services.messages(outcome.send_message, outcome.message_param, self._stream):
+                self._send(msg, [addr])
 
     def _on_param(self, kind: str, msg: Any, addr: Addr) -> None:
         if not self._for_us(msg):
