@@ -2,17 +2,21 @@
 
 Steps, each with a clear error if it fails:
   1. check the file locally (onboard.plans.tlib.decode_library: the robot would refuse it anyway);
-  2. connect (pymavlink URL: `udp:0.0.0.0:14550` listens for a robot configured with
-     link.url = udpout:<host>:14550; `udpout:ROBOT:PORT` talks to a robot in udpin mode), send a
-     GCS heartbeat and wait for the robot's;
+  2. connect (--to, host_tools.link_address: `udpout:ROBOT:PORT` or `ROBOT[:PORT]` sends to a
+     robot whose link.url is udpin:0.0.0.0:PORT, `udp:`/`udpin:HOST:PORT` listens here for a
+     robot whose link.url is udpout:<this machine>:PORT), send a GCS heartbeat and wait
+     --connect-timeout for the robot's;
   3. upload to library_dir/slot<N>.tlib with pymavlink's `mavftp.MAVFTP` (cmd_put +
-     process_ftp_reply), showing progress;
+     process_ftp_reply), showing progress: one updating bar on a terminal, a line per quarter
+     otherwise;
   4. ask the robot for the file's CalcFileCRC32 and compare it with our own MAVLink CRC32
      (pymavlink's cmd_crc only logs the value, so the request is made here);
   5. send "select library" (MAV_CMD_USER_2, param1 = slot, param2/3 = CRC halves, param4 = 1) and
      wait for its COMMAND_ACK; a refusal reports the robot's STATUSTEXT reason.
 
 `upload_library(path, url, key=..., timeout=...)` is the same path for scripts and the harness.
+Exit status: 0 done, 1 the upload failed (no robot, refused, timed out), 2 a bad argument (the
+address, the key file, the slot).
 """
 from __future__ import annotations
 
@@ -32,16 +36,18 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported: sign and 
 
 from pymavlink import mavftp, mavutil  # noqa: E402
 
+from host_tools.link_address import AddressError, parse_address  # noqa: E402
 from onboard.link.ftp import FtpError, FtpPacket, Op, mavlink_crc32, parse_packet  # noqa: E402
 from onboard.link.commands import SELECT_LIBRARY, split_crc  # noqa: E402
 from onboard.link.library_slots import MAX_SLOT, slot_name  # noqa: E402
-from onboard.link.signing import load_key  # noqa: E402
+from onboard.link.signing import KeyFileError, load_key  # noqa: E402
 from onboard.plans.records import LibraryError  # noqa: E402
 from onboard.plans.tlib import decode_library  # noqa: E402
 
 GCS_SYSTEM, GCS_COMPONENT = 255, mavutil.mavlink.MAV_COMP_ID_MISSIONPLANNER
 WRITE_BLOCK = 239        # the FTP maximum: three times fewer round trips than pymavlink's default 80
 WRITE_QUEUE = 8
+CONNECT_TIMEOUT_S = 10.0
 
 
 class UploadError(RuntimeError):
@@ -65,17 +71,29 @@ def _ftp_settings() -> Any:
     ])
 
 
-def _connect(url: str, key: bytes | None, deadline: float) -> tuple[Any, int, int]:
-    conn = mavutil.mavlink_connection(url, source_system=GCS_SYSTEM, source_component=GCS_COMPONENT)
+def _connect(text: str, key: bytes | None, deadline: float) -> tuple[Any, int, int]:
+    address = parse_address(text)
+    try:
+        conn = mavutil.mavlink_connection(address.url, source_system=GCS_SYSTEM, source_component=GCS_COMPONENT)
+    except OSError as exc:
+        raise UploadError(f"cannot open {address.url}: {exc.strerror or exc}") from None
     if key is not None:
         conn.setup_signing(key, sign_outgoing=True)
-    while time.monotonic() < deadline:
-        conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
-        if hb is not None and hb.type != mavutil.mavlink.MAV_TYPE_GCS:
-            return conn, hb.get_srcSystem(), hb.get_srcComponent()
+    try:
+        while time.monotonic() < deadline:
+            conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
+            if hb is not None and hb.type != mavutil.mavlink.MAV_TYPE_GCS:
+                return conn, hb.get_srcSystem(), hb.get_srcComponent()
+    except OSError as exc:      # sendto: network unreachable, no route, ...
+        conn.close()
+        raise UploadError(f"cannot reach a robot at {address.url}: {exc.strerror or exc}") from None
     conn.close()
-    raise UploadError(f"no heartbeat from a robot on {url} (is tailrightd running, and its link.url pointing here?)")
+    hint = (f"is tailrightd running there with link.url = udpin:0.0.0.0:{address.port}?" if address.mode == "out"
+            else f"is tailrightd's link.url udpout:<this machine>:{address.port}?")
+    if key is not None:
+        hint += " and signed with this key?"
+    raise UploadError(f"no heartbeat from a robot at {address.url} ({hint})")
 
 
 def _remote_crc(conn: Any, target: tuple[int, int], name: str, deadline: float) -> int:
@@ -167,19 +185,29 @@ def _join_texts(texts: list[str]) -> str:
 
 
 def progress_bar(stream: Any = None, width: int = 30) -> Callable[[float | None], None]:
-    """A text progress bar on stderr for MAVFTP's progress callback (fractions 0..1, None at the end)."""
+    """MAVFTP's progress callback (fractions 0..1, None at the end) on stderr: on a terminal one
+    bar redrawn in place when the whole percentage changes, otherwise a plain line per quarter
+    (MAVFTP calls back once per acknowledged block: hundreds of times for one library)."""
+    out = sys.stderr if stream is None else stream
+    tty = bool(getattr(out, "isatty", lambda: False)())
+    shown = -1
     finished = False
 
     def show(fraction: float | None) -> None:
-        nonlocal finished
+        nonlocal finished, shown
         if fraction is None or finished:
             return
-        out = sys.stderr if stream is None else stream
-        filled = int(round(fraction * width))
-        out.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {fraction * 100:5.1f}%")
-        if fraction >= 1.0:
-            out.write("\n")
-            finished = True
+        fraction = min(max(fraction, 0.0), 1.0)
+        step = int(fraction * 100) if tty else int(fraction * 4) * 25
+        if step == shown:
+            return
+        shown = step
+        if tty:
+            filled = int(round(fraction * width))
+            out.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {step:3d}%" + ("\n" if step == 100 else ""))
+        else:
+            out.write(f"upload {step}%\n")
+        finished = step == 100
         out.flush()
     return show
 
@@ -194,8 +222,10 @@ def upload_in_own_process(path: str | os.PathLike[str], url: str, key: bytes | N
 
 
 def upload_library(path: str | os.PathLike[str], url: str, key: bytes | None = None, timeout: float = 60.0,
-                   slot: int = 0, progress: Callable[[float | None], None] | None = None) -> UploadResult:
-    """Upload, verify and activate a library; raise UploadError naming the failed step."""
+                   slot: int = 0, progress: Callable[[float | None], None] | None = None,
+                   connect_timeout: float = CONNECT_TIMEOUT_S) -> UploadResult:
+    """Upload, verify and activate a library; raise UploadError naming the failed step, or
+    AddressError (a ValueError) for an address that cannot be used (host_tools.link_address)."""
     if not 0 <= slot <= MAX_SLOT:
         raise UploadError(f"slot {slot} out of range (allowed: 0..{MAX_SLOT})")
     local = Path(path)
@@ -209,7 +239,7 @@ def upload_library(path: str | os.PathLike[str], url: str, key: bytes | None = N
     crc = mavlink_crc32(data)
     start = time.monotonic()
     deadline = start + timeout
-    conn, sysid, compid = _connect(url, key, deadline)
+    conn, sysid, compid = _connect(url, key, min(deadline, start + connect_timeout))
     try:
         remote = slot_name(slot)
         ftp = mavftp.MAVFTP(conn, sysid, compid, settings=_ftp_settings())
@@ -245,21 +275,43 @@ def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser("upload", help="upload a plan library to the robot and activate it",
                               description=__doc__.splitlines()[0])
     p.add_argument("library", type=Path, help="the .tlib file")
-    p.add_argument("--to", required=True, metavar="URL",
-                   help="pymavlink address, e.g. udp:0.0.0.0:14550 (listen) or udpout:ROBOT:14555")
+    p.add_argument("--to", required=True, metavar="ADDRESS",
+                   help="the robot: ROBOT[:PORT] or udpout:ROBOT:PORT (send to it, port 14555 by default), "
+                        "udp:HOST:PORT or udpin:HOST:PORT (listen here for a robot sending to us)")
     p.add_argument("--key", type=Path, default=None, help="32-byte signing key file (tailright keygen)")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds for the whole upload (default 120)")
+    p.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S,
+                   help=f"seconds to wait for the robot's heartbeat (default {CONNECT_TIMEOUT_S:g})")
     p.add_argument("--slot", type=int, default=0, help=f"upload slot 0..{MAX_SLOT} (default 0)")
     p.set_defaults(func=_run)
 
 
+def _argument_problem(args: argparse.Namespace) -> str:
+    """What is wrong with the arguments ("" if nothing): checked before any network traffic."""
+    if not args.library.is_file():
+        return f"{args.library}: no such file"
+    if not 0 <= args.slot <= MAX_SLOT:
+        return f"--slot {args.slot} (allowed: 0..{MAX_SLOT})"
+    try:
+        parse_address(args.to)
+        if args.key is not None:
+            load_key(args.key)
+    except (AddressError, KeyFileError) as exc:
+        return str(exc)
+    return ""
+
+
 def _run(args: argparse.Namespace) -> int:
     logging.getLogger().setLevel(logging.WARNING)  # pymavlink's mavftp logs every step at INFO
+    problem = _argument_problem(args)
+    if problem:
+        print(f"tailright upload: {problem}", file=sys.stderr)
+        return 2
     try:
         key = load_key(args.key) if args.key is not None else None
         result = upload_library(args.library, args.to, key=key, timeout=args.timeout, slot=args.slot,
-                                progress=progress_bar())
-    except (UploadError, ValueError) as exc:
+                                progress=progress_bar(), connect_timeout=args.connect_timeout)
+    except (UploadError, AddressError, KeyFileError, OSError) as exc:
         print(f"tailright upload: {exc}", file=sys.stderr)
         return 1
     print(f"{args.library} -> {result.remote_name}: {result.size} bytes, crc 0x{result.crc32:08x}, "

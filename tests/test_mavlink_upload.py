@@ -128,7 +128,7 @@ def test_cli_reports_errors_and_success(tmp_path: Path, capsys):
 
     assert run_link(cfg, daemon, client) == 0
     out = capsys.readouterr()
-    assert "slot7.tlib" in out.out and "100.0%" in out.err and "active" in out.out
+    assert "slot7.tlib" in out.out and "upload 100%" in out.err and "active" in out.out
 
 
 def test_crc_mismatch_stops_before_activation(tmp_path: Path, monkeypatch):
