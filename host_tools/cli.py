@@ -20,6 +20,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "host_tools.model_check",
     "host_tools.review",
     "host_tools.upload",
+    "host_tools.sitl",
     "host_tools.keygen",
     "host_tools.demo",
 )

@@ -83,8 +83,10 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def write_config(scenario: Scenario, state: Path, imu_port: str, can_port: str, link_port: int) -> Path:
-    """firmware_cfg copied to state/cfg with this run's addresses, storage and rig settings."""
+def write_config(scenario: Scenario, state: Path, imu_port: str, can_port: str, link_port: int,
+                 link_url: str | None = None) -> Path:
+    """firmware_cfg copied to state/cfg with this run's addresses, storage and rig settings
+    (the link on udpin:127.0.0.1:link_port unless `link_url` is given)."""
     cfg_dir = state / "cfg"
     if cfg_dir.exists():
         shutil.rmtree(cfg_dir)
@@ -97,7 +99,7 @@ def write_config(scenario: Scenario, state: Path, imu_port: str, can_port: str, 
     doc["can"].update(interface="slcan", channel=can_port)
     doc["paths"] = {"library": str(state / "library" / "active.tlib"), "library_dir": str(state / "library"),
                     "log_dir": str(state / "logs"), "param_file": str(state / "params.yaml")}
-    doc["link"]["url"] = f"udpin:127.0.0.1:{link_port}"
+    doc["link"]["url"] = link_url or f"udpin:127.0.0.1:{link_port}"
     for dotted, value in {**RIG_SETTINGS.get(robot.name, {}), **dict(scenario.config_overrides)}.items():
         section, _, key = dotted.partition(".")
         if section not in doc or not isinstance(doc[section], dict):

@@ -3,7 +3,8 @@
 Random by default. With --passphrase the key is SHA-256 of the phrase's ASCII bytes, the key
 MAVProxy's signing module derives from the same phrase (`signing setup PHRASE`,
 MAVProxy/modules/mavproxy_signing.py passphrase_to_key), so a MAVProxy ground station and the
-robot can be keyed from one phrase; `--passphrase -` reads it from the first line of stdin (a
+robot can be keyed from one phrase (one ASCII word: MAVProxy splits its command line at
+spaces); `--passphrase -` reads it from the first line of stdin (a
 phrase on the command line is visible to other users in the process list).
 
 The same file goes to the ground station (`tailright upload --key FILE`) and to the robot
@@ -29,6 +30,8 @@ def passphrase_key(phrase: str) -> bytes:
     """MAVProxy's key for `phrase`: SHA-256 of its ASCII bytes (ValueError if not ASCII or empty)."""
     if not phrase:
         raise ValueError("the passphrase is empty")
+    if any(c.isspace() for c in phrase):
+        raise ValueError("the passphrase has white space (MAVProxy's `signing setup PHRASE` takes one word)")
     try:
         raw = phrase.encode("ascii")
     except UnicodeEncodeError:

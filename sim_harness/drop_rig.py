@@ -66,6 +66,13 @@ class HoldRig:
         src = d.site_xpos[self._site] if self._site >= 0 else d.xpos[self.body]
         return (float(src[0]), float(src[1]), float(src[2]))
 
+    def hold(self) -> None:
+        """Close the gripper again on the trunk where it is now (after Plant.place_trunk)."""
+        d = self.plant.data
+        self.hold_position = self._point(d)
+        self.hold_quat_wxyz = tuple(float(v) for v in d.xquat[self.body])
+        self.held, self.released_at, self._cleared = True, None, False
+
     def release(self, t: float) -> None:
         """Open the gripper: no wrench from the next physics step on."""
         if self.held:

@@ -137,18 +137,7 @@ class Plant:
         length (default: full). Legs in the keyframe's flight posture, at rest."""
         m, d = self.model, self.data
         mujoco.mj_resetDataKeyframe(m, d, 0)
-        q = np.asarray(quat, dtype=float)
-        if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
-            raise PlantError(f"initial quat must be 4 finite numbers (x, y, z, w), got {quat!r}")
-        q = q / np.linalg.norm(q)
-        rot = so3.quat_to_rot(q)
-        w_body = np.asarray(omega, dtype=float)
-        r_local = m.site_pos[self._com_site] if self._com_site >= 0 else np.zeros(3)
-        qa, va = self._root_q, self._root_v
-        d.qpos[qa:qa + 3] = np.array([0.0, 0.0, height]) - rot @ r_local
-        d.qpos[qa + 3:qa + 7] = mjsim.ours_to_mj_quat(q)
-        d.qvel[va:va + 3] = np.asarray(velocity, dtype=float) - np.cross(rot @ w_body, rot @ r_local)
-        d.qvel[va + 3:va + 6] = w_body
+        self._set_root(height, quat, omega, velocity)
         d.qpos[self._tail_q[:2]] = np.asarray(tail, dtype=float)
         d.qvel[self._tail_v[:2]] = np.asarray(tail_rates, dtype=float)
         if self.has_length:
@@ -166,6 +155,29 @@ class Plant:
         self.first_contact: str | None = None
         self.trunk_contact_time: float | None = None
         mujoco.mj_forward(m, d)
+
+    def _set_root(self, height: float, quat: Any, omega: Any, velocity: Any) -> None:
+        m, d = self.model, self.data
+        q = np.asarray(quat, dtype=float)
+        if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
+            raise PlantError(f"initial quat must be 4 finite numbers (x, y, z, w), got {quat!r}")
+        q = q / np.linalg.norm(q)
+        rot = so3.quat_to_rot(q)
+        w_body = np.asarray(omega, dtype=float)
+        r_local = m.site_pos[self._com_site] if self._com_site >= 0 else np.zeros(3)
+        qa, va = self._root_q, self._root_v
+        d.qpos[qa:qa + 3] = np.array([0.0, 0.0, height]) - rot @ r_local
+        d.qpos[qa + 3:qa + 7] = mjsim.ours_to_mj_quat(q)
+        d.qvel[va:va + 3] = np.asarray(velocity, dtype=float) - np.cross(rot @ w_body, rot @ r_local)
+        d.qvel[va + 3:va + 6] = w_body
+
+    def place_trunk(self, height: float, quat: Any) -> None:
+        """Put the trunk back at rest as reset() places it (the rig re-hangs the robot); tail and
+        legs keep their joint positions, every joint comes to rest, contact records clear."""
+        self._set_root(height, quat, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self.data.qvel[:] = 0.0
+        self.first_contact_time = self.first_contact = self.trunk_contact_time = None
+        mujoco.mj_forward(self.model, self.data)
 
     # ---- stepping -----------------------------------------------------------------------
     @property

@@ -24,10 +24,10 @@ pytestmark = pytest.mark.skipif(not MAVPROXY.exists() and shutil.which("mavproxy
 
 
 class MavProxy:
-    def __init__(self, master: str, cwd: Path) -> None:
+    def __init__(self, master: str, cwd: Path, modules: str = "param,ftp,cmdlong,arm,signing") -> None:
         self.proc = subprocess.Popen(
             [sys.executable, str(MAVPROXY), f"--master={master}", "--no-state", "--target-system=1",
-             "--target-component=1", "--default-modules=param,ftp,cmdlong,arm"],
+             "--target-component=1", f"--default-modules={modules}"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=cwd)
         self.lines: queue.Queue[str] = queue.Queue()
         self.transcript: list[str] = []
@@ -38,6 +38,10 @@ class MavProxy:
             self.lines.put(line.rstrip("\n"))
 
     def expect(self, text: str, timeout: float = 15.0) -> str:
+        return self.expect_any([text], timeout)
+
+    def expect_any(self, texts: list[str], timeout: float = 15.0) -> str:
+        """The first line MAVProxy prints that contains one of `texts`."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             try:
@@ -45,9 +49,9 @@ class MavProxy:
             except queue.Empty:
                 continue
             self.transcript.append(line)
-            if text in line:
+            if any(text in line for text in texts):
                 return line
-        raise AssertionError(f"MAVProxy never printed {text!r}; transcript:\n" + "\n".join(self.transcript))
+        raise AssertionError(f"MAVProxy never printed one of {texts!r}; transcript:\n" + "\n".join(self.transcript))
 
     def send(self, command: str) -> None:
         self.proc.stdin.write(command + "\n")

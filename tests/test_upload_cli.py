@@ -153,7 +153,7 @@ def test_progress_is_one_bar_on_a_terminal_and_quarters_otherwise():
 
 def test_keygen_passphrase_is_mavproxys_key(tmp_path: Path, capsys, monkeypatch):
     from MAVProxy.modules.mavproxy_signing import SigningModule
-    phrase = "tail right 2026"
+    phrase = "tail-right-2026"
     rc, out, _ = _cli(capsys, "keygen", "-o", str(tmp_path / "a.key"), "--passphrase", phrase)
     assert rc == 0 and "MAVProxy key" in out
     assert load_key(tmp_path / "a.key") == SigningModule.passphrase_to_key(None, phrase)
@@ -163,4 +163,6 @@ def test_keygen_passphrase_is_mavproxys_key(tmp_path: Path, capsys, monkeypatch)
     assert (tmp_path / "b.key").stat().st_mode & 0o777 == 0o600
     rc, _, err = _cli(capsys, "keygen", "-o", str(tmp_path / "c.key"), "--passphrase", "caf\u00e9")
     assert rc == 2 and "non-ASCII" in err and not (tmp_path / "c.key").exists()
+    rc, _, err = _cli(capsys, "keygen", "-o", str(tmp_path / "c.key"), "--passphrase", "two words")
+    assert rc == 2 and "one word" in err and not (tmp_path / "c.key").exists()
     assert keygen.passphrase_key(phrase) == load_key(tmp_path / "a.key")
