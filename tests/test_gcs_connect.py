@@ -214,7 +214,7 @@ def test_message_intervals_set_get_and_off(tmp_path: Path):
     assert got["set"] == mavlink.MAV_RESULT_ACCEPTED and got["after_set"] == 200000
     assert got["too_fast"] == (mavlink.MAV_RESULT_ACCEPTED, 20000)    # the telemetry loop's 50 Hz
     assert got["heartbeat"][0] == mavlink.MAV_RESULT_DENIED and "HEARTBEAT stays at 1 Hz" in got["heartbeat"][1][0]
-    assert got["not_a_stream"][0] == mavlink.MAV_RESULT_DENIED and "not streamed" in got["not_a_stream"][1][0]
+    assert got["not_a_stream"] == (mavlink.MAV_RESULT_UNSUPPORTED, [])
     assert "HEARTBEAT" in got["off"] and "DEBUG_VECT" in got["off"] and "ATTITUDE_QUATERNION" not in got["off"]
     assert got["restored"] == (mavlink.MAV_RESULT_ACCEPTED, 100000)
 

@@ -14,8 +14,9 @@ each gets the answer the MAVLink microservice specifies:
   * MAV_CMD_SET_MESSAGE_INTERVAL (511) param1 = a stream's message id, param2 = interval in us
     (-1 off, 0 default): ACCEPTED; intervals shorter than the telemetry loop's period run at the
     loop's rate (MESSAGE_INTERVAL reports what is used). HEARTBEAT stays at 1 Hz (it is the
-    liveness signal every ground station times out on): DENIED with the reason, as is a message
-    that is not a stream. MAV_CMD_GET_MESSAGE_INTERVAL (510): ACCEPTED, then MESSAGE_INTERVAL.
+    liveness signal every ground station times out on): DENIED with the reason; a message that
+    is not a stream: UNSUPPORTED (MAVSDK asks for several on every connect, so without a
+    STATUSTEXT). MAV_CMD_GET_MESSAGE_INTERVAL (510): ACCEPTED, then MESSAGE_INTERVAL.
   * MISSION_REQUEST_LIST of any mission type (mission, fence, rally): MISSION_COUNT 0 of that
     type; a mission upload (MISSION_COUNT) is refused with MISSION_ACK UNSUPPORTED;
     MISSION_CLEAR_ALL: MISSION_ACK ACCEPTED (there is nothing to clear).
@@ -132,6 +133,8 @@ class LinkServices:
         if command == _CMD_REQUEST_PROTOCOL_VERSION:
             return CommandOutcome(ACCEPTED, send_message=PROTOCOL_VERSION_ID)
         if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if _msg_id(p[0]) not in STREAM_IDS:
+                return CommandOutcome(UNSUPPORTED)  # MAVSDK asks for its streams on connect: no notice each time
             reason = self.streams.set_interval(_msg_id(p[0]), p[1])
             return CommandOutcome(DENIED, reason, _WARNING) if reason else CommandOutcome(ACCEPTED)
         if command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
