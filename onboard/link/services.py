@@ -138,8 +138,14 @@ class LinkServices:
             reason = self.streams.set_interval(_msg_id(p[0]), p[1])
             return CommandOutcome(DENIED, reason, _WARNING) if reason else CommandOutcome(ACCEPTED)
         if command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
-            return CommandOutcome(ACCEPTED, send_message=MESSAGE_INTERVAL_ID, message_param=p[0])
+            return self._interval_request(p[0])
         return None
+
+    @staticmethod
+    def _interval_request(msg_id: float) -> CommandOutcome:
+        if not 0 <= _msg_id(msg_id) <= 0xFFFF:      # MESSAGE_INTERVAL carries a uint16 id
+            return CommandOutcome(DENIED, f"message interval: message id {msg_id:g} (allowed: 0..65535)", _WARNING)
+        return CommandOutcome(ACCEPTED, send_message=MESSAGE_INTERVAL_ID, message_param=msg_id)
 
     def _request(self, msg_id: float, param2: float) -> CommandOutcome:
         mid = _msg_id(msg_id)
@@ -149,7 +155,9 @@ class LinkServices:
                 return CommandOutcome(DENIED, f"available modes: index {param2:g} (allowed: 0 all, "
                                               f"1..{len(MODES)})", _WARNING)
             return CommandOutcome(ACCEPTED, send_message=mid, message_param=index)
-        if mid in (AUTOPILOT_VERSION_ID, PROTOCOL_VERSION_ID, MESSAGE_INTERVAL_ID) or mid in STREAM_IDS:
+        if mid == MESSAGE_INTERVAL_ID:
+            return self._interval_request(param2)
+        if mid in (AUTOPILOT_VERSION_ID, PROTOCOL_VERSION_ID) or mid in STREAM_IDS:
             return CommandOutcome(ACCEPTED, send_message=mid, message_param=param2)
         return CommandOutcome(UNSUPPORTED)
 
