@@ -60,7 +60,9 @@ def test_protocol_version_frame_matches_the_common_xml_definition():
     mav = mavlink.MAVLink(_Sink(), 1, 1)
     frame = ProtocolVersionMessage().pack(mav)
     assert frame[0] == 0xFD and int.from_bytes(frame[7:10], "little") == 300
-    assert frame[10:16] == bytes([200, 0, 100, 0, 200, 0])         # version, min, max (uint16 LE)
+    plen = frame[1]
+    payload = frame[10:10 + plen] + bytes(22 - plen)               # MAVLink 2 trims trailing zeros
+    assert payload[:6] == bytes([200, 0, 100, 0, 200, 0]) and payload[6:] == bytes(16)   # version, min, max
 
 
 def test_interval_changes_apply_and_reset():
