@@ -2,11 +2,9 @@
 
 Why like this: QGroundControl, MAVProxy and pymavlink scripts must see, command and update the
 robot with nothing but stock MAVLink, and nothing they send may stall or crash the daemon. So
-the link is an asyncio datagram endpoint that parses with pymavlink's own parser, answers the
-command, parameter and FTP protocols through the components in onboard.link.commands,
-onboard.link.params and onboard.link.ftp, the rest of a ground station's connect sequence
-(missions, PING, TIMESYNC, message requests and intervals) through onboard.link.services, and
-runs anything slow (CRC over a file,
+the link is an asyncio datagram endpoint that parses with pymavlink's own parser, answers
+commands, parameters, FTP and the rest of a ground station's connect sequence through
+onboard.link.commands, .params, .ftp and .services, and runs anything slow (CRC over a file,
 library validation, fsync) in a worker thread.
 
 Interface to the daemon (narrow on purpose):
@@ -15,17 +13,14 @@ Interface to the daemon (narrow on purpose):
   * `link.tick(now, status)`: called by the daemon's control or telemetry loop AFTER its health
     checks, with the injected clock's time and a `LinkStatus`. Every HEARTBEAT comes from a tick:
     no timer or thread of the link's own can claim the daemon is alive when its loop is not.
-    HEARTBEAT and SYS_STATUS go out at 1 Hz, ATTITUDE_QUATERNION and the tail state at
-    link.telemetry_hz (the LNK_TELEM_HZ parameter) or the interval a ground station set
-    (MAV_CMD_SET_MESSAGE_INTERVAL), STATUSTEXT on every phase change
+    The streams' rates are onboard.link.services'; STATUSTEXT on every phase change
     ("phase ARMED -> FLIGHT (mode 2)": generic firmware has no mode names in the ground stations).
   * `link.statustext(text, severity)` for the daemon's own notices (faults, refusals).
   * `link.close()`.
 
 Telemetry choices:
-  * The daemon is the vehicle: link.component_id is 1 (MAV_COMP_ID_AUTOPILOT1) by default, the
-    only component QGroundControl and MAVSDK take for a vehicle. Requests addressed to component
-    0 (all) or to ours are answered.
+  * The daemon is the vehicle: link.component_id 1 (MAV_COMP_ID_AUTOPILOT1), the only component
+    QGroundControl and MAVSDK take for one. Requests to component 0 (all) or ours are answered.
   * HEARTBEAT: type MAV_TYPE_GENERIC, autopilot MAV_AUTOPILOT_GENERIC (so ground stations offer
     parameters and commands), base_mode CUSTOM_MODE_ENABLED | SAFETY_ARMED while armed,
     custom_mode = the phase number (onboard.core.phases.Phase), system_status STANDBY / ACTIVE /
