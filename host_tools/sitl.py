@@ -269,9 +269,10 @@ def _argument_problem(args: argparse.Namespace) -> str:
             load_key(args.key)
         except KeyFileError as exc:
             return str(exc)
+    if args.gcs.split(":", 1)[0] in ("udp", "udpin"):
+        return f"--gcs {args.gcs}: the ground station's address, HOST:PORT or udpout:HOST:PORT (the robot sends there)"
     try:
-        if parse_address(args.gcs).mode != "out":
-            return f"--gcs {args.gcs}: the ground station's address, HOST:PORT (the robot sends there)"
+        parse_address(args.gcs)
     except AddressError as exc:
         return f"--gcs {exc}"
     return ""

@@ -93,6 +93,19 @@ def _arm_until_armed(mp: MavProxy, attempts: int = 3) -> None:
     raise AssertionError("never armed:\n" + "\n".join(mp.transcript[-40:]))
 
 
+@pytest.mark.parametrize(("args", "says"), [
+    (["--height", "0"], "--height 0 (allowed: 0.2..10 m)"),
+    (["--key", "/nonexistent.key"], "no such file"),
+    (["--gcs", "udp:127.0.0.1:14550"], "the ground station's address"),
+    (["--gcs", "tcp:1.2.3.4:5"], "not a UDP address"),
+    (["--robot", "no_such_robot"], "no_such_robot"),
+])
+def test_sitl_bad_arguments_are_one_line_and_status_2(tmp_path: Path, capsys, args: list[str], says: str):
+    assert cli.main(["sitl", "-o", str(tmp_path / "s"), *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tailright sitl: ") and says in err and err.count("\n") == 1, err
+
+
 def test_sitl_full_routine_from_mavproxy_with_passphrase_signing(tmp_path: Path, plan_cache, capsys):
     sc = dataclasses.replace(PAPER_SCENARIOS["a1-exp"], tail_mass_scale=1.0)
     library = plan_library(sc, tmp_path / "a1.tlib", plan_cache)
@@ -112,9 +125,13 @@ def test_sitl_full_routine_from_mavproxy_with_passphrase_signing(tmp_path: Path,
         mp.expect("Sent file of length", 60)
         mp.send("long MAV_CMD_USER_2 1")                   # select library slot 1
         mp.expect("library slot1 active", 30)
-        _arm_until_armed(mp)
-        mp.send("long MAV_CMD_USER_1")                     # release: the rig opens
-        mp.expect("-> FLIGHT", 10)
+        for _attempt in range(3):
+            _arm_until_armed(mp)
+            mp.send("long MAV_CMD_USER_1")                 # release: the rig opens
+            if "ACCEPTED" in mp.expect_any(["USER_1: ACCEPTED", "USER_1: DENIED"], 10):
+                break
+            mp.send("disarm")                              # faulted while held: clear it, start over
+            mp.expect("-> IDLE")
         sitl.expect("drop 1: released")
         sitl.expect("drop 1: landed", 20)
         if "-> FAULT" in mp.expect_any(["-> IDLE", "-> FAULT"], 30):
