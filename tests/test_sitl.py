@@ -116,7 +116,7 @@ def test_sitl_full_routine_from_mavproxy_with_passphrase_signing(tmp_path: Path,
                  "--rehang-s", "1", "--init-ypr", "0,30,30", "--height", "1.0"], tmp_path)
     mp = None
     try:
-        sitl.expect(r"sends to 127\.0\.0\.1:\d+ and listens on", 60)
+        robot_port = int(sitl.expect(r"sends to 127\.0\.0\.1:\d+ and listens on 127\.0\.0\.1:(\d+)", 60).group(1))
         mp = MavProxy(f"udpin:127.0.0.1:{gcs_port}", tmp_path)
         mp.expect("Detected vehicle 1:1", 60)              # system 1, component 1: the vehicle itself
         mp.send(f"signing key {PHRASE}")
@@ -139,6 +139,10 @@ def test_sitl_full_routine_from_mavproxy_with_passphrase_signing(tmp_path: Path,
             mp.expect("-> IDLE", 10)
         log = Path(sitl.expect(r"drop 1: log written: (\S+)", 30).group(1))
         sitl.expect("re-hung at yaw 0 pitch 30 roll 30 deg, 1 m", 20)
+        # a second ground station beside MAVProxy, sending to the robot's port, signed with the same key
+        assert cli.main(["upload", str(library), "--to", f"127.0.0.1:{robot_port}", "--key", str(key),
+                         "--slot", "2"]) == 0
+        mp.expect("library slot2 active", 10)              # MAVProxy sees the robot's notice too
     finally:
         if mp is not None:
             mp.close()

@@ -43,6 +43,7 @@ TELEMETRY_SAFE_IDS = frozenset({
     4,    # PING
     20,   # PARAM_REQUEST_READ
     21,   # PARAM_REQUEST_LIST
+    43,   # MISSION_REQUEST_LIST: answered with MISSION_COUNT 0
     109,  # RADIO_STATUS
     110,  # FILE_TRANSFER_PROTOCOL: reads only, writes are refused by the FTP server when unsigned
     111,  # TIMESYNC
