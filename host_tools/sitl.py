@@ -167,7 +167,11 @@ async def run_sitl(args: argparse.Namespace, scenario: Any) -> int:
     state.mkdir(parents=True)
     gcs = parse_address(args.gcs)
     relay = Relay((gcs.host, gcs.port), ("127.0.0.1", args.port), DAEMON_COMPONENT)
-    await relay.open()
+    try:
+        await relay.open()
+    except OSError as exc:
+        raise OSError(f"cannot listen on the robot's port 127.0.0.1:{args.port}: {exc.strerror} "
+                      "(another sitl running? --port 0 takes a free one)") from None
     world = build_world(drop_config(scenario, state), scenario, time.monotonic, lockstep=False)
     ports = realtime_ports(world.emulators)
     config = write_config(scenario, state, ports.lpms.slave_path, ports.can.slave_path, 0, link_url=relay.daemon_url)
