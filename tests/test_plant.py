@@ -16,7 +16,7 @@ from onboard.config import DEFAULT_CONFIG_DIR, load_device, load_robot
 from onboard.control.leg_postures import LegPostures
 from sim_harness import mjcf, mjsim
 from sim_harness import virtual_loop as vl
-from sim_harness.emulators import LegServos, TailMotorsEmulator, VescEmulator, VescParams
+from sim_harness.emulators import A1LegsEmulator, TailMotorsEmulator, VescEmulator, VescParams
 from sim_harness.emulators.ak60_emu import MitCommand
 from sim_harness.plant import ModelErrors, Plant, PlantError
 
@@ -31,9 +31,16 @@ VESC = load_device("vesc", DEV / "vesc.yaml")
 G = 9.81
 
 
-def flight_legs() -> LegServos:
-    legs = LegServos.from_config(ROBOT.legs)
-    legs.apply(LegPostures.from_config(ROBOT.legs).flight)
+def flight_legs() -> A1LegsEmulator:
+    """The A1 leg board holding the flight posture (one LowCmd; its clock never advances, so the
+    command never counts as lost)."""
+    from onboard.config import load_onboard
+    from onboard.drivers.a1.codec import MODE_SERVO, CommandEncoder
+    from onboard.drivers.a1.device import wire_order
+    legs = A1LegsEmulator(load_onboard().leg_link, ROBOT.legs.torque_limit, clock=lambda: 0.0)
+    f = LegPostures.from_config(ROBOT.legs).flight
+    q = np.asarray(f.posture)[wire_order(ROBOT.legs.order)]
+    legs.receive(CommandEncoder().encode(MODE_SERVO, q, 0.0, 0.0, f.kp, f.kd))
     return legs
 
 
