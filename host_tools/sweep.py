@@ -28,7 +28,6 @@ with a one-line progress bar; logs go to OUT/<point>/flight.mcap.
 """
 from __future__ import annotations
 
-import dataclasses
 import gc
 import logging
 import math
@@ -120,7 +119,7 @@ class SweepSpec:
         # the leg board's noise and link latency: drawn after everything above, so the IMU and
         # model draws of a grid point are those of sweeps before the leg link existed
         leg_noise = float(rng.uniform(*self.noise_range))
-        sensor = dataclasses.replace(sensor, leg_q_noise=base.leg_q_noise * leg_noise,
+        sensor = replace(sensor, leg_q_noise=base.leg_q_noise * leg_noise,
                                      leg_dq_noise=base.leg_dq_noise * leg_noise,
                                      foot_force_noise=base.foot_force_noise * leg_noise,
                                      leg_latency_s=float(rng.uniform(*self.leg_latency_range)))

@@ -243,3 +243,75 @@ def test_release_config_errors_name_the_key() -> None:
         ReleaseDetector(-0.1, 10)
     with pytest.raises(ValueError, match="release_samples"):
         ReleaseDetector(0.3, 0)
+
+
+# ---- touch-down fused with the legs (two of three cues) ----------------------------------------
+
+LEVEL = (0.0, 0.0, 0.0, 1.0)
+G = 9.81
+
+
+def fused(**kw) -> TouchdownDetector:
+    d = TouchdownDetector(2.5, 1, 0.15, G, foot_force=40.0, flex_rate=1.5, window_s=0.006,
+                          accel_alone_g=6.0, fused=True, **kw)
+    d.arm(0.0)
+    return d
+
+
+def test_no_single_cue_makes_a_touchdown() -> None:
+    d = fused()
+    t = 0.3
+    for _ in range(50):                          # a glitching foot sensor alone
+        assert d.legs(t, 500.0, 0.0) is None
+        t += 0.002
+    t += 0.01                                    # (each alone: apart by more than the window)
+    for _ in range(50):                          # a leg swinging fast alone
+        assert d.legs(t, 0.0, -8.0) is None
+        t += 0.002
+    t += 0.01
+    for _ in range(50):                          # an IMU spike below the alone threshold
+        assert d.update(t, LEVEL, (0.0, 0.0, 5.0 * G)) is None
+        t += 0.002
+    assert set(d.first) == {"force", "flex", "accel"} and d.fired is None
+
+
+def test_two_cues_within_the_window_make_it_at_the_second() -> None:
+    d = fused()
+    assert d.legs(0.300, 80.0, 0.0) is None      # force
+    assert d.update(0.304, LEVEL, (0.0, 0.0, 3.0 * G)) == 0.304   # + accel 4 ms later
+    assert d.update(0.306, LEVEL, (0.0, 0.0, 3.0 * G)) is None     # once
+    d = fused()
+    assert d.legs(0.300, 80.0, -3.0) == 0.300    # force and flexion in one frame
+    d = fused()
+    assert d.legs(0.300, 80.0, 0.0) is None
+    assert d.legs(0.307, 0.0, -3.0) is None      # 7 ms apart: not one contact
+
+
+def test_a_spike_above_the_alone_threshold_counts_alone_and_legs_respect_min_flight() -> None:
+    d = fused()
+    assert d.update(0.3, LEVEL, (0.0, 0.0, 7.0 * G)) == 0.3 and "accel_alone" in d.first
+    d = fused()
+    assert d.legs(0.1, 500.0, -9.0) is None and d.first == {}        # before min_flight_s
+    d = TouchdownDetector(2.5, 1, 0.15, G)                            # no leg link: accel decides
+    d.arm(0.0)
+    assert d.legs(0.3, 500.0, -9.0) is None
+    assert d.update(0.302, LEVEL, (0.0, 0.0, 3.0 * G)) == 0.302
+
+
+def test_cue_times_are_recorded_for_a_window_after_the_event() -> None:
+    d = fused()
+    d.legs(0.300, 80.0, -3.0)
+    d.update(0.303, LEVEL, (0.0, 0.0, 3.0 * G))
+    d.update(0.320, LEVEL, (0.0, 0.0, 3.0 * G))   # too late: not recorded
+    assert d.first == {"force": 0.300, "flex": 0.300, "accel": 0.303}
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(-100, 1e4), st.floats(-50, 50)), min_size=1, max_size=200))
+def test_leg_cues_never_fire_without_a_second_one_from_the_legs_or_the_imu(frames) -> None:
+    """Only the force cue, or only the flexion cue, however noisy: never an event."""
+    d_force, d_flex = fused(), fused()
+    for i, (force, flex) in enumerate(frames):
+        t = 0.2 + 0.002 * i
+        assert d_force.legs(t, force, 0.0) is None
+        assert d_flex.legs(t, 0.0, flex) is None
