@@ -37,9 +37,9 @@ phases:
   hold_gains:                      # joint PD while the tail holds a pose (~3 deg sag at full length)
     kp: 150.0                      # N m/rad
     kd: 6.0                        # N m s/rad
-  park_gains:                      # STANCE: the tail parked where the retraction ended (inside the range,
-    kp: 20.0                       # out of the cone) on the motors' PD, soft enough to give at the impact,
-    kd: 2.0                        # damped enough not to swing; scaled down where it would exceed tail.torque_limit
+  park_gains:                      # STANCE: the tail parked where the retraction ended (inside the range, out
+    kp: 60.0                       # of the cone) on the motors' PD: the impact flings the tail; softer gains (or
+    kd: 5.0                        # the 9 N m joint bound) let it swing into the cone; the motors' own limit holds
   park_margin_deg: 15.0
 timeouts:
   imu_silence_s: 0.02

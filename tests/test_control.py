@@ -424,3 +424,16 @@ def test_plan_frame_error_is_the_rotated_target_error(heading: float, rot: list[
     q_plan, err = tr.plan_frame_error(rz_inv, quat)
     np.testing.assert_allclose(q_plan, so3.quat_mul(np.array(rz_inv), np.array(quat)), atol=1e-15)
     assert err == pytest.approx(tr.target_error(q_plan), abs=1e-12)
+
+
+def test_park_pose_inside_the_range_and_out_of_the_cone() -> None:
+    safety = TailSafety((9.0, 9.0), (math.radians(-90), math.radians(180)), (math.radians(-80), math.radians(80)),
+                        -0.5, 9.0, DIFF, 2.0, (0.12, 0.49))
+    m = math.radians(15.0)
+    assert safety.park_pose(0.3, -0.2, m) == (0.3, -0.2)                       # already fine: where it is
+    p, y = safety.park_pose(math.radians(-95.0), 0.1, m)
+    assert p == pytest.approx(math.radians(-75.0)) and y == 0.1                 # 15 deg inside the stop
+    p, y = safety.park_pose(math.radians(150.0), math.radians(40.0), m)         # inside the cone
+    assert math.cos(p) * math.cos(y) == pytest.approx(-0.5 + math.sin(m), abs=1e-6)
+    assert p / y == pytest.approx(150.0 / 40.0)                                  # moved toward the zero pose
+    assert safety.park_pose(math.nan, 0.0, m) == (0.0, 0.0)

@@ -312,10 +312,9 @@ class Decider:
         flight = self.flight
         if tail_mode == _TRACK and flight is not None:
             return self._track(inp, events, actions, flight, q_plan, attitude_error)
-        if tail_mode == _PARK:
-            setpoints, limited = self._parked(inp)
-        else:
-            setpoints, limited = self._mit_limited(inp, self.hold.setpoints if tail_mode == _HOLD_START else self.damp)
+        sps = self.hold.setpoints if tail_mode == _HOLD_START else self.park.setpoints if tail_mode == _PARK \
+            else self.damp
+        setpoints, limited = self._mit_limited(inp, sps)
         vesc_setpoint, rate_cmd = self.length.step(inp.now, actions.length, 0.0, inp.vesc)
         return TickResult(self.state, events, actions, setpoints, False, vesc_setpoint, rate_cmd, None, limited,
                           reselect)
@@ -346,15 +345,6 @@ class Decider:
         return builders.control_values(int(inp.now * 1e9), inp.now - f.t_release, qmul(f.rz, tr.q_ref), dx,
                                        u_ref, u, (tau_p, tau_y, rate), out.attitude_error, target_error,
                                        saturated)
-
-    def _parked(self, inp: TickInputs) -> tuple[SetpointPair, int]:
-        """The park pose's PD within the joint torque limit, then the motors' own limit."""
-        sa, sb = inp.motor_states
-        sps, flags = self.park.setpoints, 0
-        if sa is not None and sb is not None:
-            sps, flags = self.safety.within_joint_torque(sps, (sa.position, sa.velocity, sb.position, sb.velocity))
-        setpoints, limited = self._mit_limited(inp, sps)
-        return setpoints, limited | flags
 
     def _mit_limited(self, inp: TickInputs, sps: SetpointPair) -> tuple[SetpointPair, int]:
         sa, sb = inp.motor_states

@@ -181,24 +181,6 @@ class TailSafety:
             return ma * scale, mb * scale, Limited.MOTOR
         return ma, mb, _NONE
 
-    def within_joint_torque(self, sps: tuple[MitSetpoint, MitSetpoint], states: tuple[float, float, float, float]
-                            ) -> tuple[tuple[MitSetpoint, MitSetpoint], int]:
-        """Scale both motors' PD gains together so that the joint torques their PD would give at
-        the measured raw (position a, velocity a, position b, velocity b) stay within
-        torque_limit (a parked tail caught at speed: its damping alone could exceed it). The
-        per-motor `mit` limit still applies afterwards."""
-        a, b = sps
-        pa, va, pb, vb = states
-        ta = a.kp * (a.p - pa) + a.kd * (a.v - va) + a.t_ff
-        tb = b.kp * (b.p - pb) + b.kd * (b.v - vb) + b.t_ff
-        tp, ty = self.differential.joint_torques(ta, tb)
-        lp, ly = self.torque_limit
-        scale = min(1.0, lp / abs(tp) if abs(tp) > lp else 1.0, ly / abs(ty) if abs(ty) > ly else 1.0)
-        if not scale < 1.0:      # also NaN (unknown state): left to `mit`
-            return sps, _NONE
-        return ((a._replace(kp=a.kp * scale, kd=a.kd * scale), b._replace(kp=b.kp * scale, kd=b.kd * scale)),
-                Limited.TORQUE)
-
     def mit(self, sp: MitSetpoint, position: float, velocity: float) -> tuple[MitSetpoint, int]:
         """A motor PD set point whose predicted torque at (position, velocity) is within the limit."""
         total = sp.p + sp.v + sp.kp + sp.kd + sp.t_ff
