@@ -296,3 +296,16 @@ def test_real_udp_loopback_bound_and_connected_as_the_sdk() -> None:
     ok, c, q0, answered_sender = asyncio.run(main())
     assert ok and c.states >= LINK.startup_frames and c.send_failures == 0 and answered_sender
     assert q0 != 9.0                      # the connected socket dropped the stranger's datagram
+
+
+def test_udp_transport_refuses_sends_when_closed_and_names_a_bad_address() -> None:
+    from onboard.transports.base import TransportError
+
+    t = UdpTransport(("127.0.0.1", 0), ("127.0.0.1", 9))
+    assert not t.send(b"x") and t.counters.send_errors == 1
+
+    async def main():
+        bad = UdpTransport(("192.0.2.1", 8080), ("127.0.0.1", 9))   # not an address of this host
+        with pytest.raises(TransportError, match="192.0.2.1:8080"):
+            await bad.open()
+    asyncio.run(main())
