@@ -24,7 +24,7 @@ detector:
   # With the A1 leg link touch-down is two of three cues within touchdown_window_s: the spike
   # above, a foot force above touchdown_foot_force, a calf flexing faster than touchdown_flex_rate.
   touchdown_foot_force: 40.0       # raw counts (~40 N at leg_link.foot_force_per_newton 1); flight noise ~6
-  touchdown_flex_rate: 1.5         # rad/s; in flight the calves never flex faster than 0.1 rad/s
+  touchdown_flex_rate: 0.6         # rad/s; in flight the calves never flex faster than ~0.1 rad/s (noise included)
   touchdown_window_s: 0.006
   touchdown_accel_alone_g: 6.0     # alone: a landing the feet do not feel (trunk, tail)
 phases:
