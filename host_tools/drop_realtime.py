@@ -152,9 +152,11 @@ class _GroundStation:
                 conn.mav.command_long_send(target[0], target[1], mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
                                            0, 1, 0, 0, 0, 0, 0, 0)
                 ack = conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.5)
-                while ack is not None and ack.get_type() == "STATUSTEXT":
-                    self.refusals.append(str(ack.text))
-                    ack = conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.2)
+                while ack is not None and (ack.get_type() == "STATUSTEXT"
+                                           or ack.result == mavutil.mavlink.MAV_RESULT_IN_PROGRESS):
+                    if ack.get_type() == "STATUSTEXT":
+                        self.refusals.append(str(ack.text))
+                    ack = conn.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=1.0)
                 if ack is not None and ack.command == mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM \
                         and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED:
                     if self._armed_heartbeat(conn, target):

@@ -10,7 +10,8 @@ Steps, each with a clear error if it fails:
   4. ask the robot for the file's CalcFileCRC32 and compare it with our own MAVLink CRC32
      (pymavlink's cmd_crc only logs the value, so the request is made here);
   5. send "select library" (MAV_CMD_USER_2, param1 = slot, param2/3 = CRC halves, param4 = 1) and
-     wait for its COMMAND_ACK; a refusal reports the robot's STATUSTEXT reason.
+     wait for its final COMMAND_ACK (IN_PROGRESS comes at once; ACCEPTED once the daemon has
+     installed the library, DENIED once it refused it); a refusal reports the robot's STATUSTEXT reason.
 
 `upload_library(path, url, key=..., timeout=...)` is the same path for scripts and the harness.
 """
@@ -42,6 +43,7 @@ from onboard.plans.tlib import decode_library  # noqa: E402
 GCS_SYSTEM, GCS_COMPONENT = 255, mavutil.mavlink.MAV_COMP_ID_MISSIONPLANNER
 WRITE_BLOCK = 239        # the FTP maximum: three times fewer round trips than pymavlink's default 80
 WRITE_QUEUE = 8
+FINAL_ACK_WAIT_S = 10.0  # after IN_PROGRESS: installing a large library takes seconds on a Pi
 
 
 class UploadError(RuntimeError):
@@ -132,7 +134,11 @@ def _activate(conn: Any, target: tuple[int, int], slot: int, crc: int, deadline:
         result = m.result
         if result == mavutil.mavlink.MAV_RESULT_ACCEPTED:
             return "".join(texts[-1:]) or "accepted"
-        if result in (mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavutil.mavlink.MAV_RESULT_IN_PROGRESS):
+        if result == mavutil.mavlink.MAV_RESULT_IN_PROGRESS:
+            # the robot checks and installs it: the final ACK follows; ask again only if it is lost
+            next_send = time.monotonic() + FINAL_ACK_WAIT_S
+            continue
+        if result == mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
             next_send = min(next_send, time.monotonic() + 1.0)  # busy (our own retransmission?): wait, ask again
             continue
         reason = _join_texts(texts) or f"MAV_RESULT {result}"
@@ -162,7 +168,7 @@ class TextAssembler:
 
 
 def _join_texts(texts: list[str]) -> str:
-    refusals = [t for t in texts if "refused" in t or "failed" in t]
+    refusals = [t for t in texts if ("refused" in t or "failed" in t or "not installed" in t) and "busy" not in t]
     return refusals[-1] if refusals else (texts[-1] if texts else "")
 
 

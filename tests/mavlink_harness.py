@@ -34,6 +34,8 @@ class Daemon:
         self.releases = 0
         self.phase = "IDLE"
         self.prepared = False
+        self.check_delay_s = 0.0
+        self.library_problem = ""
 
     def is_armed(self) -> bool:
         return self.armed
@@ -63,8 +65,25 @@ class Daemon:
     def relax(self) -> None:
         self.prepared = False
 
-    def library_activated(self, activated: Any) -> None:
+    def arm_confirmation(self) -> Any:
+        import concurrent.futures
+        done: concurrent.futures.Future = concurrent.futures.Future()
+        done.set_result("")      # arm() armed at once: the link answers without IN_PROGRESS
+        return done
+
+    def check_library(self, library: Any) -> Any:
+        """The daemon's own checks (worker thread): `check_delay_s` long, refusing with
+        `library_problem` if set."""
+        import time
+        time.sleep(self.check_delay_s)
+        if self.library_problem:
+            from onboard.plans.records import LibraryError
+            raise LibraryError(self.library_problem)
+        return ("prepared", library)
+
+    def library_activated(self, activated: Any) -> str:
         self.activated.append(activated)
+        return ""
 
     def params_changed(self, cfg: OnboardConfig) -> None:
         self.configs.append(cfg)

@@ -28,7 +28,7 @@ def _command(conn, cfg, command: int, *params: float):
             continue
         if m.get_type() == "STATUSTEXT":
             conn.texts.append(m.text)
-        elif m.command == command:
+        elif m.command == command and m.result != M.MAV_RESULT_IN_PROGRESS:
             return m
     raise AssertionError(f"no COMMAND_ACK for {command}")
 

@@ -23,7 +23,8 @@ def _command(gcs: RawGcs, command: int, *params: float, target=(1, 191)) -> Any:
 
 
 def _ack_for(command: int):
-    return lambda m: m.get_type() == ACK and m.command == command
+    """The final COMMAND_ACK for `command` (IN_PROGRESS comes first for slow commands)."""
+    return lambda m: m.get_type() == ACK and m.command == command and m.result != mavlink.MAV_RESULT_IN_PROGRESS
 
 
 def _texts(msgs) -> list[str]:
@@ -146,7 +147,8 @@ def test_busy_link_rejects_temporarily_but_disarm_always_works(tmp_path: Path):
         return [(m.command, m.result) for m in msgs if m.get_type() == ACK]
 
     acks = run_link(cfg, Daemon(), client)
-    assert acks == [(SELECT_LIBRARY, mavlink.MAV_RESULT_TEMPORARILY_REJECTED), (arm, mavlink.MAV_RESULT_ACCEPTED),
+    assert acks == [(SELECT_LIBRARY, mavlink.MAV_RESULT_IN_PROGRESS),
+                    (SELECT_LIBRARY, mavlink.MAV_RESULT_TEMPORARILY_REJECTED), (arm, mavlink.MAV_RESULT_ACCEPTED),
                     (SELECT_LIBRARY, mavlink.MAV_RESULT_ACCEPTED)]
     assert Path(cfg.paths.library).read_bytes() == data
 

@@ -44,6 +44,21 @@ def test_upload_activates_a_valid_library(tmp_path: Path):
     assert [a.crc32 for a in daemon.activated] == [mavlink_crc32(data)]
 
 
+def test_upload_waits_for_the_daemons_own_checks(tmp_path: Path):
+    """The answer comes once the daemon has checked and installed the library (slow here), and a
+    refusal by the daemon's own checks reaches the user with its reason; the old file stays."""
+    cfg, daemon = make_cfg(tmp_path), Daemon()
+    daemon.check_delay_s = 2.5      # longer than the uploader's retransmission interval
+    data = library_bytes(2, 20)
+    result = run_link(cfg, daemon, lambda addr: _upload(addr, _write(tmp_path, "lib.tlib", data)))
+    assert not isinstance(result, Exception), result
+    assert [a.prepared[0] for a in daemon.activated] == ["prepared"]
+    daemon.library_problem = "plan 'a0': start pose inside the forward cone"
+    err = run_link(cfg, daemon, lambda addr: _upload(addr, _write(tmp_path, "lib2.tlib", library_bytes(1, 10))))
+    assert isinstance(err, UploadError) and "forward cone" in str(err), err
+    assert Path(cfg.paths.library).read_bytes() == data and len(daemon.activated) == 1
+
+
 def test_library_for_another_robot_is_refused_and_old_one_stays(tmp_path: Path):
     cfg, daemon = make_cfg(tmp_path), Daemon()
     old = library_bytes(1, 10)
@@ -67,6 +82,8 @@ def test_truncated_upload_is_refused_on_select(tmp_path: Path):
         ftp.cmd_put([str(short), "slot3.tlib"])
         assert ftp.process_ftp_reply("put", timeout=20).error_code == 0
         conn.mav.command_long_send(1, 191, SELECT_LIBRARY, 0, 3, 0, 0, 0, 0, 0, 0)
+        ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
+        assert ack.result == mavutil.mavlink.MAV_RESULT_IN_PROGRESS     # at once; the answer follows
         ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=10)
         return ack.result
 

@@ -43,8 +43,15 @@ class _Daemon:
     def release(self) -> str:
         return "benchmark"
 
-    def library_activated(self, activated: Any) -> None:
+    def arm_confirmation(self) -> Any:
+        raise AssertionError("arm() always refuses here")
+
+    def check_library(self, library: Any) -> Any:
+        return None
+
+    def library_activated(self, activated: Any) -> str:
         self.activated.append(activated)
+        return ""
 
     def params_changed(self, cfg: Any) -> None:
         pass

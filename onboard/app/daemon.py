@@ -62,6 +62,7 @@ HEALTH_STALE_S = 1.0         # the watchdog also needs a health loop that ran th
 
 _EV_ARMED, _EV_RELEASE, _EV_DISARMED, _EV_FAULT = (EventKind.ARMED, EventKind.RELEASE, EventKind.DISARMED,
                                                    EventKind.FAULT)
+_EV_ARM_REFUSED = EventKind.ARM_REFUSED
 _NO_COMMAND, _NO_FAULT = Command.NONE, (FaultReason.NONE, "")
 
 
@@ -107,6 +108,7 @@ class Daemon:
         self.libraries = LibraryManager(robot, self.safety, self.decider, self._gc, self.counters,
                                         load_in_thread, lambda: self._loop)
         self._commands: deque[Command] = deque(maxlen=8)
+        self._arm_waiter: asyncio.Future[str] | None = None   # the queued arm's outcome (link acks)
         self.events: deque[Event] = deque(maxlen=256)
         self._tick_fault = _NO_FAULT
         # health facts refreshed by the health loop
@@ -243,11 +245,34 @@ class Daemon:
                 log.warning("arm refused: drop height %r is not a number of metres in 0..100", height)
                 return ("drop_height",)
             self.decider.drop_height = float(height)
+        if self.state.phase == Phase.FAULT:
+            self.counters.bad_commands += 1
+            return (f"fault_latched ({self.state.fault.name}: disarm first)",)
         if not self._queue(Command.ARM):
             return ("daemon_running",)
+        self._arm_waiter = self._new_waiter()
         if self.state.phase != Phase.IDLE:
             return ()
         return self.prearm_failing(self.clock(), refresh=True)
+
+    def _new_waiter(self) -> "asyncio.Future[str]":
+        if self._arm_waiter is not None and not self._arm_waiter.done():
+            return self._arm_waiter      # an arm already queued: its tick answers both
+        assert self._loop is not None    # _queue succeeded: the loops run
+        waiter: asyncio.Future[str] = self._loop.create_future()
+        if self.is_armed():
+            waiter.set_result("")
+        return waiter
+
+    def arm_confirmation(self) -> "asyncio.Future[str]":
+        """The last queued arm's outcome: "" once the daemon is armed, else why the tick refused it."""
+        assert self._arm_waiter is not None, "arm() first"
+        return self._arm_waiter
+
+    def _arm_decided(self, reason: str) -> None:
+        waiter, self._arm_waiter = self._arm_waiter, None
+        if waiter is not None and not waiter.done():
+            waiter.set_result(reason)
 
     def disarm(self) -> None:
         self._queue(Command.DISARM)
@@ -310,8 +335,13 @@ class Daemon:
     async def select_library(self, path: str | Path) -> str:
         return await self.libraries.select(path)
 
-    def library_activated(self, activated: Any) -> None:
-        self.libraries.activated(activated.path, activated.library)
+    def check_library(self, library: Library) -> Any:
+        """The checks this daemon installs with, for a library the link is about to activate."""
+        return self.libraries.check(library)
+
+    def library_activated(self, activated: Any) -> str:
+        """The link wrote a checked library to the active path: install it now ("" or why not)."""
+        return self.libraries.install_checked(activated.path, activated.prepared, activated.library)
 
     # ================================================================ the tick ============
     def run_tick(self, now: float, deadline: float, from_sample: bool) -> None:
@@ -397,6 +427,9 @@ class Daemon:
         self.events.append(ev)
         if kind == _EV_ARMED:
             self._begin_session(now)     # the ARMED event is the first record of the session
+            self._after_tick(self._arm_decided, "")
+        elif kind == _EV_ARM_REFUSED or kind == _EV_FAULT:
+            self._after_tick(self._arm_decided, ev.detail)
         if self.tick_log is not None:
             self.tick_log.event(ev, state)
         if kind == _EV_RELEASE:

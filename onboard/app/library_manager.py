@@ -95,35 +95,37 @@ class LibraryManager:
         self.install(Path(path), *prepared)
         return ""
 
-    def activated(self, path: Path, library: Library) -> None:
-        """The link validated and activated a new library file: index it off the tick, then
-        install it between two ticks."""
-        loop = self._loop()
-        if loop is None:
-            self.install(path, *self.index(path, library))
-            return
-        loop.create_task(self._activate(path, library))
-
-    async def _activate(self, path: Path, library: Library) -> None:
+    def check(self, library: Library) -> Prepared:
+        """The daemon's own checks of a library that came over the link, before it becomes the
+        active file (worker thread): what `index` refuses, nothing else does."""
         try:
-            prepared = await self._off_tick(lambda: self.index(path, library))
-        except (LibraryError, ValueError) as exc:
+            return self.index(None, library)
+        except (LibraryError, ValueError):
             self.counters.library_errors += 1
-            log.warning("activated library %s refused: %s", path, exc)
-            return
+            raise
+
+    def install_checked(self, path: Path, prepared: Prepared | None, library: Library) -> str:
+        """Install a library the link checked with `check` and wrote to `path` (on the loop);
+        "" if installed, else why not."""
         if self._armed():
             self.counters.bad_commands += 1
-            log.warning("library %s not installed: armed while it was indexed", path)
-            return
-        self.install(path, *prepared)
+            return f"armed ({self._armed()}) while it was checked"
+        try:
+            self.install(path, *(prepared if prepared is not None else self.index(path, library)))
+        except (LibraryError, ValueError) as exc:
+            self.counters.library_errors += 1
+            return str(exc)
+        return ""
 
     async def _off_tick(self, work: Callable[[], Prepared]) -> Prepared:
         if self.load_in_thread:
             return await asyncio.get_running_loop().run_in_executor(None, work)
         return work()
 
-    def index(self, path: Path, library: Library) -> Prepared:
-        """The library's plan index and trackers; a start pose the tail may not hold is refused."""
+    def index(self, path: Path | None, library: Library) -> Prepared:
+        """The library's plan index and trackers; a start pose the tail may not hold is refused
+        (LibraryError naming `path`, if given, the plan and why)."""
+        where = f"{path}: " if path is not None else ""
         index = PlanIndex.from_library(library)
         # Trackers are built at heading 0 once here: the release applies the heading to the
         # estimate instead (identical error), so release costs no precomputation.
@@ -131,11 +133,11 @@ class LibraryManager:
         for plan, (pitch, yaw) in zip(library.plans, index.starts):
             problem = self.safety.pose_problem(float(pitch), float(yaw))
             if problem:      # prepare would hold the tail there
-                raise LibraryError(f"{path}: plan {plan.name!r}: start pose {problem}")
+                raise LibraryError(f"{where}plan {plan.name!r}: start pose {problem}")
             try:
                 trackers[id(plan)] = PlanTracker(plan, heading=0.0)
             except ValueError as exc:
-                raise LibraryError(f"{path}: plan {plan.name!r}: {exc}") from exc
+                raise LibraryError(f"{where}plan {plan.name!r}: {exc}") from exc
         # The bytecode is shared by every tracker: one per layout (2-DoF / 3-DoF) warms all.
         for tracker in {tr.nq: tr for tr in trackers.values()}.values():
             warm_up(tracker)

@@ -8,9 +8,12 @@ Commands (COMMAND_LONG params are float32):
 
   MAV_CMD_COMPONENT_ARM_DISARM (400)
       param1 = 1 arm, 0 disarm. Arming runs the daemon's pre-arm checks (`CommandTarget.arm`);
-      refused -> DENIED and a STATUSTEXT naming every failing check. The "force" value in param2
-      (21196) is ignored: pre-arm checks are never bypassed from the ground. Disarm is always
-      accepted, even while the link is busy (the operator always wins).
+      refused -> DENIED and a STATUSTEXT naming every failing check. Passed -> IN_PROGRESS at
+      once, then the final answer once the control tick has taken the arm: ACCEPTED when the
+      daemon is armed, DENIED with the reason when the tick refused it (ACCEPTED means armed,
+      not "the checks passed when the command came"). The "force" value in param2 (21196) is
+      ignored: pre-arm checks are never bypassed from the ground. Disarm is always accepted,
+      even while the link is busy (the operator always wins).
   MAV_CMD_USER_1 (31010) "release"
       Manual release (a drop rig's trigger): the daemon enters FLIGHT as if free fall had been
       detected. Only while ARMED; otherwise DENIED with the reason. No parameters.
@@ -18,8 +21,11 @@ Commands (COMMAND_LONG params are float32):
       param1 = slot N (0..99): validate library_dir/slot<N>.tlib completely and make it the active
       library (onboard.link.library_slots). param4 = 1: also require the file's MAVLink CRC32 to be
       param2 + 65536 * param3 (low and high 16-bit halves, exact in float32), so the uploader
-      knows the validated bytes are the ones it sent. Refused while armed. The ACK comes after
-      validation (ACCEPTED, or DENIED with a STATUSTEXT giving the reason; the old library stays).
+      knows the validated bytes are the ones it sent. Refused while armed or arming. IN_PROGRESS
+      at once; the final ACK once the daemon has installed the library (ACCEPTED) or refused it
+      (DENIED with a STATUSTEXT giving the reason; the old library stays, in RAM and on disk).
+      The file is checked with the daemon's own checks (`CommandTarget.check_library`, the
+      function the daemon installs with) before it replaces the active library.
   MAV_CMD_USER_3 (31012) "prepare"
       param1 = 1: IDLE only, move the tail to the start pose of the plan the current attitude
       selects (the zero pose unless the library's plan starts elsewhere), hold it there and extend
@@ -29,18 +35,19 @@ Commands (COMMAND_LONG params are float32):
       relax (tail damped again). Refused outside IDLE with the reason.
   MAV_CMD_REQUEST_MESSAGE (512) for AUTOPILOT_VERSION (148): ACCEPTED, the link sends it.
 
-While a library activation runs, every command but disarm is TEMPORARILY_REJECTED. Everything
-else is UNSUPPORTED.
+While a library activation runs, every command but disarm is TEMPORARILY_REJECTED with the
+reason in a STATUSTEXT. Everything else is UNSUPPORTED.
 """
 from __future__ import annotations
 
+import asyncio
 import math
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Any, Awaitable, Callable, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from onboard.link.library_slots import MAX_SLOT, ActivationError, Activated, LibraryActivator
+from onboard.link.library_slots import MAX_SLOT, ActivationError, Activated, LibraryActivator, slot_name
 
 ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 RELEASE = mavlink.MAV_CMD_USER_1
@@ -58,7 +65,10 @@ class CommandTarget(Protocol):
     def is_armed(self) -> bool: ...
 
     def arm(self) -> tuple[str, ...]:
-        """Run the pre-arm checks and arm if they pass; return the names of the failing ones."""
+        """Run the pre-arm checks and queue the arm if they pass; return the names of the failing ones."""
+
+    def arm_confirmation(self) -> "asyncio.Future[str]":
+        """After arm() queued an arm: resolves to "" once armed, else to why the tick refused it."""
 
     def disarm(self) -> None: ...
 
@@ -71,8 +81,13 @@ class CommandTarget(Protocol):
     def relax(self) -> None:
         """End prepare: the tail is damped again."""
 
-    def library_activated(self, activated: Activated) -> None:
-        """A new library is now the active file: load it (it has been validated)."""
+    def check_library(self, library: Any) -> Any:
+        """The daemon's own checks of a decoded library, what it installs (worker thread; raises
+        LibraryError or ValueError with the reason)."""
+
+    def library_activated(self, activated: Activated) -> str:
+        """The checked library is the active file now: install `activated.prepared` (on the
+        loop); "" if installed, else why not."""
 
 
 @dataclass(frozen=True)
@@ -83,7 +98,8 @@ class CommandOutcome:
     text: str = ""
     severity: int = INFO
     deferred: Callable[[], "CommandOutcome"] | None = None  # run in a worker thread, then acked
-    on_loop: Callable[[], None] | None = None              # run on the loop before the ack
+    on_loop: Callable[[], "CommandOutcome | None"] | None = None  # on the loop before the ack; may replace it
+    waits: Callable[[], Awaitable["CommandOutcome"]] | None = None  # awaited on the loop, then acked
     send_message: int | None = None                         # a message id the link should send
 
 
@@ -98,19 +114,27 @@ def join_crc(low: float, high: float) -> int | None:
     return int(low) | int(high) << 16
 
 
+ARM_CONFIRM_S = 2.0   # a queued arm is taken by the next control tick (2 ms); longer: the loop is stalled
+
+
 class CommandHandler:
     def __init__(self, target: CommandTarget, activator: LibraryActivator) -> None:
         self.target, self.activator = target, activator
-        self.busy = False
+        self.busy = ""          # the library activation running ("" none): everything but disarm waits
+        self.arming = False     # an arm queued, its tick not yet run: the library cannot change
         self.counts: dict[str, int] = {"accepted": 0, "denied": 0, "unsupported": 0, "busy": 0}
 
     def handle(self, command: int, params: tuple[float, ...]) -> CommandOutcome:
         """Decide one COMMAND_LONG; `params` are its 7 float params."""
         outcome = self._decide(int(command), tuple(params) + (0.0,) * (7 - len(params)))
+        if outcome.deferred is None and outcome.waits is None:
+            self._count(outcome)
+        return outcome
+
+    def _count(self, outcome: CommandOutcome) -> CommandOutcome:
         key = {mavlink.MAV_RESULT_ACCEPTED: "accepted", mavlink.MAV_RESULT_UNSUPPORTED: "unsupported",
                mavlink.MAV_RESULT_TEMPORARILY_REJECTED: "busy"}.get(outcome.result, "denied")
-        if outcome.deferred is None:
-            self.counts[key] += 1
+        self.counts[key] += 1
         return outcome
 
     def _decide(self, command: int, p: tuple[float, ...]) -> CommandOutcome:
@@ -118,7 +142,10 @@ class CommandHandler:
             self.target.disarm()
             return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "disarmed")
         if self.busy and command in (ARM_DISARM, RELEASE, SELECT_LIBRARY, PREPARE):
-            return CommandOutcome(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "busy: library activation running", WARNING)
+            what = {ARM_DISARM: "arm", RELEASE: "release", SELECT_LIBRARY: "select library", PREPARE: "prepare"}
+            return CommandOutcome(mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                                  f"{what[command]} refused: busy installing library {self.busy} "
+                                  "(try again once it is acknowledged)", WARNING)
         if command == ARM_DISARM:
             return self._arm(p[0])
         if command == RELEASE:
@@ -140,10 +167,26 @@ class CommandHandler:
                                   WARNING)
         if self.target.is_armed():
             return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED)
+        if self.arming:
+            return CommandOutcome(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "arm in progress", WARNING)
         failing = self.target.arm()
         if failing:
             return CommandOutcome(mavlink.MAV_RESULT_DENIED, "arm refused: " + ", ".join(failing), WARNING)
-        return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "armed")
+        confirmation = self.target.arm_confirmation()
+        if confirmation.done():
+            return _arm_outcome(confirmation.result())
+        self.arming = True
+
+        async def wait() -> CommandOutcome:
+            try:
+                reason = await asyncio.wait_for(asyncio.shield(confirmation), ARM_CONFIRM_S)
+            except asyncio.TimeoutError:
+                reason = f"no control tick took the arm within {ARM_CONFIRM_S:g} s"
+            finally:
+                self.arming = False
+            return self._count(_arm_outcome(reason))
+
+        return CommandOutcome(mavlink.MAV_RESULT_IN_PROGRESS, waits=wait)
 
     def _prepare(self, value: float, height: float) -> CommandOutcome:
         if value == 0:
@@ -167,31 +210,38 @@ class CommandHandler:
             crc = join_crc(p[1], p[2])
             if crc is None:
                 return CommandOutcome(mavlink.MAV_RESULT_DENIED, "select library: bad CRC halves", WARNING)
-        if self.target.is_armed():
-            return CommandOutcome(mavlink.MAV_RESULT_DENIED, "select library refused while armed", WARNING)
-        self.busy = True
+        if self.target.is_armed() or self.arming:
+            return CommandOutcome(mavlink.MAV_RESULT_DENIED,
+                                  f"select library refused while {'armed' if self.target.is_armed() else 'arming'}",
+                                  WARNING)
+        self.busy = slot_name(int(slot))
         return CommandOutcome(mavlink.MAV_RESULT_IN_PROGRESS, deferred=lambda: self._activate(int(slot), crc))
 
     def _activate(self, slot: int, crc: int | None) -> CommandOutcome:
-        """Worker thread: validate and install; the loop then applies `on_loop` and acks."""
+        """Worker thread: validate with the daemon's checks and write; the loop installs and acks."""
         try:
-            activated = self.activator.activate(slot, crc)
+            activated = self.activator.activate(slot, crc, self.target.check_library)
         except ActivationError as exc:
-            return self._finish(CommandOutcome(mavlink.MAV_RESULT_DENIED, f"library refused: {exc}", ERROR))
+            return self._count(CommandOutcome(mavlink.MAV_RESULT_DENIED, f"library refused: {exc}", ERROR))
         except Exception as exc:  # disk full, memory, a bug: still one clean refusal, never a stuck busy flag
-            return self._finish(CommandOutcome(mavlink.MAV_RESULT_FAILED, f"library install failed: {exc}", ERROR))
+            return self._count(CommandOutcome(mavlink.MAV_RESULT_FAILED, f"library install failed: {exc}", ERROR))
         text = (f"library slot{slot} active: {len(activated.library.plans)} plans, "
                 f"crc 0x{activated.crc32:08x}")
 
-        def apply() -> None:
-            self.target.library_activated(activated)
+        def install() -> CommandOutcome:
+            reason = self.target.library_activated(activated)
+            if reason:
+                return self._count(CommandOutcome(mavlink.MAV_RESULT_FAILED, f"library not installed: {reason}", ERROR))
+            return self._count(CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, text, INFO))
 
-        return self._finish(CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, text, INFO, on_loop=apply))
-
-    def _finish(self, outcome: CommandOutcome) -> CommandOutcome:
-        self.counts["accepted" if outcome.result == mavlink.MAV_RESULT_ACCEPTED else "denied"] += 1
-        return outcome
+        return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, text, INFO, on_loop=install)
 
     def done(self) -> None:
         """The link calls this on the loop once a deferred outcome has been acked."""
-        self.busy = False
+        self.busy = ""
+
+
+def _arm_outcome(reason: str) -> CommandOutcome:
+    if reason:
+        return CommandOutcome(mavlink.MAV_RESULT_DENIED, f"arm refused: {reason}", WARNING)
+    return CommandOutcome(mavlink.MAV_RESULT_ACCEPTED, "armed")

@@ -3,7 +3,8 @@
 Why: an upload is written block by block by FTP and may be partial, corrupt, for another robot or
 outside this robot's limits. Nothing the daemon flies may come from it until `tlib.decode_library`
 has accepted every byte. The file bytes are read ONCE into memory, checked (size, the uploader's
-CRC32 if given, the full library validation against the robot), and those same bytes are written
+CRC32 if given, the full library validation against the robot, then the daemon's own checks, the
+function it installs with, so nothing it would refuse becomes the file it boots with), and those same bytes are written
 to a temp file beside the active library, fsynced and renamed onto it (then the directory is
 fsynced). So a later FTP write to the upload cannot change what was validated, and a power cut
 leaves the old library or the new one, never a mix. A refused upload leaves the active library
@@ -17,7 +18,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Callable
 
 from onboard.common.atomic_file import write_atomic
 from onboard.link.ftp import mavlink_crc32
@@ -45,6 +46,7 @@ class Activated:
     path: Path
     size: int
     crc32: int
+    prepared: Any = None    # what the daemon's check returned: installed as is
 
 
 @dataclass(frozen=True)
@@ -59,8 +61,10 @@ class LibraryActivator:
             raise ActivationError(f"library slot {slot} out of range (allowed: 0..{MAX_SLOT})")
         return self.library_dir / slot_name(slot)
 
-    def activate(self, slot: int, expected_crc: int | None = None) -> Activated:
-        """Validate slot `slot` and make it the active library (blocking: run it off the event loop)."""
+    def activate(self, slot: int, expected_crc: int | None = None,
+                 check: Callable[[Library], Any] | None = None) -> Activated:
+        """Validate slot `slot` (with `check`, the daemon's own checks, if given: it raises
+        LibraryError or ValueError) and make it the active library (blocking: off the event loop)."""
         path = self.slot_path(slot)
         data = self._read(path)
         crc = mavlink_crc32(data)
@@ -69,10 +73,11 @@ class LibraryActivator:
                                   "(upload incomplete or changed; upload again)")
         try:
             library = decode_library(data, robot=self.robot)
-        except LibraryError as exc:
+            prepared = None if check is None else check(library)
+        except (LibraryError, ValueError) as exc:
             raise ActivationError(f"{path.name}: {exc}") from None
         self._install(data)
-        return Activated(library, self.active_path, len(data), crc)
+        return Activated(library, self.active_path, len(data), crc, prepared)
 
     def _read(self, path: Path) -> bytes:
         try:

@@ -421,24 +421,40 @@ class MavlinkLink:
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         outcome = self.commands.handle(msg.command, params)
         requester = (msg.get_srcSystem(), msg.get_srcComponent())
-        if outcome.deferred is None:
-            self._ack(msg.command, outcome, requester, addr)
-            return
+        self._ack(msg.command, outcome, requester, addr)    # IN_PROGRESS first when the answer takes time
+        if outcome.waits is not None:
+            self._await_outcome(msg.command, outcome.waits, requester, addr)
+        elif outcome.deferred is not None:
+            def finished(final: CommandOutcome) -> None:
+                try:
+                    if final.on_loop is not None:
+                        final = final.on_loop() or final
+                    self._ack(msg.command, final, requester, addr)
+                finally:
+                    self.commands.done()
 
-        def finished(final: CommandOutcome) -> None:
+            self._offload(outcome.deferred, finished)
+
+    def _await_outcome(self, command: int, waits: Callable[[], Any], requester: tuple[int, int], addr: Addr) -> None:
+        """The final answer of a command the daemon completes on its loop (arm: the next tick)."""
+        assert self._loop is not None
+        task = self._loop.create_task(waits())
+        self._pending.add(task)
+
+        def finished(t: asyncio.Future) -> None:
+            self._pending.discard(t)
             try:
-                if final.on_loop is not None:
-                    final.on_loop()
-                self._ack(msg.command, final, requester, addr)
-            finally:
-                self.commands.done()
+                self._ack(command, t.result(), requester, addr)
+            except Exception:
+                self.counters.handler_errors += 1
 
-        self._offload(outcome.deferred, finished)
+        task.add_done_callback(finished)
 
     def _ack(self, command: int, outcome: CommandOutcome, requester: tuple[int, int], addr: Addr) -> None:
         if outcome.text:
             self.statustext(outcome.text, outcome.severity)
-        self._send(self.mav.command_ack_encode(command, outcome.result, 0, 0, *requester), [addr])
+        progress = 255 if outcome.result == mavlink.MAV_RESULT_IN_PROGRESS else 0    # 255: unknown
+        self._send(self.mav.command_ack_encode(command, outcome.result, progress, 0, *requester), [addr])
         if outcome.send_message == AUTOPILOT_VERSION_ID:
             self._send(self._autopilot_version(), [addr])
 
