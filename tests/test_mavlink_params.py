@@ -25,9 +25,10 @@ def test_table_names_keys_and_ranges_follow_the_schema():
     assert len({p.name for p in table}) == len(table) and all(len(p.name) <= 16 for p in table)
     by = {p.name: p for p in table}
     assert by["DET_TD_ACC_G"].key == "detector.touchdown_accel_g"
-    # schema: touchdown_accel_g gt 1 -> open low end; release_accel_g gt 0 lt 1 -> open both
-    assert (by["DET_TD_ACC_G"].low, by["DET_TD_ACC_G"].low_open) == (1.0, True)
-    assert (by["DET_REL_ACC_G"].high, by["DET_REL_ACC_G"].high_open) == (1.0, True)
+    # the safe ranges are closed; where the schema is tighter it wins (timeouts: gt 0 -> open low end)
+    assert (by["DET_TD_ACC_G"].low, by["DET_TD_ACC_G"].low_open) == (2.5, False)
+    assert (by["DET_REL_ACC_G"].high, by["DET_REL_ACC_G"].high_open) == (0.5, False)
+    assert (by["TO_IMU_S"].low, by["TO_IMU_S"].low_open, by["TO_IMU_S"].high) == (0.0, True, 0.2)
     assert by["DET_REL_SAMP"].integer and not by["DET_TD_ACC_G"].integer
     cfg = load_onboard()
     for p in table:  # the shipped YAML is inside every range
@@ -45,8 +46,12 @@ def test_set_in_range_changes_config_and_persists(tmp_path: Path):
 
 
 @pytest.mark.parametrize("name, value, why", [
-    ("DET_TD_ACC_G", 1.0, "out of range (1, 20]"),
+    ("DET_TD_ACC_G", 1.0, "out of range [2.5, 6]"),
     ("DET_TD_ACC_G", 25.0, "out of range"),
+    ("DET_REL_ACC_G", 0.999, "out of range [0.1, 0.5]"),    # a still robot would release itself
+    ("DET_REL_SAMP", 1, "out of range [5, 50]"),
+    ("DET_TD_ACC_G", 1.0001, "out of range [2.5, 6]"),
+    ("LNK_TELEM_HZ", 1e-30, "out of range [1, 50]"),
     ("DET_TD_ACC_G", math.nan, "not finite"),
     ("DET_REL_SAMP", 2.5, "not a whole number"),
     ("TO_IMU_S", 0.0005, "IMU period"),  # the schema allows > 0, the cross-field invariant does not
@@ -140,3 +145,58 @@ def test_pymavlink_client_lists_sets_and_the_value_survives_a_restart(tmp_path: 
 
     daemon = Daemon()
     assert run_link(cfg, daemon, read_client).param_value == 2.25  # a new link reads the file
+
+
+# name: (lowest accepted, highest accepted, refused below, refused above), as a ground station types them
+BOUNDARIES = {
+    "DET_REL_ACC_G": (0.1, 0.5, 0.09, 0.51),
+    "DET_REL_SAMP": (5, 50, 4, 51),
+    "DET_TD_ACC_G": (2.5, 6.0, 2.4, 6.1),
+    "DET_TD_SAMP": (1, 2, 0, 3),
+    "DET_TD_MIN_S": (0.05, 0.4, 0.04, 0.41),
+    "PH_RET_TOL_DEG": (0.5, 10.0, 0.4, 10.1),
+    "PH_RET_LEAD_S": (0.0, 0.2, -0.01, 0.21),
+    "PH_STANCE_S": (0.2, 10.0, 0.1, 10.1),
+    "PH_IDLE_DAMP": (0.01, 1.0, 0.0, 1.01),
+    "TO_IMU_S": (0.002, 0.2, 0.0019, 0.201),      # low: one IMU period at 500 Hz (the config's rule)
+    "TO_MOTOR_S": (0.001, 0.1, 0.0, 0.101),
+    "TO_VESC_S": (0.001, 1.0, 0.0, 1.01),
+    "LNK_TELEM_HZ": (1.0, 50.0, 0.9, 51.0),
+}
+
+
+def test_every_tunable_has_its_boundaries_listed():
+    assert sorted(BOUNDARIES) == sorted(p.name for p in build_table())
+
+
+@pytest.mark.parametrize("name", sorted(BOUNDARIES))
+def test_boundary_values_round_trip_through_param_set_and_outside_is_refused(tmp_path: Path, name: str):
+    """With a pymavlink client: each boundary value, sent as float32, is accepted and echoed;
+    just outside is refused with the unchanged value and a STATUSTEXT naming the range."""
+    cfg = make_cfg(tmp_path)
+    daemon = Daemon()
+    low, high, below, above = BOUNDARIES[name]
+
+    def client(addr):
+        conn = connect(addr)
+        out = []
+        for value in (low, high, below, above):
+            conn.mav.param_set_send(1, 191, name.encode(), value, 9)
+            seen: dict = {}
+            while "PARAM_VALUE" not in seen:
+                m = conn.recv_match(type=["PARAM_VALUE", "STATUSTEXT"], blocking=True, timeout=3)
+                assert m is not None, f"no answer to {name} = {value}"
+                seen.setdefault(m.get_type(), m)
+            out.append((seen["PARAM_VALUE"].param_value, seen.get("STATUSTEXT")))
+        conn.close()
+        return out
+
+    (v_low, t_low), (v_high, t_high), (v_below, t_below), (v_above, t_above) = run_link(cfg, daemon, client)
+    assert t_low is None and t_high is None, (t_low, t_high)
+    assert float32(v_low) == pytest.approx(low) and float32(v_high) == pytest.approx(high)
+    key = next(p.key for p in build_table() if p.name == name)
+    section, field = key.split(".")
+    assert [getattr(getattr(c, section), field) for c in daemon.configs] == [float32(low), float32(high)]
+    assert v_below == v_above == v_high                 # refused: the value stays
+    for text in (t_below, t_above):
+        assert text is not None and name in text.text and ("out of range" in text.text or "shorter" in text.text)

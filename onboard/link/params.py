@@ -1,24 +1,37 @@
 """The MAVLink parameter protocol for the daemon's tunables in onboard.yaml.
 
 Why: field tuning (detector thresholds, phase timing) must not need ssh and a YAML editor, yet a
-ground station must not be able to set a value the config loader would refuse. So every
-parameter maps to one dotted onboard.yaml key, its range comes from the config schema
-(`onboard.config` field specs) narrowed by a safety ceiling kept here, and a new value is
-accepted only if `config.with_overrides` accepts the whole configuration with it (cross-field
+ground station must not be able to set a value that disarms a safety function: a release
+threshold near 1 g releases a robot hanging still, a touch-down threshold the flight itself
+reaches ends the flight early, a telemetry rate near zero blinds the operator. So every parameter
+maps to one dotted onboard.yaml key and has a SAFE RANGE kept here (closed, the reason beside
+it), intersected with the config schema (`onboard.config` field specs); a new value is accepted
+only if `config.with_overrides` also accepts the whole configuration with it (cross-field
 invariants included, e.g. a timeout shorter than one IMU period is refused).
 
-Names (<= 16 characters, MAVLink's limit) and keys:
-
-    DET_REL_ACC_G   detector.release_accel_g        DET_REL_SAMP   detector.release_samples
-    DET_TD_ACC_G    detector.touchdown_accel_g      DET_TD_SAMP    detector.touchdown_samples
-    DET_TD_MIN_S    detector.touchdown_min_flight_s PH_RET_TOL_DEG phases.retract_tolerance_deg
-    PH_RET_LEAD_S   phases.retract_lead_s           PH_STANCE_S    phases.stance_time_s
-    PH_IDLE_DAMP    phases.idle_damping             TO_IMU_S       timeouts.imu_silence_s
-    TO_MOTOR_S      timeouts.motor_reply_s          TO_VESC_S      timeouts.vesc_reply_s
-    LNK_TELEM_HZ    link.telemetry_hz
+    name            key                              safe range   why
+    DET_REL_ACC_G   detector.release_accel_g         0.1..0.5 g   a still robot reads 1 g: releasing needs
+                                                                  a 50 % accelerometer error; >= 0.1 g above
+                                                                  free-fall noise and tail-swing accelerations
+    DET_REL_SAMP    detector.release_samples         5..50        >= 10 ms at 500 Hz: one noisy sample never
+                                                                  releases; <= 0.1 s late on the plan
+    DET_TD_ACC_G    detector.touchdown_accel_g       2.5..6 g     worst in flight 2.15 g over a 70-drop sweep;
+                                                                  the A1's feet give 5-10 g at contact
+    DET_TD_SAMP     detector.touchdown_samples       1..2         the contact spike lasts 2-4 ms (1-2 samples)
+    DET_TD_MIN_S    detector.touchdown_min_flight_s  0.05..0.4 s  the rig's let-go shock is ignored; below the
+                                                                  fall time from the lowest drop (1 m: 0.45 s)
+    PH_RET_TOL_DEG  phases.retract_tolerance_deg     0.5..10 deg  retracting far from level lands tilted
+    PH_RET_LEAD_S   phases.retract_lead_s            0..0.2 s
+    PH_STANCE_S     phases.stance_time_s             0.2..10 s
+    PH_IDLE_DAMP    phases.idle_damping              0.01..1      N m s/rad: an undamped tail swings freely
+    TO_IMU_S        timeouts.imu_silence_s           ..0.2 s      (and >= one IMU period, the config's rule)
+    TO_MOTOR_S      timeouts.motor_reply_s           ..0.1 s      a silent motor faults within 50 ticks
+    TO_VESC_S       timeouts.vesc_reply_s            ..1 s
+    LNK_TELEM_HZ    link.telemetry_hz                1..50 Hz     the operator sees the robot at least 1 Hz
 
 Wire: every value is MAV_PARAM_TYPE_REAL32 (no int encoding ambiguity between ground stations);
-the integer ones (*_SAMP) must be whole numbers. PARAM_REQUEST_LIST, PARAM_REQUEST_READ and
+the integer ones (*_SAMP) must be whole numbers. Ranges are compared in float32, as the value
+was sent: the float32 nearest 0.2 (0.20000000298) is 0.2, the documented ceiling of TO_IMU_S. PARAM_REQUEST_LIST, PARAM_REQUEST_READ and
 PARAM_SET are always answered with PARAM_VALUE; a refused set (out of range, not whole, armed,
 rejected by the config) is answered with the unchanged value plus a STATUSTEXT saying why.
 
@@ -62,32 +75,34 @@ class ParamDef:
         if not math.isfinite(value):
             return f"{self.name} = {value}: not finite"
         if self.integer and value != round(value):
-            return f"{self.name} = {value:g}: not a whole number"
-        below = value <= self.low if self.low_open else value < self.low
-        above = value >= self.high if self.high_open else value > self.high
+            return f"{self.name} = {float32(value):g}: not a whole number"
+        with np.errstate(over="ignore"):     # beyond float32: inf, out of any range
+            v, low, high = np.float32(value), np.float32(self.low), np.float32(self.high)   # as sent
+        below = v <= low if self.low_open else v < low
+        above = v >= high if self.high_open else v > high
         if below or above:
-            return f"{self.name} = {value:g} out of range {self.describe()}"
+            return f"{self.name} = {float32(value):g} out of range {self.describe()}"
         return ""
 
     def describe(self) -> str:
         return f"{'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
 
 
-# name, dotted key, safety ceiling (the schema gives the floor and any tighter ceiling)
-_TABLE: tuple[tuple[str, str, float], ...] = (
-    ("DET_REL_ACC_G", "detector.release_accel_g", 1.0),
-    ("DET_REL_SAMP", "detector.release_samples", 100),
-    ("DET_TD_ACC_G", "detector.touchdown_accel_g", 20.0),
-    ("DET_TD_SAMP", "detector.touchdown_samples", 50),
-    ("DET_TD_MIN_S", "detector.touchdown_min_flight_s", 2.0),
-    ("PH_RET_TOL_DEG", "phases.retract_tolerance_deg", 90.0),
-    ("PH_RET_LEAD_S", "phases.retract_lead_s", 0.5),
-    ("PH_STANCE_S", "phases.stance_time_s", 10.0),
-    ("PH_IDLE_DAMP", "phases.idle_damping", 1.0),
-    ("TO_IMU_S", "timeouts.imu_silence_s", 0.2),
-    ("TO_MOTOR_S", "timeouts.motor_reply_s", 0.1),
-    ("TO_VESC_S", "timeouts.vesc_reply_s", 1.0),
-    ("LNK_TELEM_HZ", "link.telemetry_hz", 50.0),
+# name, dotted key, safe range (low, high), closed (see the module docstring for why each)
+_TABLE: tuple[tuple[str, str, float, float], ...] = (
+    ("DET_REL_ACC_G", "detector.release_accel_g", 0.1, 0.5),
+    ("DET_REL_SAMP", "detector.release_samples", 5, 50),
+    ("DET_TD_ACC_G", "detector.touchdown_accel_g", 2.5, 6.0),
+    ("DET_TD_SAMP", "detector.touchdown_samples", 1, 2),
+    ("DET_TD_MIN_S", "detector.touchdown_min_flight_s", 0.05, 0.4),
+    ("PH_RET_TOL_DEG", "phases.retract_tolerance_deg", 0.5, 10.0),
+    ("PH_RET_LEAD_S", "phases.retract_lead_s", 0.0, 0.2),
+    ("PH_STANCE_S", "phases.stance_time_s", 0.2, 10.0),
+    ("PH_IDLE_DAMP", "phases.idle_damping", 0.01, 1.0),
+    ("TO_IMU_S", "timeouts.imu_silence_s", -math.inf, 0.2),
+    ("TO_MOTOR_S", "timeouts.motor_reply_s", -math.inf, 0.1),
+    ("TO_VESC_S", "timeouts.vesc_reply_s", -math.inf, 1.0),
+    ("LNK_TELEM_HZ", "link.telemetry_hz", 1.0, 50.0),
 )
 
 
@@ -99,18 +114,19 @@ def _schema_field(cfg_type: type, key: str) -> tuple[Spec, Any]:
 
 
 def build_table(cfg_type: type = OnboardConfig) -> tuple[ParamDef, ...]:
-    """The parameter table, ranges taken from the config schema and the safety ceilings."""
+    """The parameter table: each safe range intersected with the config schema's."""
     out = []
-    for name, key, ceiling in _TABLE:
+    for name, key, safe_low, safe_high in _TABLE:
         spec, ftype = _schema_field(cfg_type, key)
-        low_open = spec.gt is not None
-        low = spec.gt if low_open else (spec.ge if spec.ge is not None else -math.inf)
-        high, high_open = float(ceiling), False
+        low, low_open = float(safe_low), False
+        schema_low = spec.gt if spec.gt is not None else spec.ge
+        if schema_low is not None and schema_low >= low:
+            low, low_open = float(schema_low), spec.gt is not None
+        high, high_open = float(safe_high), False
         schema_high = spec.lt if spec.lt is not None else spec.le
         if schema_high is not None and schema_high <= high:
             high, high_open = float(schema_high), spec.lt is not None
-        integer = ftype is int
-        out.append(ParamDef(name, key, float(low), high, low_open, high_open, integer))
+        out.append(ParamDef(name, key, low, high, low_open, high_open, ftype is int))
     assert all(len(p.name) <= NAME_CHARS for p in out)
     return tuple(out)
 
@@ -122,7 +138,8 @@ def _get(cfg: OnboardConfig, key: str) -> float:
 
 def float32(value: float) -> float:
     """The value a REAL32 parameter can carry, spelled shortest (2.7 stays 2.7, not 2.7000000477)."""
-    return float(np.format_float_positional(np.float32(value), unique=True, trim="0"))
+    with np.errstate(over="ignore"):
+        return float(np.format_float_positional(np.float32(value), unique=True, trim="0"))
 
 
 def _typed(p: ParamDef, value: float) -> int | float:
