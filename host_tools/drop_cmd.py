@@ -27,7 +27,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from host_tools.library_build import parse_axis
+from host_tools.cli import bounded, height_arg
+from host_tools.library_build import parse_axis, parse_heights
 from host_tools.plan import parse_ypr
 from onboard.config import ConfigError
 
@@ -118,7 +119,7 @@ def run_sweep_cmd(args: argparse.Namespace) -> int:
 
     try:
         spec = SweepSpec(robot=args.robot, rolls=parse_axis(args.roll, "--roll"),
-                         pitches=parse_axis(args.pitch, "--pitch"), heights=parse_axis(args.height, "--height"),
+                         pitches=parse_axis(args.pitch, "--pitch"), heights=parse_heights(args.height),
                          seeds=args.seeds, seed=args.seed, tail=args.tail)
     except (argparse.ArgumentTypeError, ValueError, ConfigError) as exc:
         print(f"tailright sweep: {exc}", file=sys.stderr)
@@ -146,7 +147,7 @@ def add_parser(subparsers: Any) -> None:
                    help="one of the paper's cases (robot, attitude, height, 1.4x tail mass)")
     d.add_argument("--init-ypr", type=parse_ypr, default=(0.0, 30.0, 30.0), metavar="Y,P,R",
                    help="attitude in the rig, [yaw, pitch, roll] in degrees (default 0,30,30)")
-    d.add_argument("--height", type=_positive, default=1.0, help="body CoM height at release, m (default 1.0)")
+    d.add_argument("--height", type=height_arg, default=1.0, help="body CoM height at release, m (default 1.0)")
     d.add_argument("--library", default=None, help="fly from this .tlib instead of planning the case")
     d.add_argument("--tail", choices=("2dof", "3dof"), default="3dof", help="plan model (default 3dof)")
     d.add_argument("--tail-mass-scale", type=_positive, default=None, help="simulated tail mass / planned")
@@ -170,9 +171,9 @@ def add_parser(subparsers: Any) -> None:
     s.add_argument("--pitch", default="-45:45:45", help="pitch axis, deg (default -45:45:45)")
     s.add_argument("--height", default="1.0,1.85", help="heights, m (default 1.0,1.85)")
     s.add_argument("--tail", choices=("2dof", "3dof"), default="3dof")
-    s.add_argument("--seeds", type=int, default=1, help="random model/sensor errors per grid point (default 1)")
+    s.add_argument("--seeds", type=bounded(int, 1, 1000, "seeds"), default=1, help="random model/sensor errors per grid point (default 1)")
     s.add_argument("--seed", type=int, default=0, help="base seed of the random errors")
-    s.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPU count)")
+    s.add_argument("--jobs", type=bounded(int, 1, 256, "jobs"), default=None, help="worker processes (default: CPU count)")
     s.add_argument("--target", type=float, default=0.95, help="success rate for exit status 0 (default 0.95)")
     s.add_argument("--json", action="store_true")
     s.add_argument("-o", "--output", default=None, help="run directory (default runs/sweep)")

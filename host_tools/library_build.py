@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import re
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -37,7 +36,7 @@ from typing import Any, Callable, TextIO
 
 from host_tools import ddp
 from host_tools import plan as PL
-from host_tools.cli import load_robot_or_say
+from host_tools.cli import HEIGHT_RANGE_M, bounded, load_robot_or_say, max_iter_arg, writable_output
 from onboard.plans.records import LibraryError, Plan
 from onboard.plans.tlib import write_library
 from onboard.plans.validation import Limits, check_plan
@@ -91,6 +90,15 @@ def parse_axis(text: str, what: str) -> tuple[float, ...]:
     if not vals or not all(math.isfinite(v) for v in vals) or len(set(vals)) != len(vals):
         raise argparse.ArgumentTypeError(f"--{what} {text!r}: values must be finite and distinct")
     return vals
+
+
+def parse_heights(text: str) -> tuple[float, ...]:
+    """--height: a list or range of drop heights, each within cli.HEIGHT_RANGE_M."""
+    heights = parse_axis(text, "height")
+    low, high = HEIGHT_RANGE_M
+    if not all(low <= h <= high for h in heights):
+        raise argparse.ArgumentTypeError(f"--height {text!r}: allowed {low:g}..{high:g} m")
+    return heights
 
 
 def grid(heights: tuple[float, ...], pitches: tuple[float, ...], rolls: tuple[float, ...]) -> list[GridPoint]:
@@ -254,19 +262,17 @@ def build_library(robot: Any, heights: tuple[float, ...], pitches: tuple[float, 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register `tailright library`."""
     p = subparsers.add_parser("library", help="solve a grid of flight plans into a plan library (.tlib)")
-    # `--roll -60:60:10`: argparse takes "-60:60:10" for an option unless it looks like a negative
-    # number; widen this parser's notion of one to ranges and lists (no option here starts -<digit>).
-    p._negative_number_matcher = re.compile(r"^-\d[\d.:,eE+-]*$")
     p.add_argument("--robot", default="a1_tail", help="robot name or YAML path (default a1_tail)")
     p.add_argument("--roll", type=lambda s: parse_axis(s, "roll"), required=True, help="deg: start:stop:step or list")
     p.add_argument("--pitch", type=lambda s: parse_axis(s, "pitch"), required=True, help="deg: start:stop:step or list")
-    p.add_argument("--height", type=lambda s: parse_axis(s, "height"), default=(1.85,), help="m, list (default 1.85)")
+    p.add_argument("--height", type=parse_heights, default=(1.85,), help="m, list (default 1.85)")
     p.add_argument("--tail", choices=("2dof", "3dof"), default="3dof",
                    help="plan model (default 3dof: the plans choose the length; on the sweep of issue 6 "
                         "they land level more often than 2-DoF plans on a fixed retraction schedule)")
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: CPUs)")
-    p.add_argument("--max-iter", type=int, default=None, help="solver iteration cap per plan")
-    p.add_argument("-o", "--output", required=True, help="library file to write")
+    p.add_argument("--jobs", type=bounded(int, 1, 256, "jobs"), default=os.cpu_count() or 1,
+                   help="worker processes (default: CPUs)")
+    p.add_argument("--max-iter", type=max_iter_arg, default=None, help="solver iteration cap per plan")
+    p.add_argument("-o", "--output", type=writable_output, required=True, help="library file to write")
     p.set_defaults(func=run)
     return p
 

@@ -40,7 +40,11 @@ Attitude first, joints 3 (not larger): a tail heavier than planned lags its refe
 body, which feels the torque whatever the tail's mass, stays nearer its own; a large joint weight
 then spends torque pulling the tail back onto its path and turns the body past level.
 
-The reference plan keeps the DDP gains (the benchmark reports the solver's).
+The reference plan written by `tailright plan --reference` carries the tracking gains too (the
+DDP's own reach 1.4e4 on sim-b near the end, beyond GAIN_BOUND, and are not what a robot should
+fly); its JSON reports the largest DDP gain (`ddp_gain_max_abs`). `--gains ddp` writes the
+solver's gains where they fit the bound and refuses, with one line and exit 1, where they do not.
+The benchmark reads the solver's gains from `solve_plan(..., reference=True)` as before.
 """
 from __future__ import annotations
 
@@ -58,11 +62,11 @@ import numpy as np
 
 from host_tools import ddp
 from host_tools import problem as P
-from host_tools.cli import load_robot_or_say
+from host_tools.cli import height_arg, load_robot_or_say, max_iter_arg, writable_output
 from host_tools.ddp_backward import backward_pass, sweep_data
 from host_tools.model import TailModel
 from onboard.common import so3
-from onboard.plans.records import Library, Plan
+from onboard.plans.records import Library, LibraryError, Plan
 from onboard.plans.tlib import write_library
 
 
@@ -417,12 +421,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--robot", default="a1_tail", help="robot name or YAML path (default a1_tail)")
     p.add_argument("--init-ypr", type=parse_ypr, required=True, metavar="Y,P,R",
                    help="initial attitude [yaw, pitch, roll] in degrees (intrinsic Z-Y-X)")
-    p.add_argument("--height", type=float, default=P.REFERENCE_HEIGHT, help="drop height of the body CoM, m")
+    p.add_argument("--height", type=height_arg, default=P.REFERENCE_HEIGHT, help="drop height of the body CoM, m")
     p.add_argument("--tail", choices=("2dof", "3dof"), default="2dof")
     p.add_argument("--reference", action="store_true", help="the reference problem exactly (2dof only)")
     p.add_argument("--gains", choices=("ddp", "tracking"), default=None,
-                   help="feedback gains written (default: tracking for flight plans, ddp for --reference)")
-    p.add_argument("--max-iter", type=int, default=None, help="solver iteration cap")
+                   help="feedback gains written (default: tracking; ddp: the solver's own, refused beyond "
+                        "the .tlib gain bound)")
+    p.add_argument("--max-iter", type=max_iter_arg, default=None, help="solver iteration cap")
     p.add_argument("--retraction", choices=RETRACTIONS, default="planned",
                    help="2dof flight plans: plan with the retraction schedule on the 3-DoF model (planned, "
                         "default) or at full length holding still for a separate retraction (separate)")
@@ -430,7 +435,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--compare-retraction", action="store_true",
                    help="3-DoF plan vs 2-DoF plan + open-loop retraction at touch-down (on the 3-DoF model)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("-o", "--output", default=None, help="write a one-plan .tlib here")
+    p.add_argument("-o", "--output", type=writable_output, default=None, help="write a one-plan .tlib here")
     p.set_defaults(func=run)
     return p
 
@@ -446,7 +451,7 @@ def run(args: argparse.Namespace) -> int:
     options = ddp.SolverOptions(max_iter=args.max_iter) if args.max_iter else None
     try:
         out = solve_plan(robot, args.init_ypr, args.height, args.tail, args.reference, models=models,
-                         options=options, gains=args.gains, robustness=args.robustness,
+                         options=options, gains=args.gains or "tracking", robustness=args.robustness,
                          retraction=args.retraction)
     except ValueError as exc:  # e.g. a drop height below the landing clearance
         print(f"tailright plan: {exc}", file=sys.stderr)
@@ -455,7 +460,9 @@ def run(args: argparse.Namespace) -> int:
     report.update(converged=out.converged, status=out.result.status, plan=out.plan.name, tail=args.tail,
                   retraction=None if args.reference or args.tail == "3dof" else args.retraction,
                   reference=bool(args.reference), horizon_s=float(out.plan.t[-1]),
-                  touchdown_time_s=out.plan.touchdown_time, retract_start_s=out.plan.retract_start)
+                  touchdown_time_s=out.plan.touchdown_time, retract_start_s=out.plan.retract_start,
+                  gains=args.gains or "tracking", ddp_gain_max_abs=float(np.max(np.abs(out.result.K))),
+                  gain_max_abs=float(np.max(np.abs(out.plan.K))))
     if args.compare_retraction:
         cmp = compare_retraction(robot, args.init_ypr, args.height, models)
         report.update(touchdown_error_3dof_deg=cmp.error_3dof_deg,
@@ -463,7 +470,11 @@ def run(args: argparse.Namespace) -> int:
                       touchdown_error_2dof_plan_deg=cmp.error_2dof_plan_deg,
                       touchdown_error_2dof_scheduled_deg=cmp.error_2dof_scheduled_deg)
     if args.output:
-        write_library(args.output, one_plan_library(robot, [out.plan], {"command": "plan"}), robot=robot)
+        try:
+            write_library(args.output, one_plan_library(robot, [out.plan], {"command": "plan"}), robot=robot)
+        except (LibraryError, OSError) as exc:
+            print(f"tailright plan: not written to {args.output}: {exc}", file=sys.stderr)
+            return 1
         report["output"] = str(args.output)
     if args.json:
         print(json.dumps(report))

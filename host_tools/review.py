@@ -1,11 +1,15 @@
 """`tailright review`: what happened in a drop, from its MCAP log.
 
-Reads a log written by onboard.records.logger (also one cut off by a crash: everything flushed before the
-cut is reviewed, and the summary says the log is incomplete) and summarises the flight: phase
+Reads a log written by onboard.records.logger and summarises the flight: phase
 timeline, orientation at release and touch-down, the plan flown and how far the actual start was
 from it, tracking error, tail torques against their limits, tail length and retraction speed,
 touch-down detection latency against the harness's ground truth, loop timing, device errors and
 faults. `-o DIR` also writes the figures (host_tools.review_figures) and an HTML page.
+
+A file that is not a complete tailright log is an error (exit status 1): not MCAP at all, an MCAP
+another program wrote (its header's library is not "tailright"), or a log without its footer
+(cut off by a crash or still being written). `--partial` reviews a cut-off tailright log anyway,
+everything flushed before the cut, and the summary says it is incomplete.
 
 Contracts this module reads (written by others):
   * MCAP metadata "plan" (the daemon, at release): name, tail, distance_rad, heading_rad,
@@ -23,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import re
 import sys
 from dataclasses import dataclass, field
@@ -30,9 +35,11 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-
+from mcap.records import Header
+from mcap.stream_reader import StreamReader
 
 from onboard.common import so3
+from onboard.common.regular_file import open_regular
 from onboard.config import load_onboard
 from onboard.records.logger import read_log
 
@@ -576,14 +583,46 @@ def format_summary(s: dict[str, Any]) -> str:
 
 # -- command ------------------------------------------------------------------------------------
 
-def review(paths: Sequence[str | Path], out_dir: str | Path | None = None) -> dict[str, Any]:
-    """Review logs; with out_dir, write the figures and the HTML page there. One JSON-ready dict."""
+LOG_WRITER = "tailright"     # the MCAP header's library field in every log onboard.records writes
+
+
+def log_writer(path: str | Path) -> str | None:
+    """The MCAP header's library field, or None if the file does not start with an MCAP header."""
+    with open_log(path) as f:       # OSError: the caller says the file cannot be read
+        try:
+            record = next(iter(StreamReader(f, skip_magic=False, validate_crcs=True).records), None)
+        except Exception:  # noqa: BLE001 - not MCAP: the mcap library raises its own types
+            return None
+    return record.library if isinstance(record, Header) else None
+
+
+def open_log(path: str | Path) -> Any:
+    return os.fdopen(open_regular(path), "rb")
+
+
+def log_problem(path: str | Path) -> str:
+    """Why `path` is not a log to review ("" if it is)."""
+    writer = log_writer(path)
+    if writer is None:
+        return f"{path}: not an MCAP log (no MCAP header; allowed: a log written by tailrightd)"
+    if writer != LOG_WRITER:
+        return f"{path}: an MCAP file written by {writer or 'an unnamed writer'!r}, not a tailright log"
+    return ""
+
+
+def review(paths: Sequence[str | Path], out_dir: str | Path | None = None, partial: bool = False) -> dict[str, Any]:
+    """Review logs; with out_dir, write the figures and the HTML page there. One JSON-ready dict.
+    A file that is not a complete tailright log is an error (partial=True: a cut-off one is reviewed)."""
     flights, logs, errors = [], [], []
     for p in paths:
         try:
-            f = load_flight(p)
+            problem = log_problem(p)
+            f = load_flight(p) if not problem else None
         except OSError as exc:
             errors.append(f"{p}: cannot read the log ({exc.strerror or exc})")
+            continue
+        if f is None or (not f.complete and not partial):
+            errors.append(problem or f"{f.error} (--partial reviews what was flushed before the cut)")
             continue
         flights.append(f)
         logs.append(summarise(f))
@@ -597,7 +636,11 @@ def review(paths: Sequence[str | Path], out_dir: str | Path | None = None) -> di
 
 
 def _run(args: argparse.Namespace) -> int:
-    result = review(args.logs, args.output)
+    if args.output is not None and Path(args.output).exists() and not Path(args.output).is_dir():
+        print(f"tailright review: -o {args.output}: exists and is not a directory (allowed: a directory, "
+              "created if missing)", file=sys.stderr)
+        return 2
+    result = review(args.logs, args.output, args.partial)
     if args.json:
         print(json.dumps(result, indent=None, allow_nan=False))
     else:
@@ -618,5 +661,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="logs to review (several: overlaid in the figures)")
     p.add_argument("-o", "--output", metavar="DIR", help="write the figures (PNG) and report.html here")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.add_argument("--partial", action="store_true",
+                   help="also review a log cut off by a crash (what was flushed before the cut)")
     p.set_defaults(func=_run)
     return p

@@ -67,8 +67,26 @@ def _ftp_settings() -> Any:
     ])
 
 
+_URL_SCHEMES = ("udp", "udpin", "udpout", "tcp", "tcpin")
+
+
+def link_url(text: str) -> str:
+    """--to: a pymavlink network address SCHEME:HOST:PORT, or a serial device that exists."""
+    scheme, _, rest = text.partition(":")
+    host, _, port = rest.rpartition(":")
+    if scheme in _URL_SCHEMES and host and port.isdigit() and 0 < int(port) < 65536:
+        return text
+    if text.startswith("/dev/") and Path(text.split(",")[0]).exists():
+        return text
+    raise argparse.ArgumentTypeError(f"--to {text!r}: allowed {', '.join(s + ':HOST:PORT' for s in _URL_SCHEMES)} "
+                                     "or a serial device /dev/...[,BAUD]")
+
+
 def _connect(url: str, key: bytes | None, deadline: float) -> tuple[Any, int, int]:
-    conn = mavutil.mavlink_connection(url, source_system=GCS_SYSTEM, source_component=GCS_COMPONENT)
+    try:
+        conn = mavutil.mavlink_connection(url, source_system=GCS_SYSTEM, source_component=GCS_COMPONENT)
+    except OSError as exc:      # refused TCP, a serial port that cannot open, an address in use
+        raise UploadError(f"cannot connect to {url}: {exc.strerror or exc}") from None
     if key is not None:
         conn.setup_signing(key, sign_outgoing=True)
     while time.monotonic() < deadline:
@@ -251,7 +269,7 @@ def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser("upload", help="upload a plan library to the robot and activate it",
                               description=__doc__.splitlines()[0])
     p.add_argument("library", type=Path, help="the .tlib file")
-    p.add_argument("--to", required=True, metavar="URL",
+    p.add_argument("--to", type=link_url, required=True, metavar="URL",
                    help="pymavlink address, e.g. udp:0.0.0.0:14550 (listen) or udpout:ROBOT:14555")
     p.add_argument("--key", type=Path, default=None, help="32-byte signing key file (tailright keygen)")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds for the whole upload (default 120)")

@@ -36,11 +36,22 @@ EXIT_CONFIG = 78
 log = logging.getLogger("tailrightd")
 
 
+def _rt_priority(text: str) -> int:
+    """SCHED_FIFO priorities are 1..99 on Linux (sched_get_priority_max); 0 = normal scheduling."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"--rt-priority {text!r}: allowed 0 (normal scheduling) or 1..99 (SCHED_FIFO)")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tailrightd", description="Tailright onboard daemon (tail controller).")
     p.add_argument("--config", type=Path, default=None,
                    help="onboard.yaml (default: $TAILRIGHT_CONFIG_DIR/onboard.yaml, else the repository's)")
-    p.add_argument("--rt-priority", type=int, default=50, metavar="N",
+    p.add_argument("--rt-priority", type=_rt_priority, default=50, metavar="N",
                    help="SCHED_FIFO priority of the control thread, 1..99; 0 = normal scheduling (default 50)")
     p.add_argument("--cpu", type=int, action="append", default=[], metavar="N",
                    help="pin the control thread to this CPU (repeatable; default: as systemd's CPUAffinity)")

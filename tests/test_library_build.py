@@ -34,12 +34,15 @@ def test_parse_axis_ranges_and_lists():
 
 
 def test_negative_ranges_parse_as_values():
-    parser = argparse.ArgumentParser(prog="tailright")
-    LB.add_parser(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(["library", "--roll", "-60:60:10", "--pitch", "-45:45:7.5", "--height", "1.0,1.85",
-                              "-o", "x.tlib"])
+    from host_tools.cli import build_parser, join_negative_values
+    parser = build_parser()
+
+    def parse(argv: list[str]) -> argparse.Namespace:
+        return parser.parse_args(join_negative_values(parser, argv))
+
+    args = parse(["library", "--roll", "-60:60:10", "--pitch", "-45:45:7.5", "--height", "1.0,1.85", "-o", "x.tlib"])
     assert len(args.roll) == 13 and args.pitch[0] == -45.0 and args.height == (1.0, 1.85)
-    args = parser.parse_args(["library", "--roll", "-10,-5", "--pitch", "-3", "-o", "x.tlib"])
+    args = parse(["library", "--roll", "-10,-5", "--pitch", "-3", "-o", "x.tlib"])
     assert args.roll == (-10.0, -5.0) and args.pitch == (-3.0,)
 
 

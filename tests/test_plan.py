@@ -67,7 +67,7 @@ def test_bad_arguments_are_refused(capsys):
     assert "yaw,pitch,roll" in capsys.readouterr().err
     assert _cli(["plan", "--init-ypr", "1,2,3", "--reference", "--tail", "3dof"]) == 2
     assert _cli(["plan", "--init-ypr", "1,2,3", "--robot", "no_such_robot"]) == 2
-    assert _cli(["plan", "--init-ypr", "1,2,3", "--height", "0.1"]) == 2
+    assert _cli(["plan", "--init-ypr", "1,2,3", "--height", "0.22"]) == 2      # a1_tail's feet: 0.236 m
     assert "below the landing clearance" in capsys.readouterr().err
 
 

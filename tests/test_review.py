@@ -354,7 +354,9 @@ def test_truncated_log_says_incomplete_and_summarises_what_is_there(drop_log: Pa
     assert s["timeline"]["release_s"] == full["timeline"]["release_s"]
     assert 0 < s["message_counts"]["/imu"] < full["message_counts"]["/imu"]
     assert s["orientation"]["release"] == full["orientation"]["release"]
-    rc, out, _ = _cli(str(cut), capsys=capsys)
+    rc, out, err = _cli(str(cut), capsys=capsys)
+    assert rc == 1 and out == "" and "incomplete" in err and "--partial" in err and len(err.splitlines()) == 1
+    rc, out, _ = _cli(str(cut), "--partial", capsys=capsys)
     assert rc == 0 and "LOG INCOMPLETE" in out and "reviewing what was flushed" in out
 
 
@@ -428,7 +430,8 @@ def test_figures_and_html_for_overlaid_logs(drop_log: Path, tmp_path: Path,
     other = generate_drop(tmp_path / "b", DropSpec(name="other", seed=3, heading=-0.5, fall_time=0.62))
     cut = _cut(drop_log, tmp_path / "cut.mcap", 0.5)
     out_dir = tmp_path / "report"
-    rc, out, _ = _cli(str(drop_log), str(other), str(cut), "-o", str(out_dir), "--json", capsys=capsys)
+    rc, out, _ = _cli(str(drop_log), str(other), str(cut), "-o", str(out_dir), "--json", "--partial",
+                      capsys=capsys)
     assert rc == 0
     obj = json.loads(out)
     assert len(obj["logs"]) == 3

@@ -18,6 +18,7 @@ from typing import Any, TypeVar
 
 import yaml
 
+from onboard.common.regular_file import read_regular
 from onboard.config.schema import ConfigError, Section, coerce_section, spec
 from onboard.config.daemon import (
     CanConfig, DetectorConfig, LinkConfig, LoopsConfig, OnboardConfig, PathsConfig, PhasesConfig, TimeoutsConfig,
@@ -102,11 +103,16 @@ _StrictLoader.add_implicit_resolver(
 )
 
 
+MAX_CONFIG_BYTES = 1 << 20     # a configuration file is a few kB
+
+
 def _read_yaml(path: Path) -> Any:
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"cannot read ({err})", file=path) from None
+        text = read_regular(path, MAX_CONFIG_BYTES).decode("utf-8")
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        detail = err.strerror if isinstance(err, OSError) and err.strerror else err
+        raise ConfigError(f"cannot read ({detail}; allowed: a regular YAML file of at most "
+                          f"{MAX_CONFIG_BYTES} bytes)", file=path) from None
     try:
         data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 -- a SafeLoader subclass
     except yaml.MarkedYAMLError as err:

@@ -29,13 +29,14 @@ from __future__ import annotations
 
 import errno
 import os
-import stat
 import struct
 import zlib
 from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
 from typing import Callable, Iterable
+
+from onboard.common.regular_file import open_regular
 
 HEADER = struct.Struct("<HBBBBBBI")  # seq, session, opcode, size, req_opcode, burst_complete, pad, offset
 PAYLOAD_BYTES = 251
@@ -285,10 +286,7 @@ class MavFtpServer:
         self._close(key)  # a client re-using its session number has given up on the old file
         if len(self._sessions) >= self.limits.max_sessions:
             raise _Refused(FtpError.NO_SESSIONS_AVAILABLE)
-        fd = os.open(path, flags | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            os.close(fd)
-            raise _Refused(FtpError.FAIL_ERRNO, errno.EISDIR)
+        fd = open_regular(path, flags | os.O_NOFOLLOW, 0o644)   # a FIFO neither blocks the loop nor opens
         session = _Session(fd, path, writable)
         self._sessions[key] = session
         return session
@@ -441,9 +439,9 @@ class MavFtpServer:
 
 
 def file_crc32(path: Path, chunk: int = 1 << 20) -> int:
-    """MAVLink CRC32 of a file, read in chunks (zlib releases the GIL on large buffers)."""
+    """MAVLink CRC32 of a regular file, read in chunks (zlib releases the GIL on large buffers)."""
     crc = 0
-    with open(path, "rb") as f:
+    with os.fdopen(open_regular(path, os.O_RDONLY | os.O_NOFOLLOW), "rb") as f:
         while block := f.read(chunk):
             crc = mavlink_crc32(block, crc)
     return crc

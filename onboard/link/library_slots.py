@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
 from onboard.common.atomic_file import write_atomic
+from onboard.common.regular_file import open_regular
 from onboard.link.ftp import mavlink_crc32
 from onboard.plans.records import Library, LibraryError
 from onboard.plans.tlib import decode_library
@@ -81,7 +82,7 @@ class LibraryActivator:
 
     def _read(self, path: Path) -> bytes:
         try:
-            fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+            fd = open_regular(path, os.O_RDONLY | os.O_NOFOLLOW)
         except FileNotFoundError:
             raise ActivationError(f"{path.name}: no such upload in {self.library_dir}") from None
         except OSError as exc:
