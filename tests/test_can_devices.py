@@ -649,3 +649,74 @@ def test_vesc_uart_over_pty():
         os.close(master)
         os.close(slave)
     run(main())
+
+
+# ---- plausibility of the VESC's telemetry ---------------------------------------------------
+class _Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _status5(dev: VescDevice, transport: CanTransport, tacho: int) -> None:
+    data = struct.pack(">ihh", tacho, 242, 0)
+    transport.dispatch(can.Message(arbitration_id=can_id(CanPacket.STATUS_5, VESC.can_id), data=data,
+                                   is_extended_id=True))
+
+
+def test_vesc_wild_tachometer_is_refused_counted_and_never_commanded():
+    """A well-formed STATUS 5 whose tachometer jumped -5e7 counts in one status period (26 km of
+    tail at 40000 ERPM the drive would need hours): refused, counted; the length and the length
+    controller's next command stay what the real counts say."""
+    clock, transport = _Clock(), _bare_transport()
+    dev = VescDevice(VESC, clock=clock, can_transport=transport)
+    _status5(dev, transport, -840)
+    dev.set_length_reference(0.30)
+    clock.t += 0.02
+    _status5(dev, transport, -840 - 50)           # 50 counts in 20 ms: 2500 counts/s, possible
+    length = dev.length
+    assert length == pytest.approx(0.30 + dev.gearing.metres(-50))
+    clock.t += 0.02
+    _status5(dev, transport, -50_000_000)
+    assert dev.counters.implausible == 1 and dev.length == length and dev.telemetry.tachometer == -890
+    ctl = LengthController.from_config(VESC, (0.12, 0.49), status_timeout_s=0.2)
+    ctl.hold(length)
+    sp = ctl.update(clock.t, dev.telemetry)
+    assert sp is None or abs(sp.value) < 1000, sp      # holding where it is: no full-speed run
+    transport.dispatch(can.Message(arbitration_id=can_id(CanPacket.STATUS, VESC.can_id),
+                                   data=struct.pack(">ihh", 10**9, 0, 0), is_extended_id=True))
+    assert dev.counters.implausible == 2 and dev.telemetry.erpm == 0.0
+    transport.close()
+
+
+def test_vesc_restart_is_a_new_count_and_drops_the_length_reference():
+    clock, transport = _Clock(), _bare_transport()
+    dev = VescDevice(VESC, clock=clock, can_transport=transport)
+    _status5(dev, transport, 90_000)
+    dev.set_length_reference(0.12)
+    for k in range(3):                                # the VESC rebooted: counts from 0, consistently
+        clock.t += 0.02
+        _status5(dev, transport, k)
+    assert dev.counters.implausible == 2 and dev.telemetry.rebased == 1
+    assert dev.length is None and not dev.telemetry.referenced and dev.telemetry.tachometer == 2
+    transport.close()
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.floats(0.0, 0.1), st.integers(-2**31, 2**31 - 1)), min_size=1, max_size=40))
+def test_vesc_accepted_tachometers_never_move_faster_than_the_drive(receipts):
+    clock, transport = _Clock(), _bare_transport()
+    dev = VescDevice(VESC, clock=clock, can_transport=transport)
+    t = dev.telemetry
+    last = None
+    for dt, tacho in receipts:
+        clock.t += dt
+        before = (t.tachometer, t.t_tacho, t.rebased)
+        _status5(dev, transport, tacho)
+        if last is not None and t.tacho_seq > last and t.rebased == before[2]:
+            assert abs(t.tachometer - before[0]) <= t.max_erpm / 10 * (clock.t - before[1]) + 12
+        last = t.tacho_seq
+    assert dev.counters.status_frames == len(receipts)
+    transport.close()

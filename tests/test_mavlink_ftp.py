@@ -284,3 +284,22 @@ def test_pymavlink_mavftp_uploads_lists_and_reads_back(tmp_path: Path):
     assert got.error_code == 0 and (tmp_path / "back.tlib").read_bytes() == data
     assert missing.error_code == FtpError.FILE_NOT_FOUND
     assert (tmp_path / "library" / "slot0.tlib").read_bytes() == data
+
+
+@pytest.mark.parametrize("opcode", [Op.OPEN_FILE_RO, Op.OPEN_FILE_WO, Op.CREATE_FILE, Op.CALC_FILE_CRC32])
+def test_a_fifo_in_the_library_directory_is_refused_at_once(server: MavFtpServer, opcode: int):
+    """Open/Create on a FIFO must neither block the event loop (a plain open waits for the other
+    end forever) nor open it: a NAK at once, the server still answering."""
+    import threading
+    os.mkfifo(server.root / "fifo")
+    box: dict = {}
+    worker = threading.Thread(target=lambda: box.setdefault("p", reply(server, req(1, opcode, b"/fifo"))), daemon=True)
+    worker.start()
+    worker.join(5.0)
+    if worker.is_alive():     # unblock the stuck open before failing
+        os.close(os.open(server.root / "fifo", os.O_RDWR | os.O_NONBLOCK))
+        pytest.fail(f"FTP opcode {opcode} blocked on a FIFO")
+    code = nak(box["p"])
+    assert code in ((FtpError.FAIL_ERRNO, errno.EINVAL), (FtpError.FAIL_ERRNO, errno.ENXIO),
+                    (FtpError.FILE_NOT_FOUND,)), code
+    assert reply(server, req(2, Op.CREATE_FILE, b"/slot1.tlib", session=1)).opcode == Op.ACK   # still serving

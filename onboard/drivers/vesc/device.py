@@ -27,7 +27,7 @@ from onboard.drivers.vesc.comm import (Comm, FwVersion, VescValues, comm_fw_vers
                                        comm_set_current_brake, comm_set_rpm, parse_fw_version, parse_get_values)
 from onboard.drivers.vesc.framing import CanBufferAssembler, UartPacketParser, encode_can_buffer, encode_packet
 from onboard.drivers.vesc.setpoint import RELEASE, Setpoint, SetpointKind
-from onboard.drivers.vesc.telemetry import VescTelemetry
+from onboard.drivers.vesc.telemetry import ERPM_MARGIN, VescTelemetry
 from onboard.transports.base import ByteTransport
 from onboard.transports.can import CanTransport
 from onboard.drivers.transmission import LengthGearing
@@ -44,6 +44,7 @@ class VescCounters:
     status_frames: int = 0
     ignored: int = 0              # frames for other nodes / commands we do not handle
     malformed: int = 0            # short status frames, unparsable replies
+    implausible: int = 0          # well-formed values the drive cannot produce (telemetry.py), refused
     replies: int = 0
     polls: int = 0
     poll_timeouts: int = 0
@@ -73,7 +74,7 @@ class VescDevice:
         self.poll_values = self.uart if poll_values is None else poll_values
         self.counters = VescCounters()
         self.gearing = LengthGearing.from_config(cfg)
-        self.telemetry = VescTelemetry(self.gearing)
+        self.telemetry = VescTelemetry(self.gearing, max_erpm=cfg.erpm_limit * ERPM_MARGIN)
         self._can = can_transport
         self._serial = serial
         self._own_serial = False
@@ -266,11 +267,15 @@ class VescDevice:
         now = self.clock()
         t = self.telemetry
         if isinstance(status, Status1):
-            t.on_motion(now, status.erpm, status.current, status.duty)
+            ok = t.on_motion(now, status.erpm, status.current, status.duty)
         elif isinstance(status, Status5):
-            t.on_tacho(now, status.tachometer, status.v_in)
-        elif isinstance(status, Status4):
-            t.on_temps(now, status.temp_fet, status.temp_motor, status.current_in)
+            ok = t.on_tacho(now, status.tachometer, status.v_in)
+        else:
+            if isinstance(status, Status4):
+                t.on_temps(now, status.temp_fet, status.temp_motor, status.current_in)
+            return
+        if not ok:
+            self.counters.implausible += 1      # refused like a malformed frame (telemetry.py)
 
     def _on_payload(self, payload: bytes) -> None:
         comm = payload[0]
@@ -288,7 +293,8 @@ class VescDevice:
                 fut.set_result(payload)
 
     def _apply_values(self, v: VescValues) -> None:
-        self.telemetry.on_values(self.clock(), v)
+        if not self.telemetry.on_values(self.clock(), v):
+            self.counters.implausible += 1
 
 
 _TIME_EPS = 1e-6   # 100.05 - 100.0 < 0.05 in binary: a period must not slip by a whole tick
