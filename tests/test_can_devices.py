@@ -716,7 +716,7 @@ def test_vesc_accepted_tachometers_never_move_faster_than_the_drive(receipts):
         before = (t.tachometer, t.t_tacho, t.rebased)
         _status5(dev, transport, tacho)
         if last is not None and t.tacho_seq > last and t.rebased == before[2]:
-            assert abs(t.tachometer - before[0]) <= t.max_erpm / 10 * (clock.t - before[1]) + 12
+            assert abs(t.tachometer - before[0]) <= t.max_erpm / 10 * max(clock.t - before[1], 0.05) + 12
         last = t.tacho_seq
     assert dev.counters.status_frames == len(receipts)
     transport.close()

@@ -22,6 +22,7 @@ class DaemonCounters:
     bad_commands: int = 0         # link / operator input refused
     library_errors: int = 0
     log_drops: int = 0
+    logger_failures: int = 0      # the logger process died or stalled (reported by name)
     leg_errors: int = 0
     link_errors: int = 0
     loop_errors: int = 0

@@ -24,6 +24,8 @@ from collections import deque
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
+from pymavlink.dialects.v20.common import MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO
+
 from onboard.app.devices import DaemonError, Devices, Transports
 from onboard.app.library_manager import LibraryManager
 from onboard.app.counters import DaemonCounters
@@ -63,6 +65,7 @@ HEALTH_STALE_S = 1.0         # the watchdog also needs a health loop that ran th
 _EV_ARMED, _EV_RELEASE, _EV_DISARMED, _EV_FAULT = (EventKind.ARMED, EventKind.RELEASE, EventKind.DISARMED,
                                                    EventKind.FAULT)
 _EV_ARM_REFUSED = EventKind.ARM_REFUSED
+_SEVERITY_CRITICAL, _SEVERITY_INFO = MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO
 _NO_COMMAND, _NO_FAULT = Command.NONE, (FaultReason.NONE, "")
 
 
@@ -114,6 +117,7 @@ class Daemon:
         # health facts refreshed by the health loop
         self.imu_rate = 0.0
         self.logger_ok = False
+        self._logger_seen = False        # the logger ran once: a later loss is a failure to report
         self._health_last_t = -math.inf
         self._last_watchdog = -math.inf
         self._watchdog_period = WATCHDOG_DEFAULT_PERIOD_S
@@ -505,7 +509,7 @@ class Daemon:
     def _health_cycle(self, now: float) -> None:
         self._health_last_t = now
         self.imu_rate = self.imu.health().rate_hz
-        self.logger_ok = self.tick_log is not None and self.tick_log.alive(now)
+        self._check_logger(now)
         self._home_late()
         if self.state.phase == Phase.IDLE:
             self.devices.reenable_silent_motors(now, self.phase_cfg.motor_reply_s * 10, self.counters)
@@ -518,6 +522,34 @@ class Daemon:
         if now >= self._next_summary:
             self._next_summary = now + SUMMARY_PERIOD_S
             self._refresh_summaries(now)
+
+    def _check_logger(self, now: float) -> None:
+        """logger_ok for the pre-arm check; its loss is said by name once (journal, STATUSTEXT),
+        and so is its return."""
+        if self.tick_log is None:
+            self.logger_ok = False
+            return
+        failure = self.tick_log.failure(now)
+        ok = not failure
+        if ok != self.logger_ok and (self._logger_seen or not ok):
+            if ok:
+                text, level = "logger running again: arming allowed", logging.INFO
+            else:
+                self.counters.logger_failures += 1
+                text, level = f"LOGGER FAILED: {failure}; arming refused (logger_running)", logging.ERROR
+            log.log(level, "%s", text)
+            self._tell_ground(text, _SEVERITY_CRITICAL if not ok else _SEVERITY_INFO)
+        self._logger_seen = self._logger_seen or ok
+        self.logger_ok = ok
+
+    def _tell_ground(self, text: str, severity: int) -> None:
+        if self.link is None:
+            return
+        try:
+            self.link.statustext(text, severity)
+        except Exception as exc:  # noqa: BLE001 - a link bug must not reach the tail
+            self.counters.link_errors += 1
+            log.warning("statustext failed: %r", exc)
 
     def _log_health(self, now: float) -> None:
         if self.tick_log is None:

@@ -77,6 +77,13 @@ class TickLog:
     def alive(self, now: float) -> bool:
         return bool(self.sink.alive(int(now * 1e9)))
 
+    def failure(self, now: float) -> str:
+        """Why the sink is not alive ("" if it is), in the sink's words where it has them."""
+        failure = getattr(self.sink, "failure", None)
+        if failure is not None:
+            return str(failure(int(now * 1e9)))
+        return "" if self.alive(now) else "log sink not alive"
+
     def begin_session(self, now: float, metadata: dict[str, dict[str, str]]) -> None:
         """A new log file (at arming); the ARMED event is its first record."""
         self.end_session(now)

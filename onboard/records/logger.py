@@ -349,8 +349,20 @@ class Logger(RingSink):
 
     def alive(self, now_ns: int, max_age_s: float = 0.5) -> bool:
         """The logger_running pre-arm fact: its process is up and its heartbeat is fresh."""
-        return (self._proc is not None and self._proc.is_alive()
-                and now_ns - self.ring.heartbeat_ns <= max_age_s * 1e9)
+        return not self.failure(now_ns, max_age_s)
+
+    def failure(self, now_ns: int, max_age_s: float = 0.5) -> str:
+        """Why the logger is not running ("" if it is), for the operator."""
+        if self._proc is None:
+            return "logger process not started"
+        if not self._proc.is_alive():
+            code = self._proc.exitcode
+            how = f"killed by signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+            return f"logger process {self._proc.pid} died ({how})"
+        age = (now_ns - self.ring.heartbeat_ns) / 1e9
+        if age > max_age_s:
+            return f"logger process {self._proc.pid} stalled (heartbeat {age:.2f} s old, limit {max_age_s} s)"
+        return ""
 
     def stop(self, timeout: float = 5.0) -> None:
         self.ring.flush()

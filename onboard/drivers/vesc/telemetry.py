@@ -4,8 +4,9 @@ controller and the daemon read.
 Plausibility: a receipt the drive cannot have produced is refused (False; the device counts it)
 and never reaches the length: an ERPM beyond `max_erpm` (the configured ERPM limit with a margin),
 or a tachometer that moved more since the last accepted one than `max_erpm` allows in the time
-between them (6 counts per electrical revolution: counts/s = ERPM / 10) plus a few counts of
-jitter. A VESC that rebooted restarts its tachometer at 0: IMPLAUSIBLE_REBASE consecutive
+between their receipts, at least BUNCHED_S (6 counts per electrical revolution: counts/s =
+ERPM / 10), plus a few counts of jitter. That is loose (0.16 m at 60000 ERPM in 50 ms) and still
+refuses a corrupted or spoofed count by orders of magnitude. A VESC that rebooted restarts its tachometer at 0: IMPLAUSIBLE_REBASE consecutive
 refused tachometers that agree with each other are a new count, and the length reference is
 dropped (length unknown: the daemon homes again before it arms).
 
@@ -26,6 +27,7 @@ from onboard.drivers.vesc.comm import VescValues
 ERPM_MARGIN = 1.5          # max_erpm = erpm_limit x this: the speed loop overshoots its limit a little
 TACHO_JITTER_COUNTS = 12   # edges that may come and go around a standing motor
 IMPLAUSIBLE_REBASE = 3
+BUNCHED_S = 0.05           # receipts bunch when the loop runs late: a burst may span this much motion
 
 
 @dataclass(slots=True)
@@ -97,8 +99,8 @@ class VescTelemetry:
         self._update_length()
 
     def _plausible(self, now: float, tachometer: int) -> bool:
-        dt = max(now - self.t_tacho, 0.0) if self.t_tacho is not None else 0.0
-        reach = self.max_erpm / 10.0 * dt + TACHO_JITTER_COUNTS if dt > 0.0 else TACHO_JITTER_COUNTS
+        dt = max(now - self.t_tacho, BUNCHED_S) if self.t_tacho is not None else BUNCHED_S
+        reach = self.max_erpm / 10.0 * dt + TACHO_JITTER_COUNTS
         if abs(tachometer - self.tachometer) <= reach:
             self._pending.clear()
             return True
