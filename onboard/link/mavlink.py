@@ -32,8 +32,9 @@ Telemetry choices:
 Addressing: `link.url` "udpout:HOST:PORT" sends telemetry to that ground station from an
 ephemeral port (QGC listens on 14550); "udpin:HOST:PORT" (or "udp:") binds that address and
 serves whoever talks to it. Either way every peer heard in the last PEER_TIMEOUT_S also receives
-telemetry (at most MAX_PEERS), and replies go to the address the request came from, addressed
-to the requester's system/component.
+telemetry (at most MAX_PEERS, onboard.link.peers: unsigned or spoofed traffic cannot evict a
+station that is heard, nor one that signs), and replies go to the address the request came from,
+addressed to the requester's system/component.
 
 Signing (onboard.link.signing): with link.key_file set, the key is loaded at construction
 (refusing a group/world-readable file), everything sent is signed, and unsigned or badly signed
@@ -62,6 +63,7 @@ from onboard.link.ftp import FtpLimits, MavFtpServer  # noqa: E402
 from onboard.link.commands import AUTOPILOT_VERSION_ID, CommandHandler, CommandOutcome, CommandTarget  # noqa: E402
 from onboard.link.library_slots import LibraryActivator  # noqa: E402
 from onboard.link.params import ParamReply, ParamServer, ParamStore  # noqa: E402
+from onboard.link.peers import PeerTable  # noqa: E402
 from onboard.link.signing import TimestampStore, install_signing, load_key, start_timestamp, timestamp_from_unix  # noqa: E402,E501
 
 HEARTBEAT_PERIOD_S = 1.0
@@ -111,7 +113,8 @@ class LinkCounters:
     handler_errors: int = 0      # a bug in a handler; the request is dropped, the link lives on
     sent: int = 0
     send_errors: int = 0
-    peers_evicted: int = 0
+    peers_evicted: int = 0       # by an authenticated newcomer (onboard.link.peers)
+    peers_refused: int = 0       # a newcomer found the table full of stations it may not evict
 
 
 def parse_url(url: str) -> tuple[str, str, int]:
@@ -166,7 +169,7 @@ class MavlinkLink:
             install_signing(self.mav, key, start_timestamp(wall_clock(), self._ts_store.load()))
         self._bind: Addr = (host, port) if self.mode == "in" else ("0.0.0.0" if host != "127.0.0.1" else host, 0)
         self._fixed_peer: Addr | None = (host, port) if self.mode == "out" else None
-        self._peers: dict[Addr, float] = {}
+        self._peers = PeerTable(MAX_PEERS, PEER_TIMEOUT_S)
         self._transport: asyncio.DatagramTransport | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._pending: set[asyncio.Future] = set()
@@ -313,21 +316,18 @@ class MavlinkLink:
                 self.counters.send_errors += 1
 
     def _broadcast(self, msg: Any) -> None:
-        peers = list(self._peers)
+        peers = self._peers.addresses()
         if self._fixed_peer is not None and self._fixed_peer not in self._peers:
             peers.append(self._fixed_peer)
         self._send(msg, peers)
 
     def _prune_peers(self, now: float) -> None:
-        for addr in [a for a, seen in self._peers.items() if now - seen > PEER_TIMEOUT_S]:
-            del self._peers[addr]
+        self._peers.prune(now)
 
-    def _remember(self, addr: Addr) -> None:
-        if addr not in self._peers and len(self._peers) >= MAX_PEERS:
-            oldest = min(self._peers, key=self._peers.__getitem__)
-            del self._peers[oldest]
-            self.counters.peers_evicted += 1
-        self._peers[addr] = self._now
+    def _remember(self, addr: Addr, msg: Any) -> None:
+        peers = self._peers
+        peers.heard(addr, self._now, self._signed and bool(msg.get_signed()))
+        self.counters.peers_evicted, self.counters.peers_refused = peers.evicted, peers.refused
 
     def _offload(self, work: Callable[[], Any], done: Callable[[Any], None]) -> None:
         """Run `work` in a worker thread, then `done(result)` on the loop."""
@@ -367,7 +367,7 @@ class MavlinkLink:
                     self.counters.bad_frames += 1
                 continue
             self.counters.messages += 1
-            self._remember(addr)
+            self._remember(addr, msg)
             try:
                 self._dispatch(msg, addr)
             except Exception:
