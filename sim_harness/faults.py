@@ -6,6 +6,7 @@ happens on the robot, so the daemon meets it through its own drivers:
   MotorSilent       one AK60-6 stops answering (its driver hangs; it still hears the bus)
   RetractStall      the worm drive's force limit drops below the tail's centrifugal load
   SerialCorruption  bytes of LPMS packets are flipped on the UART
+  BusOff            the Pi's CAN controller goes bus-off and restarts after restart_s
 (A bad library file is not a device fault: see tests/test_faults.py, which writes one.)
 
 A fault has three hooks the drop calls: `install(world, cfg)` before the daemon starts,
@@ -146,4 +147,59 @@ class SerialCorruption(Fault):
         lpms.imp = dataclasses.replace(lpms.imp, corrupt_prob=self.packet_probability)
 
 
-__all__ = ["Fault", "ImuDropout", "CanFrameLoss", "MotorSilent", "RetractStall", "SerialCorruption"]
+CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x040, 0x100    # linux/can/error.h error classes
+
+
+@dataclass
+class BusOff(Fault):
+    """The host's CAN controller goes bus-off `after_s` after the release: the kernel reports an
+    error frame (class bus-off), sends fail and nothing is received; `restart_s` later the
+    controller restarts (systemd/80-tailright-can0.network: RestartSec=100ms; None: never),
+    reported by an error frame (class restarted), and traffic resumes. The devices hear nothing
+    meanwhile, so their own timeouts act. What the motors were commanded from the bus-off on is
+    kept in `commands` (t, per motor: kp, kd, t_ff) for the test to read."""
+
+    after_s: float = 0.15
+    restart_s: float | None = 0.1
+    record_s: float = 0.3
+    commands: list[tuple[float, tuple[tuple[float, float, float], ...]]] = field(default_factory=list)
+    _start: float | None = field(default=None, init=False)
+    _off: bool = field(default=False, init=False)
+    restarted_at: float | None = field(default=None, init=False)
+
+    def install(self, world: Any, cfg: Any) -> None:
+        bus = world.wiring.bus
+        deliver = world.wiring.can.dispatch
+
+        def to_host(frame: Any) -> None:
+            if self._off and not frame.is_error_frame:
+                return           # a bus-off controller receives nothing
+            deliver(frame)
+
+        bus.connect(to_host)
+
+    def on_release(self, monitor: Any, t: float) -> None:
+        self._start = t + self.after_s
+
+    def on_step(self, monitor: Any, t: float) -> None:
+        if self._start is None or t < self._start:
+            return
+        bus = monitor.world.wiring.bus
+        if not self._off and self.restarted_at is None:
+            self._off = bus.refuse_sends = True
+            bus.inject(_error_frame(CAN_ERR_BUSOFF))
+        elif self._off and self.restart_s is not None and t >= self._start + self.restart_s:
+            self._off = bus.refuse_sends = False
+            self.restarted_at = t
+            bus.inject(_error_frame(CAN_ERR_RESTARTED))
+        if t <= self._start + self.record_s:
+            motors = monitor.world.emulators.tail.motors
+            self.commands.append((t, tuple((m.command.kp, m.command.kd, m.command.t_ff) for m in motors)))
+
+
+def _error_frame(error_class: int) -> Any:
+    import can
+    return can.Message(arbitration_id=error_class, is_error_frame=True, data=bytes(8))
+
+
+__all__ = ["Fault", "ImuDropout", "CanFrameLoss", "MotorSilent", "RetractStall", "SerialCorruption", "BusOff"]

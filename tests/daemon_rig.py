@@ -147,6 +147,7 @@ class Rig:
     library: bool = True
     log_sink: Any = None
     cfg_extra: dict[str, Any] = field(default_factory=dict)
+    vesc_app_timeout_ms: int | None = 1000     # the VESC's App Settings timeout (None: not answered)
 
     def __post_init__(self) -> None:
         self.pty = Pty()
@@ -158,6 +159,7 @@ class Rig:
         self.imu = ImuSim(self.pty.master)
         self.motors = [AkSim(self.ch, 1), AkSim(self.ch, 2)]
         self.vesc_sim = VescSim(self.ch, self.cfg.vesc.can_id)
+        self.vesc_sim.app_timeout_ms = self.vesc_app_timeout_ms
         self.vesc = VescStepper(self.vesc_sim)
         self.daemon: Daemon | None = None
         self._run_task: asyncio.Task[None] | None = None

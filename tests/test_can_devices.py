@@ -352,6 +352,7 @@ class VescSim:
         self.stop_tacho = 0
         self.current_limit = 30.0
         self.stuck = False
+        self.app_timeout_ms: int | None = 1000     # App Settings timeout (None: no GET_APPCONF answer)
         self.asm = CanBufferAssembler()
         self.notifier = can.Notifier(self.bus, [self.on_msg], timeout=0.05)
 
@@ -378,6 +379,10 @@ class VescSim:
                 avg_vd=0.0, avg_vq=0.0, status=0))
         elif packet.payload[0] == Comm.FW_VERSION:
             reply = bytes([0, 6, 5]) + b"60_MK6\x00" + bytes(12) + bytes(8) + b"tail\x00"
+        elif packet.payload[0] == 17 and self.app_timeout_ms is not None:     # COMM_GET_APPCONF
+            # signature, controller_id, timeout_msec, timeout_brake_current (float32_auto 0.0),
+            # then the rest of a 6.x app configuration (several hundred bytes: the long buffer)
+            reply = struct.pack(">BIBII", 17, 0x9E1C3A01, self.id, self.app_timeout_ms, 0) + bytes(400)
         else:
             return
         for arb, data in encode_can_buffer(reply, packet.sender_id, self.id,

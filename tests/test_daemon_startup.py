@@ -95,3 +95,26 @@ def test_stop_while_driving_releases_the_vesc_and_exits_motor_mode(tmp_path):
     assert rig.vesc_sim.setpoints[-1] == (CanPacket.SET_CURRENT, 0)
     for m in rig.motors:
         assert m.received[-1] == EXIT_MOTOR_MODE
+
+
+@pytest.mark.parametrize("app_timeout_ms, why", [(0, "is 0 (off)"), (5000, "longer than vesc.command_timeout_s"),
+                                                 (None, "did not answer COMM_GET_APPCONF")])
+def test_vesc_command_timeout_is_read_at_start_and_a_bad_one_refuses_arming_by_name(
+        tmp_path, caplog, app_timeout_ms, why):
+    """What stops the length drive when the Pi stops is the VESC's own App Settings timeout: the
+    daemon reads it (no writes) and refuses to arm, by name, if it is off, too long or unknown."""
+    import logging
+    caplog.set_level(logging.INFO, logger="tailrightd")
+
+    async def body(rig):
+        d = rig.daemon
+        assert d.prepare() == ""
+        await until(lambda: d.status().failing_checks == ("logger_running", "vesc_timeout_set")
+                    or d.status().failing_checks == ("vesc_timeout_set", "logger_running"),
+                    what=lambda: d.status().failing_checks)
+        return d.arm(), d.status().failing_checks
+
+    failing, status_failing = run(with_rig(tmp_path, body, vesc_app_timeout_ms=app_timeout_ms))
+    assert "vesc_timeout_set" in failing and "vesc_timeout_set" in status_failing
+    lines = [r.getMessage() for r in caplog.records if "vesc_timeout_set" in r.getMessage()]
+    assert lines and why in lines[0] and "VESC Tool" in lines[0]

@@ -343,7 +343,8 @@ def test_ak_device_enable_command_reply_disable_in_lockstep():
 
 
 def test_ak_torque_limit_speed_line_and_heating():
-    m = Ak60Emulator(AK.motors[0], AK, AkMotorParams(heating_c_per_nm2=6.0, thermal_tau_s=1.0))
+    # a command set directly (no frame): the firmware timeout, on by default, would zero it
+    m = Ak60Emulator(AK.motors[0], AK, AkMotorParams(heating_c_per_nm2=6.0, thermal_tau_s=1.0, command_timeout_s=None))
     m.motor_mode = True
     m.command.t_ff = 14.0
     m.observe(0.0, 0.0, 0.0)
@@ -711,3 +712,21 @@ def test_daemon_starts_against_the_emulator_set_in_lockstep_deterministically():
     assert status.tail_length == pytest.approx(0.12)
     assert modes == [False, False] and rate == 500            # stop() left the motors limp
     assert vl.run(main())[4] == digest
+
+
+def test_ak_command_timeout_is_on_by_default_and_zeroes_the_command():
+    """Like the MIT firmware's counter: no frame for command_timeout_s -> no torque, until the next."""
+    assert AkMotorParams().command_timeout_s == pytest.approx(0.025)
+    m = Ak60Emulator(AK.motors[0], AK, AkMotorParams())
+    m.motor_mode = True
+    codec = MitCodec.from_config(AK)
+    frame = can.Message(arbitration_id=m.can_id, data=codec.encode_torque(3.0), is_extended_id=False)
+    m.observe(0.0, 0.0, 0.0)
+    m.on_frame(frame)
+    assert m.compute_torque(0.001) == pytest.approx(3.0, abs=0.01)
+    m.observe(0.02, 0.0, 0.0)
+    assert m.compute_torque(0.001) == pytest.approx(3.0, abs=0.01)     # within the timeout
+    m.observe(0.03, 0.0, 0.0)
+    assert m.compute_torque(0.001) == 0.0 and m.counters.timeouts == 1
+    m.on_frame(frame)
+    assert m.compute_torque(0.001) == pytest.approx(3.0, abs=0.01)     # the next frame restores it

@@ -113,3 +113,33 @@ def test_a_library_for_another_robot_is_refused_by_the_robot_over_the_link(tmp_p
     with pytest.raises(UploadError, match="robot refused the library") as err:
         run_drop(sc, tmp_path / "run", library=other, upload="link")
     assert "hash" in str(err.value)
+
+
+def log_offset_ns(log, result) -> int:
+    """The log's clock minus the drop's (whatever epoch the log uses), from the FAULT event both record."""
+    fault_t = next(t for t, k, _ in result.summary.events if k == "FAULT")
+    logged = next(m["t_ns"] for m in log.messages["/phase"] if m["event"] == "fault")
+    return logged - round(fault_t * 1e9)
+
+
+def test_bus_off_in_flight_the_damping_reaches_the_motors_once_the_controller_restarts(tmp_path, plan_cache):
+    """Bus-off 0.15 s after release: FAULT BUS_OFF; while the controller is off the motors hear
+    nothing and their command timeout zeroes the pure-torque command (no torque); once it restarts
+    (100 ms, as systemd-networkd's RestartSec) the daemon's damping set points reach both motors.
+    The log's /commands says which frames the bus refused and which it took."""
+    fault = F.BusOff(after_s=0.15, restart_s=0.1)
+    r = drop_with(fault, tmp_path, plan_cache)
+    s = r.summary
+    assert s.released and s.faults and s.faults[0].startswith("BUS_OFF"), s.format()
+    assert s.counters["tick_errors"] == 0
+    start, restart = fault._start, fault.restarted_at
+    assert restart is not None and restart - start == pytest.approx(0.1, abs=0.003)
+    during = [c for t, c in fault.commands if start + 0.03 <= t < restart]
+    assert during and all(c == ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) for c in during), during[:3]  # timed out
+    after = [c for t, c in fault.commands if restart + 0.01 <= t <= restart + 0.1]
+    assert after and all(kp == 0.0 and kd > 0.0 and abs(tff) < 0.05 for c in after for kp, kd, tff in c), after[:3]
+    log = read_log(r.log_path)
+    cmds = [m for m in log.messages["/commands"] if start * 1e9 <= m["t_ns"] - log_offset_ns(log, r) <= (restart + 0.1) * 1e9]
+    assert any(m["send_failed"] & 3 == 3 and m["sent"] & 3 == 0 for m in cmds)       # refused while bus-off
+    late = [m for m in cmds if m["t_ns"] - log_offset_ns(log, r) >= (restart + 0.005) * 1e9]
+    assert late and all(m["sent"] & 3 == 3 and m["send_failed"] == 0 and m["tail_mode"] == "damp" for m in late)

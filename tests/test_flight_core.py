@@ -48,7 +48,7 @@ def test_drop_through_detectors_phases_tracker_and_log() -> None:
             if tracker is not None and state.phase in (Phase.FLIGHT, Phase.RETRACT):
                 q_body = tuple(tracker.reference_state(t - state.t_release)[3:7])  # perfect tracking
             h = Health(imu_last_t=t, imu_rate_hz=500.0, motor_last_reply_t=(t, t), motor_temp_c=(40.0, 40.0),
-                       vesc_last_reply_t=t, library_valid=True, logger_running=True,
+                       vesc_last_reply_t=t, library_valid=True, logger_running=True, vesc_timeout_ok=True,
                        tail_pitch=0.0, tail_yaw=0.0, tail_length=0.49 if t < t_contact - 0.1 else 0.12)
             inp = dict(t=t, health=h, command=Command.ARM if k == 10 else Command.NONE)
             if state.phase == Phase.ARMED:

@@ -31,13 +31,13 @@ from tests.plan_builders import make_plan
 CFG = PhaseConfig.from_onboard(load_onboard())
 PLAN_2 = PlanInfo(name="p2", tail="2dof", touchdown_time=0.61, height=1.85)
 PLAN_3 = PlanInfo(name="p3", tail="3dof", touchdown_time=0.61, height=1.85)
-CHECK_NAMES = ("imu_fresh_at_rate", "motors_answering", "vesc_answering", "library_valid",
+CHECK_NAMES = ("imu_fresh_at_rate", "motors_answering", "vesc_answering", "vesc_timeout_set", "library_valid",
                "logger_running", "tail_at_start_pose", "tail_at_full_length")
 
 
 def healthy(t: float, **changes) -> Health:
     h = Health(imu_last_t=t, imu_rate_hz=500.0, motor_last_reply_t=(t, t), motor_temp_c=(35.0, 36.0),
-               vesc_last_reply_t=t, library_valid=True, logger_running=True,
+               vesc_last_reply_t=t, library_valid=True, logger_running=True, vesc_timeout_ok=True,
                tail_pitch=0.0, tail_yaw=0.0, tail_length=CFG.full_length)
     return h._replace(**changes)
 
@@ -77,6 +77,7 @@ def test_prearm_check_names_are_the_contract() -> None:
     ("motors_answering", dict(motor_last_reply_t=(1.0, 0.5))),
     ("motors_answering", dict(motor_last_reply_t=())),
     ("vesc_answering", dict(vesc_last_reply_t=0.0)),
+    ("vesc_timeout_set", dict(vesc_timeout_ok=False)),
     ("library_valid", dict(library_valid=False)),
     ("logger_running", dict(logger_running=False)),
     ("tail_at_start_pose", dict(tail_pitch=0.2)),

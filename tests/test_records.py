@@ -45,11 +45,12 @@ def test_tail_state() -> None:
 
 def test_commands() -> None:
     pa, pb = MitSetpoint(0.1, 0.3, 1.0, 0.5, -1.5), MitSetpoint(0.2, 0.4, 2.0, 0.6, 1.5)
-    m = decoded(COMMANDS, builders.commands_values(123, int(TailMode.TRACK), int(LengthMode.RETRACT), pa, pb, 0.25))
+    m = decoded(COMMANDS, builders.commands_values(123, int(TailMode.TRACK), int(LengthMode.RETRACT), pa, pb, 0.25, 3, 4))
     assert m["t_ns"] == 123 and m["tail_mode"] == "track" and m["length_mode"] == "retract"
     assert m["motor_p_rad"] == [0.1, 0.2] and m["motor_v_rad_s"] == [0.3, 0.4]
     assert m["motor_kp"] == [1.0, 2.0] and m["motor_kd"] == [0.5, 0.6]
     assert m["motor_torque_ff_nm"] == [-1.5, 1.5] and m["length_rate_cmd_m_s"] == 0.25
+    assert (m["sent"], m["send_failed"]) == (3, 4)
 
 
 @pytest.mark.parametrize("ndx,nu", [(16, 2), (18, 3)])

@@ -162,7 +162,7 @@ class _Drop:
 
     def inputs(self, k: int, t: float, acc: np.ndarray) -> dict:
         h = Health(imu_last_t=t, imu_rate_hz=500.0, motor_last_reply_t=(t, t), motor_temp_c=(40.0, 40.0),
-                   vesc_last_reply_t=t, library_valid=True, logger_running=True,
+                   vesc_last_reply_t=t, library_valid=True, logger_running=True, vesc_timeout_ok=True,
                    tail_pitch=0.0, tail_yaw=0.0, tail_length=self.length)
         inp = dict(t=t, health=h, command=Command.ARM if k == 10 else Command.NONE)
         if k == 5:

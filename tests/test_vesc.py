@@ -144,6 +144,21 @@ def test_buffer_crc_error_and_lost_frame_counted():
     assert [asm.feed(a >> 8, x) for a, x in frames][-1].payload == payload
 
 
+def test_a_retransmitted_long_reply_fills_the_frames_its_first_attempt_lost():
+    payload = bytes((i * 7) & 0xFF for i in range(420))      # an app configuration's length
+    frames = encode_can_buffer(payload, 10, 0xFE)
+    asm = CanBufferAssembler()
+    first = [f for i, f in enumerate(frames) if i % 5 != 1]   # every fifth frame lost...
+    second = [f for i, f in enumerate(frames) if i % 5 != 3]  # ... others the second time
+    assert [asm.feed(a >> 8, d) for a, d in first][-1] is None and asm.counters.incomplete == 1
+    assert [asm.feed(a >> 8, d) for a, d in second][-1].payload == payload
+    # a different packet in between forgets what the incomplete one had delivered
+    other = encode_can_buffer(bytes(range(50)), 10, 0xFE)
+    assert [asm.feed(a >> 8, d) for a, d in first][-1] is None
+    assert [asm.feed(a >> 8, d) for a, d in other][-1].payload == bytes(range(50))
+    assert [asm.feed(a >> 8, d) for a, d in second][-1] is None and asm.counters.incomplete == 3
+
+
 @settings(max_examples=80)
 @given(st.binary(min_size=1, max_size=RX_BUFFER_SIZE), st.integers(0, 255),
        st.integers(0, 3))
@@ -359,3 +374,32 @@ def test_pyvesc_framing_agrees(payload):
     ours = encode_packet(payload)
     assert codec.frame(payload) == ours
     assert codec.unframe(ours) == (payload, len(ours))
+
+
+# ---- COMM_GET_APPCONF: the command timeout (PROTOCOL.md section 7) ---------------------------
+def test_appconf_timeout_fields_parse_and_float32_auto_matches_ieee_for_normal_numbers():
+    import struct as _struct
+    from onboard.drivers.vesc.comm import (Comm, float32_auto_decode, float32_auto_encode,
+                                           parse_appconf_timeout)
+    for value in (1.0, 30.0, -2.5, 0.1, 1e-3, 123456.0):
+        ieee = int.from_bytes(_struct.pack(">f", value), "big")
+        assert abs(float32_auto_encode(value) - ieee) <= 1            # the firmware truncates, IEEE rounds
+        assert float32_auto_decode(ieee) == pytest.approx(value, rel=1e-6)
+    assert float32_auto_decode(0) == 0.0 and float32_auto_encode(0.0) == 0
+    payload = bytes([17]) + bytes.fromhex("9e1c3a01") + bytes([10]) + (750).to_bytes(4, "big") \
+        + bytes.fromhex("40a00000") + bytes(300)       # 5.0 A brake current, then the rest of the config
+    t = parse_appconf_timeout(payload)
+    assert (t.signature, t.controller_id, t.timeout_ms, t.brake_current) == (0x9E1C3A01, 10, 750, 5.0)
+    assert Comm.GET_APPCONF == 17
+    with pytest.raises(ValueError, match="GET_APPCONF"):
+        parse_appconf_timeout(payload[:10])
+
+
+@given(st.binary(max_size=64))
+def test_appconf_parser_never_raises_other_than_valueerror(data):
+    from onboard.drivers.vesc.comm import parse_appconf_timeout
+    try:
+        t = parse_appconf_timeout(data)
+    except ValueError:
+        return
+    assert 0 <= t.timeout_ms <= 0xFFFFFFFF and 0 <= t.controller_id <= 255

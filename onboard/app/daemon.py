@@ -60,6 +60,7 @@ LOOP_NAMES = ("control", "telemetry", "health")
 SUMMARY_PERIOD_S = 1.0       # loop percentiles cost ~0.1 ms each: refreshed once a second
 JOURNAL_PERIOD_S = 60.0      # and written to the journal once a minute
 WATCHDOG_DEFAULT_PERIOD_S = 0.1
+VESC_TIMEOUT_RETRY_S = 2.0   # a VESC whose command timeout is not verified: read it again this often
 HEALTH_STALE_S = 1.0         # the watchdog also needs a health loop that ran this recently
 
 _EV_ARMED, _EV_RELEASE, _EV_DISARMED, _EV_FAULT = (EventKind.ARMED, EventKind.RELEASE, EventKind.DISARMED,
@@ -134,6 +135,7 @@ class Daemon:
         self._stop_requested = False
         self._tasks: list[asyncio.Task[None]] = []
         self._homing_late = False
+        self._next_timeout_read = -math.inf
         self.ready = False
         self.started_at = math.nan
         self.ready_at = math.nan
@@ -230,6 +232,11 @@ class Daemon:
             self._homing_late = False
             if ctl.homed:
                 log.info("tail homed on its retracted stop (VESC answered late)")
+        if (self.devices.vesc_timeout is None and self.vesc.telemetry.t_tacho is not None
+                and self.state.phase == Phase.IDLE and self.clock() >= self._next_timeout_read):
+            self._next_timeout_read = self.clock() + VESC_TIMEOUT_RETRY_S   # answered late: read it now
+            if self._loop is not None:
+                self._loop.create_task(self.devices.check_vesc_timeout())
         if (self.vesc.telemetry.referenced or self.vesc.telemetry.t_tacho is None
                 or self.state.phase != Phase.IDLE or self.state.preparing):
             return
@@ -389,7 +396,7 @@ class Daemon:
         tick_fault, self._tick_fault = self._tick_fault, _NO_FAULT
         return TickInputs(now, est, fresh, command, (ma, mb), self._motor_fault(ma, mb),
                           tele, self.length_control.stall.stalled, self.devices.bus_off(),
-                          self.imu_rate, self.logger_ok, tick_fault)
+                          self.imu_rate, self.logger_ok, tick_fault, not self.devices.vesc_timeout_problem)
 
     def _motor_fault(self, ma: Any, mb: Any) -> tuple[FaultReason, str]:
         if (ma is None or not ma.error) and (mb is None or not mb.error):
@@ -406,7 +413,7 @@ class Daemon:
         ma, mb = self.motors[0].state, self.motors[1].state
         return TickInputs(now, est, False, _NO_COMMAND, (ma, mb), _NO_FAULT, self.vesc.telemetry,
                           self.length_control.stalled, self.transports.can.bus_off, self.imu_rate, self.logger_ok,
-                          _NO_FAULT)
+                          _NO_FAULT, not self.devices.vesc_timeout_problem)
 
     def _write(self, inputs: TickInputs, result: TickResult) -> None:
         """Write: the events' effects outside the decision, the commands, the log records."""
@@ -420,9 +427,10 @@ class Daemon:
             self._after_tick(self.decider.refresh_start, inputs.est)
         if self.tick_log is not None:
             actions = result.actions
+            outputs = self.outputs
             self.tick_log.tick(now, inputs.est, inputs.fresh, int(actions.tail), int(actions.length),
-                               self.outputs.setpoints, result.length_rate_cmd,
-                               self.vesc.telemetry.current, result.control)
+                               outputs.setpoints, result.length_rate_cmd,
+                               self.vesc.telemetry.current, result.control, outputs.sent, outputs.failed)
 
     def _on_event(self, ev: Event, state: State, now: float) -> None:
         """An event's session boundary, log record and collector work (in that order); the

@@ -20,6 +20,7 @@ from onboard.app.counters import DaemonCounters
 from onboard.control.length import LengthController
 from onboard.drivers.ak60.device import Ak60Device
 from onboard.drivers.lpms.device import LpmsDevice, LpmsDeviceError
+from onboard.drivers.vesc.comm import AppTimeout
 from onboard.drivers.vesc.device import VescDevice
 from onboard.transports.base import ByteTransport
 from onboard.transports.can import CanTransport
@@ -31,6 +32,8 @@ log = logging.getLogger("tailrightd")
 
 MOTOR_ENABLE_TIMEOUT_S = 0.1
 VESC_FIRST_STATUS_S = 1.0
+VESC_APPCONF_TIMEOUT_S = 0.2
+VESC_APPCONF_ATTEMPTS = 5
 REENABLE_PERIOD_S = 1.0      # a silent motor (power cycled: rest mode) is re-enabled in IDLE this often
 
 
@@ -66,6 +69,8 @@ class Devices:
             cfg.vesc, cfg.robot.tail.length_range, status_timeout_s=cfg.timeouts.vesc_reply_s)
         self._last_reenable = -math.inf
         self._bus_off_events = 0
+        self.vesc_timeout_problem = "VESC command timeout not read yet"   # "" once verified
+        self.vesc_timeout: AppTimeout | None = None                        # as read (None: no answer yet)
 
     # ---------------------------------------------------------------- start-up -----------
     async def start(self) -> None:
@@ -104,13 +109,43 @@ class Devices:
             log.warning("VESC (%s, id %d) sent no tachometer within %.1f s: enable its CAN status 1, 4 "
                         "and 5 messages (or check the UART); arming stays refused until it answers",
                         self.cfg.vesc.transport, self.cfg.vesc.can_id, VESC_FIRST_STATUS_S)
-        elif await self.home_length():
+            return
+        await self.check_vesc_timeout()
+        if await self.home_length():
             log.info("VESC answering; tail homed on its retracted stop, length referenced at %.3f m",
                      self.vesc.length)
         else:
             log.warning("tail length not homed: no stall on the retracted stop within %.1f s at %.2f m/s "
                         "(check the drive and vesc.stall_*); arming stays refused (length unknown)",
                         self.cfg.vesc.homing_timeout_s, self.cfg.vesc.homing_speed)
+
+    async def check_vesc_timeout(self) -> str:
+        """Read the VESC's App Settings timeout (no writes) and keep why it is not safe ("" if it
+        is): what stops the length drive when the Pi stops commanding it."""
+        vc = self.cfg.vesc
+        got = self.vesc_timeout = await self.vesc.app_timeout(VESC_APPCONF_TIMEOUT_S, VESC_APPCONF_ATTEMPTS)
+        bound_ms, keepalive_ms = vc.command_timeout_s * 1000.0, vc.keepalive_period_s * 1000.0
+        if got is None:
+            problem = (f"VESC did not answer COMM_GET_APPCONF ({VESC_APPCONF_ATTEMPTS} requests, "
+                       f"{VESC_APPCONF_TIMEOUT_S} s each): its command timeout is unknown")
+        elif got.timeout_ms == 0:
+            problem = "VESC App Settings timeout is 0 (off): a stopped Pi would leave the drive running"
+        elif got.timeout_ms > bound_ms:
+            problem = (f"VESC App Settings timeout {got.timeout_ms} ms is longer than vesc.command_timeout_s "
+                       f"= {bound_ms:g} ms")
+        elif got.timeout_ms <= keepalive_ms:
+            problem = (f"VESC App Settings timeout {got.timeout_ms} ms is not longer than the keep-alive "
+                       f"period vesc.keepalive_period_s = {keepalive_ms:g} ms")
+        else:
+            problem = ""
+        if problem:
+            log.warning("%s; arming refused (vesc_timeout_set): set App Settings > General > Timeout to "
+                        "%g..%g ms in VESC Tool", problem, keepalive_ms, bound_ms)
+        else:
+            log.info("VESC command timeout %d ms (brake current %.1f A on expiry): verified", got.timeout_ms,
+                     got.brake_current)
+        self.vesc_timeout_problem = problem
+        return problem
 
     async def home_length(self) -> bool:
         """Retract onto the end stop and reference the length there: the tachometer is relative

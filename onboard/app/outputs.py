@@ -1,7 +1,9 @@
 """The write step of the tick: a TickResult to the motors, the length drive and the legs.
 
 Set points arrive decided and limited (app.tick, core.safety); this module only sends them,
-applies a leg-mode change once, and counts what the transports refused.
+applies a leg-mode change once, and counts what the transports refused. `sent` and `failed`
+(SENT_* bits) say what the bus took and what it refused this tick, for the COMMANDS record:
+the log records what reached the wire, not only what was meant.
 """
 from __future__ import annotations
 
@@ -21,6 +23,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("tailrightd")
 
+SENT_MOTOR_A, SENT_MOTOR_B, SENT_VESC = 1, 2, 4
+
 
 class Outputs:
     """What was last sent (the log's COMMANDS record reads it) and the leg mode applied."""
@@ -33,6 +37,8 @@ class Outputs:
         self.postures = postures
         self.counters = counters
         self.setpoints: SetpointPair = (NO_SETPOINT, NO_SETPOINT)
+        self.sent = 0       # SENT_* bits: frames the transport took this tick
+        self.failed = 0     # SENT_* bits: frames it refused
         self._legs_applied: LegMode | None = None
 
     def write(self, now: float, result: TickResult) -> None:
@@ -40,8 +46,12 @@ class Outputs:
             self._send_torques(result.setpoints)
         else:
             self.send_motors(result.setpoints)
-        if result.vesc_setpoint is not None and not self.vesc.send(result.vesc_setpoint):
-            self.counters.command_failures += 1
+        if result.vesc_setpoint is not None:
+            if self.vesc.send(result.vesc_setpoint):
+                self.sent |= SENT_VESC
+            else:
+                self.failed |= SENT_VESC
+                self.counters.command_failures += 1
         self.vesc.tick(now)
         self._legs(result.actions.legs)
 
@@ -50,8 +60,7 @@ class Outputs:
         ma, mb = self.motors
         ok_a = ma.command(*sps[0])      # MitSetpoint is (p, v, kp, kd, t_ff), the argument order
         ok_b = mb.command(*sps[1])
-        if not (ok_a and ok_b):
-            self.counters.command_failures += 1
+        self._motors_sent(ok_a, ok_b)
 
     def _send_torques(self, sps: SetpointPair) -> None:
         """send_motors for pure torque set points (the tracking law's), on the faster encoder."""
@@ -59,7 +68,13 @@ class Outputs:
         ma, mb = self.motors
         ok_a = ma.command_torque(sps[0].t_ff)
         ok_b = mb.command_torque(sps[1].t_ff)
-        if not (ok_a and ok_b):
+        self._motors_sent(ok_a, ok_b)
+
+    def _motors_sent(self, ok_a: bool, ok_b: bool) -> None:
+        """The tick's first sends: the masks start over here."""
+        sent = (SENT_MOTOR_A if ok_a else 0) | (SENT_MOTOR_B if ok_b else 0)
+        self.sent, self.failed = sent, (SENT_MOTOR_A | SENT_MOTOR_B) & ~sent
+        if sent != SENT_MOTOR_A | SENT_MOTOR_B:
             self.counters.command_failures += 1
 
     def _legs(self, mode: LegMode) -> None:

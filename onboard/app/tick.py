@@ -61,6 +61,7 @@ class TickInputs(NamedTuple):
     imu_rate_hz: float
     logger_ok: bool
     tick_fault: tuple[FaultReason, str]   # the previous tick raised
+    vesc_timeout_ok: bool = False    # the VESC's command timeout verified (app.devices)
 
 
 class TickResult(NamedTuple):
@@ -220,7 +221,7 @@ class Decider:
             (-math.inf if sa is None else sa.t, -math.inf if sb is None else sb.t),
             (motor_temperature(sa), motor_temperature(sb)),
             inp.vesc.last_reply, inp.bus_off, inp.length_stalled, self.index is not None, inp.logger_ok,
-            est.pitch, est.yaw, est.length, self.start_target[0], self.start_target[1])
+            inp.vesc_timeout_ok, est.pitch, est.yaw, est.length, self.start_target[0], self.start_target[1])
 
     def _select_plan(self, est: Estimate) -> tuple[Any, tuple[FaultReason, str] | None]:
         if self.index is None:

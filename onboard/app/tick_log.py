@@ -38,13 +38,14 @@ class TickLog:
         self._session_open = False
 
     def tick(self, now: float, est: Estimate, fresh: bool, tail_mode: int, length_mode: int,
-             setpoints: Any, length_rate: float, vesc_current: float, control: tuple[Any, ...] | None) -> None:
+             setpoints: Any, length_rate: float, vesc_current: float, control: tuple[Any, ...] | None,
+             sent: int = 0, send_failed: int = 0) -> None:
         """The tick's records (IMU if fresh, tail state, commands, control while tracking) in
         consecutive ring slots, published together with the tick's event records."""
         t_ns = int(now * 1e9)
         tail = builders.tail_state_values(t_ns, est, vesc_current)
         pa, pb = setpoints
-        commands = builders.commands_values(t_ns, tail_mode, length_mode, pa, pb, length_rate)
+        commands = builders.commands_values(t_ns, tail_mode, length_mode, pa, pb, length_rate, sent, send_failed)
         if fresh:
             imu = builders.imu_values(int(est.t * 1e9), est.sensor_timestamp, est.quat, est.omega, est.acc)
             if control is None:

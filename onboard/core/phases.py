@@ -158,6 +158,7 @@ class Health(NamedTuple):
     retract_stalled: bool = False
     library_valid: bool = False
     logger_running: bool = False
+    vesc_timeout_ok: bool = False   # the VESC's own command timeout read and within bounds
     tail_pitch: float = math.nan
     tail_yaw: float = math.nan
     tail_length: float = math.nan
@@ -282,6 +283,11 @@ def logger_running(h: Health, t: float, cfg: PhaseConfig) -> bool:
     return h.logger_running
 
 
+def vesc_timeout_set(h: Health, t: float, cfg: PhaseConfig) -> bool:
+    """The VESC stops the length drive by itself if the Pi stops commanding it (app.devices)."""
+    return h.vesc_timeout_ok
+
+
 def tail_at_start_pose(h: Health, t: float, cfg: PhaseConfig) -> bool:
     """The tail at the start pose of the plan the current attitude selects (Health.start_*).
     NaN (no reading, or no start pose) compares False: an unknown pose is not the start pose."""
@@ -294,7 +300,7 @@ def tail_at_full_length(h: Health, t: float, cfg: PhaseConfig) -> bool:
 
 
 PREARM_CHECKS: tuple[Callable[[Health, float, PhaseConfig], bool], ...] = (
-    imu_fresh_at_rate, motors_answering, vesc_answering, library_valid, logger_running,
+    imu_fresh_at_rate, motors_answering, vesc_answering, vesc_timeout_set, library_valid, logger_running,
     tail_at_start_pose, tail_at_full_length,
 )
 

@@ -28,10 +28,11 @@ def tail_state_values(t_ns: int, est: Any, vesc_current: float) -> tuple[Any, ..
 
 
 def commands_values(t_ns: int, tail_mode: int, length_mode: int, pa: Any, pb: Any,
-                    length_rate: float) -> tuple[Any, ...]:
-    """COMMANDS: the modes and the two MIT set points (control.setpoints.MitSetpoint) sent."""
+                    length_rate: float, sent: int = 0, send_failed: int = 0) -> tuple[Any, ...]:
+    """COMMANDS: the modes, the two MIT set points (control.setpoints.MitSetpoint), and which
+    frames the transport took and refused (app.outputs SENT_* bits)."""
     return (t_ns, tail_mode, length_mode, pa.p, pb.p, pa.v, pb.v,
-            pa.kp, pb.kp, pa.kd, pb.kd, pa.t_ff, pb.t_ff, length_rate)
+            pa.kp, pb.kp, pa.kd, pb.kd, pa.t_ff, pb.t_ff, length_rate, sent, send_failed)
 
 
 def control_values(t_ns: int, plan_time: float, q_ref: Sequence[float], dx: Sequence[float],

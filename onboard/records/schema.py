@@ -66,8 +66,10 @@ COMMANDS = ChannelSpec(
     3, "/commands", np.dtype([("t_ns", "<i8"), ("tail_mode", "u1"), ("length_mode", "u1"),
                               ("motor_p_rad", _F8, 2), ("motor_v_rad_s", _F8, 2), ("motor_kp", _F8, 2),
                               ("motor_kd", _F8, 2), ("motor_torque_ff_nm", _F8, 2),
-                              ("length_rate_cmd_m_s", _F8)]),
-    "What was sent: MIT set points per motor (raw motor coordinates) and the length-rate command",
+                              ("length_rate_cmd_m_s", _F8), ("sent", "u1"), ("send_failed", "u1")]),
+    "The tick's commands: MIT set points per motor (raw motor coordinates) and the length-rate "
+    "command; sent / send_failed: the frames the CAN transport took / refused this tick "
+    "(bit 0 motor a, bit 1 motor b, bit 2 a new VESC set point)",
     enums={"tail_mode": _names(TailMode), "length_mode": _names(LengthMode)},
 )
 PHASE = ChannelSpec(

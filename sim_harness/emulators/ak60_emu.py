@@ -13,7 +13,9 @@ Firmware behaviour emulated (onboard/drivers/ak60/PROTOCOL.md: MIT reference fir
     tau = kp (p_des - p) + kd (v_des - v) + t_ff, limited to min(t_max, peak torque) and by a
     linear torque-speed line (no driving torque at `no_load_speed`), all on the output shaft;
   * temperature: first order, heating with tau^2; over-temperature sets error 1;
-  * optional firmware command timeout (zero torque when no frame arrived for that long).
+  * the firmware's command timeout, on by default like the MIT firmware's counter: no frame for
+    `command_timeout_s` zeroes the command (kp = kd = t_ff = 0: no torque) until the next one
+    (onboard/drivers/ak60/PROTOCOL.md; None turns it off).
 Faults: `answering = False` (the motor is there but never replies), `command_loss` /
 `reply_loss` probabilities, `silent` (power loss: receives nothing, sends nothing).
 """
@@ -45,7 +47,7 @@ class AkMotorParams:
     heating_c_per_nm2: float = 6.0      # steady-state rise per (N m)^2
     over_temperature_c: float = 100.0
     initial_temperature_c: float | None = None   # None = ambient
-    command_timeout_s: float | None = None
+    command_timeout_s: float | None = 0.025   # CAN_TIMEOUT = 1000 cycles of the 40 kHz loop [?]
     encoder_offset: float = 0.0         # rad added to the true raw angle at power-up
     reply_dlc: int = 8
     command_loss: float = 0.0

@@ -6,10 +6,12 @@ Protocol (onboard/drivers/vesc/PROTOCOL.md, vedderb/bldc behaviour):
   * COMM packets over CAN (FILL_RX_BUFFER[_LONG] + PROCESS_RX_BUFFER, PROCESS_SHORT_BUFFER),
     replies with the same mechanism to the sender's id with send_mode 1; and over UART
     (0x02/0x03 framing, CRC-16/XMODEM). COMM: FW_VERSION, GET_VALUES, SET_DUTY / CURRENT /
-    CURRENT_BRAKE / RPM, ALIVE, FORWARD_CAN (to itself); others are counted and ignored;
+    CURRENT_BRAKE / RPM, ALIVE, FORWARD_CAN (to itself), GET_APPCONF (the timeout fields and
+    padding to a realistic length); others are counted and ignored;
   * status broadcasts (STATUS 1, 4, 5 by default) at `status_rate_hz` when enabled (the
     current firmware enables none by default: VescParams.status_messages);
-  * command timeout: no SET_* / ALIVE for `command_timeout_s` -> release (0 A).
+  * command timeout: no SET_* / ALIVE for the App Settings timeout (VescParams.app_timeout_ms,
+    default the YAML's command_timeout_s; 0 = off) -> release (0 A).
 
 Drive (per physics step, in `actuate`): the worm cannot be back-driven, so the slide only
 moves when the motor moves it. The motor follows a linear force-speed line
@@ -58,6 +60,9 @@ class VescParams:
     controller_id: int | None = None    # None = the YAML's can_id
     initial_tachometer: int = 0
     silent: bool = False                # powered off: no replies, no status
+    app_timeout_ms: int | None = None   # App Settings timeout; None = the YAML's command_timeout_s
+    appconf_signature: int = 0x1F0B2C64
+    appconf_bytes: int = 420            # serialised app configuration length (6.x: several hundred)
 
 
 @dataclass
@@ -168,7 +173,7 @@ class VescEmulator:
             self.drive_position = length
             self._tacho_ref = length
         now = self.now()
-        if self.mode not in ("release",) and now - self._last_command > self.cfg.command_timeout_s:
+        if self.mode not in ("release",) and now - self._last_command > self.timeout_s:
             self.mode, self.setpoint = "release", 0.0
             self.counters.timeouts += 1
         p = self.params
@@ -350,6 +355,8 @@ class VescEmulator:
             return self._fw_version()
         if comm == Comm.GET_VALUES:
             return encode_get_values_reply(self.values())
+        if comm == Comm.GET_APPCONF:
+            return self._appconf()
         if comm == Comm.ALIVE:
             self._last_command = self.now()
             return None
@@ -367,6 +374,20 @@ class VescEmulator:
         self.counters.unsupported += 1
         return None
 
+    @property
+    def timeout_s(self) -> float:
+        """The firmware command timeout in s (inf when the App Settings timeout is 0: off)."""
+        ms = self.params.app_timeout_ms
+        if ms is None:
+            return self.cfg.command_timeout_s
+        return ms / 1000.0 if ms > 0 else math.inf
+
+    def _appconf(self) -> bytes:
+        p = self.params
+        ms = round(self.cfg.command_timeout_s * 1000) if p.app_timeout_ms is None else p.app_timeout_ms
+        head = struct.pack(">BIBII", Comm.GET_APPCONF, p.appconf_signature, self.vesc_id, ms, 0)
+        return head + bytes(max(0, p.appconf_bytes - len(head) + 1))
+
     def _fw_version(self) -> bytes:
         p = self.params
         uuid = bytes(range(0x10, 0x1C))
@@ -377,7 +398,7 @@ class VescEmulator:
     def values(self) -> VescValues:
         p = self.params
         timeout = self.mode == "release" and math.isfinite(self._last_command) and \
-            self.now() - self._last_command > self.cfg.command_timeout_s
+            self.now() - self._last_command > self.timeout_s
         return VescValues(
             temp_fet=p.temp_fet_c, temp_motor=p.temp_motor_c,
             avg_motor_current=self.current, avg_input_current=self._input_current(),

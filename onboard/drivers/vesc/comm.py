@@ -2,13 +2,13 @@
 
 A COMM payload is an ID byte (Comm) and big-endian scaled integers. The same payload travels
 in a UART frame or in the CAN rx buffer (framing.py); this module only builds requests and
-parses the replies (GET_VALUES, FW_VERSION).
+parses the replies (GET_VALUES, FW_VERSION, the timeout fields of GET_APPCONF).
 """
 
 from __future__ import annotations
 
-
 import enum
+import math
 import struct
 from dataclasses import dataclass
 
@@ -23,6 +23,7 @@ class Comm(enum.IntEnum):
     SET_CURRENT_BRAKE = 7
     SET_RPM = 8
     SET_POS = 9
+    GET_APPCONF = 17
     ALIVE = 30
     FORWARD_CAN = 34
     GET_VALUES_SELECTIVE = 50
@@ -38,6 +39,49 @@ def comm_get_values() -> bytes:
 
 def comm_fw_version() -> bytes:
     return bytes((Comm.FW_VERSION,))
+
+
+def comm_get_appconf() -> bytes:
+    """Read the App Settings (the reply is the whole serialised app configuration)."""
+    return bytes((Comm.GET_APPCONF,))
+
+
+@dataclass(frozen=True)
+class AppTimeout:
+    """The App Settings' command timeout (PROTOCOL.md section 7): 0 ms = off."""
+
+    signature: int
+    controller_id: int
+    timeout_ms: int
+    brake_current: float       # A applied on expiry (0: the drive coasts)
+
+
+def parse_appconf_timeout(payload: bytes | bytearray) -> AppTimeout:
+    """The first fields of a COMM_GET_APPCONF reply: u32 signature, u8 controller_id, u32
+    timeout_msec, float32_auto timeout_brake_current (big-endian, `confgenerator.c`)."""
+    if len(payload) < 14 or payload[0] != Comm.GET_APPCONF:
+        raise ValueError(f"not a COMM_GET_APPCONF reply ({len(payload)} bytes, first byte "
+                         f"{payload[0] if payload else None}, expected 17 and >= 14 bytes)")
+    signature, controller_id, timeout_ms, brake = struct.unpack_from(">IBII", payload, 1)
+    return AppTimeout(signature, controller_id, timeout_ms, float32_auto_decode(brake))
+
+
+def float32_auto_decode(word: int) -> float:
+    """VESC `buffer_get_float32_auto`: 8-bit exponent (bias 126), 23-bit significand of
+    [0.5, 1), sign in bit 31."""
+    e, sig_i = (word >> 23) & 0xFF, word & 0x7FFFFF
+    sig = 0.0 if e == 0 and sig_i == 0 else sig_i / (8388608.0 * 2.0) + 0.5
+    value = math.ldexp(sig, e - 126)
+    return -value if word & 0x80000000 else value
+
+
+def float32_auto_encode(value: float) -> int:
+    """VESC `buffer_append_float32_auto` (the emulator's side of float32_auto_decode)."""
+    if value == 0.0:
+        return 0
+    sig, e = math.frexp(abs(value))          # abs(value) = sig * 2**e, sig in [0.5, 1)
+    word = ((e + 126) & 0xFF) << 23 | int((sig - 0.5) * 2.0 * 8388608.0) & 0x7FFFFF
+    return word | (0x80000000 if value < 0 else 0)
 
 
 def comm_alive() -> bytes:

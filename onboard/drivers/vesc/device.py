@@ -23,8 +23,9 @@ import can
 
 from onboard.drivers.vesc.can_frames import (STATUS_COMMANDS, CanPacket, Status1, Status4, Status5, can_set_current,
                                              can_set_current_brake, can_set_rpm, decode_status, split_can_id)
-from onboard.drivers.vesc.comm import (Comm, FwVersion, VescValues, comm_fw_version, comm_get_values, comm_set_current,
-                                       comm_set_current_brake, comm_set_rpm, parse_fw_version, parse_get_values)
+from onboard.drivers.vesc.comm import (AppTimeout, Comm, FwVersion, VescValues, comm_fw_version, comm_get_appconf,
+                                       comm_get_values, comm_set_current, comm_set_current_brake, comm_set_rpm,
+                                       parse_appconf_timeout, parse_fw_version, parse_get_values)
 from onboard.drivers.vesc.framing import CanBufferAssembler, UartPacketParser, encode_can_buffer, encode_packet
 from onboard.drivers.vesc.setpoint import RELEASE, Setpoint, SetpointKind
 from onboard.drivers.vesc.telemetry import ERPM_MARGIN, VescTelemetry
@@ -198,6 +199,22 @@ class VescDevice:
             return None
         try:
             return parse_fw_version(payload)
+        except ValueError:
+            self.counters.malformed += 1
+            return None
+
+    async def app_timeout(self, timeout: float = 0.2, attempts: int = 5) -> AppTimeout | None:
+        """The App Settings' command timeout (COMM_GET_APPCONF; read only, never written). The
+        reply is long: a lost frame is filled in by the next attempt's (framing.CanBufferAssembler)."""
+        payload = None
+        for _ in range(attempts):
+            payload = await self._ask(comm_get_appconf(), Comm.GET_APPCONF, timeout)
+            if payload is not None:
+                break
+        if payload is None:
+            return None
+        try:
+            return parse_appconf_timeout(payload)
         except ValueError:
             self.counters.malformed += 1
             return None

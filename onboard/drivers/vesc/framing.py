@@ -109,12 +109,18 @@ class CanBufferAssembler:
 
     Like the firmware it keeps one rx buffer; unlike the firmware it also tracks which bytes
     were filled since the last PROCESS, so a lost FILL frame is reported as "incomplete"
-    instead of being CRC-checked against stale bytes.
+    instead of being CRC-checked against stale bytes. One exception: a retransmission of the
+    packet that was incomplete (its PROCESS names the same length and CRC, as the VESC's reply
+    to a repeated request does) may use the bytes the earlier attempt delivered, so a long reply
+    (the ~70 frames of an app configuration) completes over a lossy bus in a few attempts; the
+    CRC still checks every byte.
     """
 
     def __init__(self) -> None:
         self._buf = bytearray(RX_BUFFER_SIZE)
         self._filled = bytearray(RX_BUFFER_SIZE)
+        self._carried = bytearray(RX_BUFFER_SIZE)    # filled by the last incomplete attempt
+        self._carried_key: tuple[int, int] | None = None
         self.counters = CanBufferCounters()
 
     def feed(self, cmd: int, data: bytes | bytearray) -> CanBufferPacket | None:
@@ -158,13 +164,17 @@ class CanBufferAssembler:
         sender, mode = data[0], data[1]
         length = (data[2] << 8) | data[3]
         crc = (data[4] << 8) | data[5]
-        filled = self._filled
+        filled, key = self._filled, (length, crc)
+        if key == self._carried_key:
+            filled[:length] = bytes(a | b for a, b in zip(filled[:length], self._carried[:length]))
+        carried, self._carried_key = None, None
         try:
             if not 1 <= length <= RX_BUFFER_SIZE:
                 self.counters.malformed += 1
                 return None
             if filled.find(0, 0, length) >= 0:
                 self.counters.incomplete += 1
+                carried = key
                 return None
             payload = bytes(self._buf[:length])
             if crc16(payload) != crc:
@@ -173,6 +183,8 @@ class CanBufferAssembler:
             self.counters.packets += 1
             return CanBufferPacket(sender, mode, payload)
         finally:
+            if carried is not None:
+                self._carried[:], self._carried_key = filled, carried
             filled[:] = bytes(RX_BUFFER_SIZE)
 
 
