@@ -9,7 +9,8 @@ faults. `-o DIR` also writes the figures (host_tools.review_figures) and an HTML
 A file that is not a complete tailright log is an error (exit status 1): not MCAP at all, an MCAP
 another program wrote (its header's library is not "tailright"), or a log without its footer
 (cut off by a crash or still being written). `--partial` reviews a cut-off tailright log anyway,
-everything flushed before the cut, and the summary says it is incomplete.
+everything flushed before the cut, and the summary says it is incomplete. `--recover OUT.mcap`
+writes what a cut log holds into a complete MCAP file (host_tools.log_recover) and reviews it.
 
 Contracts this module reads (written by others):
   * MCAP metadata "plan" (the daemon, at release): name, tail, distance_rad, heading_rad,
@@ -640,7 +641,21 @@ def _run(args: argparse.Namespace) -> int:
         print(f"tailright review: -o {args.output}: exists and is not a directory (allowed: a directory, "
               "created if missing)", file=sys.stderr)
         return 2
-    result = review(args.logs, args.output, args.partial)
+    logs = list(args.logs)
+    if args.recover is not None:
+        from host_tools.log_recover import RecoverError, recover
+        if len(logs) != 1:
+            print("tailright review: --recover takes one log (allowed: one LOG.mcap)", file=sys.stderr)
+            return 2
+        try:
+            done = recover(logs[0], args.recover)
+        except RecoverError as exc:
+            print(f"tailright review: {exc}", file=sys.stderr)
+            return 1
+        print(f"recovered {done.messages} messages of {done.source} into {done.output}"
+              + ("" if done.complete_source else f" (the source ended: {done.reason})"), file=sys.stderr)
+        logs = [str(done.output)]
+    result = review(logs, args.output, args.partial)
     if args.json:
         print(json.dumps(result, indent=None, allow_nan=False))
     else:
@@ -663,5 +678,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.add_argument("--partial", action="store_true",
                    help="also review a log cut off by a crash (what was flushed before the cut)")
+    p.add_argument("--recover", metavar="OUT.mcap", default=None,
+                   help="copy what a crash-cut log holds into a new, complete MCAP file (readable by any "
+                        "MCAP reader) and review that")
     p.set_defaults(func=_run)
     return p

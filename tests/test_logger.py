@@ -202,7 +202,7 @@ def _tick_records(k: int) -> tuple[tuple[int, ...], tuple[tuple, ...]]:
     """A control tick's records as the daemon writes them (IMU, tail state, commands, control)."""
     imu = (k, k, *(0.5 * k,) * 10)
     tail = (k, *(0.25 * k,) * 11)
-    commands = (k, 1, 2, *(-0.5 * k,) * 11)
+    commands = (k, 1, 2, *(-0.5 * k,) * 11, 3, 0)        # ..., sent, send_failed
     control = (k, 0.1 * k, *(0.1,) * 4, *(0.2 * k,) * 18, 16, *(0.3,) * 9, 0.4, math.nan, 1)
     return (IMU.id, TAIL_STATE.id, COMMANDS.id, CONTROL.id), (imu, tail, commands, control)
 

@@ -6,7 +6,10 @@ re-niced child). The control process only `put`s fixed-size records (logrec.LogR
 process drains them, encodes each as JSON on a JSON-schema channel and writes MCAP with:
   * small chunks: the current chunk is closed at least every `flush_interval_s` (a timer calling
     the writer's public flush(), which ends the chunk and flushes the stream), so a crash or a
-    power cut loses at most that much; `chunk_size` bounds a chunk's bytes too;
+    power cut loses at most that much; from the release until the robot is back in IDLE or ARMED
+    (the phase records say so) every `airborne_flush_interval_s` (20 ms): a SIGKILL of the
+    daemon's process group then loses at most that plus one drain of the ring; `chunk_size`
+    bounds a chunk's bytes too;
   * fsync on every phase change (the moments worth keeping: release, touch-down, faults);
   * configuration and library identity as MCAP metadata records;
   * a summary written on a clean session end; a cut-off file still reads (see `read_log`).
@@ -29,6 +32,7 @@ from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from onboard.core.phases import Phase
 from onboard.records.schema import (
     CHANNEL_BY_ID,
     CHANNELS,
@@ -45,12 +49,14 @@ from onboard.records.schema import (
 )
 
 _SAFE_NAME = re.compile(r"[^A-Za-z0-9_.-]+")
+_GROUNDED = frozenset({int(Phase.IDLE), int(Phase.ARMED)})   # else: released, flush fast
 
 
 @dataclass(frozen=True)
 class LoggerSettings:
     log_dir: Path
     flush_interval_s: float = 0.25     # chunk closed at least this often (<= 0.5 s required)
+    airborne_flush_interval_s: float = 0.02   # ... and this often from the release on (<= 0.05 s)
     chunk_size: int = 256 * 1024       # bytes; a chunk closes earlier if it grows this big
     compression: str = "zstd"          # zstd | lz4 | none
     nice: int = 10                     # the logger yields the CPU to the control process
@@ -59,6 +65,9 @@ class LoggerSettings:
     def __post_init__(self) -> None:
         if not 0.0 < self.flush_interval_s <= 0.5:
             raise ValueError(f"logger flush_interval_s must be in (0, 0.5] s, got {self.flush_interval_s}")
+        if not 0.0 < self.airborne_flush_interval_s <= 0.05:
+            raise ValueError("logger airborne_flush_interval_s must be in (0, 0.05] s, got "
+                             f"{self.airborne_flush_interval_s}")
         if self.compression not in ("zstd", "lz4", "none"):
             raise ValueError(f"logger compression {self.compression!r}: allowed zstd, lz4, none")
 
@@ -155,6 +164,7 @@ class LoggerCore:
         self.paths: list[Path] = []
         self._pending_meta: dict[int, dict[str, dict[str, str]]] = {}
         self._last_flush = clock()
+        self._interval = settings.flush_interval_s     # airborne_flush_interval_s after a release
 
     def _take_metadata(self) -> None:
         while True:
@@ -174,6 +184,7 @@ class LoggerCore:
         self.paths.append(path)
         self.counters.sessions += 1
         self._last_flush = self.clock()
+        self._interval = self.settings.flush_interval_s
 
     def _close(self) -> None:
         if self.session is not None:
@@ -206,20 +217,27 @@ class LoggerCore:
                 self.counters.bad_records += 1  # a malformed record never stops the log
                 continue
             self.counters.written += 1
-            fsync |= spec is PHASE
+            if spec is PHASE:
+                fsync = True
+                self._phase_changed(payload)
         if self.session is not None:
             self._take_metadata()
             meta = self._pending_meta.pop(self.session_no, None)
             if meta:
                 self.session.add_metadata(meta)
             now = self.clock()
-            if fsync or now - self._last_flush >= self.settings.flush_interval_s:
+            if fsync or now - self._last_flush >= self._interval:
                 self.session.flush(fsync=fsync)
                 self.counters.flushes += 1
                 self.counters.fsyncs += fsync
                 self._last_flush = now
         self.ring.set_written(self.counters.written)
         return n
+
+    def _phase_changed(self, payload: bytes) -> None:
+        phase = int(np.frombuffer(payload, dtype=PHASE.dtype, count=1)[0]["phase"])
+        s = self.settings
+        self._interval = s.flush_interval_s if phase in _GROUNDED else s.airborne_flush_interval_s
 
     def _session_record(self, payload: bytes) -> bool:
         rec = np.frombuffer(payload, dtype=SESSION.dtype, count=1)[0]
