@@ -211,6 +211,17 @@ class Rig:
                     what=lambda: f"failing: {d.status().failing_checks}")
 
 
+async def open_link(rig: "Rig") -> Any:
+    """The daemon's real MAVLink link on rig.cfg's link.url, opened and ticking."""
+    from onboard.link.mavlink import MavlinkLink
+    link = MavlinkLink(rig.cfg, rig.daemon)
+    await link.open()
+    rig.daemon.link = link
+    # (a datagram before the link's first tick is remembered at time 0 and pruned: let it tick)
+    await until(lambda: link._t0 is not None)
+    return link
+
+
 async def until(pred, timeout: float = 5.0, what=None) -> None:
     end = time.monotonic() + timeout
     while not pred():
@@ -240,7 +251,7 @@ def pitch_quat(angle: float) -> tuple[float, float, float, float]:
     return (math.cos(angle / 2), 0.0, math.sin(angle / 2), 0.0)
 
 
-__all__ = ["Rig", "ImuSim", "NotifySocket", "make_config", "write_test_library", "until", "run",
+__all__ = ["Rig", "ImuSim", "NotifySocket", "make_config", "write_test_library", "until", "run", "open_link",
            "with_rig", "pitch_quat", "RATE_HZ"]
 
 

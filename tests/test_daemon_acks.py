@@ -15,11 +15,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from onboard.core.phases import Phase
 from onboard.link.commands import SELECT_LIBRARY
-from onboard.link.mavlink import MavlinkLink
 from onboard.plans.records import Library
 from onboard.plans.tlib import encode_library
 from onboard.records.logger import Logger, LoggerSettings
-from tests.daemon_rig import run, until, with_rig
+from tests.daemon_rig import open_link, run, until, with_rig
 from tests.mavlink_harness import RawGcs
 from tests.plan_builders import make_plan
 
@@ -63,10 +62,7 @@ def _with_link(tmp_path: Path, gcs_body, rig_check=None) -> Any:
 
     async def body(rig):
         d = rig.daemon
-        link = MavlinkLink(rig.cfg, d)
-        await link.open()
-        d.link = link
-        await until(lambda: link._t0 is not None)
+        link = await open_link(rig)
         try:
             await rig.prepared()
             gcs = RawGcs(link.local_address)

@@ -7,9 +7,8 @@ import asyncio
 import pytest
 
 from onboard.records.logger import Logger, LoggerSettings
-from onboard.link.mavlink import MavlinkLink
 from onboard.core.phases import Phase
-from tests.daemon_rig import run, until, with_rig
+from tests.daemon_rig import open_link, run, until, with_rig
 from tests.mavlink_harness import connect, mavutil
 
 pytestmark = pytest.mark.timeout(60)
@@ -61,11 +60,7 @@ def test_ground_station_arms_releases_disarms_the_daemon(tmp_path):
 
     async def body(rig):
         d = rig.daemon
-        link = MavlinkLink(rig.cfg, d)
-        await link.open()
-        d.link = link
-        # (a datagram before the link's first tick is remembered at time 0 and pruned: let it tick)
-        await until(lambda: link._t0 is not None)
+        link = await open_link(rig)
         loop = asyncio.get_running_loop()
         try:
             conn, refused = await loop.run_in_executor(None, gcs, link.local_address, rig.cfg)

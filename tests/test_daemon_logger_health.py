@@ -10,9 +10,8 @@ import signal
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from onboard.link.mavlink import MavlinkLink
 from onboard.records.logger import Logger, LoggerSettings
-from tests.daemon_rig import run, until, with_rig
+from tests.daemon_rig import open_link, run, until, with_rig
 from tests.mavlink_harness import RawGcs
 
 pytestmark = pytest.mark.timeout(60)
@@ -25,10 +24,7 @@ def test_logger_killed_is_reported_by_name_and_arming_refused(tmp_path, caplog) 
 
     async def body(rig):
         d = rig.daemon
-        link = MavlinkLink(rig.cfg, d)
-        await link.open()
-        d.link = link
-        await until(lambda: link._t0 is not None)
+        link = await open_link(rig)
         gcs = RawGcs(link.local_address)
         loop = asyncio.get_running_loop()
         try:

@@ -6,6 +6,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from host_tools import keygen
@@ -71,3 +73,20 @@ def test_peer_table_rules() -> None:
     assert not t.heard(("f", 1), 5.0, False)
     t.prune(13.5)
     assert t.addresses() == [("e", 1)] and t.heard(("f", 1), 14.0, False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 20), st.booleans(), st.floats(0.0, 3.0)), max_size=120))
+def test_peer_table_never_overflows_and_unsigned_traffic_never_evicts(events) -> None:
+    """Any sequence of (source port, signed?, time step): the table stays bounded, and a peer
+    that is heard within the timeout is only ever evicted by an authenticated newcomer."""
+    table, now = PeerTable(4, timeout_s=10.0), 0.0
+    for port, signed, dt in events:
+        now += dt
+        table.prune(now)
+        before = set(table.addresses())
+        evicted = table.evicted
+        table.heard(("10.0.0.1", port), now, signed)
+        assert len(table) <= 4
+        gone = before - set(table.addresses())
+        assert not gone or (signed and table.evicted == evicted + 1 and len(gone) == 1)
