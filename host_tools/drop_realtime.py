@@ -49,7 +49,7 @@ import yaml
 from pymavlink import mavutil
 
 from host_tools.drop import (RIG_SETTINGS, DropMonitor, DropResult, DropSummary, Scenario, build_world,
-                              count_false_events, drop_config, label_flown_plan, plan_library)
+                              count_false_events, drop_config, label_flown_plan, log_metrics, plan_library)
 from host_tools.upload import upload_in_own_process
 from onboard.app.rt import set_fifo
 from onboard.config import load_onboard
@@ -83,8 +83,10 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def write_config(scenario: Scenario, state: Path, imu_port: str, can_port: str, link_port: int) -> Path:
-    """firmware_cfg copied to state/cfg with this run's addresses, storage and rig settings."""
+def write_config(scenario: Scenario, state: Path, imu_port: str, can_port: str, link_port: int,
+                 link_url: str | None = None) -> Path:
+    """firmware_cfg copied to state/cfg with this run's addresses, storage and rig settings
+    (the link on udpin:127.0.0.1:link_port unless `link_url` is given)."""
     cfg_dir = state / "cfg"
     if cfg_dir.exists():
         shutil.rmtree(cfg_dir)
@@ -97,7 +99,7 @@ def write_config(scenario: Scenario, state: Path, imu_port: str, can_port: str, 
     doc["can"].update(interface="slcan", channel=can_port)
     doc["paths"] = {"library": str(state / "library" / "active.tlib"), "library_dir": str(state / "library"),
                     "log_dir": str(state / "logs"), "param_file": str(state / "params.yaml")}
-    doc["link"]["url"] = f"udpin:127.0.0.1:{link_port}"
+    doc["link"]["url"] = link_url or f"udpin:127.0.0.1:{link_port}"
     for dotted, value in {**RIG_SETTINGS.get(robot.name, {}), **dict(scenario.config_overrides)}.items():
         section, _, key = dotted.partition(".")
         if section not in doc or not isinstance(doc[section], dict):
@@ -285,8 +287,9 @@ async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSu
         log_path.unlink(missing_ok=True)
         shutil.move(str(logs[0]), log_path)
         summary.log = str(log_path)
+    log_metrics(summary, log_path)
     if summary.release_t is not None:
-        (out_dir / "sim_ground_truth.json").write_text(json.dumps(monitor.ground_truth(), indent=1) + "\n")
+        (out_dir / "sim_ground_truth.json").write_text(json.dumps(monitor.ground_truth_file()) + "\n")
     return DropResult(summary, out_dir, log_path, daemon_stats=stats), stats
 
 

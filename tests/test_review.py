@@ -12,6 +12,7 @@ import math
 import queue
 import re
 import shutil
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +24,10 @@ from onboard.config import load_onboard
 from onboard.control.tracker import PlanTracker
 from onboard.core.safety import TailSafety
 from onboard.core.detectors import ReleaseDetector, TouchdownDetector
+from onboard.config.urdf import build_urdf
+from onboard.records.clock import simulated_log_clock
 from onboard.records.logger import LoggerCore, LoggerSettings, read_log
+from onboard.records.metadata import limits_metadata
 from onboard.records.schema import (
     COMMANDS,
     CONTROL,
@@ -85,7 +89,9 @@ class _Drop:
         self.ring = LogRing.create(capacity=8192)
         self.meta: queue.SimpleQueue = queue.SimpleQueue()
         self.now = 0.0
-        self.core = LoggerCore(self.ring, LoggerSettings(log_dir), self.meta, clock=lambda: self.now)
+        settings = LoggerSettings(log_dir, robot_description=build_urdf(self.cfg.robot))
+        log_clock = simulated_log_clock()
+        self.core = LoggerCore(self.ring, settings, self.meta, clock=lambda: self.now, log_clock=lambda: log_clock)
         self.recs = {spec_.id: spec_.new_record() for spec_ in (IMU, TAIL_STATE, COMMANDS, PHASE, CONTROL,
                                                                    LOOP_STATS, HEALTH, SESSION)}
         self.loops = LoopStats(DT)
@@ -167,7 +173,8 @@ class _Drop:
         inp = dict(t=t, health=h, command=Command.ARM if k == 10 else Command.NONE)
         if k == 5:
             self.session += 1
-            self.meta.put((self.session, {"config": {"robot": "a1_tail", "robot_hash": self.cfg.robot.hash()}}))
+            self.meta.put((self.session, {"config": {"robot": "a1_tail", "robot_hash": self.cfg.robot.hash()},
+                                          "limits": limits_metadata(self.cfg)}))
             self.put(SESSION, t_ns=round(t * 1e9), action=SESSION_START, session=self.session, name=self.spec.name)
         if self.state.phase == Phase.ARMED:
             ev = self.release.update(t, tuple(acc))
@@ -249,7 +256,7 @@ def drop_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_generated_log_is_complete_with_every_channel(drop_log: Path) -> None:
     log = read_log(drop_log)
     assert log.complete, log.error
-    assert set(log.metadata) == {"config", "plan", "sim"}
+    assert set(log.metadata) == {"config", "limits", "clock", "plan", "sim"}
     for topic in ("/imu", "/tail_state", "/commands", "/control", "/phase", "/loop_stats", "/health", "/session"):
         assert log.messages[topic], topic
 
@@ -313,6 +320,8 @@ def test_summary_of_a_generated_drop(drop_log: Path) -> None:
     assert s["faults"] == []
 
     text = review.format_summary(s)
+    for placeholder in ("(?)", " - ", "heading -", "mean -"):
+        assert placeholder not in text, placeholder
     assert "INCOMPLETE" not in text and "plan p0" in text and f"latency {_detection_delay_ms():.1f} ms" in text
 
 
@@ -417,9 +426,17 @@ def test_ground_truth_from_a_file_beside_the_log(tmp_path: Path) -> None:
     path = generate_drop(tmp_path, DropSpec(name="side", ground_truth=False, duration=1.5))
     (tmp_path / review.GROUND_TRUTH_FILE).write_text(json.dumps({"first_contact_t_ns": 1_080_000_000,
                                                                  "release_t_ns": 500_000_000, "seed": 7}))
-    lat = review.summarise(review.load_flight(path))["touchdown_latency"]
+    flight = review.load_flight(path)
+    assert flight.truth_attitude is None        # no true attitude in that file
+    lat = review.summarise(flight)["touchdown_latency"]
     assert lat["available"] and lat["source"].endswith(review.GROUND_TRUTH_FILE)
     assert lat["touchdown_latency_ms"] == pytest.approx(_detection_delay_ms(), abs=0.01) and lat["other"] == {"seed": 7}
+    truth = {"t_ns": [500_000_000, 505_000_000], "quat_xyzw": [[0.0, 0.0, 0.0, 1.0], [0.0, 0.1, 0.0, 0.995]]}
+    (tmp_path / review.GROUND_TRUTH_FILE).write_text(json.dumps({"first_contact_t_ns": 1_080_000_000, "attitude": truth}))
+    flight = review.load_flight(path)
+    t, q = flight.truth_attitude
+    assert t.tolist() == [0.5, 0.505] and q.shape == (2, 4)
+    assert "attitude" not in review.summarise(flight)["touchdown_latency"]["other"]
     (tmp_path / review.GROUND_TRUTH_FILE).write_text(json.dumps({"first_contact_t_ns": "soon"}))
     lat = review.summarise(review.load_flight(path))["touchdown_latency"]
     assert "is not an integer ns time" in lat["error"]
@@ -439,9 +456,13 @@ def test_figures_and_html_for_overlaid_logs(drop_log: Path, tmp_path: Path,
 
     names = [Path(p).name for p in obj["figures"]]
     assert names == [*FIGURES, "report.html"]
+    assert {"euler.png", "body_rate.png", "tail_angles.png", "tail_length.png", "tail_torques.png"} <= set(FIGURES)
     for name in FIGURES:
         data = (out_dir / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+        i = data.index(b"pHYs")     # print resolution: >= 200 dpi (pixels per metre, unit 1)
+        x_ppm, _, unit = struct.unpack(">IIB", data[i + 4:i + 13])
+        assert unit == 1 and x_ppm * 0.0254 >= 199.9, name
     page = (out_dir / "report.html").read_text()
     assert page.count("data:image/png;base64,") == len(FIGURES)
     assert page.count("Log incomplete") == 1 and "cut.mcap" in page
@@ -466,20 +487,20 @@ def _script_outputs(layout: dict) -> dict[str, tuple[str, set[str]]]:
     for node in layout["userNodes"].values():
         src = node["sourceCode"]
         topic = re.search(r'export const output = "([^"]+)"', src).group(1)
-        inp = re.search(r'export const inputs = \["([^"]+)"\]', src).group(1)
+        inp = re.search(r'export const inputs = \["([^"]+)"', src).group(1)
         fields = set(re.findall(r"(\w+): number", re.search(r"type Out = \{(.*)\};", src).group(1)))
         out[topic] = (inp, fields)
     return out
 
 
 def test_committed_layout_is_the_generated_one() -> None:
-    expected = review_figures.foxglove_layout(load_onboard())
+    expected = review_figures.foxglove_layout()
     assert json.loads(LAYOUT_FILE.read_text()) == expected, \
         "firmware_cfg/foxglove/tailright_layout.json is stale: python -m host_tools.review_figures"
 
 
 def test_layout_panels_and_paths_resolve_to_log_fields() -> None:
-    from onboard.records.schema import CHANNELS, json_schema
+    from onboard.records.schema import JSON_CHANNELS as CHANNELS, json_schema
 
     layout = json.loads(LAYOUT_FILE.read_text())
     assert sorted(_leaves(layout["layout"])) == sorted(layout["configById"])
@@ -500,9 +521,13 @@ def test_layout_panels_and_paths_resolve_to_log_fields() -> None:
                 assert topic in schemas, f"{panel_id}: {value}: no such log channel"
                 assert not name or name in schemas[topic], f"{panel_id}: {value}: no such field"
     assert {"/studio_script/body_euler", "/studio_script/reference", "/studio_script/tail", "/phase"} <= seen
-    ref = layout["userNodes"]["tailright-reference"]["sourceCode"]
+    # No robot number in the layout: the limits come from the log's /limits (metadata "limits").
     tail = load_onboard().robot.tail
-    assert f"tau_pitch_limit_nm: {float(tail.torque_limit[0])}" in ref
+    text = LAYOUT_FILE.read_text()
+    for number in (tail.torque_limit[0], tail.landing_length, tail.retract_speed):
+        assert not re.search(rf"(?<![\d.]){re.escape(repr(float(number)))}(?![\d])", text), number
+    for node in layout["userNodes"].values():
+        assert '"/limits"' in node["sourceCode"].splitlines()[1]
 
 
 @pytest.mark.skipif(shutil.which("node") is None, reason="node is not on PATH: the layout's scripts cannot run")
@@ -510,14 +535,18 @@ def test_layout_scripts_compute_what_review_computes(drop_log: Path, tmp_path: P
     """Run each user script (as JS) on logged messages; compare with review's own conversions."""
     import subprocess
 
-    layout = review_figures.foxglove_layout(load_onboard())
+    layout = review_figures.foxglove_layout()
     log = read_log(drop_log)
+    (limits,) = log.messages["/limits"]
+    assert limits["torque_limit_pitch_nm"] == float(log.metadata["limits"]["torque_limit_pitch_nm"])
     for key, node in layout["userNodes"].items():
         js = review_figures.user_script_as_js(node["sourceCode"])
-        topic = re.search(r'const inputs = \["([^"]+)"\]', js).group(1)
+        topic = re.search(r'const inputs = \["([^"]+)"', js).group(1)
         msgs = log.messages[topic][::40]
         runner = tmp_path / f"{key}.js"
+        # As Foxglove feeds a script: the session's /limits (its first message) before the data.
         runner.write_text(js + f"const msgs = {json.dumps(msgs)};\n"
+                          f"script({{ topic: inputs[1], message: {json.dumps(limits)} }});\n"
                           "console.log(JSON.stringify(msgs.map((message) => script({ topic: inputs[0], message }))));\n")
         got = json.loads(subprocess.run(["node", str(runner)], capture_output=True, text=True, check=True,
                                         timeout=30).stdout)
@@ -529,9 +558,11 @@ def test_layout_scripts_compute_what_review_computes(drop_log: Path, tmp_path: P
                 assert g["tilt_deg"] == pytest.approx(a["tilt_deg"], abs=0.006)
             if topic == "/control":
                 assert g["attitude_error_deg"] == pytest.approx(math.degrees(m["attitude_error_rad"]))
-                assert g["tau_yaw_nm"] == m["tau_out"][1] and g["tau_pitch_limit_nm"] == 9.0
+                assert g["tau_yaw_nm"] == m["tau_out"][1]
+                assert g["tau_pitch_limit_nm"] == limits["torque_limit_pitch_nm"] == load_onboard().robot.tail.torque_limit[0]
             if topic == "/tail_state":
                 assert g["pitch_deg"] == pytest.approx(math.degrees(m["pitch_rad"])) and g["length_m"] == m["length_m"]
+                assert g["landing_length_m"] == limits["landing_length_m"]
         assert len(got) == len(msgs) > 5
 
 

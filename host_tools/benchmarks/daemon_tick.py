@@ -23,8 +23,12 @@ instantly answering devices (dominated by the LPMS rate measurement window).
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import ctypes
+import ctypes.util
 import hashlib
 import math
+import os
 import platform
 import sys
 import tempfile
@@ -37,6 +41,7 @@ import numpy as np
 
 from host_tools.bench import Figure
 from onboard.app.daemon import Daemon, Transports
+from onboard.app.rt import configure_control_thread
 from onboard.common import so3
 from onboard.config import load_onboard, with_overrides
 from onboard.core.phases import Phase
@@ -269,6 +274,9 @@ class _LockstepLogSink:
     def begin_session(self, t_ns: int, name: str, metadata: Any = None) -> int:
         return 1
 
+    def add_session_metadata(self, metadata: Any) -> None:
+        pass
+
     def end_session(self, t_ns: int) -> None:
         pass
 
@@ -292,30 +300,36 @@ def _count_rpm_frames(vesc: Any) -> list[int]:
 def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
     """Wrap the daemon's tick with a CPU-time timer, filed under the phase it ran in.
 
-    The lockstep bus's send hands each frame to the emulators synchronously and schedules its
-    delivery: its time is taken separately (result.send_us, per frame) and subtracted, so the
-    figure is the daemon's own code; on the robot a send is one socketcan write instead.
+    The lockstep bus's send hands each frame to the emulators synchronously; during a tick it
+    only queues the frame, and the queue goes to the bus right after the tick, at the same
+    virtual time and in the same order (the emulators answer after a latency, never inside the
+    tick), so the tick's figure is the daemon's own code without a timer call inside it (a
+    thread-CPU-time read is a system call, ~0.8 us here, and the emulators' Python would evict
+    the daemon's code from the caches mid-tick). The bus's cost per frame is timed on its own
+    (result.send_us); on the robot a send is one socketcan write instead.
     """
     clock = time.thread_time_ns
-    inside = [0]
     send = bus.send
+    queued: list[Any] = []
 
-    def timed_send(msg: Any, timeout: float | None = None) -> None:
-        t0 = clock()
-        send(msg, timeout)
-        dt = clock() - t0
-        inside[0] += dt
-        result.send_us.append(dt * 1e-3)
+    def queue_send(msg: Any, timeout: float | None = None) -> None:
+        queued.append(msg)
 
-    bus.send = timed_send
     tick = daemon.run_tick
 
     def timed(now: float, deadline: float, from_sample: bool) -> None:
         phase = daemon.state.phase.name
-        inside[0] = 0
+        bus.send = queue_send
         t0 = clock()
         tick(now, deadline, from_sample)
-        result.tick_us.setdefault(phase, []).append((clock() - t0 - inside[0]) * 1e-3)
+        t1 = clock()
+        bus.send = send
+        result.tick_us.setdefault(phase, []).append((t1 - t0) * 1e-3)
+        for msg in queued:
+            s0 = clock()
+            send(msg)
+            result.send_us.append((clock() - s0) * 1e-3)
+        queued.clear()
 
     daemon.run_tick = timed
 
@@ -329,12 +343,36 @@ def _interpreter() -> str:
     return f"{platform.python_implementation()} {platform.python_version()} at {sys._base_executable}"
 
 
+RT_PRIORITY = 50             # tailrightd's default --rt-priority
+
+
+@contextlib.contextmanager
+def as_the_daemon_runs() -> Any:
+    """The calling thread set up as tailrightd sets up its control thread (onboard.app.rt:
+    SCHED_FIFO at the default priority, pinned to one CPU, memory locked), restored after.
+    Steps that are not permitted here are skipped and named, as the daemon does; the text
+    says which applied."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    affinity = os.sched_getaffinity(0)
+    steps = configure_control_thread(RT_PRIORITY, [max(affinity)])
+    try:
+        yield ", ".join(s.detail for s in steps if s.ok) or "normal scheduling (no real-time step permitted)"
+    finally:
+        os.sched_setaffinity(0, affinity)
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, policy, param)
+        name = ctypes.util.find_library("c")
+        if name is not None:
+            ctypes.CDLL(name).munlockall()
+
+
 def run() -> list[Any]:
     # Four drops: ~1160 tracking ticks, so p99 is a stable figure (the 12th worst, not the 3rd).
     # The 2-DoF plan is the reference figure; a 3-DoF plan also drives the length (a VESC RPM
     # command every tick) and has the larger law.
-    res = scripted_drop(script=DropScript(drops=BENCH_DROPS))
-    res3 = scripted_drop(script=DropScript(drops=BENCH_DROPS), tail="3dof")
+    with as_the_daemon_runs() as rt:
+        res = scripted_drop(script=DropScript(drops=BENCH_DROPS))
+        res3 = scripted_drop(script=DropScript(drops=BENCH_DROPS), tail="3dof")
     figures = []
     all_ticks = np.concatenate([np.asarray(v) for v in res.tick_us.values()])
     for name, values in (("all phases", all_ticks),
@@ -343,7 +381,7 @@ def run() -> list[Any]:
                          ("IDLE (damping)", np.asarray(res.tick_us.get("IDLE", [])))):
         if values.size == 0:
             continue
-        note = f"{values.size} ticks, daemon code only (CAN sends excluded); {_interpreter()}"
+        note = f"{values.size} ticks, daemon code only (CAN sends excluded); {_interpreter()}; {rt}"
         figures.append(Figure(f"daemon tick median, {name}", float(np.median(values)), "us",
                               "tick budget", TICK_BUDGET_US, note))
         figures.append(Figure(f"daemon tick p99, {name}", float(np.percentile(values, 99)), "us",
