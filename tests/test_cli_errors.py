@@ -43,7 +43,8 @@ def _one_line(err: str, *needles: str) -> None:
     (("library", "--roll=0", "--pitch=0", "--max-iter", "-1", "-o", "x.tlib"), ("max-iter",)),
     (("library", "--roll=0", "--pitch=0", "--jobs", "0", "-o", "x.tlib"), ("jobs '0'", "1..256")),
     (("drop", "--height", "1e9"), ("height '1e9'",)),
-    (("upload", "x.tlib", "--to", "garbage"), ("garbage", "allowed")),
+    (("upload", str(REPO / "README.md"), "--to", "garbage"), ("garbage", "cannot resolve")),
+    (("upload", str(REPO / "README.md"), "--to", "tcp:127.0.0.1:1"), ("tcp:127.0.0.1:1", "allowed")),
 ])
 def test_bad_arguments_exit_2_with_one_line_before_any_work(argv, needles, capsys) -> None:
     rc, out, err = _tailright(*argv, capsys=capsys)
@@ -98,13 +99,14 @@ def test_review_of_a_foreign_mcap_and_of_a_cut_log(tmp_path: Path, capsys) -> No
     _one_line(err, "existing.txt", "not a directory")
 
 
-def test_upload_to_a_closed_port_fails_with_one_line(tmp_path: Path, capsys) -> None:
+def test_upload_to_a_robot_that_does_not_answer_fails_with_one_line(tmp_path: Path, capsys) -> None:
     from tests.mavlink_harness import library_bytes
     lib = tmp_path / "a.tlib"
     lib.write_bytes(library_bytes(1, 10))
-    rc, out, err = _tailright("upload", str(lib), "--to", "tcp:127.0.0.1:1", "--timeout", "5", capsys=capsys)
+    rc, out, err = _tailright("upload", str(lib), "--to", "udpout:127.0.0.1:9", "--timeout", "3",
+                              "--connect-timeout", "1", capsys=capsys)
     assert rc == 1
-    _one_line(err, "tcp:127.0.0.1:1")
+    _one_line(err, "127.0.0.1")
 
 
 def test_plan_reference_on_all_four_cases_writes_a_library(tmp_path: Path, capsys) -> None:

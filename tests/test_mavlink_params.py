@@ -181,7 +181,7 @@ def test_boundary_values_round_trip_through_param_set_and_outside_is_refused(tmp
         conn = connect(addr)
         out = []
         for value in (low, high, below, above):
-            conn.mav.param_set_send(1, 191, name.encode(), value, 9)
+            conn.mav.param_set_send(cfg.link.system_id, cfg.link.component_id, name.encode(), value, 9)
             seen: dict = {}
             while "PARAM_VALUE" not in seen:
                 m = conn.recv_match(type=["PARAM_VALUE", "STATUSTEXT"], blocking=True, timeout=3)
