@@ -5,6 +5,8 @@ model errors applied to the simulated robot only."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 
 import mujoco
@@ -92,6 +94,8 @@ def _motors_on(tail: TailMotorsEmulator, pitch: float, yaw: float, kp=40.0, kd=1
     for m, target in zip(tail.motors, (ra, rb)):
         m.motor_mode = True
         m.command = MitCommand(p=target, kp=kp, kd=kd)
+        # set, not sent: no frame resets the firmware's command timeout (on by default)
+        m.params = dataclasses.replace(m.params, command_timeout_s=None)
 
 
 def test_motor_pd_moves_the_tail_and_the_body_reacts():
