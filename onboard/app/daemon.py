@@ -24,8 +24,6 @@ from collections import deque
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
-from pymavlink.dialects.v20.common import MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO
-
 from onboard.app.devices import DaemonError, Devices, Transports
 from onboard.app.library_manager import LibraryManager
 from onboard.app.counters import DaemonCounters
@@ -41,6 +39,7 @@ from onboard.app.ports import Link, LogSink, Notifier
 from onboard.app.status import DaemonStatus, daemon_status, journal_event, link_status, status_line, summary_text
 from onboard.app.tick import Decider, TickInputs, TickResult
 from onboard.app.tick_log import TickLog
+from onboard.app.watches import ArmOutcome, LoggerWatch
 from onboard.core.estimator import Estimator
 from onboard.core.phases import (ARMED_PHASES, Command, Event, EventKind, FaultReason, Phase, PhaseConfig,
                                  State, failing_checks, is_motor_error, motor_fault, motor_temperature)
@@ -70,7 +69,6 @@ HEALTH_STALE_S = 1.0         # the watchdog also needs a health loop that ran th
 _EV_ARMED, _EV_RELEASE, _EV_DISARMED, _EV_FAULT = (EventKind.ARMED, EventKind.RELEASE, EventKind.DISARMED,
                                                    EventKind.FAULT)
 _EV_ARM_REFUSED = EventKind.ARM_REFUSED
-_SEVERITY_CRITICAL, _SEVERITY_INFO = MAV_SEVERITY_CRITICAL, MAV_SEVERITY_INFO
 _NO_COMMAND, _NO_FAULT = Command.NONE, (FaultReason.NONE, "")
 
 
@@ -121,13 +119,13 @@ class Daemon:
         self.libraries = LibraryManager(robot, self.safety, self.decider, self._gc, self.counters,
                                         load_in_thread, lambda: self._loop)
         self._commands: deque[Command] = deque(maxlen=8)
-        self._arm_waiter: asyncio.Future[str] | None = None   # the queued arm's outcome (link acks)
+        self._arm_outcome = ArmOutcome(lambda: self._loop)     # the queued arm's outcome (link acks)
         self.events: deque[Event] = deque(maxlen=256)
         self._tick_fault = _NO_FAULT
         # health facts refreshed by the health loop
         self.imu_rate = 0.0
         self.logger_ok = False
-        self._logger_seen = False        # the logger ran once: a later loss is a failure to report
+        self._logger_watch = LoggerWatch(self.counters, lambda: self.link)
         self._health_last_t = -math.inf
         self._last_watchdog = -math.inf
         self._watchdog_period = WATCHDOG_DEFAULT_PERIOD_S
@@ -278,29 +276,14 @@ class Daemon:
             return (f"fault_latched ({self.state.fault.name}: disarm first)",)
         if not self._queue(Command.ARM):
             return ("daemon_running",)
-        self._arm_waiter = self._new_waiter()
+        self._arm_outcome.queued(self.is_armed())
         if self.state.phase != Phase.IDLE:
             return ()
         return self.prearm_failing(self.clock(), refresh=True)
 
-    def _new_waiter(self) -> "asyncio.Future[str]":
-        if self._arm_waiter is not None and not self._arm_waiter.done():
-            return self._arm_waiter      # an arm already queued: its tick answers both
-        assert self._loop is not None    # _queue succeeded: the loops run
-        waiter: asyncio.Future[str] = self._loop.create_future()
-        if self.is_armed():
-            waiter.set_result("")
-        return waiter
-
     def arm_confirmation(self) -> "asyncio.Future[str]":
         """The last queued arm's outcome: "" once the daemon is armed, else why the tick refused it."""
-        assert self._arm_waiter is not None, "arm() first"
-        return self._arm_waiter
-
-    def _arm_decided(self, reason: str) -> None:
-        waiter, self._arm_waiter = self._arm_waiter, None
-        if waiter is not None and not waiter.done():
-            waiter.set_result(reason)
+        return self._arm_outcome.future()
 
     def disarm(self) -> None:
         self._queue(Command.DISARM)
@@ -457,9 +440,9 @@ class Daemon:
         self.events.append(ev)
         if kind == _EV_ARMED:
             self._begin_session(now)     # the ARMED event is the first record of the session
-            self._after_tick(self._arm_decided, "")
+            self._after_tick(self._arm_outcome.decided, "")
         elif kind == _EV_ARM_REFUSED or kind == _EV_FAULT:
-            self._after_tick(self._arm_decided, ev.detail)
+            self._after_tick(self._arm_outcome.decided, ev.detail)
         if self.tick_log is not None:
             self.tick_log.event(ev, state)
         if kind == _EV_RELEASE:
@@ -546,7 +529,8 @@ class Daemon:
     def _health_cycle(self, now: float) -> None:
         self._health_last_t = now
         self.imu_rate = self.imu.health().rate_hz
-        self._check_logger(now)
+        tick_log = self.tick_log
+        self.logger_ok = self._logger_watch.update(None if tick_log is None else tick_log.failure(now))
         self._home_late()
         if self.state.phase == Phase.IDLE:
             self.devices.reenable_silent_motors(now, self.phase_cfg.motor_reply_s * 10, self.counters)
@@ -561,34 +545,6 @@ class Daemon:
         if now >= self._next_summary:
             self._next_summary = now + SUMMARY_PERIOD_S
             self._refresh_summaries(now)
-
-    def _check_logger(self, now: float) -> None:
-        """logger_ok for the pre-arm check; its loss is said by name once (journal, STATUSTEXT),
-        and so is its return."""
-        if self.tick_log is None:
-            self.logger_ok = False
-            return
-        failure = self.tick_log.failure(now)
-        ok = not failure
-        if ok != self.logger_ok and (self._logger_seen or not ok):
-            if ok:
-                text, level = "logger running again: arming allowed", logging.INFO
-            else:
-                self.counters.logger_failures += 1
-                text, level = f"LOGGER FAILED: {failure}; arming refused (logger_running)", logging.ERROR
-            log.log(level, "%s", text)
-            self._tell_ground(text, _SEVERITY_CRITICAL if not ok else _SEVERITY_INFO)
-        self._logger_seen = self._logger_seen or ok
-        self.logger_ok = ok
-
-    def _tell_ground(self, text: str, severity: int) -> None:
-        if self.link is None:
-            return
-        try:
-            self.link.statustext(text, severity)
-        except Exception as exc:  # noqa: BLE001 - a link bug must not reach the tail
-            self.counters.link_errors += 1
-            log.warning("statustext failed: %r", exc)
 
     def _log_health(self, now: float) -> None:
         if self.tick_log is None:
