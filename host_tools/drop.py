@@ -178,7 +178,8 @@ class DropSummary:
     stand_tilt_deg: float | None = None
     trunk_contact_t: float | None = None
     # The plant's truth (MuJoCo, the emulated motors' applied torque), in summary.json "sim_truth":
-    peak_joint_torque_nm: tuple[float, float] = (0.0, 0.0)    # pitch, yaw (while armed)
+    peak_joint_torque_nm: tuple[float, float] = (0.0, 0.0)    # pitch, yaw (armed, to touch-down detection)
+    stance_peak_joint_torque_nm: tuple[float, float] = (0.0, 0.0)  # the park PD after it (motors' limit)
     torque_limit_nm: tuple[float, float] = (math.nan, math.nan)
     retract_start_s: float | None = None       # from release: length leaves full
     retract_end_s: float | None = None         # from release: at the landing length
@@ -247,6 +248,7 @@ class DropSummary:
                                   else self.trunk_contact_t - self.release_t, 4),
             "torques": self.torques, "length": self.length,
             "sim_truth": {"peak_joint_torque_nm": _rl(self.peak_joint_torque_nm, 3),
+                          "stance_peak_joint_torque_nm": _rl(self.stance_peak_joint_torque_nm, 3),
                           "torque_limit_nm": _rl(self.torque_limit_nm, 3),
                           "retraction": {"start_s": _r(self.retract_start_s, 4), "end_s": _r(self.retract_end_s, 4),
                                          "time_s": _r(self.retraction_time_s, 4)},
@@ -575,8 +577,13 @@ class DropMonitor:
     def _watch(self, t: float) -> None:
         plant, s = self.world.plant, self.s
         tau = self.world.emulators.tail.joint_torques
-        s.peak_joint_torque_nm = (max(s.peak_joint_torque_nm[0], abs(tau[0])),
-                                  max(s.peak_joint_torque_nm[1], abs(tau[1])))
+        parked = s.touchdown_detected_t is not None or (self.daemon is not None and self.daemon.state.phase == Phase.STANCE)
+        if not parked:
+            s.peak_joint_torque_nm = (max(s.peak_joint_torque_nm[0], abs(tau[0])),
+                                      max(s.peak_joint_torque_nm[1], abs(tau[1])))
+        else:       # parked: the motors' PD may use up to their own limit on one joint at the impact
+            s.stance_peak_joint_torque_nm = (max(s.stance_peak_joint_torque_nm[0], abs(tau[0])),
+                                             max(s.stance_peak_joint_torque_nm[1], abs(tau[1])))
         length = plant.length_state()[0]
         rel = t - s.release_t
         if s.retract_start_s is None and length < self.full - LANDING_TOL_M:

@@ -236,7 +236,7 @@ async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSu
     ports = realtime_ports(world.emulators)
     port = free_udp_port()
     config = write_config(scenario, state, ports.lpms.slave_path, ports.can.slave_path, port,
-                          None if ports.legs is None else ports.legs.port)
+                          legs_port=None if ports.legs is None else ports.legs.port)
     cfg = load_onboard(config)
     shutil.copyfile(library, state / "upload.tlib")
     ports.start()

@@ -78,7 +78,7 @@ def test_prepare_arm_release_touchdown_stance_idle_with_log(tmp_path):
     phases = [m["event"] for m in contents.messages["/phase"]]
     assert phases[:2] == ["armed", "release"] and "touchdown" in phases
     assert len(contents.messages["/imu"]) > 10 and len(contents.messages["/control"]) > 5
-    assert contents.messages["/commands"][-1]["tail_mode"] == "damp"
+    assert contents.messages["/commands"][-1]["tail_mode"] == "park"     # the session ends in STANCE
 
 
 def test_stop_while_driving_releases_the_vesc_and_exits_motor_mode(tmp_path):

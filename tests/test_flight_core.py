@@ -79,7 +79,7 @@ def test_drop_through_detectors_phases_tracker_and_log() -> None:
         assert events == [(EventKind.ARMED, Phase.ARMED), (EventKind.RELEASE, Phase.FLIGHT),
                           (EventKind.RETRACT, Phase.RETRACT), (EventKind.TOUCHDOWN, Phase.STANCE),
                           (EventKind.DISARMED, Phase.IDLE)]
-        assert tail_modes == {TailMode.DAMP, TailMode.HOLD_START, TailMode.TRACK}
+        assert tail_modes == {TailMode.DAMP, TailMode.HOLD_START, TailMode.TRACK, TailMode.PARK}
         records = list(ring.drain())
         phases = [to_message(PHASE, p) for ch, p in records if ch == PHASE.id]
         assert [m["event"] for m in phases] == ["armed", "release", "retract", "touchdown", "disarmed"]
