@@ -262,6 +262,7 @@ def test_foot_forces_scale_noise_and_a_frozen_motor() -> None:
     plant = LegPlant()
     plant.feet[:] = (10.0, 20.0, 30.5, 0.0)
     emu.sense(0.0, plant)
+    emu.receive(frame())                       # the first reply: motor 4 freezes here
     plant.q += 0.3
     emu.sense(0.001, plant)
     emu.receive(frame())

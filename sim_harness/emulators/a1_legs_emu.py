@@ -88,7 +88,8 @@ class A1LegsEmulator:
         self._t = 0.0
         self._last_cmd_t = -math.inf
         self._lost_commands = False
-        self._state: dict[str, Any] | None = None
+        self._plant: Any = None
+        self._law_terms: tuple[np.ndarray, ...] = ()
         self._frozen: tuple[float, float, float] | None = None
         self._next_stream = 0.0
 
@@ -110,6 +111,7 @@ class A1LegsEmulator:
             return
         self.counters.commands += 1
         self.cmd = cmd
+        self._law_terms = _law_terms(cmd)
         self._last_cmd_t = self._now()
         self._lost_commands = False
         if self.record:
@@ -121,12 +123,12 @@ class A1LegsEmulator:
         return self.clock() if self.clock is not None else self._t
 
     def _reply(self) -> None:
-        if self.send is None or self._state is None or self.imp.replies_stopped:
+        if self.send is None or self._plant is None or self.imp.replies_stopped:
             return
         if self.imp.loss_prob and self._rng.random() < self.imp.loss_prob:
             self.counters.lost_out += 1
             return
-        frame = self.encoder.encode(**self._state)
+        frame = self.encoder.encode(**self._state_now())
         if self.imp.corrupt_prob and self._rng.random() < self.imp.corrupt_prob:
             buf = bytearray(frame)
             buf[self._rng.randrange(1, 764)] ^= 1 << self._rng.randrange(8)
@@ -141,8 +143,7 @@ class A1LegsEmulator:
         plant.set_leg_torques(self._law(q, dq))
 
     def _law(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        cmd = self.cmd
-        if cmd is None:
+        if self.cmd is None:
             self.torques = np.zeros(N_JOINTS)
             return self.torques
         if self._now() - self._last_cmd_t > self.link.command_loss_s:
@@ -156,20 +157,24 @@ class A1LegsEmulator:
             if action == "brake":
                 self.torques = np.clip(-BRAKE_KD * dq, -self.torque_limit, self.torque_limit)
                 return self.torques
-        brake = cmd.mode == MODE_BRAKE
-        kp = np.where(brake | (cmd.q >= POS_STOP_F), 0.0, cmd.kp)
-        kd = np.where(brake, BRAKE_KD, np.where(cmd.dq >= VEL_STOP_F, 0.0, cmd.kd))
-        dq_des = np.where(brake | (cmd.dq >= VEL_STOP_F), 0.0, cmd.dq)
-        q_err = np.where(kp > 0.0, cmd.q - q, 0.0)
-        tau = np.where(brake, 0.0, cmd.tau) + kp * q_err + kd * (dq_des - dq)
+        tau0, kp, q_des, kd, dq_des = self._law_terms
+        tau = tau0 + kp * (q_des - q) + kd * (dq_des - dq)
         self.torques = np.clip(tau, -self.torque_limit, self.torque_limit)
         return self.torques
 
     def sense(self, t: float, plant: Any) -> None:
+        """Only the time and the plant: the state is read when a reply goes out (the plant does
+        not move between a step and the next), which keeps the 1 kHz step cheap."""
         self._t = t
+        self._plant = plant
+        if self.link.reply_pattern == "stream" and t + 1e-9 >= self._next_stream:
+            self._next_stream = t + 1.0 / self.link.stream_rate_hz
+            self._reply()
+
+    def _state_now(self) -> dict[str, Any]:
+        plant, imp = self._plant, self.imp
         q, dq = plant.leg_state()
         tau = self.torques.copy()
-        imp = self.imp
         if imp.q_noise or imp.dq_noise:
             q = q + self._np_rng.normal(0.0, imp.q_noise, N_JOINTS)
             dq = dq + self._np_rng.normal(0.0, imp.dq_noise, N_JOINTS)
@@ -182,9 +187,20 @@ class A1LegsEmulator:
         if imp.foot_force_noise:
             ff = ff + self._np_rng.normal(0.0, imp.foot_force_noise, 4)
         r = plant.imu_reading()
-        self._state = dict(q=q, dq=dq, tau_est=tau, temperature=40, quaternion=r.quat_wxyz, gyroscope=r.gyro,
-                           accelerometer=r.specific_force, imu_temperature=35, foot_force=ff,
-                           tick=int(round(t * 1e6)))
-        if self.link.reply_pattern == "stream" and t + 1e-9 >= self._next_stream:
-            self._next_stream = t + 1.0 / self.link.stream_rate_hz
-            self._reply()
+        return dict(q=q, dq=dq, tau_est=tau, temperature=40, quaternion=r.quat_wxyz, gyroscope=r.gyro,
+                    accelerometer=r.specific_force, imu_temperature=35, foot_force=ff,
+                    tick=int(round(self._t * 1e6)))
+
+
+def _law_terms(cmd: LegCmdFrame) -> tuple[np.ndarray, ...]:
+    """tau_ff, Kp, q_des, Kd, dq_des of the motor law for one command, with the SDK's sentinels
+    (PosStopF / VelStopF switch a term off) and brake (mode 0: Kp 0, damping BRAKE_KD) applied
+    once, so each physics step evaluates one expression."""
+    brake = cmd.mode == MODE_BRAKE
+    kp = np.where(brake | (cmd.q >= POS_STOP_F), 0.0, cmd.kp)
+    q_des = np.where(kp > 0.0, cmd.q, 0.0)
+    no_vel = brake | (cmd.dq >= VEL_STOP_F)
+    kd = np.where(brake, BRAKE_KD, np.where(cmd.dq >= VEL_STOP_F, 0.0, cmd.kd))
+    dq_des = np.where(no_vel, 0.0, cmd.dq)
+    tau0 = np.where(brake, 0.0, cmd.tau)
+    return tau0, kp, q_des, kd, dq_des
