@@ -111,6 +111,12 @@ class Problem:
       terminal_derivs(x (nx,)) -> TerminalDerivs
       diff(x (M, nx), y (M, nx)) -> y ⊖ x (M, ndx);  integrate(x (M, nx), dx (M, ndx)) -> (M, nx)
     `u_lower`/`u_upper` (nu,) bound the inputs (use +-inf for an unbounded one; None for none).
+    `rollout` (optional) is the line search's closed-loop rollout in one call, for a model that
+    can run it natively; without it the solver loops over `step` node by node:
+      rollout(xs (N+1, nx), us (N, nu), kff (N, nu), K (N, nu, ndx), remain (N, ndx))
+        -> (xs_new (N+1, nx), us_new (N, nu), xs_next (N, nx)) with xs_new[0] = xs[0],
+      us_new[k] = clip(us[k] + kff[k] + K[k] @ diff(xs[k], xs_new[k]), u_lower, u_upper),
+      xs_next[k] = step(xs_new[k], us_new[k]), xs_new[k+1] = integrate(xs_next[k], remain[k]).
     """
 
     N: int
@@ -129,6 +135,7 @@ class Problem:
     u_lower: Array | None = None
     u_upper: Array | None = None
     constraints: StateConstraints | None = None
+    rollout: Callable[[Array, Array, Array, Array, Array], tuple[Array, Array, Array]] | None = None
 
     def __post_init__(self) -> None:
         for name in ("N", "nx", "ndx", "nu"):
@@ -321,6 +328,7 @@ class _Solver:
         self.cur = self._evaluate(xs, us, None)
         self.prev_cost = self.cur.cost
         self.derivs: _Derivs | None = None
+        self._model_cache: tuple[Array, Array, tuple[Array, ...]] | None = None
 
     # ---- setup -------------------------------------------------------------------------
 
@@ -388,9 +396,23 @@ class _Solver:
         return _Iterate(xs, us, gaps, cost, merit, violation)
 
     def _derivatives(self) -> _Derivs:
+        """The iterate's derivatives plus the active penalty's; the problem's own part is kept
+        for the next stage (a penalty change leaves the trajectory and so A, B, l where they were)."""
+        xs, us = self.cur.xs, self.cur.us
+        cached = self._model_cache
+        if cached is None or cached[0] is not xs or cached[1] is not us:
+            cached = self._model_cache = (xs, us, self._problem_derivatives(xs, us))
+        A, B, gaps, Lx0, Lxx0, lu, luu, lux = cached[2]
+        Lx, Lxx = Lx0, Lxx0
+        if self.penalty is not None:
+            Lx, Lxx = Lx0.copy(), Lxx0.copy()
+            self._add_penalty(xs, Lx, Lxx)
+        sweep = sweep_data(Lx, Lxx, lu, luu, lux, A, B, gaps)
+        return _Derivs(A, B, gaps, Lx, Lxx, lu, luu, lux, sweep)
+
+    def _problem_derivatives(self, xs: Array, us: Array) -> tuple[Array, ...]:
         p = self.p
         N, ndx, nu = p.N, p.ndx, p.nu
-        xs, us = self.cur.xs, self.cur.us
         xnext, A, B = p.step_derivs(xs[:-1], us)
         xnext = _check("step_derivs (xs_next)", xnext, (N, p.nx))
         A = _check("step_derivs (A)", A, (N, ndx, ndx))
@@ -407,10 +429,7 @@ class _Solver:
         lu = _check("running_derivs.lu", rd.lu, (N, nu))
         luu = _check("running_derivs.luu", rd.luu, (N, nu, nu))
         lux = _check("running_derivs.lux", rd.lux, (N, nu, ndx))
-        if self.penalty is not None:
-            self._add_penalty(xs, Lx, Lxx)
-        sweep = sweep_data(Lx, Lxx, lu, luu, lux, A, B, gaps)
-        return _Derivs(A, B, gaps, Lx, Lxx, lu, luu, lux, sweep)
+        return A, B, gaps, Lx, Lxx, lu, luu, lux
 
     def _add_penalty(self, xs: Array, Lx: Array, Lxx: Array) -> None:
         """Gauss-Newton chain rule of the penalty onto nodes 1..N."""
@@ -446,6 +465,15 @@ class _Solver:
         p = self.p
         xs, us = self.cur.xs, self.cur.us
         remain = -(1.0 - alpha) * self.cur.gaps
+        if p.rollout is not None:
+            with np.errstate(all="ignore"):
+                xs_new, us_new, xnext = p.rollout(xs, us, alpha * bw.kff, bw.K, remain)
+                if not (np.all(np.isfinite(xs_new)) and np.all(np.isfinite(us_new))):
+                    return None
+                trial = self._evaluate(xs_new, us_new, xnext)
+            if not (math.isfinite(trial.merit) and np.all(np.isfinite(trial.gaps))):
+                return None
+            return trial
         keep_gaps = alpha < 1.0 and bool(np.any(remain != 0.0))
         xs_new = np.empty_like(xs)
         us_new = np.empty_like(us)

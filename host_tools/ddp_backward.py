@@ -1,7 +1,8 @@
 """Backward pass, input box-QP and quadratic step model of the multiple-shooting DDP.
 
-This is the sequential hot path of `host_tools.ddp`: plain numpy on small matrices, arrays
-indexed by node, no per-node Python objects. Conventions (all on the tangent space):
+This is the sequential hot path of `host_tools.ddp`. It runs in C (host_tools/ddp_native.c)
+when a compiler is there and nu <= 3; the numpy path here (small matrices, arrays indexed by
+node, no per-node Python objects) is the fallback and the reference the C is tested against. Conventions (all on the tangent space):
 
 - `gaps[k] = step(x_k, u_k) ⊖ x_{k+1}` lives at node k+1, so the linearised dynamics read
   dx_{k+1} = A_k dx_k + B_k du_k + gaps[k] (Gauss-Newton: no second-order dynamics terms).
@@ -11,11 +12,14 @@ indexed by node, no per-node Python objects. Conventions (all on the tangent spa
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from host_tools import ddp_native
 
 _BOXQP_MAX_ITER = 50
 _BOXQP_ARMIJO = 0.1
@@ -175,17 +179,53 @@ def _inverse_pd(H: np.ndarray) -> np.ndarray | None:
 
 @dataclass(frozen=True)
 class SweepData:
-    """Per-node blocks in homogeneous coordinates z = (du, dx, 1), built once per iteration.
+    """Per-node derivatives of one iteration, C-contiguous, for the sweeps (native or numpy).
 
-    Lb[k] is the cost's quadratic form in z, Fb[k] = [[B, A, gap], [0, 0, 1]] maps z to
-    (dx_{k+1}, 1), and Vb_N the terminal value form in (dx, 1). Then every node's
+    `blocks` (numpy path only, built on first use) are the same in homogeneous coordinates
+    z = (du, dx, 1): Lb[k] is the cost's quadratic form in z, Fb[k] = [[B, A, gap], [0, 0, 1]]
+    maps z to (dx_{k+1}, 1), and Vb_N the terminal value form in (dx, 1). Then every node's
     Q = Lb + Fb' V Fb is two matrix products, which is what makes the Python loop cheap.
     """
 
-    Lb: np.ndarray  # (N, nu+ndx+1, nu+ndx+1)
-    Fb: np.ndarray  # (N, ndx+1, nu+ndx+1)
-    Fbt: np.ndarray  # (N, nu+ndx+1, ndx+1)
-    Vb_N: np.ndarray  # (ndx+1, ndx+1)
+    Lx: np.ndarray  # (N+1, ndx)
+    Lxx: np.ndarray  # (N+1, ndx, ndx)
+    lu: np.ndarray  # (N, nu)
+    luu: np.ndarray  # (N, nu, nu)
+    lux: np.ndarray  # (N, nu, ndx)
+    A: np.ndarray  # (N, ndx, ndx)
+    B: np.ndarray  # (N, ndx, nu)
+    gaps: np.ndarray  # (N, ndx)
+
+    @property
+    def native_args(self) -> tuple[np.ndarray, ...]:
+        return self.A, self.B, self.gaps, self.Lx, self.Lxx, self.lu, self.luu, self.lux
+
+    @functools.cached_property
+    def blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(Lb (N, nz, nz), Fb (N, ndx+1, nz), Fbt = Fb', Vb_N (ndx+1, ndx+1)), nz = nu+ndx+1."""
+        Lx, Lxx, lu, luu, lux, A, B, gaps = (self.Lx, self.Lxx, self.lu, self.luu, self.lux, self.A,
+                                             self.B, self.gaps)
+        N, ndx, nu = B.shape
+        nz = nu + ndx + 1
+        Lb = np.zeros((N, nz, nz))
+        Lb[:, :nu, :nu] = luu
+        Lb[:, :nu, nu : nu + ndx] = lux
+        Lb[:, nu : nu + ndx, :nu] = lux.transpose(0, 2, 1)
+        Lb[:, nu : nu + ndx, nu : nu + ndx] = Lxx[:N]
+        Lb[:, :nu, -1] = lu
+        Lb[:, -1, :nu] = lu
+        Lb[:, nu : nu + ndx, -1] = Lx[:N]
+        Lb[:, -1, nu : nu + ndx] = Lx[:N]
+        Fb = np.zeros((N, ndx + 1, nz))
+        Fb[:, :ndx, :nu] = B
+        Fb[:, :ndx, nu : nu + ndx] = A
+        Fb[:, :ndx, -1] = gaps
+        Fb[:, ndx, -1] = 1.0
+        Vb_N = np.zeros((ndx + 1, ndx + 1))
+        Vb_N[:ndx, :ndx] = Lxx[N]
+        Vb_N[:ndx, -1] = Lx[N]
+        Vb_N[-1, :ndx] = Lx[N]
+        return Lb, Fb, np.ascontiguousarray(Fb.transpose(0, 2, 1)), Vb_N
 
 
 def sweep_data(
@@ -198,27 +238,8 @@ def sweep_data(
     B: np.ndarray,
     gaps: np.ndarray,
 ) -> SweepData:
-    N, ndx, nu = B.shape
-    nz = nu + ndx + 1
-    Lb = np.zeros((N, nz, nz))
-    Lb[:, :nu, :nu] = luu
-    Lb[:, :nu, nu : nu + ndx] = lux
-    Lb[:, nu : nu + ndx, :nu] = lux.transpose(0, 2, 1)
-    Lb[:, nu : nu + ndx, nu : nu + ndx] = Lxx[:N]
-    Lb[:, :nu, -1] = lu
-    Lb[:, -1, :nu] = lu
-    Lb[:, nu : nu + ndx, -1] = Lx[:N]
-    Lb[:, -1, nu : nu + ndx] = Lx[:N]
-    Fb = np.zeros((N, ndx + 1, nz))
-    Fb[:, :ndx, :nu] = B
-    Fb[:, :ndx, nu : nu + ndx] = A
-    Fb[:, :ndx, -1] = gaps
-    Fb[:, ndx, -1] = 1.0
-    Vb_N = np.zeros((ndx + 1, ndx + 1))
-    Vb_N[:ndx, :ndx] = Lxx[N]
-    Vb_N[:ndx, -1] = Lx[N]
-    Vb_N[-1, :ndx] = Lx[N]
-    return SweepData(Lb, Fb, np.ascontiguousarray(Fb.transpose(0, 2, 1)), Vb_N)
+    c = np.ascontiguousarray
+    return SweepData(*(c(a, dtype=float) for a in (Lx, Lxx, lu, luu, lux, A, B, gaps)))
 
 
 def _clamped_gains(
@@ -264,7 +285,26 @@ def backward_pass(
     propagated with the unregularised Quu (Tassa et al. 2012), so the gains at a converged
     point with reg -> 0 are the exact ones.
     """
-    Lb, Fb, Fbt = data.Lb, data.Fb, data.Fbt
+    N, ndx, nu = data.B.shape
+    native = ddp_native.kernels() if 1 <= nu <= ddp_native.MAX_NU else None
+    if native is not None:
+        status, kff, K, qu = native.backward(N, ndx, nu, data.native_args, reg, du_lo, du_hi)
+        if status == 0:
+            return BackwardResult(kff, K, -float(np.sum(qu * kff)))
+        if status > -1000000:
+            return None  # not positive definite at node -1 - status
+        # the C box-QP found no face at some node: the numpy path has projected Newton
+    return _backward_numpy(data, reg, du_lo, du_hi, kff_warm)
+
+
+def _backward_numpy(
+    data: SweepData,
+    reg: float,
+    du_lo: np.ndarray | None,
+    du_hi: np.ndarray | None,
+    kff_warm: np.ndarray,
+) -> BackwardResult | None:
+    Lb, Fb, Fbt, Vb_N = data.blocks
     N, ndx1, nz = Fb.shape
     nu = nz - ndx1
     ndx = ndx1 - 1
@@ -274,7 +314,7 @@ def backward_pass(
     boxed = du_lo is not None
     if boxed:
         lo_rows, hi_rows = du_lo.tolist(), du_hi.tolist()
-    Vb = data.Vb_N
+    Vb = Vb_N
     for k in range(N - 1, -1, -1):
         Qb = Lb[k] + Fbt[k] @ (Vb @ Fb[k])
         Quu = Qb[:nu, :nu]
@@ -318,6 +358,27 @@ def step_model(
     The full step (alpha = 1) closes all gaps; with the FDDP rollout a step alpha moves every
     state and input by alpha times the full one (to first order), so this is exact for LQ.
     """
+    N, ndx, nu = B.shape
+    native = ddp_native.kernels()
+    if native is not None:
+        c = np.ascontiguousarray
+        args = tuple(c(a, dtype=float) for a in (A, B, gaps, Lx, Lxx, lu, luu, lux, kff, K))
+        return native.step_model(N, ndx, nu, args)
+    return _step_model_numpy(Lx, Lxx, lu, luu, lux, A, B, gaps, kff, K)
+
+
+def _step_model_numpy(
+    Lx: np.ndarray,
+    Lxx: np.ndarray,
+    lu: np.ndarray,
+    luu: np.ndarray,
+    lux: np.ndarray,
+    A: np.ndarray,
+    B: np.ndarray,
+    gaps: np.ndarray,
+    kff: np.ndarray,
+    K: np.ndarray,
+) -> tuple[float, float]:
     N, ndx, nu = B.shape
     dX = np.zeros((N + 1, ndx))
     dU = np.empty((N, nu))

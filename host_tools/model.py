@@ -55,6 +55,7 @@ import numpy as np
 from host_tools import model_symbolic as ms
 from host_tools.model_compile import Compiler
 from host_tools.model_eval import BatchEvaluator
+from host_tools.model_rollout import ClosedLoopRollout, node_function
 from host_tools.model_params import TAILS, ModelParams, planar_effectiveness
 from onboard.common import so3
 
@@ -67,6 +68,8 @@ SCHEMES = ms.SCHEMES
 class _Functions:
     functions: dict[str, ca.Function]
     evaluators: dict[str, BatchEvaluator] = field(default_factory=dict)
+    native: dict[str, ca.Function] = field(default_factory=dict)
+    rollouts: dict[tuple[float, bytes, bytes], ClosedLoopRollout] = field(default_factory=dict)
 
 
 class TailModel:
@@ -137,9 +140,25 @@ class TailModel:
         if name not in self._fn.evaluators:
             fn = self._fn.functions[name]
             if name in ("step", "derivs"):
-                fn = self.compiler.compile(fn)
+                fn = self._native(name)
             self._fn.evaluators[name] = BatchEvaluator(fn, self.parallel)
         return self._fn.evaluators[name]
+
+    def _native(self, name: str) -> ca.Function:
+        """A named Function compiled natively (once per model), or the VM one without a compiler."""
+        if name not in self._fn.native:
+            self._fn.native[name] = self.compiler.compile(self._fn.functions[name])
+        return self._fn.native[name]
+
+    def closed_loop_rollout(self, dt: float, u_lower: np.ndarray, u_upper: np.ndarray) -> ClosedLoopRollout:
+        """The DDP line search's rollout (ddp.Problem.rollout) of this model, inputs clamped to the box."""
+        if "rollout_node" not in self._fn.functions:
+            self._fn.functions["rollout_node"] = node_function(self._fn.functions["step"], self.layout)
+        lo, hi = np.asarray(u_lower, dtype=float), np.asarray(u_upper, dtype=float)
+        key = (float(dt), lo.tobytes(), hi.tobytes())  # one per box: its maps per N are kept
+        if key not in self._fn.rollouts:
+            self._fn.rollouts[key] = ClosedLoopRollout(self._native("rollout_node"), lo, hi, float(dt))
+        return self._fn.rollouts[key]
 
     def casadi_function(self, name: str) -> ca.Function:
         """The symbolic Function behind a method, e.g. to embed the step in another solver:

@@ -71,25 +71,31 @@ class Compiler:
             gen = ca.CodeGenerator(c_name, {"with_header": False})
             gen.add(fn)
             gen.generate(tmp + os.sep)
-            source = Path(tmp, c_name).read_bytes()
-            key = hashlib.sha256(
-                source + " ".join((cc, *self.flags, ca.__version__)).encode()
-            ).hexdigest()[:24]
-            so = self.cache_dir / f"{fn.name()}_{key}.so"
-            if not so.exists():
-                self.cache_dir.mkdir(parents=True, exist_ok=True)
-                # one compiler per artefact: parallel test workers wait, then load
-                with open(so.with_suffix(".lock"), "w") as lock:
-                    fcntl.flock(lock, fcntl.LOCK_EX)
-                    if not so.exists():
-                        self._build(cc, Path(tmp, c_name), so)
-                        self.log.append(f"{fn.name()}: compiled {so}")
+            so, built = cached_build(Path(tmp, c_name), fn.name(), cc, self.flags, self.cache_dir, ca.__version__)
+            if built:
+                self.log.append(f"{fn.name()}: compiled {so}")
         return ca.external(fn.name(), str(so))
 
-    def _build(self, cc: str, source: Path, so: Path) -> None:
+
+def cached_build(source: Path, name: str, cc: str, flags: tuple[str, ...], cache_dir: Path,
+                 salt: str = "") -> tuple[Path, bool]:
+    """`<cache_dir>/<name>_<hash>.so` of a C source (hash of source, compiler, flags, salt),
+    compiled unless it is there; returns the path and whether this call compiled it.
+    Raises OSError, subprocess.SubprocessError or RuntimeError (with the compiler's message)."""
+    key = hashlib.sha256(source.read_bytes() + " ".join((cc, *flags, salt)).encode()).hexdigest()[:24]
+    so = cache_dir / f"{name}_{key}.so"
+    if so.exists():
+        return so, False
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    # one compiler per artefact: parallel test workers wait, then load
+    with open(so.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if so.exists():
+            return so, False
         part = so.with_suffix(f".{os.getpid()}.part")
-        cmd = [cc, *self.flags, str(source), "-o", str(part), "-lm"]
+        cmd = [cc, *flags, str(source), "-o", str(part), "-lm"]
         res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         if res.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)}: {res.stderr.strip()[:400]}")
         os.replace(part, so)  # atomic: a reader never loads half a file
+    return so, True

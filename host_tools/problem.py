@@ -293,6 +293,7 @@ class TailProblem:
             terminal_cost=self.terminal_cost, terminal_derivs=self.terminal_derivs,
             diff=state_diff, integrate=state_integrate,
             u_lower=self.u_lower, u_upper=self.u_upper, constraints=cons,
+            rollout=m.closed_loop_rollout(dt, self.u_lower, self.u_upper),
         )  # fmt: skip
 
 
@@ -433,13 +434,13 @@ def swing_candidates(problem: TailProblem) -> np.ndarray:
 
 def screened_initial_guess(problem: TailProblem) -> tuple[np.ndarray, np.ndarray]:
     """(xs, us) of the cheapest feasible swing candidate (rolled out together, batched)."""
-    m, dt = problem.model, problem.dt
+    m, n = problem.model, problem.N
     U = swing_candidates(problem)
     C = U.shape[0]
-    X = np.empty((C, problem.N + 1, m.nx))
-    X[:, 0] = problem.x0
-    for k in range(problem.N):
-        X[:, k + 1] = m.step(X[:, k], U[:, k], dt)
+    rollout = m.closed_loop_rollout(problem.dt, problem.u_lower, problem.u_upper)
+    ref = np.tile(problem.x0, (n + 1, 1))
+    zero_u, zero_k, zero_dx = np.zeros((n, m.nu)), np.zeros((n, m.nu, m.ndx)), np.zeros((n, m.ndx))
+    X = np.array([rollout(ref, U[i], zero_u, zero_k, zero_dx)[0] for i in range(C)])  # open loop
     best, best_merit = 0, math.inf
     for i in range(C):
         viol = float(np.max(problem.constraints(X[i, 1:]), initial=0.0))
