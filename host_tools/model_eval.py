@@ -44,7 +44,9 @@ class BatchEvaluator:
         n = max((a.shape[0] for a in arrs if a.ndim == 2), default=1)
         cols = []
         for a, size in zip(arrs, self._in_size):
-            a = np.ascontiguousarray(np.broadcast_to(a.reshape(-1, size) if a.ndim == 2 else a.reshape(1, size), (n, size)))
+            if a.shape != (n, size) or not a.flags.c_contiguous:  # rows as they are need no copy
+                a = np.ascontiguousarray(np.broadcast_to(a.reshape(-1, size) if a.ndim == 2 else a.reshape(1, size),
+                                                         (n, size)))
             cols.append(a)
         _, buf, run = self._mapped(n)
         outs = [np.empty((n, c, r)) for r, c in self._out_shape]

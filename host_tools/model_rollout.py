@@ -58,22 +58,24 @@ class ClosedLoopRollout:
     lo: np.ndarray
     hi: np.ndarray
     dt: float
-    _maps: dict[int, BatchEvaluator] = field(default_factory=dict)
+    _maps: dict[int, tuple[BatchEvaluator, tuple[np.ndarray, ...]]] = field(default_factory=dict)
 
-    def _evaluator(self, n: int) -> BatchEvaluator:
+    def _evaluator(self, n: int) -> tuple[BatchEvaluator, tuple[np.ndarray, ...]]:
+        """The mapaccum over n nodes and its constant inputs (box and step, one column per node)."""
         if n not in self._maps:
             # input 0 (x) and output 0 (x_new) carry over from node to node
-            self._maps[n] = BatchEvaluator(self.node.mapaccum("rollout", n, [0], [0]))
+            fn = BatchEvaluator(self.node.mapaccum("rollout", n, [0], [0]))
+            const = (np.tile(self.lo, n)[None], np.tile(self.hi, n)[None], np.full((1, n), self.dt))
+            self._maps[n] = (fn, const)
         return self._maps[n]
 
     def __call__(self, xs: np.ndarray, us: np.ndarray, kff: np.ndarray, K: np.ndarray,
                  remain: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        n, nu = us.shape
+        n = us.shape[0]
+        fn, const = self._evaluator(n)
         flat = lambda a: np.ascontiguousarray(a, dtype=float).reshape(1, -1)  # noqa: E731
-        args = (xs[0], flat(xs[:-1]), flat(us), flat(kff), flat(K.reshape(n, -1)), flat(remain),
-                flat(np.broadcast_to(self.lo, (n, nu))), flat(np.broadcast_to(self.hi, (n, nu))),
-                np.full(n, self.dt))
-        (x_new, u, x_next), _ = self._evaluator(n)(*args)
+        args = (xs[:1], flat(xs[:-1]), flat(us), flat(kff), flat(K), flat(remain), *const)
+        (x_new, u, x_next), _ = fn(*args)
         # each output is (1, rows, n): node k's row is column k
         xs_new = np.concatenate([xs[:1], x_new[0].T])
         return xs_new, u[0].T, x_next[0].T

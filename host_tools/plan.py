@@ -7,7 +7,7 @@
 flight problem (host_tools.problem: level and still at the predicted touch-down).
 
 Initial guess: without a warm start, the cheapest of 13 open-loop swings
-(problem.screened_initial_guess; the problem has several local minima). `init="zero"` is the
+(problem.screened_warm_start; the problem has several local minima). `init="zero"` is the
 paper's start from zero torques.
 
 2-DoF flight plans (`--retraction planned`, the default) are solved on the 3-DoF model with
@@ -226,7 +226,7 @@ def solve_plan(robot: Any, ypr_deg: tuple[float, float, float], height: float = 
     """Solve one plan.
 
     gains: "ddp" (the solver's) or "tracking" (default for flight plans). init (without
-    `warm`): "screen" (problem.screened_initial_guess, timed with the solve) or "zero" (zero
+    `warm`): "screen" (problem.screened_warm_start, timed with the solve) or "zero" (zero
     torques, x0 repeated). retraction (2-DoF flight plans): "planned" solves on the 3-DoF model
     with the length on its schedule, "separate" on the full-length 2-DoF model, holding still
     while a retraction the plan does not know about happens (the paper's way). start: the
@@ -244,7 +244,7 @@ def solve_plan(robot: Any, ypr_deg: tuple[float, float, float], height: float = 
     prob, sched = build_problem(robot, model, ypr_deg, height, reference, N, plan_tail=tail, start=start)
     t0 = time.perf_counter()
     if warm is None and init == "screen":
-        warm = ddp.WarmStart(*P.screened_initial_guess(prob))
+        warm = P.screened_warm_start(prob)
     res = ddp.solve(prob.to_ddp(), options, warm)
     solve_time = time.perf_counter() - t0
     gains = gains or ("ddp" if reference else "tracking")

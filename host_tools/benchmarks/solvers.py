@@ -1,20 +1,26 @@
-"""The reference problem's four cases: our DDP vs CasADi+IPOPT vs Crocoddyl BoxFDDP, one run.
+"""The reference problem's four cases: our DDP vs IPOPT (compiled derivatives) vs Crocoddyl BoxFDDP.
 
-IPOPT and Crocoddyl start from zero torques; ours starts from the cheapest of 13 open-loop
-swings (problem.screened_initial_guess, ~20 ms, inside its timed wall time): the problem has
-several local minima, and from zero torques our DDP lands in a worse one on roll-50 (69.1 vs
-61.8; shown as "from zero torques"). The figures are the final attitude error,
-cost (recomputed with the same TailProblem for all three), largest violation (state
+IPOPT is measured the way a user who reaches for it runs it at its best: exact Hessian, MUMPS,
+the NLP's derivatives compiled to native code once (host_tools.ipopt_compiled; the one-off
+build + compile is printed separately and cached, never inside a solve). The CasADi-VM IPOPT
+(expanded SX, no compilation: what this benchmark used to compare against) is kept as a
+labelled extra, one run per case. IPOPT and Crocoddyl start from zero torques; ours starts from
+the cheapest of 13 open-loop swings (problem.screened_warm_start, inside its timed wall time):
+the problem has several local minima, and from zero torques our DDP lands in a worse one on
+roll-50 (69.1 vs 61.8; shown as "from zero torques"). The figures are the final attitude
+error, cost (recomputed with the same TailProblem for all), largest violation (state
 constraints, input box, dynamics gaps), iterations and the median wall time of REPEATS solves
-(TAILRIGHT_BENCH_REPEATS overrides 5). Targets (issue "Host planning"): our cost <= 1.01 x
-IPOPT's, final error <= IPOPT's + 0.1 deg, violation <= 1e-4, time below both. Also: library
-build time per plan (a 3 x 3 grid, 2 worker processes, warm starts) against one cold solve,
-load time of a 100-plan library against reading + hashing its bytes, and the 3-DoF plan's
-touch-down error against 2-DoF + separate retraction. A side-by-side table goes to stderr.
+(TAILRIGHT_BENCH_REPEATS overrides 3), the solvers taking turns within each repeat so a busy
+machine slows them alike. Targets (issue 18): our time <= 0.1 s and <= 0.2 x compiled IPOPT's,
+our cost <= 1.01 x IPOPT's, violation <= 1e-4. Also: library build time per plan (a 3 x 3
+grid, 2 worker processes, warm starts) against one cold solve, load time of a 100-plan library
+against reading + hashing its bytes, and the 3-DoF plan's touch-down error against 2-DoF +
+separate retraction. A side-by-side table goes to stderr.
 """
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import statistics
 import sys
@@ -22,6 +28,7 @@ import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Callable
 
 
 from host_tools import ddp
@@ -30,6 +37,7 @@ from host_tools import problem as P
 from host_tools.bench import Figure, format_row
 from host_tools.library_build import build_library
 from host_tools.model import TailModel
+from host_tools.ipopt_compiled import CompiledIpopt
 from host_tools.reference_solvers import CrocoddylSolver, IpoptSolver, SolveReport, report
 from onboard.config import load_robot
 from onboard.plans.tlib import load_library, write_library
@@ -38,56 +46,61 @@ ROBOT = "a1_tail"
 
 
 def _repeats() -> int:
-    return max(1, int(os.environ.get("TAILRIGHT_BENCH_REPEATS", "5")))
+    return max(1, int(os.environ.get("TAILRIGHT_BENCH_REPEATS", "3")))
 
 
-def _median_solve(solve, repeats: int) -> SolveReport:
-    reports = [solve() for _ in range(repeats)]
-    t = statistics.median(r.solve_time_s for r in reports)
-    return replace(reports[-1], solve_time_s=t)
+def _interleaved(solvers: dict[str, Callable[[], SolveReport]], repeats: int) -> dict[str, SolveReport]:
+    """Each solver once per round, `repeats` rounds; the median wall time of each."""
+    runs: dict[str, list[SolveReport]] = {name: [] for name in solvers}
+    for _ in range(repeats):
+        for name, solve in solvers.items():
+            runs[name].append(solve())
+    return {name: replace(r[-1], solve_time_s=statistics.median(x.solve_time_s for x in r)) for name, r in runs.items()}
 
 
 def _ours(prob: P.TailProblem, init: str = "screen") -> SolveReport:
     """Our solve as `tailright plan --reference` runs it: the swing screening is timed with it."""
     dprob = prob.to_ddp()
     t0 = time.perf_counter()
-    warm = ddp.WarmStart(*P.screened_initial_guess(prob)) if init == "screen" else None
+    warm = P.screened_warm_start(prob) if init == "screen" else None
     res = ddp.solve(dprob, warm=warm)
     seconds = time.perf_counter() - t0
     return report("ours" if init == "screen" else "ours-zero", prob, res.xs, res.us, res.iterations, seconds,
                   res.status)
 
 
-def _case_figures(case: str, ours: SolveReport, ipopt: SolveReport, croc: SolveReport) -> list[Figure]:
-    f = [
-        Figure(f"{case}: our solve time", ours.solve_time_s, "s", "IPOPT solve time", ipopt.solve_time_s,
-               f"median of {_repeats()}; target < 1"),
+def _case_figures(case: str, ours: SolveReport, jit: SolveReport, croc: SolveReport, vm: SolveReport) -> list[Figure]:
+    n = _repeats()
+    return [
+        Figure(f"{case}: our solve time", ours.solve_time_s, "s", "IPOPT (compiled) solve time", jit.solve_time_s,
+               f"median of {n}; target <= 0.2, ours <= 0.1 s"),
         Figure(f"{case}: our solve time", ours.solve_time_s, "s", "Crocoddyl BoxFDDP time", croc.solve_time_s,
-               "target < 1"),
-        Figure(f"{case}: our cost", ours.cost, "", "IPOPT cost", ipopt.cost, "target <= 1.01"),
+               f"median of {n}"),
+        Figure(f"{case}: our solve time", ours.solve_time_s, "s", "extra: IPOPT in the CasADi VM", vm.solve_time_s,
+               "one run, expanded SX, not compiled"),
+        Figure(f"{case}: our cost", ours.cost, "", "IPOPT cost", jit.cost, "target <= 1.01"),
         Figure(f"{case}: our cost", ours.cost, "", "Crocoddyl cost", croc.cost,
                f"crocoddyl violation {croc.max_violation:.2g} (penalties)"),
         Figure(f"{case}: our final attitude error", ours.final_error_deg, "deg", "IPOPT final error",
-               ipopt.final_error_deg, f"target <= IPOPT + 0.1 deg; crocoddyl {croc.final_error_deg:.3f} deg"),
+               jit.final_error_deg, f"target <= IPOPT + 0.1 deg; crocoddyl {croc.final_error_deg:.3f} deg"),
         Figure(f"{case}: our largest violation", ours.max_violation, "", "target", 1e-4,
-               f"IPOPT {ipopt.max_violation:.2g}, crocoddyl {croc.max_violation:.2g}"),
-        Figure(f"{case}: our iterations", ours.iterations, "", "IPOPT iterations", ipopt.iterations,
-               f"crocoddyl {croc.iterations}; ours {ours.status}, IPOPT {ipopt.status}, crocoddyl {croc.status}"),
+               f"IPOPT {jit.max_violation:.2g}, crocoddyl {croc.max_violation:.2g}"),
+        Figure(f"{case}: our iterations", ours.iterations, "", "IPOPT iterations", jit.iterations,
+               f"crocoddyl {croc.iterations}; ours {ours.status}, IPOPT {jit.status}, crocoddyl {croc.status}"),
     ]
-    return f
 
 
-def _table(rows: list[tuple[str, SolveReport, SolveReport, SolveReport, SolveReport]]) -> str:
+def _table(rows: list[tuple[str, dict[str, SolveReport]]]) -> str:
     head = f"{'case':<8} {'solver':<10} {'err deg':>8} {'cost':>12} {'violation':>10} {'iter':>5} {'time s':>8}"
     lines = [head]
-    for case, *reps in rows:
-        for r in reps:  # ours, ipopt, crocoddyl, ours-zero
+    for case, reps in rows:
+        for r in reps.values():
             lines.append(f"{case:<8} {r.solver:<10} {r.final_error_deg:8.3f} {r.cost:12.6f} {r.max_violation:10.2e} "
                          f"{r.iterations:5d} {r.solve_time_s:8.3f}")
-        o, i, c = reps[:3]
-        lines.append(f"{'':<8} {'ratios':<10} time ours/ipopt {o.solve_time_s / i.solve_time_s:.3f}, "
-                     f"ours/croc {o.solve_time_s / c.solve_time_s:.3f}; cost ours/ipopt {o.cost / i.cost:.6f}, "
-                     f"ours/croc {o.cost / c.cost:.6f}")
+        o, j, c, v = reps["ours"], reps["ipopt-jit"], reps["crocoddyl"], reps["ipopt-vm"]
+        lines.append(f"{'':<8} {'ratios':<10} time ours/ipopt-jit {o.solve_time_s / j.solve_time_s:.3f}, "
+                     f"ours/croc {o.solve_time_s / c.solve_time_s:.3f}, ours/ipopt-vm {o.solve_time_s / v.solve_time_s:.3f}; "
+                     f"cost ours/ipopt-jit {o.cost / j.cost:.6f}, ours/croc {o.cost / c.cost:.6f}")
     return "\n".join(lines)
 
 
@@ -96,19 +109,29 @@ def reference_figures(repeats: int | None = None) -> list[Figure]:
     robot = load_robot(ROBOT)
     model = TailModel.from_robot(robot, "2dof")
     probs = {case: P.reference_problem(model, ypr) for case, ypr in P.REFERENCE_CASES.items()}
+    first = next(iter(probs.values()))  # one NLP per solver, x0 through the bounds
     t0 = time.perf_counter()
-    ipopt = IpoptSolver(next(iter(probs.values())))  # one NLP, x0 through the bounds
-    print(f"# IPOPT NLP built (expanded to SX) in {time.perf_counter() - t0:.1f} s, not timed", file=sys.stderr)
+    jit = CompiledIpopt(first)
+    jit_s = time.perf_counter() - t0
+    print(f"# IPOPT (compiled): NLP built in {jit.build_s:.1f} s, compiled in {jit.compile_s:.1f} s "
+          f"({'native' if jit.compiled else 'no compiler: CasADi VM'}; cached for the next run), not timed",
+          file=sys.stderr)
+    t0 = time.perf_counter()
+    vm = IpoptSolver(first)
+    print(f"# IPOPT (VM): NLP expanded to SX in {time.perf_counter() - t0:.1f} s, not timed", file=sys.stderr)
     croc = CrocoddylSolver()
-    figures, rows = [], []
+    figures = [Figure("IPOPT (compiled) one-off build + compile", jit_s, "s", "not in any solve time", math.nan,
+                      "cached: a second run loads it")]
+    rows = []
     for case, prob in probs.items():
-        o = _median_solve(lambda: _ours(prob), repeats)
+        reps = _interleaved({"ours": lambda: _ours(prob), "ipopt-jit": lambda: jit.solve(prob),
+                             "crocoddyl": lambda: croc.solve(prob)}, repeats)
+        reps["ipopt-vm"] = replace(vm.solve(prob), solver="ipopt-vm")
         z = _ours(prob, "zero")
-        i = _median_solve(lambda: ipopt.solve(prob), repeats)
-        c = _median_solve(lambda: croc.solve(prob), repeats)
-        rows.append((case, o, i, c, z))
-        figures += _case_figures(case, o, i, c)
-        figures.append(Figure(f"{case}: our cost from zero torques", z.cost, "", "IPOPT cost", i.cost,
+        reps["ours-zero"] = z
+        rows.append((case, reps))
+        figures += _case_figures(case, reps["ours"], reps["ipopt-jit"], reps["crocoddyl"], reps["ipopt-vm"])
+        figures.append(Figure(f"{case}: our cost from zero torques", z.cost, "", "IPOPT cost", reps["ipopt-jit"].cost,
                               f"no screening: {z.iterations} iterations, {z.solve_time_s:.3f} s (one run)"))
     print(_table(rows), file=sys.stderr)
     return figures
