@@ -276,3 +276,21 @@ def test_reference_solvers_solve_the_same_problem(model2):
         assert rep.cost == pytest.approx(ours.cost, rel=1e-4), rep.solver
         assert rep.final_error_deg == pytest.approx(prob.final_error_deg(ours.xs), abs=0.05), rep.solver
     assert ipopt.status == "Solve_Succeeded" and croc.status == "converged"
+
+
+def test_assembled_ipopt_derivatives_solve_the_same_nlp(model2):
+    """The bench's compiled-IPOPT anchor (per-node derivatives placed into the NLP's sparse
+    gradient, Jacobian and Hessian) against IPOPT on CasADi's own derivatives: same iterates.
+    Run in the CasADi VM here (the native compile is the bench's one-off ~1 min)."""
+    from host_tools.ipopt_compiled import CompiledIpopt
+    from host_tools.model_compile import Compiler
+    from host_tools.reference_solvers import IpoptSolver
+
+    prob = P.reference_problem(model2, P.REFERENCE_CASES["sim-b"], N=30)
+    assembled = CompiledIpopt(prob, compiler=Compiler(enabled=False))
+    assert not assembled.compiled
+    ours, ref = assembled.solve(prob), IpoptSolver(prob, expand=False).solve(prob)
+    assert ours.status == ref.status == "Solve_Succeeded"
+    assert ours.iterations == ref.iterations
+    assert ours.cost == pytest.approx(ref.cost, rel=1e-9)
+    np.testing.assert_allclose(ours.us, ref.us, atol=1e-6)
