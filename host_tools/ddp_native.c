@@ -102,15 +102,12 @@ static int box_faces(const double *H, const double *g, const double *lo, const d
     return 0;
 }
 
-/* Returns 0 on success, -1 - k if H is not positive definite at node k, -1000000 - k if the
- * box-QP found no face at node k (the caller falls back to the numpy path).
- * ws: workspace of at least 4 ndx^2 + 4 ndx + 2 nu ndx doubles. */
-int ddp_backward(int N, int ndx, int nu,
-                 const double *A, const double *B, const double *gaps,
-                 const double *Lx, const double *Lxx, const double *lu, const double *luu,
-                 const double *lux, double reg, const double *lo, const double *hi,
-                 double *kff, double *K, double *Qu_out, double *ws) {
-    if (nu > MAXU || nu < 1) return -2000000;
+/* The sweep of ddp_backward; act: ndx ints of workspace. */
+static int ddp_sweep(int N, int ndx, int nu,
+                     const double *A, const double *B, const double *gaps,
+                     const double *Lx, const double *Lxx, const double *lu, const double *luu,
+                     const double *lux, double reg, const double *lo, const double *hi,
+                     double *kff, double *K, double *Qu_out, double *ws, int *act) {
     const int n2 = ndx * ndx;
     double *Vxx = ws, *VA = ws + n2, *Qxx = ws + 2 * n2, *VB = ws + 3 * n2;
     double *Vx = ws + 3 * n2 + ndx * nu, *vp = Vx + ndx, *Qx = vp + ndx, *Qux = Qx + ndx;
@@ -121,22 +118,28 @@ int ddp_backward(int N, int ndx, int nu,
     for (int n = N - 1; n >= 0; n--) {
         const double *An = A + (size_t)n * n2, *Bn = B + (size_t)n * ndx * nu;
         const double *gp = gaps + (size_t)n * ndx;
-        /* vp = Vx + Vxx gap */
+        /* rows of the value function that are not all zero (a state without cost, e.g. a
+         * position nothing depends on, keeps a zero row and column: skip it) */
+        int nact = 0;
         for (int i = 0; i < ndx; i++) {
-            double s = Vx[i];
             const double *row = Vxx + i * ndx;
-            for (int j = 0; j < ndx; j++) s += row[j] * gp[j];
-            vp[i] = s;
+            int nonzero = Vx[i] != 0.0;
+            for (int j = 0; j < ndx && !nonzero; j++) nonzero = row[j] != 0.0;
+            if (nonzero) act[nact++] = i;
         }
-        /* VA = Vxx A (ndx x ndx), VB = Vxx B (ndx x nu) */
-        for (int i = 0; i < ndx; i++) {
-            double *va = VA + i * ndx, *vb = VB + i * nu;
+        /* vp = Vx + Vxx gap, VA = Vxx A, VB = Vxx B on the active rows (Vxx is symmetric, so
+         * its inactive columns are zero too) */
+        for (int a = 0; a < nact; a++) {
+            int i = act[a];
             const double *row = Vxx + i * ndx;
-            for (int j = 0; j < ndx; j++) va[j] = 0.0;
+            double s = Vx[i];
+            double *va = VA + i * ndx, *vb = VB + i * nu;
+            for (int j = 0; j < ndx; j++) { s += row[j] * gp[j]; va[j] = 0.0; }
             for (int j = 0; j < nu; j++) vb[j] = 0.0;
-            for (int m = 0; m < ndx; m++) {
+            vp[i] = s;
+            for (int c = 0; c < nact; c++) {
+                int m = act[c];
                 double v = row[m];
-                if (v == 0.0) continue;
                 const double *am = An + m * ndx, *bm = Bn + m * nu;
                 for (int j = 0; j < ndx; j++) va[j] += v * am[j];
                 for (int j = 0; j < nu; j++) vb[j] += v * bm[j];
@@ -146,7 +149,8 @@ int ddp_backward(int N, int ndx, int nu,
         const double *Lxxn = Lxx + (size_t)n * n2, *Lxn = Lx + (size_t)n * ndx;
         memcpy(Qxx, Lxxn, sizeof(double) * n2);
         memcpy(Qx, Lxn, sizeof(double) * ndx);
-        for (int m = 0; m < ndx; m++) {
+        for (int c = 0; c < nact; c++) {
+            int m = act[c];
             const double *am = An + m * ndx, *va = VA + m * ndx;
             double pm = vp[m];
             for (int i = 0; i < ndx; i++) {
@@ -163,7 +167,8 @@ int ddp_backward(int N, int ndx, int nu,
             for (int b = 0; b < nu; b++) Quu[a * nu + b] = luu[(size_t)n * nu * nu + a * nu + b];
             memcpy(Qux + a * ndx, lux + (size_t)n * nu * ndx + a * ndx, sizeof(double) * ndx);
         }
-        for (int m = 0; m < ndx; m++) {
+        for (int c = 0; c < nact; c++) {
+            int m = act[c];
             const double *bm = Bn + m * nu, *va = VA + m * ndx, *vb = VB + m * nu;
             for (int a = 0; a < nu; a++) {
                 double bv = bm[a];
@@ -239,6 +244,22 @@ int ddp_backward(int N, int ndx, int nu,
         }
     }
     return 0;
+}
+
+/* Returns 0 on success, -1 - k if H is not positive definite at node k, -1000000 - k if the
+ * box-QP found no face at node k (the caller falls back to the numpy path).
+ * ws: workspace of at least 4 ndx^2 + 4 ndx + 2 nu ndx doubles. */
+int ddp_backward(int N, int ndx, int nu,
+                 const double *A, const double *B, const double *gaps,
+                 const double *Lx, const double *Lxx, const double *lu, const double *luu,
+                 const double *lux, double reg, const double *lo, const double *hi,
+                 double *kff, double *K, double *Qu_out, double *ws) {
+    if (nu > MAXU || nu < 1) return -2000000;
+    int *act = (int *)malloc(sizeof(int) * (size_t)ndx);
+    if (!act) return -3000000;
+    int status = ddp_sweep(N, ndx, nu, A, B, gaps, Lx, Lxx, lu, luu, lux, reg, lo, hi, kff, K, Qu_out, ws, act);
+    free(act);
+    return status;
 }
 
 /* dJ(alpha) = alpha d1 + alpha^2 d2 / 2 along the full step; out = {d1, d2}. ws: 2 ndx + nu. */

@@ -123,6 +123,8 @@ def reference_figures(repeats: int | None = None) -> list[Figure]:
     figures = [Figure("IPOPT (compiled) one-off build + compile", jit_s, "s", "not in any solve time", math.nan,
                       "cached: a second run loads it")]
     rows = []
+    for solve in (lambda: _ours(first), lambda: jit.solve(first), lambda: croc.solve(first)):
+        solve()  # untimed: the first call in a process loads the compiled code and builds its maps
     for case, prob in probs.items():
         reps = _interleaved({"ours": lambda: _ours(prob), "ipopt-jit": lambda: jit.solve(prob),
                              "crocoddyl": lambda: croc.solve(prob)}, repeats)
