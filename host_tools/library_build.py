@@ -123,7 +123,7 @@ def _init_worker(robot: Any, tail: str, max_iter: int | None) -> None:
     # The parent's RobotConfig itself (pickled), not its name: every plan is made for exactly
     # the parameters whose hash the library records, even if the YAML changes meanwhile.
     _WORKER.update(robot=robot, models=PL.Models(robot), tail=tail,
-                   options=ddp.SolverOptions(max_iter=max_iter) if max_iter else ddp.SolverOptions())
+                   options=PL.solver_options(False, max_iter))
 
 
 def _attempt(point: GridPoint, warm: ddp.WarmStart | None, options: ddp.SolverOptions) -> tuple[Any, bool, str]:

@@ -49,7 +49,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from importlib.metadata import version
 from typing import Any
@@ -216,6 +216,20 @@ def make_plan(name: str, prob: P.TailProblem, sched: P.FlightSchedule, height: f
 
 RETRACTIONS = ("planned", "separate")
 
+#: Solver tolerances of flight plans: a relative Newton decrement of 1e-6 (the reference problem
+#: keeps the solver's 1e-9, to compare with IPOPT), stages ended at their barrier weight, a
+#: relative cost change of 1e-5 between stages. The DDP's Gauss-Newton tail converges linearly
+#: on these problems (at ~0.97 per iteration on some), so the last digits cost ~30 % of the
+#: iterations; on seven grid points of the 3-DoF library (637 -> 451 iterations) the touch-down
+#: attitude errors agreed to 0.01 deg and the violations stayed <= 3e-6.
+FLIGHT_SOLVER = ddp.SolverOptions(stop_tol=1e-6, cost_tol=1e-5, barrier_inner_rel=1.0)
+
+
+def solver_options(reference: bool, max_iter: int | None = None) -> ddp.SolverOptions:
+    """The solver's options for a plan: the defaults for the reference problem, FLIGHT_SOLVER else."""
+    base = ddp.SolverOptions() if reference else FLIGHT_SOLVER
+    return replace(base, max_iter=max_iter) if max_iter else base
+
 
 def solve_plan(robot: Any, ypr_deg: tuple[float, float, float], height: float = P.REFERENCE_HEIGHT,
                tail: str = "2dof", reference: bool = False, *, models: Models | None = None,
@@ -245,7 +259,7 @@ def solve_plan(robot: Any, ypr_deg: tuple[float, float, float], height: float = 
     t0 = time.perf_counter()
     if warm is None and init == "screen":
         warm = P.screened_warm_start(prob)
-    res = ddp.solve(prob.to_ddp(), options, warm)
+    res = ddp.solve(prob.to_ddp(), options or solver_options(reference), warm)
     solve_time = time.perf_counter() - t0
     gains = gains or ("ddp" if reference else "tracking")
     if gains not in ("ddp", "tracking"):
@@ -443,7 +457,7 @@ def run(args: argparse.Namespace) -> int:
         print("tailright plan: --reference is the 2dof reference problem; drop --tail 3dof", file=sys.stderr)
         return 2
     models = Models(robot)
-    options = ddp.SolverOptions(max_iter=args.max_iter) if args.max_iter else None
+    options = solver_options(args.reference, args.max_iter)
     try:
         out = solve_plan(robot, args.init_ypr, args.height, args.tail, args.reference, models=models,
                          options=options, gains=args.gains, robustness=args.robustness,
