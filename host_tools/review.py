@@ -12,11 +12,14 @@ Contracts this module reads (written by others):
     touchdown_time_s -- the selection as the daemon made it (onboard.plans.index.Selection).
     Without it the plan name comes from the release event's detail and the distance is
     estimated from the first tracked tick.
-  * MCAP metadata "limits" (the daemon, optional): torque_limit_pitch_nm, torque_limit_yaw_nm,
-    motor_torque_limit_nm, retract_speed_m_s, landing_length_m. Without it: the repo's config.
+  * MCAP metadata "limits" (the daemon, at arming; onboard.records.metadata.limits_metadata).
+    Without it: the repo's config, and the summary says so.
   * Ground truth of a simulated drop, GROUND_TRUTH_KEYS, as MCAP metadata named "sim" or as a
     JSON object in a file `sim_ground_truth.json` beside the log (the harness writes one of the
-    two). Times are integers in ns on the daemon's clock (the harness's virtual clock).
+    two). Times are integers in ns on the daemon's clock (the harness's virtual clock). The file
+    may also hold the true body attitude (TRUTH_ATTITUDE_KEY), drawn over the estimate.
+Times in the summary are the records' t_ns (the daemon's clock), not the log times (UTC).
+The torque and length figures are host_tools.flight_metrics' (the drop summary prints the same).
 """
 from __future__ import annotations
 
@@ -32,16 +35,20 @@ from typing import Any, Sequence
 import numpy as np
 
 
+from host_tools import flight_metrics
+from host_tools.review_text import format_summary
 from onboard.common import so3
 from onboard.config import load_onboard
+from onboard.drivers.transmission import Differential
 from onboard.records.logger import read_log
+from onboard.records.metadata import LIMITS_METADATA, limits_metadata
 
 GROUND_TRUTH_METADATA = "sim"
 GROUND_TRUTH_FILE = "sim_ground_truth.json"
 # first_contact_t_ns: first contact of any part of the robot with the ground; release_t_ns: the
 # instant the rig let go. Both required for the latencies they give; others are reported as is.
 GROUND_TRUTH_KEYS = ("release_t_ns", "first_contact_t_ns")
-LENGTH_TOLERANCE_M = 0.005  # "at the landing length" (the VESC config's length tolerance)
+TRUTH_ATTITUDE_KEY = "attitude"   # in the file: {"t_ns": [...], "quat_xyzw": [[x, y, z, w], ...]}, the true body attitude
 
 
 # -- the log as arrays --------------------------------------------------------------------------
@@ -69,6 +76,7 @@ class Flight:
     arrays: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     loop_records: list[dict[str, Any]] = field(default_factory=list)  # /loop_stats, as logged
     ground_truth: dict[str, Any] = field(default_factory=dict)
+    truth_attitude: tuple[np.ndarray, np.ndarray] | None = None   # (t s, (n, 4) quat xyzw) of a simulation
 
     def channel(self, topic: str) -> dict[str, np.ndarray]:
         """Arrays of a topic ("t" plus its fields); a topic not in the log has an empty "t" only."""
@@ -117,7 +125,8 @@ def _numeric(values: list[Any]) -> np.ndarray:
 
 _ARRAY_FIELDS = {
     "/imu": ("quat_xyzw", "gyro_rad_s", "acc_m_s2"),
-    "/tail_state": ("pitch_rad", "yaw_rad", "length_m", "length_rate_m_s", "motor_torque_nm"),
+    "/tail_state": ("pitch_rad", "yaw_rad", "length_m", "pitch_rate_rad_s", "yaw_rate_rad_s", "length_rate_m_s",
+                    "motor_torque_nm"),
     "/commands": ("motor_torque_ff_nm", "length_rate_cmd_m_s"),
     "/control": ("plan_time_s", "q_ref_xyzw", "tangent_error", "n_tangent", "tau_ref", "tau_out",
                  "attitude_error_rad", "target_error_rad", "saturated"),
@@ -161,6 +170,8 @@ def load_ground_truth(path: Path, metadata: dict[str, dict[str, str]]) -> dict[s
         return {}
     out: dict[str, Any] = {"source": source}
     for key, value in raw.items():
+        if key == TRUTH_ATTITUDE_KEY:
+            continue
         if key.endswith("_t_ns"):
             try:
                 out[key] = int(value)
@@ -181,7 +192,20 @@ def load_flight(path: str | Path) -> Flight:
                     counts={t: len(v) for t, v in log.messages.items()},
                     events=_events(log.messages.get("/phase", [])), arrays=arrays, loop_records=loops)
     flight.ground_truth = load_ground_truth(path, log.metadata)
+    flight.truth_attitude = load_truth_attitude(path)
     return flight
+
+
+def load_truth_attitude(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """The simulation's true body attitude from sim_ground_truth.json beside the log, if any."""
+    side = path.parent / GROUND_TRUTH_FILE
+    try:
+        att = json.loads(side.read_text()).get(TRUTH_ATTITUDE_KEY) if side.is_file() else None
+        t = np.asarray(att["t_ns"], dtype=float) * 1e-9
+        q = np.asarray(att["quat_xyzw"], dtype=float).reshape(-1, 4)
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return None
+    return (t, q) if t.size and t.size == q.shape[0] else None
 
 
 # -- limits -------------------------------------------------------------------------------------
@@ -192,6 +216,7 @@ class ReviewLimits:
     motor_torque_limit: float
     retract_speed: float
     landing_length: float
+    length_tolerance: float
     retract_tolerance_deg: float
     source: str
 
@@ -199,37 +224,32 @@ class ReviewLimits:
 def review_limits(metadata: dict[str, dict[str, str]]) -> ReviewLimits:
     """The limits the flight ran under: metadata "limits" if logged, else the repo's config."""
     cfg = load_onboard()
-    tail = cfg.robot.tail
-    lo, hi = tail.length_range
-    base = dict(torque_limit_pitch_nm=tail.torque_limit[0], torque_limit_yaw_nm=tail.torque_limit[1],
-                motor_torque_limit_nm=cfg.tail_motors.torque_limit, retract_speed_m_s=tail.retract_speed,
-                landing_length_m=max(lo, tail.landing_length_fraction * hi))
-    source = "repo config (firmware_cfg)"
-    logged = metadata.get("limits", {})
+    base = {k: float(v) for k, v in limits_metadata(cfg).items()}
+    logged = metadata.get(LIMITS_METADATA, {})
     used = {}
     for key in base:
         try:
             used[key] = float(logged[key])
         except (KeyError, TypeError, ValueError):
-            used[key] = float(base[key])
+            used[key] = base[key]
+    source = "repo config (firmware_cfg): the log has no metadata 'limits'"
     if logged:
         source = "log metadata 'limits'" + ("" if set(logged) >= set(base) else " + repo config")
     return ReviewLimits((used["torque_limit_pitch_nm"], used["torque_limit_yaw_nm"]), used["motor_torque_limit_nm"],
-                        used["retract_speed_m_s"], used["landing_length_m"], cfg.phases.retract_tolerance_deg, source)
+                        used["retract_speed_m_s"], used["landing_length_m"], used["length_tolerance_m"],
+                        used["retract_tolerance_deg"], source)
+
+
+def differential() -> Differential:
+    """The tail's differential (motor <-> joint torques) of the repo's config."""
+    cfg = load_onboard()
+    return Differential.from_config(cfg.differential, cfg.tail_motors)
 
 
 # -- summary ------------------------------------------------------------------------------------
 
 def _r(x: float | None, nd: int = 3) -> float | None:
     return None if x is None or not math.isfinite(x) else round(float(x), nd)
-
-
-def _at(t: np.ndarray, when: float) -> int | None:
-    """Index of the last sample at or before `when` (None if none)."""
-    if t.size == 0:
-        return None
-    i = int(np.searchsorted(t, when, side="right")) - 1
-    return i if i >= 0 else None
 
 
 def attitude(q: np.ndarray) -> dict[str, Any]:
@@ -247,7 +267,7 @@ def _attitude_at(f: Flight, when: float | None) -> dict[str, Any] | None:
     if when is None:
         return None
     imu = f.channel("/imu")
-    i = _at(imu.get("t", np.empty(0)), when)
+    i = flight_metrics.index_at(imu.get("t", np.empty(0)), when)
     if i is None:
         return None
     return {"t_s": _r(float(imu["t"][i])), **attitude(imu["quat_xyzw"][i])}
@@ -318,62 +338,6 @@ def _tracking(f: Flight, limits: ReviewLimits) -> dict[str, Any] | None:
             "final_target_error_deg": _r(float(target[np.isfinite(target)][-1]) if np.isfinite(target).any() else None, 3),
             "retract_tolerance_deg": limits.retract_tolerance_deg,
             "saturated_share": _r(float(np.nanmean(ctrl["saturated"])), 4)}
-
-
-def _torques(f: Flight, limits: ReviewLimits) -> dict[str, Any] | None:
-    ctrl = f.channel("/control")
-    if not ctrl["t"].size:
-        return None
-    out: dict[str, Any] = {"limits_source": limits.source}
-    for i, axis in enumerate(("pitch", "yaw")):
-        tau = np.abs(ctrl["tau_out"][:, i])
-        peak = float(np.nanmax(tau)) if np.isfinite(tau).any() else math.nan
-        out[axis] = {"peak_nm": _r(peak), "limit_nm": limits.torque_limit[i],
-                     "share": _r(peak / limits.torque_limit[i], 3)}
-    cmd = f.channel("/commands")
-    ff = np.abs(cmd.get("motor_torque_ff_nm", np.empty((0, 2))))
-    if ff.size and np.isfinite(ff).any():
-        peak = float(np.nanmax(ff))
-        out["motor"] = {"peak_nm": _r(peak), "limit_nm": limits.motor_torque_limit,
-                        "share": _r(peak / limits.motor_torque_limit, 3)}
-    return out
-
-
-def _length(f: Flight, limits: ReviewLimits) -> dict[str, Any] | None:
-    ts = f.channel("/tail_state")
-    t = ts.get("t", np.empty(0))
-    if not t.size:
-        return None
-    L = ts["length_m"]
-    rel = f.release
-    ret = f.first_event("retract", after=rel.t if rel else -math.inf) if rel else None
-    td = f.first_event("touchdown", after=rel.t if rel else -math.inf) if rel else None
-
-    def length_at(e: PhaseEvent | None) -> float | None:
-        i = _at(t, e.t) if e else None
-        return _r(float(L[i]), 4) if i is not None else None
-
-    out: dict[str, Any] = {"at_release_m": length_at(rel), "at_retract_m": length_at(ret),
-                           "at_touchdown_m": length_at(td), "min_m": _r(float(np.nanmin(L)), 4),
-                           "landing_length_m": _r(limits.landing_length, 4), "retract_speed_limit_m_s": limits.retract_speed}
-    if ret is None:
-        return out
-    i0 = _at(t, ret.t) or 0
-    end = td.t if td else t[-1]
-    seg = slice(i0, int(np.searchsorted(t, end, side="right")))
-    reached = np.nonzero(L[seg] <= limits.landing_length + LENGTH_TOLERANCE_M)[0]
-    rate = -ts["length_rate_m_s"][seg]
-    out["retract_speed_peak_m_s"] = _r(float(np.nanmax(rate)), 3) if np.isfinite(rate).any() else None
-    if reached.size:
-        j = i0 + int(reached[0])
-        dt = t[j] - t[i0]
-        out["landing_length_reached_s"] = _r(float(t[j]))
-        out["retract_duration_s"] = _r(float(dt))
-        out["retract_speed_mean_m_s"] = _r(float((L[i0] - L[j]) / dt), 3) if dt > 0 else None
-        out["landing_length_before_touchdown"] = bool(td is None or t[j] <= td.t)
-    else:
-        out["landing_length_before_touchdown"] = False
-    return out
 
 
 def _latency(f: Flight) -> dict[str, Any]:
@@ -463,8 +427,8 @@ def summarise(f: Flight, limits: ReviewLimits | None = None) -> dict[str, Any]:
                         "touchdown": _attitude_at(f, td.t if td else None)},
         "plan": _plan(f),
         "tracking": _tracking(f, limits),
-        "torques": _torques(f, limits),
-        "length": _length(f, limits),
+        "torques": flight_metrics.torque_peaks(f, limits, differential()),
+        "length": flight_metrics.length_metrics(f, limits),
         "touchdown_latency": _latency(f),
         "loops": _loops(f),
         "devices": _devices(f),
@@ -476,102 +440,6 @@ def summarise(f: Flight, limits: ReviewLimits | None = None) -> dict[str, Any]:
 SUMMARY_KEYS = ("file", "complete", "incomplete_reason", "duration_s", "message_counts", "timeline",
                 "orientation", "plan", "tracking", "torques", "length", "touchdown_latency", "loops",
                 "devices", "faults")
-
-
-# -- text ---------------------------------------------------------------------------------------
-
-def _fmt(x: Any, unit: str = "", nd: int = 3) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, float):
-        return f"{x:.{nd}f}{unit}"
-    return f"{x}{unit}"
-
-
-def _fmt_att(a: dict[str, Any] | None) -> str:
-    if not a or a.get("ypr_deg") is None:
-        return "-"
-    y, p, r = a["ypr_deg"]
-    return f"[yaw, pitch, roll] = [{y:.1f}, {p:.1f}, {r:.1f}] deg, tilt {a['tilt_deg']:.1f} deg (t={a['t_s']:.3f} s)"
-
-
-def format_summary(s: dict[str, Any]) -> str:
-    """The review as text for a terminal."""
-    lines = [f"== {s['file']}"]
-    if not s["complete"]:
-        lines.append(f"!! LOG INCOMPLETE: {s['incomplete_reason']} -- reviewing what was flushed")
-    counts = ", ".join(f"{k.strip('/')} {v}" for k, v in s["message_counts"].items())
-    lines.append(f"duration {s['duration_s']:.3f} s; messages: {counts}")
-    tl = s["timeline"]
-    lines.append("timeline (daemon clock, s):")
-    for key in ("armed", "release", "retract", "touchdown", "disarmed"):
-        after = tl.get(f"{key}_after_release_s")
-        extra = f"  (+{after:.3f} s after release)" if after is not None else ""
-        lines.append(f"  {key:<10} {_fmt(tl.get(key + '_s'))}{extra}")
-    if tl.get("release_estimated_s") is not None:
-        lines.append(f"  release dated by the detector at {tl['release_estimated_s']:.4f} s ({tl.get('release_detail')})")
-    if tl.get("release_s") is None:
-        lines.append("  no release in this log")
-    o = s["orientation"]
-    lines.append(f"orientation at release:    {_fmt_att(o['release'])}")
-    lines.append(f"orientation at touch-down: {_fmt_att(o['touchdown'])}")
-    p = s["plan"]
-    if p:
-        lines.append(f"plan {p['name']} ({p.get('tail') or '?'}): start {_fmt(p['distance_deg'], ' deg', 2)} "
-                     f"from the actual release attitude, heading {_fmt(p['heading_deg'], ' deg', 1)} [{p['source']}]")
-    tr = s["tracking"]
-    if tr:
-        lines.append(f"tracking: attitude error RMS {_fmt(tr['rms_deg'], ' deg')}, max {_fmt(tr['max_deg'], ' deg')}, "
-                     f"final {_fmt(tr.get('final_deg'), ' deg')}; to target at the end "
-                     f"{_fmt(tr.get('final_target_error_deg'), ' deg')} (retract at <= {tr.get('retract_tolerance_deg')} deg); "
-                     f"saturated {_fmt(100 * tr['saturated_share'] if tr.get('saturated_share') is not None else None, ' %', 1)} of ticks")
-    tq = s["torques"]
-    if tq:
-        parts = [f"{k} {tq[k]['peak_nm']:.2f}/{tq[k]['limit_nm']:.1f} N m ({100 * tq[k]['share']:.0f} %)"
-                 for k in ("pitch", "yaw", "motor") if k in tq and tq[k]["peak_nm"] is not None]
-        lines.append(f"peak tail torques: {', '.join(parts)} [limits: {tq['limits_source']}]")
-    ln = s["length"]
-    if ln:
-        lines.append(f"tail length: {_fmt(ln['at_release_m'], ' m')} at release, {_fmt(ln['at_retract_m'], ' m')} at "
-                     f"retraction start, {_fmt(ln['at_touchdown_m'], ' m')} at touch-down (landing length "
-                     f"{_fmt(ln['landing_length_m'], ' m')})")
-        if "retract_speed_peak_m_s" in ln:
-            lines.append(f"retraction: mean {_fmt(ln.get('retract_speed_mean_m_s'), ' m/s')}, peak "
-                         f"{_fmt(ln.get('retract_speed_peak_m_s'), ' m/s')} (limit {ln['retract_speed_limit_m_s']} m/s), "
-                         f"{_fmt(ln.get('retract_duration_s'), ' s')} to the landing length; reached before "
-                         f"touch-down: {'yes' if ln.get('landing_length_before_touchdown') else 'NO'}")
-    lat = s["touchdown_latency"]
-    if lat["available"]:
-        lines.append(f"touch-down detection: contact {_fmt(lat.get('first_contact_s'), ' s', 4)}, detected "
-                     f"{_fmt(lat.get('touchdown_detected_s'), ' s', 4)}, latency {_fmt(lat.get('touchdown_latency_ms'), ' ms', 1)}"
-                     f"; release detection latency {_fmt(lat.get('release_detection_latency_ms'), ' ms', 1)}, "
-                     f"release dated {_fmt(lat.get('release_estimate_error_ms'), ' ms', 1)} off [{lat['source']}]")
-        if lat.get("error"):
-            lines.append(f"  ground truth problem: {lat['error']}")
-    else:
-        lines.append(f"touch-down detection latency: n/a ({lat['reason']})")
-    for name, lp in s["loops"].items():
-        lines.append(f"loop {name}: lateness p50 {_fmt(lp['lateness_p50_ms'], ' ms')}, p99 {_fmt(lp['lateness_p99_ms'], ' ms')}, "
-                     f"max {_fmt(lp['lateness_max_ms'], ' ms')}; overruns {lp['overruns']}, skipped {lp['skipped']} "
-                     f"of {lp['cycles']} cycles")
-    if not s["loops"]:
-        lines.append("loops: no loop statistics in this log")
-    d = s["devices"]
-    if d["health_reports"]:
-        lines.append(f"devices: IMU parse errors {d['imu_parse_errors']}, CAN errors {d['can_errors']}, bus-off "
-                     f"{'YES' if d['bus_off'] else 'no'}, log records dropped {d['log_dropped']}; IMU rate min "
-                     f"{_fmt(d['imu_rate_min_hz'], ' Hz', 1)}, gap max {_fmt(d.get('imu_gap_max_ms'), ' ms', 1)}, "
-                     f"reply age max motor {_fmt(d['motor_reply_age_max_ms'], ' ms', 1)} / VESC "
-                     f"{_fmt(d['vesc_reply_age_max_ms'], ' ms', 1)}, motor temperature max {_fmt(d['motor_temp_max_c'], ' C', 1)}")
-    else:
-        lines.append("devices: no health reports in this log")
-    for r in d["arm_refused"]:
-        lines.append(f"arm refused at {r['t_s']:.3f} s: {r['failing']}")
-    for fl in s["faults"]:
-        lines.append(f"FAULT at {fl['t_s']:.3f} s in {fl['phase_from']}: {fl['reason']} -- {fl['detail']}")
-    if not s["faults"]:
-        lines.append("faults: none")
-    return "\n".join(lines)
 
 
 # -- command ------------------------------------------------------------------------------------
@@ -596,7 +464,27 @@ def review(paths: Sequence[str | Path], out_dir: str | Path | None = None) -> di
     return result
 
 
+def _review_sweeps(args: argparse.Namespace) -> int:
+    from host_tools.sweep_report import TableError, review_sweeps
+
+    try:
+        st, page = review_sweeps([Path(p) for p in args.logs], args.output)
+    except (OSError, TableError) as exc:
+        print(f"tailright review: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps({"sweep": st.as_dict(), "page": str(page)}, allow_nan=False))
+    else:
+        print("\n".join(st.lines()))
+        print(f"wrote {page}")
+    return 0
+
+
 def _run(args: argparse.Namespace) -> int:
+    from host_tools.sweep_report import is_sweep_dir
+
+    if all(is_sweep_dir(p) for p in args.logs):
+        return _review_sweeps(args)
     result = review(args.logs, args.output)
     if args.json:
         print(json.dumps(result, indent=None, allow_nan=False))
@@ -615,7 +503,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register `tailright review LOG.mcap [LOG.mcap ...] [-o DIR] [--json]`."""
     p = subparsers.add_parser("review", help="summarise drop logs (MCAP), figures and an HTML report with -o",
                               description=__doc__.splitlines()[0])
-    p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="logs to review (several: overlaid in the figures)")
+    p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="logs to review (several: overlaid in the figures); "
+                   "or sweep directories (their sweep.csv pooled: statistics, figures and index.html)")
     p.add_argument("-o", "--output", metavar="DIR", help="write the figures (PNG) and report.html here")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_run)
