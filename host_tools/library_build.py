@@ -135,6 +135,17 @@ def _attempt(point: GridPoint, warm: ddp.WarmStart | None, options: ddp.SolverOp
     return out, PL.usable(out), status
 
 
+def restart_barrier(warm: ddp.WarmStart, options: ddp.SolverOptions) -> ddp.WarmStart:
+    """A neighbour's solution as the start, the relaxed barrier restarted at its first weight.
+
+    Resumed at the neighbour's last weight (1e-7 and below) the barrier is stiff for a problem
+    that differs from the one it converged on. Measured on six neighbour pairs of the 3-DoF grid
+    (iterations): resumed 550 in total (one solve 394), restarted 207, cold 309."""
+    if warm.barrier_weight is None:
+        return warm
+    return replace(warm, barrier_weight=options.barrier_weight0)
+
+
 def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
     """Solve one grid point in a worker (after _init_worker).
 
@@ -151,7 +162,7 @@ def solve_point(point: GridPoint, warm: ddp.WarmStart | None) -> PointResult:
     try:
         if warm is not None:
             capped = replace(options, max_iter=min(options.max_iter, WARM_MAX_ITER))
-            zero, ok, status = _attempt(point, warm, capped)
+            zero, ok, status = _attempt(point, restart_barrier(warm, options), capped)
             iterations = zero.result.iterations
         if warm is None or not ok:
             zero, ok, status = _attempt(point, None, options)

@@ -1,7 +1,8 @@
 """DDP backward-pass speed at the reference problem's size (N=200, ndx=16, nu=2).
 
-The backward pass is the solver's sequential numpy loop; the anchor is Crocoddyl's C++
-backward pass on an LQR problem of the same dimensions (when crocoddyl is installed).
+The backward pass is the solver's sequential sweep (C, host_tools/ddp_native.c; its numpy
+fallback without a compiler); the anchor is Crocoddyl's C++ backward pass on an LQR problem of
+the same dimensions (when crocoddyl is installed).
 Data are random but seeded; the timing is the best of several runs (the machine is shared).
 """
 
