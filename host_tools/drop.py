@@ -4,7 +4,7 @@
 
 What happens, in the order a drop on the real rig happens:
   1. Plan: one flight plan for the scenario, solved and given its tracking gains as a library's
-     plans are (host_tools.plan.solve_flight), cached on disk by everything that determines it;
+     plans are (host_tools.library_build.solve_point), kept in the plan cache (host_tools.plan_cache);
      or a library given by the caller (`tailright library`).
   2. Upload (`upload="link"`): the daemon runs IN REAL TIME against the emulated devices with
      its MAVLink link on a UDP port, and host_tools.upload.upload_library puts the library on it
@@ -31,12 +31,9 @@ Times: the plant starts at virtual time 0 with the loop, so plant time = daemon 
 from __future__ import annotations
 
 import asyncio
-import hashlib
 import json
 import math
-import os
 import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,11 +42,10 @@ from typing import Any, Callable, Sequence
 import mujoco
 import numpy as np
 
-import host_tools.ddp
-import host_tools.model
-import host_tools.plan
-import host_tools.problem
-from host_tools.plan import one_plan_library, solve_flight
+from host_tools.ddp import SolverOptions
+from host_tools.library_build import PlanJob, cached_solve
+from host_tools.plan import one_plan_library
+from host_tools.plan_cache import PlanCache
 from host_tools.problem import touchdown_time
 from host_tools.upload import upload_in_own_process
 from onboard.app.daemon import Daemon, Transports
@@ -68,7 +64,6 @@ LANDING_TOL_M = 0.005            # "at the landing length" (vesc.length_toleranc
 STAND_TILT_DEG = 15.0
 STAND_AFTER_S = 1.0
 FALSE_EVENT_WINDOW_S = 0.05      # a release/touch-down event this close after the real one is it
-PLAN_CACHE_VERSION = "1"
 # The flight-phase test platform lands on a soft cushion (3000 N/m): its deceleration ramps up
 # at ~0.4 g per ms instead of the A1 feet's 5 g step, so the platform rig's daemon config sets
 # a lower touch-down threshold (in flight the platform's IMU never read more than 0.15 g).
@@ -300,39 +295,20 @@ class DropResult:
 
 
 # ================================================================== planning ===============
-def plan_cache_key(robot: Any, scenario: Scenario) -> str:
-    """Everything a plan depends on: the robot's numbers, the case, and the planner's code."""
-    h = hashlib.sha256()
-    h.update(f"{PLAN_CACHE_VERSION}|{robot.hash()}|{scenario.tail}|{scenario.init_ypr_deg}|{scenario.height!r}"
-             .encode())
-    for mod in (host_tools.plan, host_tools.problem, host_tools.ddp, host_tools.model):
-        h.update(Path(mod.__file__).read_bytes())
-    return h.hexdigest()[:20]
-
-
 def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -> Path:
-    """A one-plan library for the scenario at `out` (from the cache when it holds it)."""
+    """A one-plan library for the scenario at `out`: its plan solved cold as a library's grid
+    points are (library_build.solve_point), through the plan cache when one is given."""
     robot = scenario.robot_config()
-    out = Path(out)
-    cached = None
-    if cache_dir is not None:
-        cached = Path(cache_dir) / f"{robot.name}-{plan_cache_key(robot, scenario)}.tlib"
-        if cached.is_file():
-            shutil.copyfile(cached, out)
-            return out
-    outcome, _ = solve_flight(robot, scenario.init_ypr_deg, scenario.height, scenario.tail)
-    if not outcome.converged:
+    y, p, r = (f"{v:+g}" for v in scenario.init_ypr_deg)
+    job = PlanJob(robot, scenario.tail, tuple(scenario.init_ypr_deg), scenario.height,
+                  f"{scenario.tail}_y{y}_p{p}_r{r}_h{scenario.height:g}", SolverOptions())
+    entry, _ = cached_solve(job, PlanCache(cache_dir) if cache_dir is not None else None)
+    if entry.plan is None or not entry.plan.figures.get("converged"):
         raise RuntimeError(f"plan for {scenario.name} {scenario.init_ypr_deg} at {scenario.height} m did not "
-                           f"converge: {outcome.result.status}")
-    lib = one_plan_library(robot, [outcome.plan], {"command": "drop", "scenario": scenario.name})
+                           f"converge: {entry.status}")
+    lib = one_plan_library(robot, [entry.plan], {"command": "drop", "scenario": scenario.name})
     write_library(out, lib, robot=robot)
-    if cached is not None:
-        cached.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{cached.name}.", dir=cached.parent)   # parallel runs
-        os.close(fd)
-        shutil.copyfile(out, tmp)
-        os.replace(tmp, cached)
-    return out
+    return Path(out)
 
 
 # ================================================================== configuration ==========
@@ -735,8 +711,13 @@ def run_drop(scenario: Scenario, out_dir: str | Path, *, library: str | Path | N
     result = virtual_loop.run(_lockstep_stage(cfg, scenario, out_dir, summary))
     label_flown_plan(summary, lib_path)
     summary.wall_s = time.perf_counter() - t0
-    (out_dir / "summary.json").write_text(json.dumps(summary.as_dict(), indent=1, allow_nan=False) + "\n")
+    write_summary(out_dir / "summary.json", summary.as_dict())
     return result
+
+
+def write_summary(path: Path, summary: dict[str, Any]) -> None:
+    """OUT/summary.json: the DropSummary's dict as indented JSON."""
+    Path(path).write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
 
 
 def label_flown_plan(summary: DropSummary, library: Path) -> None:

@@ -5,7 +5,7 @@
                    [--realtime] [--seed N] [--json] [-o runs/NAME]
     tailright drop --scenario a1-exp          (one of the paper's cases: sim-a sim-b a1-exp roll-50)
     tailright sweep --library a1.tlib [--roll -60:60:30] [--pitch -45:45:45] [--height 1.0,1.85]
-                    [--seeds 1] [--jobs N] [--json] [-o runs/sweep]
+                    [--seeds 1] [--jobs N | --cluster tcp://HOST:8786] [--json] [-o runs/sweep]
 
 The drop plans (or uses the library), uploads the library to the emulated robot over its
 MAVLink link as `tailright upload` does, lets the daemon arm, fall, fly, land and stand, and
@@ -27,15 +27,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from host_tools.engine import EngineError, add_engine_args
 from host_tools.library_build import parse_axis
+from host_tools.plan_cache import default_root
 from host_tools.plan import parse_ypr
 from onboard.config import ConfigError
-
-
-def default_plan_cache() -> Path:
-    """Where solved one-plan libraries are kept between drops (keyed by everything they depend on)."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "tailright" / "plans"
 
 
 def _positive(text: str) -> float:
@@ -86,7 +82,7 @@ def run_drop_cmd(args: argparse.Namespace) -> int:
         print(f"tailright drop: --library {args.library}: no such file", file=sys.stderr)
         return 2
     out = _out_dir(args, sc)
-    cache = None if args.no_plan_cache else Path(args.plan_cache or default_plan_cache())
+    cache = None if args.no_plan_cache else Path(args.plan_cache or default_root())
     upload = "copy" if args.no_upload else "link"
     try:
         if args.realtime:
@@ -128,8 +124,15 @@ def run_sweep_cmd(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     out = Path(args.output or "runs/sweep")
-    report = run_sweep(spec, Path(args.library), out, jobs=args.jobs,
-                       progress=None if args.json else sys.stderr)
+    if args.jobs is not None and args.jobs < 1:
+        print(f"tailright sweep: --jobs {args.jobs} must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        report = run_sweep(spec, Path(args.library), out, jobs=args.jobs, cluster=args.cluster,
+                           progress=None if args.json else sys.stderr)
+    except EngineError as exc:
+        print(f"tailright sweep: {exc}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(report.as_dict(), allow_nan=False))
     else:
@@ -156,7 +159,7 @@ def add_parser(subparsers: Any) -> None:
     d.add_argument("--realtime", action="store_true",
                    help="daemon as its own process (python -m onboard) on ptys, in real time")
     d.add_argument("--no-upload", action="store_true", help="copy the library instead of the MAVLink upload")
-    d.add_argument("--plan-cache", default=None, help=f"plan cache directory (default {default_plan_cache()})")
+    d.add_argument("--plan-cache", default=None, help=f"plan cache directory (default {default_root()})")
     d.add_argument("--no-plan-cache", action="store_true", help="always solve the plan")
     d.add_argument("--json", action="store_true", help="print one JSON object")
     d.add_argument("-o", "--output", default=None, help="run directory (default runs/<case>)")
@@ -172,7 +175,7 @@ def add_parser(subparsers: Any) -> None:
     s.add_argument("--tail", choices=("2dof", "3dof"), default="3dof")
     s.add_argument("--seeds", type=int, default=1, help="random model/sensor errors per grid point (default 1)")
     s.add_argument("--seed", type=int, default=0, help="base seed of the random errors")
-    s.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPU count)")
+    add_engine_args(s, None, "drops flown at once")
     s.add_argument("--target", type=float, default=0.95, help="success rate for exit status 0 (default 0.95)")
     s.add_argument("--json", action="store_true")
     s.add_argument("-o", "--output", default=None, help="run directory (default runs/sweep)")

@@ -20,26 +20,35 @@ from the zero pose alone, up to 26 deg at 1 m). A drop whose plan ends beyond th
 level by any tracking: such drops are counted as "beyond reach" and the success rate is given
 over all drops and over the reachable ones.
 
-Drops run in worker processes (ProcessPoolExecutor; MuJoCo and the daemon are single-threaded),
-with a one-line progress bar; logs go to OUT/<point>/flight.mcap.
+Drops are tasks on the engine (host_tools.engine: a LocalCluster of worker processes, or
+`--cluster`; MuJoCo and the daemon are single-threaded), with a one-line progress bar. Data
+moves through the engine, so workers need no shared filesystem: the library is scattered once
+to every worker (each keeps it as <tmp>/tailright-libraries/<sha256>.tlib), a drop runs in a
+scratch directory on its worker (<tmp>/tailright-drops/<run>/<point>: the same path on every
+worker, so the log, which records the robot's library path, is the same bytes whichever worker
+flew it), and its files (flight.mcap, sim_ground_truth.json, summary.json; not the emulated
+robot's storage) come back with the result and are written to OUT/<point>/ by the client.
 """
 from __future__ import annotations
 
 import gc
+import hashlib
 import logging
 import math
 import os
+import shutil
+import socket
 import sys
+import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
-from host_tools.drop import Scenario, SensorModel, run_drop, target_misses
-from host_tools.library_build import Progress
+from host_tools.drop import Scenario, SensorModel, run_drop, target_misses, write_summary
+from host_tools.engine import Engine, EngineSpec, Progress
 from onboard.plans.tlib import load_library
 
 
@@ -202,23 +211,94 @@ def _one(scenario: Scenario, library: str, out_dir: str) -> tuple[dict[str, Any]
     return s.as_dict(), misses, ""
 
 
+@dataclass(frozen=True)
+class LibraryBlob:
+    """The library's bytes, scattered once to every worker."""
+
+    sha256: str
+    data: bytes
+
+    @classmethod
+    def read(cls, path: Path) -> "LibraryBlob":
+        data = Path(path).read_bytes()
+        return cls(hashlib.sha256(data).hexdigest(), data)
+
+    def materialize(self) -> Path:
+        """This worker's copy of the library file (written once per worker machine, atomically)."""
+        path = Path(tempfile.gettempdir()) / "tailright-libraries" / f"{self.sha256}.tlib"
+        if not (path.is_file() and path.stat().st_size == len(self.data)):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+            with os.fdopen(fd, "wb") as f:
+                f.write(self.data)
+            os.replace(tmp, path)
+        return path
+
+
+@dataclass(frozen=True)
+class DropOutcome:
+    summary: dict[str, Any]
+    misses: list[str]
+    error: str
+    files: dict[str, bytes]   # path relative to the drop's directory -> content
+
+
+def _drop_task(scenario: Scenario, library: LibraryBlob, scratch: str) -> DropOutcome:
+    """One drop on a worker: fly it in `scratch`/<name>, hand back its files, leave nothing behind."""
+    run_dir = Path(scratch) / scenario.name
+    try:
+        summary, misses, error = _one(scenario, str(library.materialize()), scratch)
+        files = {str(f.relative_to(run_dir)): f.read_bytes() for f in sorted(run_dir.rglob("*"))
+                 if f.is_file() and f.relative_to(run_dir).parts[0] != "robot"}
+    finally:
+        shutil.rmtree(run_dir, ignore_errors=True)
+    return DropOutcome(summary, misses, error, files)
+
+
+def _scratch_dir(out_dir: Path) -> str:
+    """Where workers fly this sweep's drops: the same path on every worker of a machine kind."""
+    token = hashlib.sha256(f"{socket.gethostname()}:{out_dir.resolve()}".encode()).hexdigest()[:12]
+    return str(Path(tempfile.gettempdir()) / "tailright-drops" / token)
+
+
+def _store(outcome: DropOutcome, scenario: Scenario, scratch: str, out_dir: Path) -> dict[str, Any]:
+    """Write a drop's files to OUT/<name>/; its summary, with the log where it now is."""
+    run_dir = out_dir / scenario.name
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True)
+    summary = dict(outcome.summary)
+    if summary.get("log"):
+        summary["log"] = str(run_dir / Path(summary["log"]).relative_to(Path(scratch) / scenario.name))
+    for rel, data in outcome.files.items():
+        (run_dir / rel).parent.mkdir(parents=True, exist_ok=True)
+        (run_dir / rel).write_bytes(data)
+    if summary:
+        write_summary(run_dir / "summary.json", summary)
+    return summary
+
+
 def run_sweep(spec: SweepSpec, library: Path, out_dir: Path, *, jobs: int | None = None,
-              progress: TextIO | None = sys.stderr) -> SweepReport:
-    """Run every drop of the spec (in `jobs` processes) from `library`; the report keeps grid order."""
+              cluster: str | None = None, progress: TextIO | None = sys.stderr) -> SweepReport:
+    """Run every drop of the spec on the engine (a LocalCluster of `jobs` workers, or `cluster`)
+    from `library`; the report keeps grid order, the drops' files go to OUT/<name>/."""
     scenarios = spec.scenarios()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     report = SweepReport(spec)
     bar = Progress(len(scenarios), progress, unit="drops") if progress is not None else None
-    jobs = max(1, jobs or os.cpu_count() or 1)
     t0 = time.perf_counter()
     rows: dict[int, SweepRow] = {}
-    with ProcessPoolExecutor(max_workers=min(jobs, len(scenarios))) as pool:
-        futures = {pool.submit(_one, sc, str(library), str(out_dir)): i for i, sc in enumerate(scenarios)}
-        for fut in as_completed(futures):
-            i = futures[fut]
-            summary, misses, error = fut.result()
-            rows[i] = SweepRow(scenarios[i], summary, misses, error)
+    scratch = _scratch_dir(out_dir)
+    with Engine(EngineSpec(jobs=min(EngineSpec(jobs=jobs).workers(), len(scenarios)), cluster=cluster)) as eng:
+        lib = eng.scatter(LibraryBlob.read(library))
+        run_id = os.urandom(4).hex()
+        futures = [eng.submit(_drop_task, sc, lib, scratch, key=f"drop-{sc.name}-{run_id}") for sc in scenarios]
+        where = {fut.key: i for i, fut in enumerate(futures)}
+        for fut, outcome in eng.as_completed(futures):
+            i = where[fut.key]
+            summary = _store(outcome, scenarios[i], scratch, out_dir)
+            rows[i] = SweepRow(scenarios[i], summary, outcome.misses, outcome.error)
             if bar:
                 bar.update(rows[i].ok)
     if bar:

@@ -4,8 +4,6 @@ from __future__ import annotations
 import argparse
 import io
 import json
-from concurrent.futures import Future
-
 import numpy as np
 import pytest
 
@@ -43,46 +41,36 @@ def test_negative_ranges_parse_as_values():
     assert args.roll == (-10.0, -5.0) and args.pitch == (-3.0,)
 
 
-def test_neighbours_and_seeds():
-    pts = LB.grid((1.0, 1.85), (-10.0, 0.0, 10.0), (-20.0, 0.0, 20.0))
-    by_index = {p.index: p for p in pts}
-    centre = by_index[(0, 1, 1)]
-    assert len(LB.neighbours(centre, by_index)) == 8
-    assert all(n.height == 1.0 for n in LB.neighbours(centre, by_index))
-    assert len(LB.neighbours(by_index[(1, 0, 0)], by_index)) == 3
+def test_seeds_and_the_fixed_warm_start_tree():
+    pts = LB.grid((1.0, 1.85), (-10.0, 0.0, 10.0, 20.0), (-20.0, 0.0, 20.0))
+    by = {(p.height, p.pitch, p.roll): p for p in pts}
     assert [(s.height, s.pitch, s.roll) for s in LB.seeds(pts)] == [(1.0, 0.0, 0.0), (1.85, 0.0, 0.0)]
+    parent = LB.parents(pts)
+    src = {(p.height, p.pitch, p.roll): (None if parent[p.index] is None else
+                                         (parent[p.index].pitch, parent[p.index].roll)) for p in pts}
+    assert src[(1.0, 0.0, 0.0)] is None and src[(1.85, 0.0, 0.0)] is None
+    assert src[(1.0, 10.0, 0.0)] == (0.0, 0.0) and src[(1.0, -10.0, 20.0)] == (0.0, 0.0)   # wave 1
+    assert src[(1.0, 20.0, 0.0)] == (10.0, 0.0)        # straight on, one step nearer the seed
+    assert src[(1.0, 20.0, 20.0)] == (10.0, 20.0)      # edge neighbour: pitch is the far axis
+    assert all(parent[p.index] is None or parent[p.index].height == p.height for p in pts)
+    assert all(LB.wave(parent[p.index], parent) == LB.wave(p, parent) - 1 for p in pts if parent[p.index])
+    assert max(LB.wave(p, parent) for p in pts) == 2 and LB.wave(by[(1.85, 20.0, -20.0)], parent) == 2
     assert len({p.name for p in pts}) == len(pts)
 
 
-def _instant(fn):
-    def submit(point, warm):
-        f: Future = Future()
-        f.set_result(fn(point, warm))
-        return f
-    return submit
-
-
-def test_wavefront_warm_starts_from_converged_neighbours_and_restarts_cut_off_points():
-    pts = LB.grid((1.0,), (0.0, 10.0, 20.0, 30.0), (0.0,))
-    fail = {(0, 1, 0)}  # the seed's only neighbour fails: the rest is cut off
-    calls = []
-
-    def solve(p, warm):
-        calls.append((p.index, warm))
-        ok = p.index not in fail
-        w = LB.ddp.WarmStart(np.array([p.pitch]), np.zeros(1)) if ok else None
-        return LB.PointResult(p, None, w, "converged" if ok else "stopped", ok, 1, 0.0)
-
-    results = LB.run_wavefront(pts, _instant(solve))
-    assert [r.point for r in results] == pts
-    order = [c[0] for c in calls]
-    assert order[0] == (0, 0, 0) and calls[0][1] is None  # the seed, cold
-    assert sorted(order) == sorted(p.index for p in pts) and len(order) == len(pts)  # each point once
-    by = dict(calls)
-    assert by[(0, 1, 0)].xs[0] == 0.0  # warm from the seed
-    assert by[(0, 2, 0)] is None  # cut off by the failure: restarted cold
-    assert by[(0, 3, 0)].xs[0] == 20.0  # then warm from its converged neighbour
-    assert [r.ok for r in results] == [True, False, True, True]
+def test_keys_chain_through_the_warm_start_source_and_nothing_else():
+    robot = load_robot("a1_tail")
+    opts = LB.ddp.SolverOptions()
+    pts = LB.grid((1.0,), (0.0, 10.0, 20.0), (0.0,))
+    jobs = LB._jobs(pts, robot, "3dof", opts, LB.parents(pts))
+    k = {i[1]: j.key() for i, j in jobs.items()}
+    assert len(set(k.values())) == 3 and jobs[(0, 2, 0)].warm_from == k[1] and jobs[(0, 1, 0)].warm_from == k[0]
+    # the same point in a wider grid has the same source, so the same key (a rebuild reuses it)
+    wide = LB._jobs(LB.grid((1.0, 1.85), (-10.0, 0.0, 10.0, 20.0), (0.0, 10.0)), robot, "3dof", opts,
+                    LB.parents(LB.grid((1.0, 1.85), (-10.0, 0.0, 10.0, 20.0), (0.0, 10.0))))
+    assert {j.key() for j in wide.values()} >= set(k.values())
+    other = LB._jobs(pts, robot, "3dof", LB.ddp.SolverOptions(max_iter=99), LB.parents(pts))
+    assert not {j.key() for j in other.values()} & set(k.values())
 
 
 def test_progress_bar_shows_counts_and_eta():
@@ -98,10 +86,10 @@ def test_progress_bar_shows_counts_and_eta():
 def test_library_command_writes_a_valid_library(tmp_path, capsys):
     out = tmp_path / "tiny.tlib"
     rc = _cli(["library", "--robot", "a1_tail", "--roll", "0,15", "--pitch", "0,10", "--height", "0.8",
-               "--jobs", "2", "-o", str(out)])
+               "--jobs", "2", "--plan-cache", str(tmp_path / "cache"), "-o", str(out)])
     cap = capsys.readouterr()
     assert rc == 0, cap.err
-    assert "4/4 plans converged" in cap.out and "ETA" in cap.err
+    assert "4/4 plans converged" in cap.out and "4 solved, 0 reused" in cap.out and "ETA" in cap.err
     robot = load_robot("a1_tail")
     lib = load_library(out, robot)
     assert len(lib.plans) == 4 and lib.robot_hash == robot.hash()
@@ -116,7 +104,7 @@ def test_failing_points_are_reported_and_left_out(tmp_path, capsys):
     out = tmp_path / "mixed.tlib"
     # 0.2 m is below the landing clearance (~0.27 m): those two points cannot be planned
     rc = _cli(["library", "--roll", "0,10", "--pitch", "0", "--height", "0.6,0.2", "--tail", "2dof", "--jobs", "2",
-               "-o", str(out)])
+               "--plan-cache", str(tmp_path / "cache"), "-o", str(out)])
     cap = capsys.readouterr()
     assert rc == 1
     left = [line for line in cap.err.splitlines() if line.startswith("left out")]
@@ -131,7 +119,7 @@ def test_failing_points_are_reported_and_left_out(tmp_path, capsys):
 def test_an_impossible_iteration_cap_leaves_everything_out(tmp_path, capsys):
     out = tmp_path / "none.tlib"
     rc = _cli(["library", "--roll", "0,30", "--pitch", "20", "--height", "0.6", "--tail", "2dof", "--jobs", "2",
-               "--max-iter", "1", "-o", str(out)])
+               "--max-iter", "1", "--no-plan-cache", "-o", str(out)])
     err = capsys.readouterr().err
     assert rc == 2 and not out.exists()
     assert err.count("max_iter=1") == 2 and "nothing written" in err

@@ -21,7 +21,7 @@ def library(tmp_path_factory) -> Path:
     from onboard.plans.tlib import write_library
 
     robot = load_robot("a1_tail")
-    results, _ = build_library(robot, (1.0,), (0.0,), (-30.0, 30.0), tail="3dof", jobs=2)
+    results = build_library(robot, (1.0,), (0.0,), (-30.0, 30.0), tail="3dof", jobs=2).results
     plans = [r.plan for r in results if r.ok]
     assert len(plans) == 2
     path = tmp_path_factory.mktemp("lib") / "a1.tlib"

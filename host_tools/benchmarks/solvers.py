@@ -119,7 +119,8 @@ def library_figures() -> list[Figure]:
     models = PL.Models(robot)
     cold = PL.solve_plan(robot, (0.0, 15.0, 20.0), 1.85, "2dof", models=models)
     pitches, rolls = (0.0, 15.0, 30.0), (0.0, 20.0, 40.0)
-    results, wall = build_library(robot, (1.85,), pitches, rolls, "2dof", jobs=2)
+    build = build_library(robot, (1.85,), pitches, rolls, "2dof", jobs=2)   # no plan cache: every point solved
+    results, wall = build.results, build.wall_s
     good = [r.plan for r in results if r.ok]
     per_plan = wall / len(results)
     with tempfile.TemporaryDirectory() as tmp:
