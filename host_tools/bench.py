@@ -21,6 +21,7 @@ MODULES: tuple[str, ...] = (
     "host_tools.benchmarks.solvers",
     "host_tools.benchmarks.can_codecs",
     "host_tools.benchmarks.plan_library",
+    "host_tools.benchmarks.engine",
     "host_tools.benchmarks.onboard_core",
     "host_tools.benchmarks.daemon_tick",
     "host_tools.benchmarks.upload",

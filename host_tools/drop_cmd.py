@@ -133,6 +133,9 @@ def run_sweep_cmd(args: argparse.Namespace) -> int:
     except EngineError as exc:
         print(f"tailright sweep: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"\ntailright sweep: interrupted; the drops that finished are in {out}/", file=sys.stderr)
+        return 130
     if args.json:
         print(json.dumps(report.as_dict(), allow_nan=False))
     else:

@@ -25,10 +25,13 @@ worker (`scatter`), and what a task writes comes back in its result.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import logging
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -102,8 +105,11 @@ class Engine:
                 raise EngineError(f"--cluster {self.spec.cluster}: no scheduler answered ({exc}); start one "
                                      f"with `dask scheduler` and workers with `dask worker {self.spec.cluster}`") from None
         else:
-            self._cluster = LocalCluster(n_workers=self.spec.workers(), threads_per_worker=1, processes=True,
-                                         dashboard_address=None, silence_logs=logging.ERROR)
+            # loopback only; the scheduler's HTTP endpoint on a free port (8787 may be taken)
+            with _sigint_ignored():
+                self._cluster = LocalCluster(n_workers=self.spec.workers(), threads_per_worker=1, processes=True,
+                                             host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                             silence_logs=logging.ERROR)
             self.client = Client(self._cluster)
         return self
 
@@ -136,6 +142,21 @@ class Engine:
     def worker_pids(self) -> dict[str, int]:
         """Worker address -> process id (tests kill one)."""
         return self.client.run(os.getpid)
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Workers spawned meanwhile inherit an ignored SIGINT: Ctrl-C reaches the whole process
+    group, and only the client should act on it (stop the cluster, keep what is stored) rather
+    than every worker printing its own KeyboardInterrupt."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 class Progress:

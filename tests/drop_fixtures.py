@@ -10,7 +10,7 @@ import pytest
 def plan_cache(tmp_path_factory) -> Path:
     """One plan cache for every drop test file of this run: under xdist every worker has its
     own basetemp, but they share the run's root, so each scenario's plan is solved once.
-    The cache key includes the planner's code (host_tools.drop.plan_cache_key)."""
+    The cache key includes the planner's code (host_tools.plan_cache.plan_key)."""
     root = tmp_path_factory.getbasetemp()
     root = root.parent if root.name.startswith("popen-gw") else root
     path = root / "tailright-plan-cache"
