@@ -35,7 +35,7 @@ import json
 import math
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -307,7 +307,8 @@ def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -
         raise RuntimeError(f"plan for {scenario.name} {scenario.init_ypr_deg} at {scenario.height} m did not "
                            f"converge: {entry.status}")
     lib = one_plan_library(robot, [entry.plan], {"command": "drop", "scenario": scenario.name})
-    write_library(out, lib, robot=robot)
+    # dated by the plan: the same cached plan gives the same file, so the same drop log
+    write_library(out, replace(lib, created_utc=entry.solved_utc or lib.created_utc), robot=robot)
     return Path(out)
 
 

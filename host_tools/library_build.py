@@ -43,6 +43,7 @@ import re
 import sys
 import time
 from dataclasses import dataclass, replace
+from datetime import datetime, timezone
 from typing import Any, Callable, TextIO
 
 from host_tools import ddp
@@ -230,7 +231,7 @@ def solve_point(job: PlanJob, parent: Entry | None = None) -> Entry:
         except LibraryError as exc:
             plan_ok, status = False, f"refused by the .tlib checks: {exc}"
     return Entry(out.plan, zero.result.warm_start() if ok else None, status, plan_ok, iterations,
-                 time.perf_counter() - t0)
+                 time.perf_counter() - t0, datetime.now(timezone.utc).isoformat(timespec="seconds"))
 
 
 def cached_solve(job: PlanJob, cache: PlanCache | None) -> tuple[Entry, bool]:

@@ -8,7 +8,9 @@ CRC32, loaded with allow_pickle=False) named by its key:
   * the plan record (arrays bit-exact float64, scalars and figures as JSON),
   * the zero-pose solution's warm start (what the grid neighbours that start from this point
     are warm-started with; `host_tools.library_build`),
-  * the outcome: status, whether the plan may go into a library, iterations, solve time.
+  * the outcome: status, whether the plan may go into a library, iterations, solve time and
+    when it was solved (a drop's one-plan library carries that date, so the same entry makes
+    the same file and the same drop log).
 
 Failed points are entries too (no plan): a failure is as deterministic as a success, and a
 rebuild should not spend a solve to learn it again. Writes are atomic (a temporary file in the
@@ -100,6 +102,7 @@ class Entry:
     ok: bool
     iterations: int
     solve_time_s: float
+    solved_utc: str = ""    # when it was solved (ISO 8601): a library made of it alone is dated so
 
 
 _PLAN_ARRAYS = ("init_quat", "t", "xs", "us", "K", "length")
@@ -110,7 +113,8 @@ def encode(entry: Entry) -> bytes:
     """The entry as .npz bytes (no pickles)."""
     arrays: dict[str, np.ndarray] = {}
     meta: dict[str, Any] = {"entry": ENTRY_VERSION, "status": entry.status, "ok": entry.ok,
-                            "iterations": entry.iterations, "solve_time_s": entry.solve_time_s}
+                            "iterations": entry.iterations, "solve_time_s": entry.solve_time_s,
+                            "solved_utc": entry.solved_utc}
     if entry.plan is not None:
         p = entry.plan
         arrays.update({f"plan_{a}": np.asarray(getattr(p, a), dtype=np.float64) for a in _PLAN_ARRAYS})
@@ -152,7 +156,7 @@ def decode(data: bytes) -> Entry:
             warm = WarmStart(arrays["warm_xs"], arrays["warm_us"], arrays.get("warm_multipliers"),
                              meta["warm"]["penalty"], meta["warm"]["barrier_weight"])
         return Entry(plan, warm, str(meta["status"]), bool(meta["ok"]), int(meta["iterations"]),
-                     float(meta["solve_time_s"]))
+                     float(meta["solve_time_s"]), str(meta["solved_utc"]))
     except (KeyError, TypeError) as exc:
         raise ValueError(f"plan cache entry incomplete: {exc!r}") from None
 
