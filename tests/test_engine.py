@@ -22,7 +22,7 @@ from host_tools.plan import one_plan_library
 from host_tools.plan_cache import PlanCache
 from onboard.config import load_robot
 from onboard.plans.records import Library
-from onboard.plans.tlib import write_library
+from onboard.plans.tlib import load_library, write_library
 
 pytestmark = pytest.mark.timeout(300)
 ROOT = Path(__file__).resolve().parents[1]
@@ -161,7 +161,7 @@ def _cli(cache: Path, out: Path, *extra: str) -> list[str]:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["SIGINT", "SIGKILL"])
-def test_an_interrupted_build_resumes_where_it_stopped(sig, tmp_path, dask_cluster):
+def test_an_interrupted_build_resumes_where_it_stopped(sig, tmp_path, dask_cluster, local_build):
     cache, out = tmp_path / "cache", tmp_path / "lib.tlib"
     proc = subprocess.Popen(_cli(cache, out, "--jobs", "1"), cwd=ROOT, env=ENV, start_new_session=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -186,8 +186,11 @@ def test_an_interrupted_build_resumes_where_it_stopped(sig, tmp_path, dask_clust
     again = subprocess.run(_cli(cache, out, "--cluster", dask_cluster[0]), cwd=ROOT, env=ENV, capture_output=True,
                            text=True, timeout=240)
     assert again.returncode == 0, again.stderr
-    assert f"3/3 plans converged" in again.stdout and f"{3 - stored} solved, {stored} reused" in again.stdout
+    assert "3/3 plans converged" in again.stdout and f"{3 - stored} solved, {stored} reused" in again.stdout
     assert len(PlanCache(cache)) == 3 and out.is_file()
+    # one worker, interrupted, resumed on the cluster: the plans of two local workers in one go
+    resumed = load_library(out, load_robot("a1_tail")).plans
+    assert _library_bytes(resumed, tmp_path) == _library_bytes([r.plan for r in local_build[0].results], tmp_path)
 
 
 def test_a_worker_with_other_code_refuses_and_no_scheduler_is_a_clear_error(dask_cluster):
