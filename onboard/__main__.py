@@ -114,7 +114,7 @@ async def _serve(cfg: OnboardConfig, args: argparse.Namespace, legs: RobotLegPor
         transports = Transports(imu=SerialTransport(cfg.imu.port, cfg.imu.baud), can=can_transport,
                                 vesc_uart=vesc_uart)
         daemon = Daemon(cfg, clock=clock, transports=transports, legs=legs, notifier=notifier,
-                        log_sink=logger, session_prefix=time.strftime("tailright-%Y%m%d-%H%M%S"))
+                        log_sink=logger, session_prefix=time.strftime("tailright-%Y%m%d-%H%M%S"), journal=True)
         if not args.no_link:
             link = await _open_link(cfg, daemon)
             if link is None:
@@ -161,8 +161,9 @@ async def _open_link(cfg: OnboardConfig, daemon: Daemon) -> MavlinkLink | None:
 
 
 def _start_logger(cfg: OnboardConfig) -> Logger:
+    from onboard.config.urdf import build_urdf
     from onboard.records.logger import Logger, LoggerSettings
-    logger = Logger(LoggerSettings(log_dir=Path(cfg.paths.log_dir)))
+    logger = Logger(LoggerSettings(log_dir=Path(cfg.paths.log_dir), robot_description=build_urdf(cfg.robot)))
     logger.start()
     return logger
 
