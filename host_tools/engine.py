@@ -102,8 +102,8 @@ class Engine:
             try:
                 self.client = Client(self.spec.cluster, timeout=self.spec.connect_timeout_s)
             except OSError as exc:
-                raise EngineError(f"--cluster {self.spec.cluster}: no scheduler answered ({exc}); start one "
-                                     f"with `dask scheduler` and workers with `dask worker {self.spec.cluster}`") from None
+                raise EngineError(f"--cluster {self.spec.cluster}: no scheduler answered ({exc}); start one with "
+                                  f"`dask scheduler` and workers with `dask worker {self.spec.cluster}`") from None
         else:
             # loopback only; the scheduler's HTTP endpoint on a free port (8787 may be taken)
             with _sigint_ignored():

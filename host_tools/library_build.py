@@ -248,7 +248,9 @@ def cached_solve(job: PlanJob, cache: PlanCache | None) -> tuple[Entry, bool]:
 
 def _renamed(entry: Entry, name: str) -> Entry:
     """A cached entry under the name this job gives its plan (names are not in the key)."""
-    return entry if entry.plan is None or entry.plan.name == name else replace(entry, plan=replace(entry.plan, name=name))
+    if entry.plan is None or entry.plan.name == name:
+        return entry
+    return replace(entry, plan=replace(entry.plan, name=name))
 
 
 # ---------------------------------------------------------------------------- scheduling
@@ -292,7 +294,8 @@ def build_library(robot: Any, heights: tuple[float, ...], pitches: tuple[float, 
             futures: dict[tuple[int, int, int], Any] = {}
             for idx in todo:   # parents first: a child's argument is its parent's future or entry
                 par = parent_of[idx]
-                arg = None if par is None else futures[par.index] if par.index in futures else _warm_only(done[par.index])
+                arg = None if par is None else (futures[par.index] if par.index in futures
+                                                else _warm_only(done[par.index]))
                 futures[idx] = eng.submit(solve_point, plan_jobs[idx], arg, key=f"plan-{plan_jobs[idx].key()}-{run_id}")
             where = {fut.key: idx for idx, fut in futures.items()}
             for fut, entry in eng.as_completed(futures.values()):
@@ -350,7 +353,8 @@ def run(args: argparse.Namespace) -> int:
         build = build_library(robot, args.height, args.pitch, args.roll, args.tail, args.jobs, args.max_iter,
                               progress=sys.stderr, cluster=args.cluster, cache=cache, on_result=stored.append)
     except KeyboardInterrupt:
-        where = f"stored in {cache.root}; run the same command again to resume" if cache else "not stored (--no-plan-cache)"
+        where = (f"stored in {cache.root}; run the same command again to resume" if cache
+                 else "not stored (--no-plan-cache)")
         print(f"\ntailright library: interrupted; {len(stored)} plans solved in this run, {where}", file=sys.stderr)
         return 130
     except EngineError as exc:

@@ -89,8 +89,8 @@ def _library_bytes(plans, tmp: Path) -> bytes:
     """The plans as one .tlib with fixed metadata (solve times are metadata too)."""
     robot = load_robot("a1_tail")
     plans = [replace(p, figures={k: v for k, v in p.figures.items() if k != "solve_time_s"}) for p in plans]
-    lib = Library(plans=tuple(plans), robot_name=robot.name, robot_hash=robot.hash(), created_utc="2026-01-01T00:00:00+00:00",
-                  tool_version="test", meta={})
+    lib = Library(plans=tuple(plans), robot_name=robot.name, robot_hash=robot.hash(),
+                  created_utc="2026-01-01T00:00:00+00:00", tool_version="test", meta={})
     path = tmp / f"cmp-{os.urandom(4).hex()}.tlib"
     write_library(path, lib, robot=robot)
     return path.read_bytes()
