@@ -20,8 +20,8 @@ checkout, or one started after the sources were edited, would compute other plan
 under the client's keys, so it refuses with a message naming the worker instead.
 
 Data moves through the engine only; workers need no shared filesystem: arguments and results
-travel with the tasks, large read-only inputs (a sweep's library) are scattered once to every
-worker (`scatter`), and what a task writes comes back in its result.
+travel with the tasks, a large read-only input (a sweep's library) is one shared task result
+that the workers fetch from each other (`share`), and what a task writes comes back in its result.
 """
 from __future__ import annotations
 
@@ -33,6 +33,7 @@ import os
 import signal
 import threading
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, TextIO
@@ -84,6 +85,10 @@ def _checked(version_of: Callable[[], str], version: str, fn: Callable[..., Any]
     return fn(*args)
 
 
+def _identity(x: Any) -> Any:
+    return x
+
+
 class Engine:
     """A Dask client on a LocalCluster or a running scheduler (module docstring)."""
 
@@ -124,9 +129,14 @@ class Engine:
         """A future of fn(*args) on some worker; `key` names the task (unique per run)."""
         return self.client.submit(_checked, self.version_of, self.version, fn, *args, key=key, pure=False)
 
-    def scatter(self, data: Any) -> Any:
-        """A future of `data` held by every worker (a task argument that travels once per worker)."""
-        return self.client.scatter(data, broadcast=True, hash=True)
+    def share(self, data: Any, key: str) -> Any:
+        """A future of `data` for many tasks to take as an argument. Not `scatter`: the scheduler
+        keeps no recipe for scattered data, and its memory manager trims the copies of a broadcast
+        to one, so killing that one worker would cancel every task that needs it. As a task whose
+        spec holds the data, it is simply computed again where it is lost."""
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Large object", category=UserWarning)
+            return self.client.submit(_identity, data, key=key, pure=False)
 
     def as_completed(self, futures: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
         """(future, result) in the order they finish; a task's exception is raised here."""
@@ -134,6 +144,9 @@ class Engine:
 
         try:
             for fut, result in as_completed(list(futures), with_results=True):
+                if fut.status == "cancelled":   # (as_completed hands the exception over as the result)
+                    raise EngineError(f"task {fut.key} was cancelled by the scheduler: {result}; what had "
+                                      "finished is kept")
                 yield fut, result
         except KilledWorker as exc:
             raise EngineError(f"{exc}: each worker that ran this task died (allowed-failures reached); what had "

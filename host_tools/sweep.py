@@ -22,8 +22,8 @@ over all drops and over the reachable ones.
 
 Drops are tasks on the engine (host_tools.engine: a LocalCluster of worker processes, or
 `--cluster`; MuJoCo and the daemon are single-threaded), with a one-line progress bar. Data
-moves through the engine, so workers need no shared filesystem: the library is scattered once
-to every worker (each keeps it as <tmp>/tailright-libraries/<sha256>.tlib), a drop runs in a
+moves through the engine, so workers need no shared filesystem: the library is one shared task
+result the workers fetch (each keeps it as <tmp>/tailright-libraries/<sha256>.tlib), a drop runs in a
 scratch directory on its worker (<tmp>/tailright-drops/<run>/<point>: the same path on every
 worker, so the log, which records the robot's library path, is the same bytes whichever worker
 flew it), and its files (flight.mcap, sim_ground_truth.json, summary.json; not the emulated
@@ -213,7 +213,7 @@ def _one(scenario: Scenario, library: str, out_dir: str) -> tuple[dict[str, Any]
 
 @dataclass(frozen=True)
 class LibraryBlob:
-    """The library's bytes, scattered once to every worker."""
+    """The library's bytes, shared by every drop task (Engine.share)."""
 
     sha256: str
     data: bytes
@@ -224,15 +224,22 @@ class LibraryBlob:
         return cls(hashlib.sha256(data).hexdigest(), data)
 
     def materialize(self) -> Path:
-        """This worker's copy of the library file (written once per worker machine, atomically)."""
+        """This worker's copy of the library file: checked once per process, written (atomically)
+        when absent or not these bytes."""
         path = Path(tempfile.gettempdir()) / "tailright-libraries" / f"{self.sha256}.tlib"
-        if not (path.is_file() and path.stat().st_size == len(self.data)):
+        if self.sha256 in _CHECKED and path.is_file():
+            return path
+        if not (path.is_file() and hashlib.sha256(path.read_bytes()).hexdigest() == self.sha256):
             path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
             with os.fdopen(fd, "wb") as f:
                 f.write(self.data)
             os.replace(tmp, path)
+        _CHECKED.add(self.sha256)
         return path
+
+
+_CHECKED: set[str] = set()   # libraries this worker process has verified on its disk
 
 
 @dataclass(frozen=True)
@@ -268,8 +275,9 @@ def _store(outcome: DropOutcome, scenario: Scenario, scratch: str, out_dir: Path
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True)
     summary = dict(outcome.summary)
-    if summary.get("log"):
-        summary["log"] = str(run_dir / Path(summary["log"]).relative_to(Path(scratch) / scenario.name))
+    log = Path(summary.get("log") or "")
+    if log.is_relative_to(Path(scratch) / scenario.name):
+        summary["log"] = str(run_dir / log.relative_to(Path(scratch) / scenario.name))
     for rel, data in outcome.files.items():
         (run_dir / rel).parent.mkdir(parents=True, exist_ok=True)
         (run_dir / rel).write_bytes(data)
@@ -291,8 +299,8 @@ def run_sweep(spec: SweepSpec, library: Path, out_dir: Path, *, jobs: int | None
     rows: dict[int, SweepRow] = {}
     scratch = _scratch_dir(out_dir)
     with Engine(EngineSpec(jobs=min(EngineSpec(jobs=jobs).workers(), len(scenarios)), cluster=cluster)) as eng:
-        lib = eng.scatter(LibraryBlob.read(library))
         run_id = os.urandom(4).hex()
+        lib = eng.share(LibraryBlob.read(library), key=f"library-{run_id}")
         futures = [eng.submit(_drop_task, sc, lib, scratch, key=f"drop-{sc.name}-{run_id}") for sc in scenarios]
         where = {fut.key: i for i, fut in enumerate(futures)}
         for fut, outcome in eng.as_completed(futures):

@@ -72,13 +72,16 @@ def dask_cluster(tmp_path_factory):
         _stop(procs)
 
 
-def _kill_a_busy_worker(client, prefix: str, after_s: float = 0.0) -> str:
-    """SIGKILL the process of a worker that is running a task whose key starts with `prefix`."""
+def _kill_a_busy_worker(client, prefix: str, after_s: float = 0.0, holding: str = "") -> str:
+    """SIGKILL the process of a worker that is running a task whose key starts with `prefix`
+    (one that also holds a key starting with `holding`, if any does)."""
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         busy = [w for w, keys in client.processing().items() if any(str(k).startswith(prefix) for k in keys)]
         if busy:
             time.sleep(after_s)
+            held = client.has_what()
+            busy.sort(key=lambda w: not (holding and any(str(k).startswith(holding) for k in held.get(w, ()))))
             os.kill(client.run(os.getpid, workers=[busy[0]])[busy[0]], signal.SIGKILL)
             return busy[0]
         time.sleep(0.05)
@@ -146,7 +149,8 @@ def test_sweep_on_a_dask_cluster_gives_the_local_rows_and_logs_even_when_a_worke
         "flight.mcap", "sim_ground_truth.json", "summary.json"]
     shutil.rmtree(out)
     client.wait_for_workers(2, timeout=120)
-    killer = threading.Thread(target=lambda: _kill_a_busy_worker(client, "drop-", after_s=0.5), daemon=True)
+    # kill one that holds the shared library: it must be fetched or made again, not lost
+    killer = threading.Thread(target=lambda: _kill_a_busy_worker(client, "drop-", 0.5, "library-"), daemon=True)
     killer.start()
     remote = run_sweep(spec, local_build[1], out, cluster=address, progress=None).as_dict()
     killer.join(timeout=60)
