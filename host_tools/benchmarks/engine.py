@@ -5,10 +5,13 @@ Grid (small, so `make bench` stays minutes): 3-DoF plans at 1.0 m, pitch 0/10, r
 (6 plans), then the same with 1.2 m added (6 more); the sweep flies 8 drops (roll +-30, pitch
 0/10, 1.0 m, 2 seeds) from that library. Both runners get 2 workers and the same drop function
 (host_tools.sweep._one); each is run twice, alternating, and its faster run counts (the machine
-is shared: the other run absorbs a burst of someone else's load).
+is shared: the other run absorbs a burst of someone else's load). The LocalCluster's workers are
+spawned and import the drop's modules (seconds), the pool's are forked from a parent that has
+them: the steady figure, from the first round of drops on, leaves that start-up out.
 """
 from __future__ import annotations
 
+import io
 import statistics
 import sys
 import tempfile
@@ -33,23 +36,43 @@ def _noop(i: int) -> int:
     return i
 
 
-def _pool_sweep(spec, library: Path, out: Path) -> float:
-    """Wall time of the sweep on a ProcessPoolExecutor, as `run_sweep` ran it before the engine."""
+class _Stamps(io.StringIO):
+    """A progress stream that notes when each drop finished (one bar update, one write)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.times: list[float] = []
+
+    def write(self, text: str) -> int:
+        if "drops" in text:
+            self.times.append(time.perf_counter())
+        return len(text)
+
+
+def _steady(times: list[float]) -> float:
+    """Seconds per drop once every worker is up: from the first round's end to the last drop."""
+    return (times[-1] - times[JOBS - 1]) / (len(times) - JOBS)
+
+
+def _pool_sweep(spec, library: Path, out: Path) -> tuple[float, float]:
+    """(wall s, steady s per drop) on a ProcessPoolExecutor, as `run_sweep` ran before the engine."""
     from host_tools.sweep import _one
 
     t0 = time.perf_counter()
-    scenarios = spec.scenarios()
+    scenarios, done = spec.scenarios(), []
     with ProcessPoolExecutor(max_workers=min(JOBS, len(scenarios))) as pool:
         futures = [pool.submit(_one, sc, str(library), str(out)) for sc in scenarios]
         for fut in as_completed(futures):
             fut.result()
-    return time.perf_counter() - t0
+            done.append(time.perf_counter())
+    return time.perf_counter() - t0, _steady(done)
 
 
-def _engine_sweep(spec, library: Path, out: Path) -> float:
+def _engine_sweep(spec, library: Path, out: Path) -> tuple[float, float]:
     from host_tools.sweep import run_sweep
 
-    return run_sweep(spec, library, out, jobs=JOBS, progress=None).wall_s
+    stamps = _Stamps()
+    return run_sweep(spec, library, out, jobs=JOBS, progress=stamps).wall_s, _steady(stamps.times)
 
 
 def library_figures(tmp: Path) -> tuple[list[Figure], Path]:
@@ -79,11 +102,14 @@ def sweep_figures(tmp: Path, library: Path) -> list[Figure]:
 
     spec = SweepSpec(rolls=(-30.0, 30.0), pitches=(0.0, 10.0), heights=(1.0,), seeds=2, seed=1)
     n = len(spec.scenarios())
-    pool, eng = [], []
+    pool_runs, eng_runs = [], []
     for k in range(2):
-        pool.append(_pool_sweep(spec, library, tmp / f"pool{k}"))
-        eng.append(_engine_sweep(spec, library, tmp / f"engine{k}"))
-        print(f"# sweep {n} drops: process pool {pool[-1]:.1f} s, LocalCluster {eng[-1]:.1f} s", file=sys.stderr)
+        pool_runs.append(_pool_sweep(spec, library, tmp / f"pool{k}"))
+        eng_runs.append(_engine_sweep(spec, library, tmp / f"engine{k}"))
+        print(f"# sweep {n} drops: process pool {pool_runs[-1][0]:.1f} s, LocalCluster {eng_runs[-1][0]:.1f} s",
+              file=sys.stderr)
+    pool, eng = [w for w, _ in pool_runs], [w for w, _ in eng_runs]
+    pool_steady, eng_steady = min(s for _, s in pool_runs), min(s for _, s in eng_runs)
     with Engine(EngineSpec(jobs=JOBS)) as e:
         list(e.as_completed([e.submit(_noop, -1, key="warm-up")]))
         t0 = time.perf_counter()
@@ -99,6 +125,9 @@ def sweep_figures(tmp: Path, library: Path) -> list[Figure]:
                "process pool (before the engine)", 60 * n / min(pool),
                f"{n} drops, best of 2 each, alternating; walls {', '.join(f'{x:.1f}' for x in eng)} s vs "
                f"{', '.join(f'{x:.1f}' for x in pool)} s"),
+        Figure("sweep: drops per minute once workers are up", 60 / eng_steady, "/min",
+               "process pool, the same", 60 / pool_steady,
+               "after the first round of drops (so without worker start-up: spawn + imports vs fork)"),
         Figure("scheduler overhead per task (400 no-op tasks)", per_task * 1e3, "ms", "one sweep drop (wall/worker)",
                1e3 * min(eng) * JOBS / n, f"{JOBS} workers; one task's round trip alone "
                f"{1e3 * statistics.median(rtt):.1f} ms (median of 30)"),
