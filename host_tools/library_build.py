@@ -289,7 +289,8 @@ def build_library(robot: Any, heights: tuple[float, ...], pitches: tuple[float, 
     todo = [idx for idx in plan_jobs if idx not in done]
     if todo:
         bar = Progress(len(todo), progress) if progress is not None else None
-        with Engine(EngineSpec(jobs=jobs, cluster=cluster), version_of=code_version) as eng:
+        spec = EngineSpec(jobs=min(EngineSpec(jobs=jobs).workers(), len(todo)), cluster=cluster)
+        with Engine(spec, version_of=code_version) as eng:
             run_id = os.urandom(4).hex()
             futures: dict[tuple[int, int, int], Any] = {}
             for idx in todo:   # parents first: a child's argument is its parent's future or entry

@@ -91,7 +91,8 @@ def library_figures(tmp: Path) -> tuple[list[Figure], Path]:
                f"solve time alone, {JOBS} workers", 60 * n / (solve_s / JOBS),
                f"{grid}: {n} plans in {first.wall_s:.1f} s wall incl. cluster start"),
         Figure(f"library rebuild with {ADDED_HEIGHT} m added", grown.wall_s, "s", "the first build (as many solves)",
-               first.wall_s, f"{grown.solved} solved, {grown.reused} reused from the plan cache"),
+               first.wall_s, f"{grown.solved} solved, {grown.reused} reused from the plan cache; "
+               f"{ADDED_HEIGHT} m plans have a longer horizon (more nodes) than 1.0 m ones"),
         Figure("library rebuild, nothing new", again.wall_s, "s", "the first build", first.wall_s,
                f"{again.solved} solved, {again.reused} reused: no cluster started"),
     ], lib
