@@ -27,8 +27,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from host_tools.cli import bounded, height_arg
 from host_tools.engine import EngineError, add_engine_args
-from host_tools.library_build import parse_axis
+from host_tools.library_build import parse_axis, parse_heights
 from host_tools.plan_cache import default_root
 from host_tools.plan import parse_ypr
 from onboard.config import ConfigError
@@ -129,7 +130,7 @@ def run_sweep_cmd(args: argparse.Namespace) -> int:
         else:
             spec = SweepSpec(robot=args.robot, rolls=parse_axis(args.roll or "-60:60:30", "roll"),
                              pitches=parse_axis(args.pitch or "-45:45:45", "pitch"),
-                             heights=parse_axis(args.height or "1.0,1.85", "height"),
+                             heights=parse_heights(args.height or "1.0,1.85"),
                              seeds=args.seeds, seed=args.seed, tail=args.tail)
     except (argparse.ArgumentTypeError, ValueError, ConfigError) as exc:
         print(f"tailright sweep: {exc}", file=sys.stderr)
@@ -176,7 +177,7 @@ def add_parser(subparsers: Any) -> None:
                    help="one of the paper's cases (robot, attitude, height, 1.4x tail mass)")
     d.add_argument("--init-ypr", type=parse_ypr, default=(0.0, 30.0, 30.0), metavar="Y,P,R",
                    help="attitude in the rig, [yaw, pitch, roll] in degrees (default 0,30,30)")
-    d.add_argument("--height", type=_positive, default=1.0, help="body CoM height at release, m (default 1.0)")
+    d.add_argument("--height", type=height_arg, default=1.0, help="body CoM height at release, m (default 1.0)")
     d.add_argument("--library", default=None, help="fly from this .tlib instead of planning the case")
     d.add_argument("--tail", choices=("2dof", "3dof"), default="3dof", help="plan model (default 3dof)")
     d.add_argument("--tail-mass-scale", type=_positive, default=None, help="simulated tail mass / planned")
@@ -203,7 +204,7 @@ def add_parser(subparsers: Any) -> None:
     s.add_argument("--random", type=int, default=None, metavar="N",
                    help="a random sweep: N drops, each from a height, pitch and roll drawn uniformly in their ranges")
     s.add_argument("--tail", choices=("2dof", "3dof"), default="3dof")
-    s.add_argument("--seeds", type=int, default=1, help="random model/sensor errors per grid point (default 1)")
+    s.add_argument("--seeds", type=bounded(int, 1, 1000, "seeds"), default=1, help="random model/sensor errors per grid point (default 1)")
     s.add_argument("--seed", type=int, default=0, help="base seed of the random errors")
     add_engine_args(s, None, "drops flown at once")
     s.add_argument("--target", type=float, default=0.95, help="success rate for exit status 0 (default 0.95)")

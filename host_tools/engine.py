@@ -202,7 +202,9 @@ def _clock(s: float) -> str:
 
 def add_engine_args(parser: Any, jobs_default: int | None, what: str) -> None:
     """--jobs and --cluster, the same for both commands."""
-    parser.add_argument("--jobs", type=int, default=jobs_default,
+    from host_tools.cli import bounded
+
+    parser.add_argument("--jobs", type=bounded(int, 1, 256, "jobs"), default=jobs_default,
                         help=f"{what}: worker processes of the local cluster (default: CPUs)")
     parser.add_argument("--cluster", default=None, metavar="tcp://HOST:8786",
                         help="run on this Dask scheduler's workers instead of a local cluster (README: Clusters)")

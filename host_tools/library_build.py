@@ -39,7 +39,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import re
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -48,7 +47,7 @@ from typing import Any, Callable, TextIO
 
 from host_tools import ddp
 from host_tools import plan as PL
-from host_tools.cli import load_robot_or_say
+from host_tools.cli import HEIGHT_RANGE_M, load_robot_or_say, max_iter_arg, writable_output
 from host_tools.engine import Engine, EngineError, EngineSpec, Progress, add_engine_args
 from host_tools.plan_cache import Entry, PlanCache, code_version, default_root, plan_key
 from onboard.plans.records import LibraryError
@@ -132,6 +131,15 @@ def parse_axis(text: str, what: str) -> tuple[float, ...]:
     if not vals or not all(math.isfinite(v) for v in vals) or len(set(vals)) != len(vals):
         raise argparse.ArgumentTypeError(f"--{what} {text!r}: values must be finite and distinct")
     return vals
+
+
+def parse_heights(text: str) -> tuple[float, ...]:
+    """--height: a list or range of drop heights, each within cli.HEIGHT_RANGE_M."""
+    heights = parse_axis(text, "height")
+    low, high = HEIGHT_RANGE_M
+    if not all(low <= h <= high for h in heights):
+        raise argparse.ArgumentTypeError(f"--height {text!r}: allowed {low:g}..{high:g} m")
+    return heights
 
 
 def grid(heights: tuple[float, ...], pitches: tuple[float, ...], rolls: tuple[float, ...]) -> list[GridPoint]:
@@ -322,21 +330,18 @@ def _warm_only(r: PointResult) -> Entry:
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register `tailright library`."""
     p = subparsers.add_parser("library", help="solve a grid of flight plans into a plan library (.tlib)")
-    # `--roll -60:60:10`: argparse takes "-60:60:10" for an option unless it looks like a negative
-    # number; widen this parser's notion of one to ranges and lists (no option here starts -<digit>).
-    p._negative_number_matcher = re.compile(r"^-\d[\d.:,eE+-]*$")
     p.add_argument("--robot", default="a1_tail", help="robot name or YAML path (default a1_tail)")
     p.add_argument("--roll", type=lambda s: parse_axis(s, "roll"), required=True, help="deg: start:stop:step or list")
     p.add_argument("--pitch", type=lambda s: parse_axis(s, "pitch"), required=True, help="deg: start:stop:step or list")
-    p.add_argument("--height", type=lambda s: parse_axis(s, "height"), default=(1.85,), help="m, list (default 1.85)")
+    p.add_argument("--height", type=parse_heights, default=(1.85,), help="m, list (default 1.85)")
     p.add_argument("--tail", choices=("2dof", "3dof"), default="3dof",
                    help="plan model (default 3dof: the plans choose the length; on the sweep of issue 6 "
                         "they land level more often than 2-DoF plans on a fixed retraction schedule)")
     add_engine_args(p, os.cpu_count() or 1, "plans solved at once")
-    p.add_argument("--max-iter", type=int, default=None, help="solver iteration cap per plan")
+    p.add_argument("--max-iter", type=max_iter_arg, default=None, help="solver iteration cap per plan")
     p.add_argument("--plan-cache", default=None, help=f"plan cache directory (default {default_root()})")
     p.add_argument("--no-plan-cache", action="store_true", help="solve every point (and store nothing)")
-    p.add_argument("-o", "--output", required=True, help="library file to write")
+    p.add_argument("-o", "--output", type=writable_output, required=True, help="library file to write")
     p.set_defaults(func=run)
     return p
 
