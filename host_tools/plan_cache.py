@@ -56,9 +56,9 @@ PLAN_SOURCES: tuple[str, ...] = (
 #: configuration loading: the robot's numbers are in its hash).
 NOT_PLAN_SOURCES: tuple[str, ...] = (
     "host_tools", "host_tools.cli", "host_tools.engine", "host_tools.plan_cache", "onboard", "onboard.common",
-    "onboard.common.atomic_file", "onboard.config", "onboard.config.daemon", "onboard.config.devices",
-    "onboard.config.loading", "onboard.config.schema", "onboard.plans", "onboard.plans.arrays",
-    "onboard.plans.tlib",
+    "onboard.common.atomic_file", "onboard.common.regular_file", "onboard.config", "onboard.config.daemon",
+    "onboard.config.devices", "onboard.config.loading", "onboard.config.schema", "onboard.plans",
+    "onboard.plans.arrays", "onboard.plans.tlib",
 )
 _ROOT = Path(__file__).resolve().parents[1]
 
