@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+import can
 import numpy as np
 
 from host_tools.bench import Figure
@@ -313,7 +314,10 @@ def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
     queued: list[Any] = []
 
     def queue_send(msg: Any, timeout: float | None = None) -> None:
-        queued.append(msg)
+        # a copy, as any bus takes what it sends before send() returns (CanTransport refills
+        # one Message per identifier)
+        queued.append(can.Message(msg.timestamp, msg.arbitration_id, msg.is_extended_id, False, False, None,
+                                  None, bytes(msg.data)))
 
     tick = daemon.run_tick
 

@@ -92,6 +92,7 @@ class CanTransport:
         self._stop = threading.Event()
         self._tx_failing = False
         self._retry: asyncio.TimerHandle | None = None
+        self._tx: dict[tuple[int, bool], can.Message] = {}
 
     @classmethod
     def from_config(cls, can_cfg: CanConfig, *, clock: Callable[[], float],
@@ -158,11 +159,24 @@ class CanTransport:
 
     # ---- sending --------------------------------------------------------------------------
     def send(self, arbitration_id: int, data: bytes, *, extended: bool) -> bool:
-        """Send one data frame now; False (counted, reported once per run) if it failed."""
-        # Positional: (timestamp, arbitration_id, is_extended_id, is_remote_frame,
-        # is_error_frame, channel, dlc (None: len(data)), data); ~0.4 us less per frame than
-        # keywords, and the motors and the VESC send three frames per control tick.
-        return self.send_message(can.Message(0.0, arbitration_id, extended, False, False, None, None, data))
+        """Send one data frame now; False (counted, reported once per run) if it failed.
+
+        One Message per identifier, refilled for every frame: the motors and the VESC send three
+        frames per control tick, and building a can.Message costs more than the rest of the
+        send path. A python-can bus turns the message into its wire form inside send() (socketcan,
+        slcan and serial write it, the virtual bus copies it), so nothing holds it afterwards.
+        """
+        key = (arbitration_id, extended)
+        msg = self._tx.get(key)
+        if msg is None:
+            # Positional: (timestamp, arbitration_id, is_extended_id, is_remote_frame,
+            # is_error_frame, channel, dlc (None: len(data)), data)
+            msg = self._tx[key] = can.Message(0.0, arbitration_id, extended, False, False, None, None, data)
+            msg.is_rx = False
+        else:
+            msg.data = data
+            msg.dlc = len(data)
+        return self.send_message(msg)
 
     def send_message(self, msg: can.Message) -> bool:
         try:
