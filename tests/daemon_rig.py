@@ -147,6 +147,7 @@ class Rig:
     library: bool = True
     log_sink: Any = None
     cfg_extra: dict[str, Any] = field(default_factory=dict)
+    vesc_app_timeout_ms: int | None = 1000     # the VESC's App Settings timeout (None: not answered)
 
     def __post_init__(self) -> None:
         self.pty = Pty()
@@ -158,6 +159,7 @@ class Rig:
         self.imu = ImuSim(self.pty.master)
         self.motors = [AkSim(self.ch, 1), AkSim(self.ch, 2)]
         self.vesc_sim = VescSim(self.ch, self.cfg.vesc.can_id)
+        self.vesc_sim.app_timeout_ms = self.vesc_app_timeout_ms
         self.vesc = VescStepper(self.vesc_sim)
         self.daemon: Daemon | None = None
         self._run_task: asyncio.Task[None] | None = None
@@ -209,6 +211,17 @@ class Rig:
                     what=lambda: f"failing: {d.status().failing_checks}")
 
 
+async def open_link(rig: "Rig") -> Any:
+    """The daemon's real MAVLink link on rig.cfg's link.url, opened and ticking."""
+    from onboard.link.mavlink import MavlinkLink
+    link = MavlinkLink(rig.cfg, rig.daemon)
+    await link.open()
+    rig.daemon.link = link
+    # (a datagram before the link's first tick is remembered at time 0 and pruned: let it tick)
+    await until(lambda: link._t0 is not None)
+    return link
+
+
 async def until(pred, timeout: float = 5.0, what=None) -> None:
     end = time.monotonic() + timeout
     while not pred():
@@ -238,7 +251,7 @@ def pitch_quat(angle: float) -> tuple[float, float, float, float]:
     return (math.cos(angle / 2), 0.0, math.sin(angle / 2), 0.0)
 
 
-__all__ = ["Rig", "ImuSim", "NotifySocket", "make_config", "write_test_library", "until", "run",
+__all__ = ["Rig", "ImuSim", "NotifySocket", "make_config", "write_test_library", "until", "run", "open_link",
            "with_rig", "pitch_quat", "RATE_HZ"]
 
 

@@ -39,6 +39,7 @@ from onboard.app.ports import Link, LogSink, Notifier
 from onboard.app.status import DaemonStatus, daemon_status, journal_event, link_status, status_line, summary_text
 from onboard.app.tick import Decider, TickInputs, TickResult
 from onboard.app.tick_log import TickLog
+from onboard.app.watches import ArmOutcome, LoggerWatch
 from onboard.core.estimator import Estimator
 from onboard.core.phases import (ARMED_PHASES, Command, Event, EventKind, FaultReason, Phase, PhaseConfig,
                                  State, failing_checks, is_motor_error, motor_fault, motor_temperature)
@@ -62,10 +63,12 @@ LOOP_NAMES = ("control", "telemetry", "health")
 SUMMARY_PERIOD_S = 1.0       # loop percentiles cost ~0.1 ms each: refreshed once a second
 JOURNAL_PERIOD_S = 60.0      # and written to the journal once a minute
 WATCHDOG_DEFAULT_PERIOD_S = 0.1
+VESC_TIMEOUT_RETRY_S = 2.0   # a VESC whose command timeout is not verified: read it again this often
 HEALTH_STALE_S = 1.0         # the watchdog also needs a health loop that ran this recently
 
 _EV_ARMED, _EV_RELEASE, _EV_DISARMED, _EV_FAULT = (EventKind.ARMED, EventKind.RELEASE, EventKind.DISARMED,
                                                    EventKind.FAULT)
+_EV_ARM_REFUSED = EventKind.ARM_REFUSED
 _NO_COMMAND, _NO_FAULT = Command.NONE, (FaultReason.NONE, "")
 
 
@@ -116,11 +119,13 @@ class Daemon:
         self.libraries = LibraryManager(robot, self.safety, self.decider, self._gc, self.counters,
                                         load_in_thread, lambda: self._loop)
         self._commands: deque[Command] = deque(maxlen=8)
+        self._arm_outcome = ArmOutcome(lambda: self._loop)     # the queued arm's outcome (link acks)
         self.events: deque[Event] = deque(maxlen=256)
         self._tick_fault = _NO_FAULT
         # health facts refreshed by the health loop
         self.imu_rate = 0.0
         self.logger_ok = False
+        self._logger_watch = LoggerWatch(self.counters, lambda: self.link)
         self._health_last_t = -math.inf
         self._last_watchdog = -math.inf
         self._watchdog_period = WATCHDOG_DEFAULT_PERIOD_S
@@ -137,6 +142,7 @@ class Daemon:
         self._stop_requested = False
         self._tasks: list[asyncio.Task[None]] = []
         self._homing_late = False
+        self._next_timeout_read = -math.inf
         self.ready = False
         self.started_at = math.nan
         self.ready_at = math.nan
@@ -241,6 +247,11 @@ class Daemon:
             self._homing_late = False
             if ctl.homed:
                 log.info("tail homed on its retracted stop (VESC answered late)")
+        if (self.devices.vesc_timeout is None and self.vesc.telemetry.t_tacho is not None
+                and self.state.phase == Phase.IDLE and self.clock() >= self._next_timeout_read):
+            self._next_timeout_read = self.clock() + VESC_TIMEOUT_RETRY_S   # answered late: read it now
+            if self._loop is not None:
+                self._loop.create_task(self.devices.check_vesc_timeout())
         if (self.vesc.telemetry.referenced or self.vesc.telemetry.t_tacho is None
                 or self.state.phase != Phase.IDLE or self.state.preparing):
             return
@@ -260,11 +271,19 @@ class Daemon:
                 log.warning("arm refused: drop height %r is not a number of metres in 0..100", height)
                 return ("drop_height",)
             self.decider.drop_height = float(height)
+        if self.state.phase == Phase.FAULT:
+            self.counters.bad_commands += 1
+            return (f"fault_latched ({self.state.fault.name}: disarm first)",)
         if not self._queue(Command.ARM):
             return ("daemon_running",)
+        self._arm_outcome.queued(self.is_armed())
         if self.state.phase != Phase.IDLE:
             return ()
         return self.prearm_failing(self.clock(), refresh=True)
+
+    def arm_confirmation(self) -> "asyncio.Future[str]":
+        """The last queued arm's outcome: "" once the daemon is armed, else why the tick refused it."""
+        return self._arm_outcome.future()
 
     def disarm(self) -> None:
         self._queue(Command.DISARM)
@@ -328,8 +347,13 @@ class Daemon:
     async def select_library(self, path: str | Path) -> str:
         return await self.libraries.select(path)
 
-    def library_activated(self, activated: Any) -> None:
-        self.libraries.activated(activated.path, activated.library)
+    def check_library(self, library: Library) -> Any:
+        """The checks this daemon installs with, for a library the link is about to activate."""
+        return self.libraries.check(library)
+
+    def library_activated(self, activated: Any) -> str:
+        """The link wrote a checked library to the active path: install it now ("" or why not)."""
+        return self.libraries.install_checked(activated.path, activated.prepared, activated.library)
 
     # ================================================================ the tick ============
     def run_tick(self, now: float, deadline: float, from_sample: bool) -> None:
@@ -373,7 +397,7 @@ class Daemon:
         tick_fault, self._tick_fault = self._tick_fault, _NO_FAULT
         return TickInputs(now, est, fresh, command, (ma, mb), self._motor_fault(ma, mb),
                           tele, self.length_control.stall.stalled, self.devices.bus_off(),
-                          self.imu_rate, self.logger_ok, tick_fault)
+                          self.imu_rate, self.logger_ok, tick_fault, not self.devices.vesc_timeout_problem)
 
     def _motor_fault(self, ma: Any, mb: Any) -> tuple[FaultReason, str]:
         if (ma is None or not ma.error) and (mb is None or not mb.error):
@@ -390,7 +414,7 @@ class Daemon:
         ma, mb = self.motors[0].state, self.motors[1].state
         return TickInputs(now, est, False, _NO_COMMAND, (ma, mb), _NO_FAULT, self.vesc.telemetry,
                           self.length_control.stalled, self.transports.can.bus_off, self.imu_rate, self.logger_ok,
-                          _NO_FAULT)
+                          _NO_FAULT, not self.devices.vesc_timeout_problem)
 
     def _write(self, inputs: TickInputs, result: TickResult) -> None:
         """Write: the events' effects outside the decision, the commands, the log records."""
@@ -404,9 +428,10 @@ class Daemon:
             self._after_tick(self.decider.refresh_start, inputs.est)
         if self.tick_log is not None:
             actions = result.actions
+            outputs = self.outputs
             self.tick_log.tick(now, inputs.est, inputs.fresh, int(actions.tail), int(actions.length),
-                               self.outputs.setpoints, result.length_rate_cmd,
-                               self.vesc.telemetry.current, result.control)
+                               outputs.setpoints, result.length_rate_cmd,
+                               self.vesc.telemetry.current, result.control, outputs.sent, outputs.failed)
 
     def _on_event(self, ev: Event, state: State, now: float) -> None:
         """An event's session boundary, log record and collector work (in that order); the
@@ -415,6 +440,9 @@ class Daemon:
         self.events.append(ev)
         if kind == _EV_ARMED:
             self._begin_session(now)     # the ARMED event is the first record of the session
+            self._after_tick(self._arm_outcome.decided, "")
+        elif kind == _EV_ARM_REFUSED or kind == _EV_FAULT:
+            self._after_tick(self._arm_outcome.decided, ev.detail)
         if self.tick_log is not None:
             self.tick_log.event(ev, state)
         if kind == _EV_RELEASE:
@@ -501,7 +529,8 @@ class Daemon:
     def _health_cycle(self, now: float) -> None:
         self._health_last_t = now
         self.imu_rate = self.imu.health().rate_hz
-        self.logger_ok = self.tick_log is not None and self.tick_log.alive(now)
+        tick_log = self.tick_log
+        self.logger_ok = self._logger_watch.update(None if tick_log is None else tick_log.failure(now))
         self._home_late()
         if self.state.phase == Phase.IDLE:
             self.devices.reenable_silent_motors(now, self.phase_cfg.motor_reply_s * 10, self.counters)
