@@ -48,7 +48,8 @@ ENTRY_VERSION = 1
 #: model modules match by name. tests/test_plan_cache.py checks that a solve imports no module
 #: of this repository outside them and NOT_PLAN_SOURCES.
 PLAN_SOURCES: tuple[str, ...] = (
-    "host_tools/ddp*.py", "host_tools/ddp_native.c", "host_tools/model*.py", "host_tools/problem.py", "host_tools/plan.py",
+    "host_tools/ddp*.py", "host_tools/ddp_native.c", "host_tools/model*.py", "host_tools/problem.py",
+    "host_tools/plan.py",
     "host_tools/library_build.py", "onboard/plans/validation.py", "onboard/plans/records.py",
     "onboard/common/so3.py", "onboard/common/ballistics.py", "onboard/config/robot.py",
 )
