@@ -43,9 +43,8 @@ import mujoco
 import numpy as np
 
 from host_tools import flight_metrics
-from host_tools.ddp import SolverOptions
 from host_tools.library_build import PlanJob, cached_solve
-from host_tools.plan import one_plan_library
+from host_tools.plan import one_plan_library, solver_options
 from host_tools.plan_cache import PlanCache
 from host_tools.problem import touchdown_time
 from host_tools.upload import upload_in_own_process
@@ -320,7 +319,7 @@ def plan_library(scenario: Scenario, out: Path, cache_dir: Path | None = None) -
     robot = scenario.robot_config()
     y, p, r = (f"{v:+g}" for v in scenario.init_ypr_deg)
     job = PlanJob(robot, scenario.tail, tuple(scenario.init_ypr_deg), scenario.height,
-                  f"{scenario.tail}_y{y}_p{p}_r{r}_h{scenario.height:g}", SolverOptions())
+                  f"{scenario.tail}_y{y}_p{p}_r{r}_h{scenario.height:g}", solver_options(False))
     entry, _ = cached_solve(job, PlanCache(cache_dir) if cache_dir is not None else None)
     if entry.plan is None or not entry.plan.figures.get("converged"):
         raise RuntimeError(f"plan for {scenario.name} {scenario.init_ypr_deg} at {scenario.height} m did not "
