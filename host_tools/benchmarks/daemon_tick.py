@@ -314,10 +314,9 @@ def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
     queued: list[Any] = []
 
     def queue_send(msg: Any, timeout: float | None = None) -> None:
-        # a copy, as any bus takes what it sends before send() returns (CanTransport refills
-        # one Message per identifier)
-        queued.append(can.Message(msg.timestamp, msg.arbitration_id, msg.is_extended_id, False, False, None,
-                                  None, bytes(msg.data)))
+        # what the frame is now (CanTransport refills one Message per identifier, with a new
+        # bytes object each time), as a bus takes it inside send()
+        queued.append((msg.arbitration_id, msg.is_extended_id, msg.data))
 
     tick = daemon.run_tick
 
@@ -329,7 +328,8 @@ def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
         t1 = clock()
         bus.send = send
         result.tick_us.setdefault(phase, []).append((t1 - t0) * 1e-3)
-        for msg in queued:
+        for arb, extended, data in queued:
+            msg = can.Message(0.0, arb, extended, False, False, None, None, data)
             s0 = clock()
             send(msg)
             result.send_us.append((clock() - s0) * 1e-3)
