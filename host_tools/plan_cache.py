@@ -33,6 +33,7 @@ import json
 import os
 import tempfile
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -141,7 +142,10 @@ def decode(data: bytes) -> Entry:
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
             arrays = {name: z[name] for name in z.files}
         meta = json.loads(arrays.pop("meta").tobytes())
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
+    # a damaged zip can also claim a compression method or an encryption it does not have
+    # (NotImplementedError, RuntimeError) or hold a broken deflate stream (zlib.error)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, UnicodeDecodeError, NotImplementedError,
+            RuntimeError, zlib.error) as exc:
         raise ValueError(f"not a plan cache entry: {exc}") from None
     if not isinstance(meta, dict) or meta.get("entry") != ENTRY_VERSION:
         raise ValueError(f"plan cache entry version {meta.get('entry') if isinstance(meta, dict) else None!r}, "

@@ -163,3 +163,12 @@ def test_release_selects_only_among_plans_starting_from_the_held_pose():
 def test_release_from_a_pose_no_plan_starts_from_is_refused_by_name():
     with pytest.raises(ValueError, match="no plan starts from the tail pose pitch 45.0 deg, yaw 0.0 deg"):
         STARTS_INDEX.select(so3.quat_from_ypr(0.0, 0.0, 0.0), start=(math.radians(45.0), 0.0))
+
+
+def test_heading_wrap_never_returns_pi():
+    from onboard.plans.index import _wrap
+
+    # -pi - 1e-17 + pi is a tiny negative number, whose float % 2 pi rounds to 2 pi itself
+    for angle in (-math.pi - 1e-17, -math.pi, math.pi, 3 * math.pi, -1e-300 - math.pi):
+        w = _wrap(angle)
+        assert -math.pi <= w < math.pi, (angle, w)

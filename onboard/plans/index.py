@@ -142,4 +142,6 @@ def _residual_angle(p: np.ndarray, q: np.ndarray, heading: float) -> float:
 
 
 def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+    w = (angle + math.pi) % (2.0 * math.pi) - math.pi
+    # a tiny negative angle + pi mod 2 pi rounds to 2 pi itself (float %): that is -pi, not pi
+    return -math.pi if w >= math.pi else w
