@@ -22,6 +22,7 @@ MODULES: tuple[str, ...] = (
     "host_tools.benchmarks.can_codecs",
     "host_tools.benchmarks.a1_legs",
     "host_tools.benchmarks.plan_library",
+    "host_tools.benchmarks.engine",
     "host_tools.benchmarks.onboard_core",
     "host_tools.benchmarks.daemon_tick",
     "host_tools.benchmarks.upload",

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+import can
 import numpy as np
 
 from host_tools.bench import Figure
@@ -330,7 +331,9 @@ def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
     queued: list[Any] = []
 
     def queue_send(msg: Any, timeout: float | None = None) -> None:
-        queued.append(msg)
+        # what the frame is now (CanTransport refills one Message per identifier, with a new
+        # bytes object each time), as a bus takes it inside send()
+        queued.append((msg.arbitration_id, msg.is_extended_id, msg.data))
 
     tick = daemon.run_tick
 
@@ -342,7 +345,8 @@ def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
         t1 = clock()
         bus.send = send
         result.tick_us.setdefault(phase, []).append((t1 - t0) * 1e-3)
-        for msg in queued:
+        for arb, extended, data in queued:
+            msg = can.Message(0.0, arb, extended, False, False, None, None, data)
             s0 = clock()
             send(msg)
             result.send_us.append((clock() - s0) * 1e-3)
