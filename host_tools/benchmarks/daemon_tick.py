@@ -222,7 +222,7 @@ async def _drop(tmp: Path, duration_s: float, script: DropScript, tail: str,
     sink = log_sink()
     daemon = Daemon(cfg, clock=clock, transports=wiring.daemon_transports(), log_sink=sink, load_in_thread=False)
     result = ScenarioResult()
-    _time_ticks(daemon, result, wiring.bus)
+    _time_ticks(daemon, result, wiring.bus, wiring.legs)
     rpm_frames = _count_rpm_frames(emus.vesc)
 
     t_start = clock()
@@ -314,7 +314,7 @@ def _count_rpm_frames(vesc: Any) -> list[int]:
     return count
 
 
-def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
+def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any, legs_link: Any = None) -> None:
     """Wrap the daemon's tick with a CPU-time timer, filed under the phase it ran in.
 
     The lockstep bus's send hands each frame to the emulators synchronously; during a tick it
@@ -323,8 +323,10 @@ def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
     tick), so the tick's figure is the daemon's own code without a timer call inside it (a
     thread-CPU-time read is a system call, ~0.8 us here, and the emulators' Python would evict
     the daemon's code from the caches mid-tick). The bus's cost per frame is timed on its own
-    (result.send_us); on the robot a send is one socketcan write instead. (The leg link's datagrams
-    reach the emulated board on the loop after the send, outside the tick.)
+    (result.send_us); on the robot a send is one socketcan write instead. The leg link's
+    datagrams are queued the same way (the lockstep datagram link schedules the board's receive
+    on the loop; on the robot a send is one UDP sendto) and handed over after the CAN frames,
+    the order the tick sent them in.
     """
     clock = time.thread_time_ns
     send = bus.send
@@ -335,15 +337,26 @@ def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
         # bytes object each time), as a bus takes it inside send()
         queued.append((msg.arbitration_id, msg.is_extended_id, msg.data))
 
+    datagrams: list[bytes] = []
+    send_datagram = None if legs_link is None else legs_link.send
+
+    def queue_datagram(data: bytes) -> bool:
+        datagrams.append(bytes(data))        # as a socket takes it inside sendto
+        return True
+
     tick = daemon.run_tick
 
     def timed(now: float, deadline: float, from_sample: bool) -> None:
         phase = daemon.state.phase.name
         bus.send = queue_send
+        if legs_link is not None and legs_link.is_open:
+            legs_link.send = queue_datagram
         t0 = clock()
         tick(now, deadline, from_sample)
         t1 = clock()
         bus.send = send
+        if legs_link is not None:
+            legs_link.send = send_datagram
         result.tick_us.setdefault(phase, []).append((t1 - t0) * 1e-3)
         for arb, extended, data in queued:
             msg = can.Message(0.0, arb, extended, False, False, None, None, data)
@@ -351,6 +364,9 @@ def _time_ticks(daemon: Any, result: ScenarioResult, bus: Any) -> None:
             send(msg)
             result.send_us.append((clock() - s0) * 1e-3)
         queued.clear()
+        for data in datagrams:
+            send_datagram(data)
+        datagrams.clear()
 
     daemon.run_tick = timed
 
