@@ -75,6 +75,17 @@ def harness_priority(priority: int = HARNESS_RT_PRIORITY) -> Iterator[str]:
             os.sched_setscheduler(0, before[0], before[1])
 
 
+async def stop_process(proc: Any, grace_s: float = 15.0) -> None:
+    """SIGTERM (the daemon's clean stop) unless it has exited; SIGKILL after `grace_s`."""
+    if proc.returncode is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        await asyncio.wait_for(proc.wait(), grace_s)
+    except asyncio.TimeoutError:
+        proc.kill()
+        await proc.wait()
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -260,13 +271,7 @@ async def _run(scenario: Scenario, out_dir: Path, library: Path, summary: DropSu
             await run_realtime(world.plant, world.devices, until_s, on_step=monitor.on_step,
                                stop=lambda: monitor.finished)
     finally:
-        if proc.returncode is None:
-            proc.send_signal(signal.SIGTERM)
-        try:
-            await asyncio.wait_for(proc.wait(), 15.0)
-        except asyncio.TimeoutError:
-            proc.kill()
-            await proc.wait()
+        await stop_process(proc)
         err.close()
         ports.close()
     stats = json.loads(stats_path.read_text()) if stats_path.is_file() else {"exit_code": proc.returncode}

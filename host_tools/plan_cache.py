@@ -31,7 +31,6 @@ import hashlib
 import io
 import json
 import os
-import tempfile
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -40,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from onboard.common.atomic_file import write_atomic
 from onboard.plans.records import Plan
 
 #: Bump when the entry layout changes (old entries then read as misses).
@@ -189,16 +189,7 @@ class PlanCache:
         """Store atomically: readers see the old state or the whole new entry, never a part."""
         target = self.path(key)
         target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(encode(entry))
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_atomic(target, encode(entry))
 
     def __len__(self) -> int:
         return sum(1 for _ in self.root.glob(f"*/*{self.SUFFIX}")) if self.root.is_dir() else 0

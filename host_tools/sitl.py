@@ -145,7 +145,7 @@ def _daemon_cmd(config: Path, with_legs: bool) -> list[str]:
 async def run_sitl(args: argparse.Namespace, scenario: Any) -> int:
     # MuJoCo only when the command runs
     from host_tools.drop import build_world, drop_config
-    from host_tools.drop_realtime import REPO, harness_priority, write_config
+    from host_tools.drop_realtime import REPO, harness_priority, stop_process, write_config
     from host_tools.sitl_relay import Relay
     from sim_harness.emulators import realtime_ports
     from sim_harness.virtual_loop import run_realtime
@@ -193,12 +193,7 @@ async def run_sitl(args: argparse.Namespace, scenario: Any) -> int:
             loop.remove_signal_handler(sig)
         rc = proc.returncode
         if rc is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                await asyncio.wait_for(proc.wait(), 15.0)
-            except asyncio.TimeoutError:
-                proc.kill()
-                await proc.wait()
+            await stop_process(proc)
         log.close()
         ports.close()
         relay.close()
