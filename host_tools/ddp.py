@@ -465,15 +465,42 @@ class _Solver:
         p = self.p
         xs, us = self.cur.xs, self.cur.us
         remain = -(1.0 - alpha) * self.cur.gaps
-        if p.rollout is not None:
-            with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"):
+            if p.rollout is not None:
                 xs_new, us_new, xnext = p.rollout(xs, us, alpha * bw.kff, bw.K, remain)
-                if not (np.all(np.isfinite(xs_new)) and np.all(np.isfinite(us_new))):
-                    return None
-                trial = self._evaluate(xs_new, us_new, xnext)
-            if not (math.isfinite(trial.merit) and np.all(np.isfinite(trial.gaps))):
+            else:
+                xs_new, us_new, xnext = self._rollout_steps(alpha, bw, remain)
+            if not (np.all(np.isfinite(xs_new)) and np.all(np.isfinite(us_new))):
                 return None
-            return trial
+            trial = self._evaluate(xs_new, us_new, xnext)
+        if not (math.isfinite(trial.merit) and np.all(np.isfinite(trial.gaps))):
+            return None
+        return trial
+
+    def _rollout_steps(self, alpha: float, bw: BackwardResult,
+                       remain: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rollout node by node through the problem's step (when it has no rollout of its own)."""
+        p = self.p
+        xs, us = self.cur.xs, self.cur.us
+        keep_gaps = alpha < 1.0 and bool(np.any(remain != 0.0))
+        xs_new = np.empty_like(xs)
+        us_new = np.empty_like(us)
+        xnext = np.empty((p.N, p.nx))
+        xs_new[0] = xs[0]
+        kff, K = alpha * bw.kff, bw.K
+        has_feedback = np.any(K != 0.0, axis=(1, 2)).tolist()  # saturated nodes have none
+        boxed = p.u_lower is not None
+        for k in range(p.N):
+            u = us[k] + kff[k]
+            if has_feedback[k]:
+                u = u + K[k] @ p.diff(xs[k : k + 1], xs_new[k : k + 1])[0]
+            if boxed:
+                u = np.minimum(np.maximum(u, p.u_lower), p.u_upper)
+            us_new[k] = u
+            xn = p.step(xs_new[k : k + 1], u[None, :])
+            xnext[k] = xn[0]
+            xs_new[k + 1] = p.integrate(xn, remain[k : k + 1])[0] if keep_gaps else xn[0]
+        return xs_new, us_new, xnext
         keep_gaps = alpha < 1.0 and bool(np.any(remain != 0.0))
         xs_new = np.empty_like(xs)
         us_new = np.empty_like(us)

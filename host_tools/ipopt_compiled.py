@@ -24,7 +24,7 @@ import numpy as np
 
 from host_tools import problem as P
 from host_tools.model_compile import Compiler, cached_build
-from host_tools.reference_solvers import SolveReport, _attitude_error_sx, report
+from host_tools.reference_solvers import SolveReport, _attitude_error_sx, solve_nlp
 
 FLAGS = ("-O1", "-fPIC", "-shared")
 NAMES = ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")
@@ -179,12 +179,4 @@ class CompiledIpopt:
         lbg = np.concatenate([np.zeros(nx * N), np.full(N, prob.cone_min_cos)])
         ubg = np.concatenate([np.zeros(nx * N), np.full(N, np.inf)])
         w0 = np.concatenate([np.tile(prob.x0, N + 1), np.zeros(N * nu)])
-        t0 = time.perf_counter()
-        sol = self.solver(x0=w0, lbx=lb, ubx=ub, lbg=lbg, ubg=ubg)
-        seconds = time.perf_counter() - t0
-        stats = self.solver.stats()
-        wopt = np.asarray(sol["x"]).ravel()
-        xs = wopt[: nx * (N + 1)].reshape(N + 1, nx).copy()
-        xs[:, 3:7] /= np.linalg.norm(xs[:, 3:7], axis=1, keepdims=True)
-        us = wopt[nx * (N + 1) :].reshape(N, nu)
-        return report("ipopt-jit", prob, xs, us, stats["iter_count"], seconds, str(stats["return_status"]))
+        return solve_nlp("ipopt-jit", prob, self.solver, w0, lb, ub, lbg, ubg, N, nx, nu)

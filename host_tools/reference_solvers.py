@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -48,6 +49,21 @@ class SolveReport:
     iterations: int
     solve_time_s: float
     status: str
+
+
+def solve_nlp(name: str, prob: P.TailProblem, solver: Any, w0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
+              lbg: np.ndarray, ubg: np.ndarray, N: int, nx: int, nu: int) -> "SolveReport":
+    """Run a CasADi NLP solver on the multiple-shooting variables (states, then inputs) and
+    report its solution (quaternions renormalised), timing the solve alone."""
+    t0 = time.perf_counter()
+    sol = solver(x0=w0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+    seconds = time.perf_counter() - t0
+    stats = solver.stats()
+    wopt = np.asarray(sol["x"]).ravel()
+    xs = wopt[: nx * (N + 1)].reshape(N + 1, nx).copy()
+    xs[:, 3:7] /= np.linalg.norm(xs[:, 3:7], axis=1, keepdims=True)
+    us = wopt[nx * (N + 1):].reshape(N, nu)
+    return report(name, prob, xs, us, stats["iter_count"], seconds, str(stats["return_status"]))
 
 
 def report(name: str, prob: P.TailProblem, xs: np.ndarray, us: np.ndarray, iterations: int, seconds: float,
@@ -115,15 +131,7 @@ class IpoptSolver:
         N, nx, nu = self.N, self.nx, self.nu
         lb, ub = self._bounds(prob.x0)
         w0 = np.concatenate([np.tile(prob.x0, N + 1), np.zeros(N * nu)])
-        t0 = time.perf_counter()
-        sol = self.solver(x0=w0, lbx=lb, ubx=ub, lbg=self.lbg, ubg=self.ubg)
-        seconds = time.perf_counter() - t0
-        stats = self.solver.stats()
-        wopt = np.asarray(sol["x"]).ravel()
-        xs = wopt[: nx * (N + 1)].reshape(N + 1, nx).copy()
-        xs[:, 3:7] /= np.linalg.norm(xs[:, 3:7], axis=1, keepdims=True)
-        us = wopt[nx * (N + 1) :].reshape(N, nu)
-        return report("ipopt", prob, xs, us, stats["iter_count"], seconds, str(stats["return_status"]))
+        return solve_nlp("ipopt", prob, self.solver, w0, lb, ub, self.lbg, self.ubg, N, nx, nu)
 
 
 # ---------------------------------------------------------------------------- Crocoddyl
